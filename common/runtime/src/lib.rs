@@ -1,0 +1,9 @@
+//! Plumbing: the only place in uav-rt that touches iceoryx2, clocks,
+//! signals, scheduling and config files.
+
+pub mod clock;
+pub mod config;
+pub mod ipc;
+pub mod periodic;
+pub mod rt;
+pub mod shutdown;
