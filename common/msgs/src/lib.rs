@@ -1,1 +1,269 @@
-//! Wire types (being written)
+//! Wire types and topic descriptors shared by every uav-rt process, nothing else.
+//!
+//! Every payload is a flat `#[repr(C)]` struct of `u64`/`f64` scalars and fixed arrays, derives
+//! iceoryx2's [`ZeroCopySend`] and carries an explicit, stable `type_name`, so that the plant, the
+//! two controllers, the supervisor and the tests agree on the layout no matter which crate path
+//! they are built from. Units are in the field names. Times are `CLOCK_MONOTONIC` nanoseconds.
+//! Matrices are row-major `[f64; 9]`.
+//!
+//! A topic is described once, by a type implementing [`Topic`]: its service name, its message
+//! type and its QoS. The runtime's IPC layer declares every service from that descriptor only,
+//! so a publisher and a subscriber can never disagree on a setting.
+
+use core::fmt::Debug;
+
+pub use iceoryx2::prelude::ZeroCopySend;
+
+/// Common header of every message.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::Header")]
+pub struct Header {
+    /// Per-publisher sequence number, from 0; a gap means lost samples.
+    pub seq: u64,
+    /// When this message was sent (`CLOCK_MONOTONIC` ns).
+    pub publish_ns: u64,
+    /// Time of the sensor sample this message was computed from (`CLOCK_MONOTONIC` ns).
+    pub sample_ns: u64,
+    /// The plant's physics tick index of that sensor sample (for lockstep).
+    pub tick: u64,
+}
+
+/// Attitude measurement, published by the plant at the IMU rate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::Imu")]
+pub struct Imu {
+    pub header: Header,
+    /// Rotation body to inertial, row-major.
+    pub r: [f64; 9],
+    /// Physical body angular velocity (rad/s), body frame.
+    pub omega_rad_s: [f64; 3],
+}
+
+/// Position measurement, published by the plant at the camera rate. Position only, never velocity.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::Camera")]
+pub struct Camera {
+    pub header: Header,
+    /// Inertial position (m), e3 down.
+    pub pos_m: [f64; 3],
+}
+
+/// Output of the position loop: desired attitude and thrust.
+/// `header.sample_ns`/`tick` identify the camera sample it was computed from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::AttitudeSetpoint")]
+pub struct AttitudeSetpoint {
+    pub header: Header,
+    /// Desired rotation body to inertial, row-major.
+    pub rd: [f64; 9],
+    /// Thrust magnitude (N).
+    pub thrust_n: f64,
+    /// Virtual state `q` of the position loop (m), for the log.
+    pub q_m: [f64; 3],
+    /// Virtual state `w` of the position loop (m), for the log.
+    pub w_m: [f64; 3],
+}
+
+/// Output of the attitude loop, applied by the plant.
+/// `header.sample_ns`/`tick` identify the IMU sample used; `setpoint_*` the camera sample behind
+/// the setpoint used.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::Actuator")]
+pub struct Actuator {
+    pub header: Header,
+    /// Thrust magnitude (N), along `-R e3`.
+    pub thrust_n: f64,
+    /// Body torque (N m).
+    pub torque_nm: [f64; 3],
+    /// `sample_ns` of the camera sample behind the setpoint used.
+    pub setpoint_sample_ns: u64,
+    /// `tick` of the camera sample behind the setpoint used.
+    pub setpoint_tick: u64,
+}
+
+/// Full plant state for the flight log.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::Truth")]
+pub struct Truth {
+    pub header: Header,
+    /// Simulated time (s).
+    pub t_s: f64,
+    /// Inertial position (m).
+    pub pos_m: [f64; 3],
+    /// Inertial velocity (m/s).
+    pub vel_m_s: [f64; 3],
+    /// Rotation body to inertial, row-major.
+    pub r: [f64; 9],
+    /// Physical body angular velocity (rad/s).
+    pub omega_rad_s: [f64; 3],
+    /// Thrust applied (N).
+    pub thrust_n: f64,
+    /// Torque applied (N m).
+    pub torque_nm: [f64; 3],
+}
+
+/// Access to the [`Header`] of a message, so that the IPC layer can stamp `seq` and
+/// `publish_ns` and readers can check ages.
+pub trait Message: Debug + Copy + ZeroCopySend + Send + 'static {
+    fn header(&self) -> &Header;
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! impl_message {
+    ($($t:ty),*) => {$(
+        impl Message for $t {
+            fn header(&self) -> &Header { &self.header }
+            fn header_mut(&mut self) -> &mut Header { &mut self.header }
+        }
+    )*};
+}
+impl_message!(Imu, Camera, AttitudeSetpoint, Actuator, Truth);
+
+/// Quality of service of a publish-subscribe service (and the sizes of its event twin).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples a late subscriber receives on connecting.
+    pub history_size: usize,
+    /// Samples a subscriber queues before the overflow rule applies.
+    pub subscriber_max_buffer_size: usize,
+    /// On a full subscriber queue the publisher overwrites the oldest sample (never blocks).
+    pub enable_safe_overflow: bool,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+}
+
+/// Control topics keep only the latest sample: history 1 (a late subscriber gets the last
+/// sample at once), buffer 1, safe overflow (a publisher never blocks on a dead or slow
+/// subscriber). Two publishers so that a restarted process (or a test publisher) fits beside a
+/// not yet cleaned dead one; eight subscribers for the consumer, a monitor, tests and a restart.
+pub const CONTROL_QOS: Qos = Qos {
+    history_size: 1,
+    subscriber_max_buffer_size: 1,
+    enable_safe_overflow: true,
+    max_publishers: 2,
+    max_subscribers: 8,
+    max_nodes: 16,
+};
+
+/// Samples a log subscriber can queue: 2.05 s at a 4 kHz truth rate.
+pub const LOG_BUFFER: usize = 8192;
+
+/// Log topics (the truth state) are queued deep for the recorder.
+///
+/// Safe overflow stays **on**: the alternative, overflow off with the publisher's
+/// `RetryUntilDelivered` back-pressure, would let a stalled or SIGKILLed recorder (whose full
+/// queue stays registered until its node is cleaned up) stop the plant's physics loop, and with
+/// `DiscardData` it loses the newest samples instead of the oldest, which is no better. So the
+/// "recorder loses nothing" guarantee rests on capacity, not on back-pressure: the queue holds
+/// [`LOG_BUFFER`] samples (about 2 s at 4 kHz) while the recorder drains it every few
+/// milliseconds, and any loss is *detected*, never silent, because `header.seq` is contiguous per
+/// publisher and the recorder counts gaps. History 0: the recorder subscribes before the plant
+/// starts. Fewer subscribers than control topics since every subscriber slot costs the publisher
+/// `LOG_BUFFER` preallocated samples of shared memory (about 2.3 MB each).
+pub const LOG_QOS: Qos = Qos {
+    history_size: 0,
+    subscriber_max_buffer_size: LOG_BUFFER,
+    enable_safe_overflow: true,
+    max_publishers: 2,
+    max_subscribers: 4,
+    max_nodes: 16,
+};
+
+/// A topic: one publish-subscribe service plus an event service of the same name.
+pub trait Topic: 'static {
+    /// The payload type.
+    type Msg: Message;
+    /// Service name within a run (the run's isolation comes from the iceoryx2 config prefix).
+    const NAME: &'static str;
+    /// QoS; every process declares the service with exactly these values.
+    const QOS: Qos;
+}
+
+macro_rules! topic {
+    ($(#[$m:meta])* $name:ident, $msg:ty, $s:literal, $qos:expr) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy)]
+        pub struct $name;
+        impl Topic for $name {
+            type Msg = $msg;
+            const NAME: &'static str = $s;
+            const QOS: Qos = $qos;
+        }
+    };
+}
+
+topic!(
+    /// Plant to attitude loop, IMU rate.
+    ImuTopic, Imu, "imu", CONTROL_QOS
+);
+topic!(
+    /// Plant to position loop, camera rate.
+    CameraTopic, Camera, "camera", CONTROL_QOS
+);
+topic!(
+    /// Position loop to attitude loop.
+    SetpointTopic, AttitudeSetpoint, "setpoint", CONTROL_QOS
+);
+topic!(
+    /// Attitude loop to plant.
+    ActuatorTopic, Actuator, "actuator", CONTROL_QOS
+);
+topic!(
+    /// Plant to recorder, every physics step that is logged.
+    TruthTopic, Truth, "truth", LOG_QOS
+);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn type_name<T: ZeroCopySend>() -> &'static str {
+        // SAFETY: type_name() only returns the string given in the derive.
+        unsafe { <T as ZeroCopySend>::type_name() }
+    }
+
+    #[test]
+    fn explicit_type_names() {
+        assert_eq!(type_name::<Imu>(), "uav_rt::Imu");
+        assert_eq!(type_name::<Camera>(), "uav_rt::Camera");
+        assert_eq!(type_name::<AttitudeSetpoint>(), "uav_rt::AttitudeSetpoint");
+        assert_eq!(type_name::<Actuator>(), "uav_rt::Actuator");
+        assert_eq!(type_name::<Truth>(), "uav_rt::Truth");
+    }
+
+    #[test]
+    fn flat_layout_without_padding() {
+        use core::mem::{align_of, size_of};
+        assert_eq!(size_of::<Header>(), 32);
+        assert_eq!(size_of::<Imu>(), 32 + 12 * 8);
+        assert_eq!(size_of::<Camera>(), 32 + 3 * 8);
+        assert_eq!(size_of::<AttitudeSetpoint>(), 32 + 16 * 8);
+        assert_eq!(size_of::<Actuator>(), 32 + 6 * 8);
+        assert_eq!(size_of::<Truth>(), 32 + 23 * 8);
+        assert_eq!(align_of::<Truth>(), 8);
+    }
+
+    #[test]
+    fn topic_names_and_qos() {
+        let names = [
+            ImuTopic::NAME,
+            CameraTopic::NAME,
+            SetpointTopic::NAME,
+            ActuatorTopic::NAME,
+            TruthTopic::NAME,
+        ];
+        assert_eq!(names, ["imu", "camera", "setpoint", "actuator", "truth"]);
+        assert_eq!(ImuTopic::QOS.history_size, 1);
+        assert_eq!(ImuTopic::QOS.subscriber_max_buffer_size, 1);
+        const { assert!(ActuatorTopic::QOS.enable_safe_overflow) };
+        // ~2 s at 4 kHz
+        const { assert!(TruthTopic::QOS.subscriber_max_buffer_size >= 8000) };
+    }
+}
