@@ -1,0 +1,198 @@
+//! The position law (15) with the virtual states `q, w` of (14) and the
+//! virtual control (16); no velocity measurement.
+//!
+//! ```text
+//! T R^d e3 = (m/kv) { kx xi + k1 (xi - q) + k1 (xi - q + w) } + m g e3
+//! q' = -w
+//! w' = delta = -w - (xi - q) - (xi - q + w)
+//! ```
+//!
+//! The position `xi` is sampled (camera) and held between samples, so
+//! between two updates the virtual dynamics are linear with a constant
+//! input. They are integrated **exactly**: per axis, with `z = (q - xi, w)`,
+//! `z' = M z` where `M = [[0, -1], [2, -2]]` has eigenvalues `-1 +- i`, so
+//! `exp(M h) = e^-h (cos h I + sin h (M + I))` because `(M + I)^2 = -I`.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::desired_attitude::thrust_and_attitude;
+use crate::params::{PositionGains, Vehicle};
+
+/// What the position loop sends to the attitude loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeSetpoint {
+    /// Desired attitude `R^d`, body to inertial.
+    pub rd: Matrix3<f64>,
+    /// Thrust magnitude `T`.
+    pub thrust_n: f64,
+}
+
+/// The virtual states of (14), at the time of the last position sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VirtualState {
+    pub q_m: Vector3<f64>,
+    pub w_m: Vector3<f64>,
+    /// The position sample they were last updated with (held until the next).
+    pub held_pos_m: Vector3<f64>,
+}
+
+impl VirtualState {
+    /// Proposition 1's start: `q(0) = xi(0)`, `w(0) = 0`.
+    pub fn at_rest(pos_m: Vector3<f64>) -> Self {
+        Self {
+            q_m: pos_m,
+            w_m: Vector3::zeros(),
+            held_pos_m: pos_m,
+        }
+    }
+
+    /// Exact solution of `q' = -w`, `w' = -w - (xi - q) - (xi - q + w)` over
+    /// `dt_s` with `xi` held at `held_pos_m`.
+    pub fn advanced(&self, dt_s: f64) -> Self {
+        let decay = (-dt_s).exp();
+        let (c, s) = (dt_s.cos(), dt_s.sin());
+        // exp(M h) = e^-h [[c + s, -s], [2 s, c - s]]
+        let dq = self.q_m - self.held_pos_m;
+        let w = self.w_m;
+        Self {
+            q_m: self.held_pos_m + (dq * (c + s) - w * s) * decay,
+            w_m: (dq * (2.0 * s) + w * (c - s)) * decay,
+            held_pos_m: self.held_pos_m,
+        }
+    }
+}
+
+/// The position controller: gains, vehicle constants and its virtual states.
+#[derive(Debug, Clone, Copy)]
+pub struct PositionController {
+    gains: PositionGains,
+    vehicle: Vehicle,
+    state: VirtualState,
+}
+
+impl PositionController {
+    /// Starts as Proposition 1 does, from the first position sample.
+    pub fn new(gains: PositionGains, vehicle: Vehicle, first_pos_m: Vector3<f64>) -> Self {
+        Self::resume(gains, vehicle, VirtualState::at_rest(first_pos_m))
+    }
+
+    /// Resumes from saved virtual states (a restarted position loop).
+    pub fn resume(gains: PositionGains, vehicle: Vehicle, state: VirtualState) -> Self {
+        Self {
+            gains,
+            vehicle,
+            state,
+        }
+    }
+
+    pub fn state(&self) -> &VirtualState {
+        &self.state
+    }
+
+    pub fn yaw_rad(&self) -> f64 {
+        self.gains.yaw_rad
+    }
+
+    /// The thrust vector `N = T R^d e3` of (15) for a position and virtual state.
+    pub fn thrust_vector(&self, pos_m: &Vector3<f64>, v: &VirtualState) -> Vector3<f64> {
+        let PositionGains { kx, kv, k1, .. } = self.gains;
+        let m = self.vehicle.mass_kg;
+        let alpha = pos_m - v.q_m;
+        let beta = alpha + v.w_m;
+        (pos_m * kx + alpha * k1 + beta * k1) * (m / kv)
+            + Vector3::z() * (m * self.vehicle.gravity_m_s2)
+    }
+
+    /// One position-loop cycle on a new sample `pos_m`, `dt_s` after the
+    /// previous one: the virtual states first run over `dt_s` with the
+    /// previous sample held, then the law (15) gives the setpoint.
+    pub fn update(&mut self, pos_m: Vector3<f64>, dt_s: f64) -> AttitudeSetpoint {
+        let mut next = self.state.advanced(dt_s);
+        next.held_pos_m = pos_m;
+        self.state = next;
+        let (thrust_n, rd) =
+            thrust_and_attitude(&self.thrust_vector(&pos_m, &next), self.gains.yaw_rad);
+        AttitudeSetpoint { rd, thrust_n }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gains() -> PositionGains {
+        PositionGains {
+            kx: 1.0,
+            kv: 1.0,
+            k1: 1.0,
+            yaw_rad: 0.0,
+        }
+    }
+
+    fn vehicle() -> Vehicle {
+        Vehicle {
+            mass_kg: 1.0,
+            gravity_m_s2: 9.81,
+            inertia_kg_m2: Vector3::new(0.0082, 0.0082, 0.0148),
+        }
+    }
+
+    #[test]
+    fn virtual_states_match_a_fine_euler_integration() {
+        let held = Vector3::new(1.0, -2.0, 0.5);
+        let v0 = VirtualState {
+            q_m: Vector3::new(0.3, 0.1, -0.4),
+            w_m: Vector3::new(-0.2, 0.5, 0.1),
+            held_pos_m: held,
+        };
+        let h = 0.37;
+        let exact = v0.advanced(h);
+        let (mut q, mut w) = (v0.q_m, v0.w_m);
+        let n = 200_000;
+        let dt = h / n as f64;
+        for _ in 0..n {
+            let delta = -w - (held - q) - (held - q + w);
+            q -= w * dt;
+            w += delta * dt;
+        }
+        assert!((exact.q_m - q).norm() < 1e-5 && (exact.w_m - w).norm() < 1e-5);
+    }
+
+    #[test]
+    fn advancing_twice_equals_advancing_once() {
+        let v0 = VirtualState {
+            q_m: Vector3::new(0.3, 0.1, -0.4),
+            w_m: Vector3::new(-0.2, 0.5, 0.1),
+            held_pos_m: Vector3::new(1.0, 0.0, 0.0),
+        };
+        let a = v0.advanced(0.01).advanced(0.02);
+        let b = v0.advanced(0.03);
+        assert!((a.q_m - b.q_m).norm() < 1e-15 && (a.w_m - b.w_m).norm() < 1e-15);
+    }
+
+    #[test]
+    fn hover_at_the_origin_asks_for_m_g_level() {
+        let mut c = PositionController::new(gains(), vehicle(), Vector3::zeros());
+        let sp = c.update(Vector3::zeros(), 0.02);
+        assert!((sp.thrust_n - 9.81).abs() < 1e-15);
+        assert!((sp.rd - Matrix3::identity()).norm() < 1e-15);
+    }
+
+    #[test]
+    fn closed_translational_loop_with_perfect_attitude_converges() {
+        // Three-line plant: v' = -(T/m) R^d e3 + g e3 (R = R^d), sampled at 50 Hz.
+        let mut pos = Vector3::new(1.0, -1.0, 0.5);
+        let mut vel = Vector3::zeros();
+        let mut c = PositionController::new(gains(), vehicle(), pos);
+        let dt = 0.02;
+        for k in 0..1500 {
+            let sp = c.update(pos, if k == 0 { 0.0 } else { dt });
+            let acc = -(sp.thrust_n / 1.0) * (sp.rd * Vector3::z()) + Vector3::z() * 9.81;
+            for _ in 0..20 {
+                vel += acc * (dt / 20.0);
+                pos += vel * (dt / 20.0);
+            }
+        }
+        assert!(pos.norm() < 1e-6, "{pos}");
+    }
+}

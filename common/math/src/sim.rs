@@ -1,0 +1,230 @@
+//! A deterministic single-process simulation of the whole closed loop at
+//! configurable rates. Every rate divides the physics rate, so every event
+//! falls on a physics tick; at tick `k` (time `k / physics_hz`), in order:
+//!
+//! 1. the IMU samples `(R, omega)` and the camera samples `xi` (on their ticks);
+//! 2. the position loop runs on the latest camera sample (on its ticks);
+//! 3. the attitude loop runs on the latest IMU sample and setpoint;
+//! 4. a log row is taken (on log ticks);
+//! 5. the plant advances one physics step holding the latest command
+//!    (zero-order hold of every command).
+//!
+//! The multi-process lockstep mode follows exactly this order, which is why
+//! it reproduces this simulation to the last bit.
+
+use nalgebra::{Matrix4, Vector3};
+
+use crate::attitude::AttitudeController;
+use crate::params::{AttitudeGains, PositionGains, Vehicle};
+use crate::plant::{ActuatorCommand, Plant, RigidBodyState};
+use crate::position::{AttitudeSetpoint, PositionController, VirtualState};
+
+/// Rates of the simulation, in Hz; each divides `physics_hz`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rates {
+    pub physics_hz: u32,
+    pub imu_hz: u32,
+    pub camera_hz: u32,
+    pub position_hz: u32,
+    pub attitude_hz: u32,
+    /// Rate of the log (truth) rows.
+    pub log_hz: u32,
+}
+
+impl Rates {
+    /// Physics ticks per period of a rate.
+    pub fn divisor(&self, hz: u32) -> u64 {
+        u64::from(self.physics_hz / hz)
+    }
+
+    /// Time of physics tick `k`, computed the same way everywhere.
+    pub fn tick_time_s(&self, k: u64) -> f64 {
+        k as f64 / f64::from(self.physics_hz)
+    }
+
+    /// Time between two ticks, computed the same way everywhere.
+    pub fn ticks_to_s(&self, ticks: u64) -> f64 {
+        ticks as f64 / f64::from(self.physics_hz)
+    }
+}
+
+/// One closed-loop configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimSetup {
+    pub vehicle: Vehicle,
+    pub position: PositionGains,
+    pub attitude: AttitudeGains,
+    pub rates: Rates,
+    pub initial: RigidBodyState,
+}
+
+/// One log row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimRow {
+    pub tick: u64,
+    pub t_s: f64,
+    pub state: RigidBodyState,
+    pub virtual_state: VirtualState,
+    pub setpoint: AttitudeSetpoint,
+    pub command: ActuatorCommand,
+}
+
+/// The closed loop, advanced one physics tick at a time.
+pub struct Simulation {
+    setup: SimSetup,
+    plant: Plant,
+    position: PositionController,
+    attitude: AttitudeController,
+    state: RigidBodyState,
+    tick: u64,
+    imu: (nalgebra::Matrix3<f64>, Vector3<f64>),
+    camera: Vector3<f64>,
+    last_position_tick: Option<u64>,
+    setpoint: AttitudeSetpoint,
+    command: ActuatorCommand,
+}
+
+impl Simulation {
+    pub fn new(setup: SimSetup) -> Self {
+        let s = setup.initial;
+        Self {
+            setup,
+            plant: Plant::new(setup.vehicle),
+            position: PositionController::new(setup.position, setup.vehicle, s.pos_m),
+            attitude: AttitudeController::new(setup.attitude, &setup.vehicle),
+            state: s,
+            tick: 0,
+            imu: (s.r, s.omega_rad_s),
+            camera: s.pos_m,
+            last_position_tick: None,
+            setpoint: AttitudeSetpoint {
+                rd: s.r,
+                thrust_n: 0.0,
+            },
+            command: ActuatorCommand::default(),
+        }
+    }
+
+    pub fn position_controller(&self) -> &PositionController {
+        &self.position
+    }
+
+    pub fn attitude_controller(&self) -> &AttitudeController {
+        &self.attitude
+    }
+
+    pub fn state(&self) -> &RigidBodyState {
+        &self.state
+    }
+
+    /// Runs tick `k` (steps 1-5 above); returns the log row on log ticks.
+    pub fn step(&mut self) -> Option<SimRow> {
+        let rates = self.setup.rates;
+        let k = self.tick;
+        let on = |hz: u32| k % rates.divisor(hz) == 0;
+        if on(rates.imu_hz) {
+            self.imu = (self.state.r, self.state.omega_rad_s);
+        }
+        if on(rates.camera_hz) {
+            self.camera = self.state.pos_m;
+        }
+        if on(rates.position_hz) {
+            let dt = self
+                .last_position_tick
+                .map_or(0.0, |last| rates.ticks_to_s(k - last));
+            self.setpoint = self.position.update(self.camera, dt);
+            self.last_position_tick = Some(k);
+        }
+        if on(rates.attitude_hz) {
+            self.command = ActuatorCommand {
+                thrust_n: self.setpoint.thrust_n,
+                torque_nm: self.attitude.torque_nm(&self.setpoint.rd, &self.imu.0, &self.imu.1),
+            };
+        }
+        let row = on(rates.log_hz).then(|| SimRow {
+            tick: k,
+            t_s: rates.tick_time_s(k),
+            state: self.state,
+            virtual_state: *self.position.state(),
+            setpoint: self.setpoint,
+            command: self.command,
+        });
+        self.state = self
+            .plant
+            .step(&self.state, &self.command, rates.ticks_to_s(1));
+        self.tick += 1;
+        row
+    }
+
+    /// Runs until `duration_s` (inclusive of the row at that time) and
+    /// returns every log row.
+    pub fn run(&mut self, duration_s: f64) -> Vec<SimRow> {
+        let last_tick = (duration_s * f64::from(self.setup.rates.physics_hz)).round() as u64;
+        let mut rows = Vec::new();
+        while self.tick <= last_tick {
+            if let Some(row) = self.step() {
+                rows.push(row);
+            }
+        }
+        rows
+    }
+}
+
+/// What the terminal summary of a flight reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlightSummary {
+    pub duration_s: f64,
+    pub final_position_error_m: f64,
+    /// Time after which the position error stays below `settle_band_m`;
+    /// `None` if it ends outside.
+    pub settling_time_s: Option<f64>,
+    pub settle_band_m: f64,
+    pub max_tilt_deg: f64,
+    pub thrust_min_n: f64,
+    pub thrust_max_n: f64,
+    pub v_initial: f64,
+    pub v_final: f64,
+    /// Number of log rows at which `V` rose above the previous row's value.
+    pub v_increases: usize,
+}
+
+/// Band for the settling time: the set-point band used for recovery too.
+pub const SETTLE_BAND_M: f64 = 0.05;
+
+/// Summarises log rows; `p4` is the per-axis Lyapunov matrix of section 6.
+pub fn summarize(rows: &[SimRow], sim: &Simulation, p4: &Matrix4<f64>) -> FlightSummary {
+    let v_of = |r: &SimRow| {
+        crate::lyapunov::lyapunov(
+            p4,
+            sim.position_controller(),
+            sim.attitude_controller(),
+            &r.state,
+            &r.virtual_state,
+        )
+    };
+    let vs: Vec<f64> = rows.iter().map(v_of).collect();
+    let last = rows.last().expect("a flight has at least one row");
+    let settling_time_s = match rows
+        .iter()
+        .rposition(|r| r.state.pos_m.norm() >= SETTLE_BAND_M)
+    {
+        None => Some(0.0),
+        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t_s),
+        Some(_) => None,
+    };
+    FlightSummary {
+        duration_s: last.t_s,
+        final_position_error_m: last.state.pos_m.norm(),
+        settling_time_s,
+        settle_band_m: SETTLE_BAND_M,
+        max_tilt_deg: rows
+            .iter()
+            .map(|r| crate::so3::tilt_deg(&r.state.r))
+            .fold(0.0, f64::max),
+        thrust_min_n: rows.iter().map(|r| r.command.thrust_n).fold(f64::INFINITY, f64::min),
+        thrust_max_n: rows.iter().map(|r| r.command.thrust_n).fold(f64::NEG_INFINITY, f64::max),
+        v_initial: vs[0],
+        v_final: *vs.last().unwrap(),
+        v_increases: vs.windows(2).filter(|w| w[1] > w[0]).count(),
+    }
+}
