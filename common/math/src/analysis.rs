@@ -15,17 +15,33 @@ use crate::params::{AnalysisParams, AttitudeGains, PositionGains, Vehicle};
 pub fn a4(p: &PositionGains) -> Matrix4<f64> {
     let (kx, kv, k1) = (p.kx, p.kv, p.k1);
     Matrix4::new(
-        0.0, 1.0, 0.0, 0.0, //
-        -kx / kv, 0.0, -k1 / kv, -k1 / kv, //
-        0.0, 1.0, -1.0, 1.0, //
-        0.0, 1.0, -1.0, -1.0,
+        0.0,
+        1.0,
+        0.0,
+        0.0, //
+        -kx / kv,
+        0.0,
+        -k1 / kv,
+        -k1 / kv, //
+        0.0,
+        1.0,
+        -1.0,
+        1.0, //
+        0.0,
+        1.0,
+        -1.0,
+        -1.0,
     )
 }
 
 /// `kron(a, I3)`.
 pub fn kron_i3(a: &Matrix4<f64>) -> DMatrix<f64> {
     DMatrix::from_fn(12, 12, |i, j| {
-        if i % 3 == j % 3 { a[(i / 3, j / 3)] } else { 0.0 }
+        if i % 3 == j % 3 {
+            a[(i / 3, j / 3)]
+        } else {
+            0.0
+        }
     })
 }
 
@@ -47,8 +63,12 @@ pub fn routh_hurwitz(coeffs: &[f64]) -> bool {
     let n = coeffs.len();
     let width = n.div_ceil(2);
     let mut rows: Vec<Vec<f64>> = vec![
-        (0..width).map(|i| *coeffs.get(2 * i).unwrap_or(&0.0)).collect(),
-        (0..width).map(|i| *coeffs.get(2 * i + 1).unwrap_or(&0.0)).collect(),
+        (0..width)
+            .map(|i| *coeffs.get(2 * i).unwrap_or(&0.0))
+            .collect(),
+        (0..width)
+            .map(|i| *coeffs.get(2 * i + 1).unwrap_or(&0.0))
+            .collect(),
     ];
     for r in 2..n {
         let (up, prev) = (&rows[r - 2], &rows[r - 1]);
@@ -149,12 +169,7 @@ pub struct Section6 {
 }
 
 /// `sigma` (56) at `eps`.
-pub fn sigma(
-    a: f64,
-    b: [f64; 5],
-    att: &AttitudeGains,
-    eps: f64,
-) -> Matrix6<f64> {
+pub fn sigma(a: f64, b: [f64; 5], att: &AttitudeGains, eps: f64) -> Matrix6<f64> {
     let [b1, b2, b3, b4, b5] = b;
     let d5 = 2.0 * att.l * att.l1 / eps;
     let d6 = att.l2 / eps;

@@ -49,7 +49,12 @@ impl AttitudeController {
     }
 
     /// `R~`, `vee(Pa(R~))` and `Omega~` for a scaled rate `Omega`.
-    pub fn error(&self, rd: &Matrix3<f64>, r: &Matrix3<f64>, omega_scaled: &Vector3<f64>) -> AttitudeError {
+    pub fn error(
+        &self,
+        rd: &Matrix3<f64>,
+        r: &Matrix3<f64>,
+        omega_scaled: &Vector3<f64>,
+    ) -> AttitudeError {
         let r_tilde = rd.transpose() * r;
         let vee_pa = vee(&pa(&r_tilde));
         AttitudeError {
@@ -60,7 +65,12 @@ impl AttitudeController {
     }
 
     /// The paper's `Gamma` (35) for the scaled rate `Omega`.
-    pub fn gamma(&self, rd: &Matrix3<f64>, r: &Matrix3<f64>, omega_scaled: &Vector3<f64>) -> Vector3<f64> {
+    pub fn gamma(
+        &self,
+        rd: &Matrix3<f64>,
+        r: &Matrix3<f64>,
+        omega_scaled: &Vector3<f64>,
+    ) -> Vector3<f64> {
         let AttitudeGains { l, l1, l2, .. } = self.gains;
         let e = self.error(rd, r, omega_scaled);
         let w_hat = hat(omega_scaled);
@@ -71,7 +81,12 @@ impl AttitudeController {
     }
 
     /// The torque to apply to the physical plant, `tau = Gamma(eps omega) / eps^2`.
-    pub fn torque_nm(&self, rd: &Matrix3<f64>, r: &Matrix3<f64>, omega_rad_s: &Vector3<f64>) -> Vector3<f64> {
+    pub fn torque_nm(
+        &self,
+        rd: &Matrix3<f64>,
+        r: &Matrix3<f64>,
+        omega_rad_s: &Vector3<f64>,
+    ) -> Vector3<f64> {
         let eps = self.gains.eps;
         self.gamma(rd, r, &(omega_rad_s * eps)) / (eps * eps)
     }

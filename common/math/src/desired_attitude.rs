@@ -28,7 +28,11 @@ pub fn desired_rotation(b3: &Vector3<f64>, yaw_rad: f64) -> Matrix3<f64> {
 /// A zero vector (no thrust asked) keeps the thrust axis at `e3`.
 pub fn thrust_and_attitude(n: &Vector3<f64>, yaw_rad: f64) -> (f64, Matrix3<f64>) {
     let thrust = n.norm();
-    let b3 = if thrust > 0.0 { n / thrust } else { Vector3::z() };
+    let b3 = if thrust > 0.0 {
+        n / thrust
+    } else {
+        Vector3::z()
+    };
     (thrust, desired_rotation(&b3, yaw_rad))
 }
 

@@ -70,7 +70,11 @@ mod tests {
         let ctl = PositionController::resume(gains, vehicle, v);
         let n = ctl.thrust_vector(&pos, &v);
         let (t, rd) = thrust_and_attitude(&n, 0.0);
-        let od = desired_rate(&rd, t, &thrust_vector_rate(&gains, &vehicle, &pos, &vel, &v));
+        let od = desired_rate(
+            &rd,
+            t,
+            &thrust_vector_rate(&gains, &vehicle, &pos, &vel, &v),
+        );
         // Advance the closed loop by h with continuous (not held) xi.
         let h = 1e-6;
         let alpha = pos - v.q_m;

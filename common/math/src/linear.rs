@@ -166,7 +166,14 @@ pub fn state_vector(
     omega_scaled: Vector3<f64>,
 ) -> nalgebra::DVector<f64> {
     let mut x = nalgebra::DVector::zeros(N_STATES);
-    for (start, b) in [(XI, xi), (V, v), (Q, q), (W, w), (THETA, theta), (OMEGA, omega_scaled)] {
+    for (start, b) in [
+        (XI, xi),
+        (V, v),
+        (Q, q),
+        (W, w),
+        (THETA, theta),
+        (OMEGA, omega_scaled),
+    ] {
         x.rows_mut(start, 3).copy_from(&b);
     }
     x

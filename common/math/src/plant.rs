@@ -87,8 +87,7 @@ impl Plant {
         let e3 = Vector3::z();
         let m = self.vehicle.mass_kg;
         let acc = -(cmd.thrust_n / m) * (r * e3) + self.vehicle.gravity_m_s2 * e3;
-        let omega_dot =
-            self.inertia_inv * (-omega.cross(&(self.inertia * omega)) + cmd.torque_nm);
+        let omega_dot = self.inertia_inv * (-omega.cross(&(self.inertia * omega)) + cmd.torque_nm);
         Rate {
             pos: *vel,
             vel: acc,
@@ -128,7 +127,6 @@ impl Plant {
         }
     }
 }
-
 
 #[cfg(test)]
 mod tests {

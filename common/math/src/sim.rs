@@ -138,7 +138,9 @@ impl Simulation {
         if on(rates.attitude_hz) {
             self.command = ActuatorCommand {
                 thrust_n: self.setpoint.thrust_n,
-                torque_nm: self.attitude.torque_nm(&self.setpoint.rd, &self.imu.0, &self.imu.1),
+                torque_nm: self
+                    .attitude
+                    .torque_nm(&self.setpoint.rd, &self.imu.0, &self.imu.1),
             };
         }
         let row = on(rates.log_hz).then(|| SimRow {
@@ -221,8 +223,14 @@ pub fn summarize(rows: &[SimRow], sim: &Simulation, p4: &Matrix4<f64>) -> Flight
             .iter()
             .map(|r| crate::so3::tilt_deg(&r.state.r))
             .fold(0.0, f64::max),
-        thrust_min_n: rows.iter().map(|r| r.command.thrust_n).fold(f64::INFINITY, f64::min),
-        thrust_max_n: rows.iter().map(|r| r.command.thrust_n).fold(f64::NEG_INFINITY, f64::max),
+        thrust_min_n: rows
+            .iter()
+            .map(|r| r.command.thrust_n)
+            .fold(f64::INFINITY, f64::min),
+        thrust_max_n: rows
+            .iter()
+            .map(|r| r.command.thrust_n)
+            .fold(f64::NEG_INFINITY, f64::max),
         v_initial: vs[0],
         v_final: *vs.last().unwrap(),
         v_increases: vs.windows(2).filter(|w| w[1] > w[0]).count(),
