@@ -1,1 +1,678 @@
-//! Config (being written)
+//! The one TOML configuration of a stack. Every key has a default, so an
+//! empty file (or none) is valid; unknown keys are errors, so typos cannot
+//! pass silently. Parsing is two-staged: raw TOML is checked key by key
+//! against the schema (the serialised defaults), then every rule is checked
+//! before anything runs. A violation is one [`ConfigError`] that names the
+//! key, its value and the rule.
+
+use std::fmt;
+use std::path::Path;
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+use uav_math::params::{AnalysisParams, AttitudeGains, PositionGains, Vehicle};
+use uav_math::plant::RigidBodyState;
+use uav_math::sim::{Rates, SimSetup};
+
+/// A configuration that cannot be used: which key, what value, which rule.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// Dotted key, e.g. `attitude.eps`; the file path for read errors.
+    pub key: String,
+    /// The offending value as written (or empty).
+    pub value: String,
+    /// The rule it breaks, in words.
+    pub rule: String,
+}
+
+impl ConfigError {
+    fn new(key: impl Into<String>, value: impl fmt::Display, rule: impl Into<String>) -> Self {
+        Self {
+            key: key.into(),
+            value: value.to_string(),
+            rule: rule.into(),
+        }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.value.is_empty() {
+            write!(f, "invalid config: `{}`: {}", self.key, self.rule)
+        } else {
+            write!(
+                f,
+                "invalid config: `{}` = {}: {}",
+                self.key, self.value, self.rule
+            )
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VehicleSection {
+    pub mass_kg: f64,
+    pub gravity_m_s2: f64,
+    /// Diagonal of the inertia tensor, body axes.
+    pub inertia_kg_m2: [f64; 3],
+}
+
+/// How a controller is released: its own clock, or the producer's event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Trigger {
+    Timer,
+    Event,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PositionSection {
+    pub kx: f64,
+    pub kv: f64,
+    pub k1: f64,
+    pub yaw_rad: f64,
+    pub rate_hz: u32,
+    pub trigger: Trigger,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AttitudeSection {
+    pub l: f64,
+    pub l1: f64,
+    pub l2: f64,
+    pub eps: f64,
+    pub rate_hz: u32,
+    pub trigger: Trigger,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AnalysisSection {
+    pub eta: f64,
+    pub eps_g: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantSection {
+    pub physics_hz: u32,
+    pub imu_hz: u32,
+    pub camera_hz: u32,
+    /// Rate of the truth stream (the flight log) and of `sim`'s CSV rows.
+    pub truth_hz: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InitialSection {
+    pub position_m: [f64; 3],
+    pub velocity_m_s: [f64; 3],
+    /// Row-major, body to inertial.
+    pub rotation: [[f64; 3]; 3],
+    pub omega_rad_s: [f64; 3],
+}
+
+/// Which core each process is pinned to.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CoresSection {
+    pub plant: usize,
+    pub position: usize,
+    pub attitude: usize,
+}
+
+/// Real-time set-up of every process; each step is a switch, and a step the
+/// system refuses is logged in one line and the run goes on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeSection {
+    pub pin_cores: bool,
+    pub mlockall: bool,
+    /// `SCHED_FIFO` priority (1-99); 0 leaves the normal scheduler.
+    pub fifo_priority: u32,
+    /// `PR_SET_TIMERSLACK` in ns; 0 leaves the default.
+    pub timer_slack_ns: u64,
+    /// Sleep until this long before each release, then spin.
+    pub spin_us: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub vehicle: VehicleSection,
+    pub position: PositionSection,
+    pub attitude: AttitudeSection,
+    pub analysis: AnalysisSection,
+    pub plant: PlantSection,
+    pub initial: InitialSection,
+    pub cores: CoresSection,
+    pub realtime: RealtimeSection,
+}
+
+// Defaults: reference case 1 (tests/reference/case1.toml), physics 4 kHz,
+// IMU and attitude loop 1 kHz, camera and position loop 50 Hz.
+impl Default for VehicleSection {
+    fn default() -> Self {
+        Self {
+            mass_kg: 1.0,
+            gravity_m_s2: 9.81,
+            inertia_kg_m2: [0.0082, 0.0082, 0.0148],
+        }
+    }
+}
+impl Default for PositionSection {
+    fn default() -> Self {
+        Self {
+            kx: 1.0,
+            kv: 1.0,
+            k1: 1.0,
+            yaw_rad: 0.0,
+            rate_hz: 50,
+            trigger: Trigger::Timer,
+        }
+    }
+}
+impl Default for AttitudeSection {
+    fn default() -> Self {
+        Self {
+            l: 10.0,
+            l1: 5.0,
+            l2: 10.0,
+            eps: 0.1,
+            rate_hz: 1000,
+            trigger: Trigger::Timer,
+        }
+    }
+}
+impl Default for AnalysisSection {
+    fn default() -> Self {
+        Self {
+            eta: 0.5,
+            eps_g: 0.5,
+        }
+    }
+}
+impl Default for PlantSection {
+    fn default() -> Self {
+        Self {
+            physics_hz: 4000,
+            imu_hz: 1000,
+            camera_hz: 50,
+            truth_hz: 200,
+        }
+    }
+}
+impl Default for InitialSection {
+    fn default() -> Self {
+        Self {
+            position_m: [1.0, -1.0, 0.5],
+            velocity_m_s: [0.0; 3],
+            rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            omega_rad_s: [0.0; 3],
+        }
+    }
+}
+impl Default for CoresSection {
+    fn default() -> Self {
+        Self {
+            plant: 0,
+            position: 0,
+            attitude: 1,
+        }
+    }
+}
+impl Default for RealtimeSection {
+    fn default() -> Self {
+        Self {
+            pin_cores: true,
+            mlockall: true,
+            fifo_priority: 0,
+            timer_slack_ns: 1,
+            spin_us: 0,
+        }
+    }
+}
+
+/// Names a TOML value's type as the error messages say it.
+fn type_name(v: &toml::Value) -> &'static str {
+    match v {
+        toml::Value::String(_) => "a string",
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a number",
+        toml::Value::Boolean(_) => "a boolean",
+        toml::Value::Datetime(_) => "a date",
+        toml::Value::Array(_) => "an array",
+        toml::Value::Table(_) => "a table",
+    }
+}
+
+/// Checks `given` against the shape of `schema` (a default value): same
+/// keys, same types (an integer is accepted where a number is expected),
+/// same array lengths.
+fn check_shape(key: &str, given: &toml::Value, schema: &toml::Value) -> Result<(), ConfigError> {
+    use toml::Value as V;
+    match (given, schema) {
+        (V::Table(g), V::Table(s)) => {
+            for (k, v) in g {
+                let sub = if key.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{key}.{k}")
+                };
+                match s.get(k) {
+                    Some(sv) => check_shape(&sub, v, sv)?,
+                    None => {
+                        let known: Vec<&str> = s.keys().map(String::as_str).collect();
+                        return Err(ConfigError::new(
+                            sub,
+                            "",
+                            format!("unknown key (known here: {})", known.join(", ")),
+                        ));
+                    }
+                }
+            }
+            Ok(())
+        }
+        (V::Array(g), V::Array(s)) => {
+            if g.len() != s.len() {
+                return Err(ConfigError::new(
+                    key,
+                    given,
+                    format!("must be an array of {} elements", s.len()),
+                ));
+            }
+            for (i, (gv, sv)) in g.iter().zip(s).enumerate() {
+                check_shape(&format!("{key}[{i}]"), gv, sv)?;
+            }
+            Ok(())
+        }
+        (V::Integer(_), V::Float(_)) => Ok(()),
+        (V::Integer(i), V::Integer(_)) if *i < 0 => Err(ConfigError::new(
+            key,
+            given,
+            "must be a non-negative integer",
+        )),
+        (g, s) if std::mem::discriminant(g) == std::mem::discriminant(s) => Ok(()),
+        (g, s) => Err(ConfigError::new(
+            key,
+            g,
+            format!("must be {}, not {}", type_name(s), type_name(g)),
+        )),
+    }
+}
+
+/// The dotted key written on the line that holds byte `at` of `text`
+/// (`section.key`), for error messages.
+fn key_at(text: &str, at: usize) -> String {
+    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let key = line.split('=').next().unwrap_or("").trim();
+    let section = text[..line_start]
+        .lines()
+        .rev()
+        .find_map(|l| l.trim().strip_prefix('[')?.strip_suffix(']'))
+        .map(str::trim);
+    match section {
+        Some(sec) => format!("{sec}.{key}"),
+        None => key.to_string(),
+    }
+}
+
+impl Config {
+    /// Parses TOML text and checks every rule.
+    pub fn from_toml(text: &str) -> Result<Config, ConfigError> {
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let line = e
+                .span()
+                .map(|s| text[..s.start].lines().count().max(1))
+                .unwrap_or(0);
+            ConfigError::new(
+                format!("line {line}"),
+                "",
+                format!("malformed TOML: {}", e.message()),
+            )
+        })?;
+        let schema = toml::Value::try_from(Config::default()).expect("defaults serialise");
+        let given = toml::Value::Table(table);
+        check_shape("", &given, &schema)?;
+        let config = Config::deserialize(given).map_err(|e| {
+            // The shapes matched, so this is a value serde refused (an
+            // unknown enum variant): find its key from the parser's span.
+            let spanned = toml::from_str::<Config>(text).err();
+            let at = spanned.as_ref().and_then(|e| e.span()).map(|s| s.start);
+            let key = at.map_or_else(|| "config".to_string(), |at| key_at(text, at));
+            let message = spanned.map_or(e.to_string(), |e| e.message().to_string());
+            ConfigError::new(key, "", message.replace('\n', " "))
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads and checks a file; `None` gives the defaults.
+    pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        match path {
+            None => Ok(Config::default()),
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| {
+                    ConfigError::new(p.display().to_string(), "", format!("cannot read: {e}"))
+                })?;
+                Config::from_toml(&text)
+            }
+        }
+    }
+
+    /// The effective configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+
+    /// Every rule, in a fixed order; the first violation is returned.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ConfigError::new(key, v, "must be a finite number > 0"))
+            }
+        };
+        let finite = |key: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(ConfigError::new(key, v, "must be finite"))
+            }
+        };
+        let rate = |key: &str, v: u32| {
+            if v > 0 {
+                Ok(())
+            } else {
+                Err(ConfigError::new(key, v, "must be > 0"))
+            }
+        };
+        let v = &self.vehicle;
+        positive("vehicle.mass_kg", v.mass_kg)?;
+        positive("vehicle.gravity_m_s2", v.gravity_m_s2)?;
+        for (i, x) in v.inertia_kg_m2.iter().enumerate() {
+            positive(&format!("vehicle.inertia_kg_m2[{i}]"), *x)?;
+        }
+        let p = &self.position;
+        positive("position.kx", p.kx)?;
+        positive("position.kv", p.kv)?;
+        positive("position.k1", p.k1)?;
+        finite("position.yaw_rad", p.yaw_rad)?;
+        rate("position.rate_hz", p.rate_hz)?;
+        let a = &self.attitude;
+        positive("attitude.l", a.l)?;
+        positive("attitude.l1", a.l1)?;
+        positive("attitude.l2", a.l2)?;
+        positive("attitude.eps", a.eps)?;
+        rate("attitude.rate_hz", a.rate_hz)?;
+        let an = &self.analysis;
+        if !(an.eta > 0.0 && an.eta < 4.0) {
+            return Err(ConfigError::new(
+                "analysis.eta",
+                an.eta,
+                "must satisfy 0 < eta < 4",
+            ));
+        }
+        let mg = v.mass_kg * v.gravity_m_s2;
+        if !(an.eps_g > 0.0 && an.eps_g < mg) {
+            return Err(ConfigError::new(
+                "analysis.eps_g",
+                an.eps_g,
+                format!("must satisfy 0 < eps_g < m g = {mg}"),
+            ));
+        }
+        let pl = &self.plant;
+        rate("plant.physics_hz", pl.physics_hz)?;
+        for (key, hz) in [
+            ("plant.imu_hz", pl.imu_hz),
+            ("plant.camera_hz", pl.camera_hz),
+            ("plant.truth_hz", pl.truth_hz),
+            ("position.rate_hz", p.rate_hz),
+            ("attitude.rate_hz", a.rate_hz),
+        ] {
+            rate(key, hz)?;
+            if pl.physics_hz % hz != 0 {
+                return Err(ConfigError::new(
+                    key,
+                    hz,
+                    format!(
+                        "must divide plant.physics_hz = {} (every event falls on a physics step)",
+                        pl.physics_hz
+                    ),
+                ));
+            }
+        }
+        if a.rate_hz <= p.rate_hz {
+            return Err(ConfigError::new(
+                "attitude.rate_hz",
+                a.rate_hz,
+                format!(
+                    "must be greater than position.rate_hz = {} (the attitude loop is the fast one)",
+                    p.rate_hz
+                ),
+            ));
+        }
+        let i = &self.initial;
+        for (name, arr) in [
+            ("initial.position_m", i.position_m),
+            ("initial.velocity_m_s", i.velocity_m_s),
+            ("initial.omega_rad_s", i.omega_rad_s),
+        ] {
+            for (k, x) in arr.iter().enumerate() {
+                finite(&format!("{name}[{k}]"), *x)?;
+            }
+        }
+        let r = self.initial_rotation();
+        let shown = format!("{:?}", i.rotation);
+        if r.iter().any(|x| !x.is_finite()) {
+            return Err(ConfigError::new(
+                "initial.rotation",
+                shown,
+                "must be finite",
+            ));
+        }
+        let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
+        if ortho > 1e-9 {
+            return Err(ConfigError::new(
+                "initial.rotation",
+                shown,
+                format!("must be orthonormal (|R^T R - I| = {ortho:.3e} > 1e-9)"),
+            ));
+        }
+        if r.determinant() < 0.0 {
+            return Err(ConfigError::new(
+                "initial.rotation",
+                shown,
+                "must have determinant +1 (a rotation, not a reflection)",
+            ));
+        }
+        let cores = crate::rt::online_cores();
+        for (key, c) in [
+            ("cores.plant", self.cores.plant),
+            ("cores.position", self.cores.position),
+            ("cores.attitude", self.cores.attitude),
+        ] {
+            if self.realtime.pin_cores && c >= cores {
+                return Err(ConfigError::new(
+                    key,
+                    c,
+                    format!("must be a core of this machine (0..{cores})"),
+                ));
+            }
+        }
+        if self.realtime.fifo_priority > 99 {
+            return Err(ConfigError::new(
+                "realtime.fifo_priority",
+                self.realtime.fifo_priority,
+                "must be 0 (off) or 1..99",
+            ));
+        }
+        if u128::from(self.realtime.spin_us) * 1000 * u128::from(a.rate_hz) >= 1_000_000_000 {
+            return Err(ConfigError::new(
+                "realtime.spin_us",
+                self.realtime.spin_us,
+                "must be shorter than the attitude period",
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn vehicle(&self) -> Vehicle {
+        Vehicle {
+            mass_kg: self.vehicle.mass_kg,
+            gravity_m_s2: self.vehicle.gravity_m_s2,
+            inertia_kg_m2: Vector3::from(self.vehicle.inertia_kg_m2),
+        }
+    }
+
+    pub fn position_gains(&self) -> PositionGains {
+        PositionGains {
+            kx: self.position.kx,
+            kv: self.position.kv,
+            k1: self.position.k1,
+            yaw_rad: self.position.yaw_rad,
+        }
+    }
+
+    pub fn attitude_gains(&self) -> AttitudeGains {
+        AttitudeGains {
+            l: self.attitude.l,
+            l1: self.attitude.l1,
+            l2: self.attitude.l2,
+            eps: self.attitude.eps,
+        }
+    }
+
+    pub fn analysis_params(&self) -> AnalysisParams {
+        AnalysisParams {
+            eta: self.analysis.eta,
+            eps_g: self.analysis.eps_g,
+        }
+    }
+
+    pub fn rates(&self) -> Rates {
+        Rates {
+            physics_hz: self.plant.physics_hz,
+            imu_hz: self.plant.imu_hz,
+            camera_hz: self.plant.camera_hz,
+            position_hz: self.position.rate_hz,
+            attitude_hz: self.attitude.rate_hz,
+            log_hz: self.plant.truth_hz,
+        }
+    }
+
+    pub fn initial_rotation(&self) -> Matrix3<f64> {
+        let r = &self.initial.rotation;
+        Matrix3::from_fn(|i, j| r[i][j])
+    }
+
+    pub fn initial_state(&self) -> RigidBodyState {
+        RigidBodyState {
+            pos_m: Vector3::from(self.initial.position_m),
+            vel_m_s: Vector3::from(self.initial.velocity_m_s),
+            r: self.initial_rotation(),
+            omega_rad_s: Vector3::from(self.initial.omega_rad_s),
+        }
+    }
+
+    pub fn sim_setup(&self) -> SimSetup {
+        SimSetup {
+            vehicle: self.vehicle(),
+            position: self.position_gains(),
+            attitude: self.attitude_gains(),
+            rates: self.rates(),
+            initial: self.initial_state(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_file_gives_the_defaults() {
+        assert_eq!(Config::from_toml("").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn the_printed_config_parses_back_to_itself() {
+        let c = Config::default();
+        assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn reference_case_1_parses_with_integers_as_numbers() {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/reference/case1.toml"),
+        )
+        .unwrap();
+        let c = Config::from_toml(&text).unwrap();
+        assert_eq!(c.attitude.eps, 0.1);
+        assert_eq!(c.vehicle.inertia_kg_m2, [0.0082, 0.0082, 0.0148]);
+    }
+
+    fn err(text: &str) -> ConfigError {
+        Config::from_toml(text).unwrap_err()
+    }
+
+    #[test]
+    fn each_broken_rule_names_its_key() {
+        let cases = [
+            ("[attitude]\nepss = 0.1", "attitude.epss"),
+            ("[nonsense]\nx = 1", "nonsense"),
+            ("[attitude]\neps = -0.1", "attitude.eps"),
+            ("[attitude]\neps = \"small\"", "attitude.eps"),
+            ("[vehicle]\nmass_kg = 0", "vehicle.mass_kg"),
+            (
+                "[vehicle]\ninertia_kg_m2 = [0.1, 0.0, 0.1]",
+                "vehicle.inertia_kg_m2[1]",
+            ),
+            (
+                "[vehicle]\ninertia_kg_m2 = [0.1, 0.1]",
+                "vehicle.inertia_kg_m2",
+            ),
+            ("[position]\nkv = -1", "position.kv"),
+            ("[position]\nrate_hz = 0", "position.rate_hz"),
+            ("[position]\nrate_hz = 2000", "attitude.rate_hz"),
+            ("[plant]\nimu_hz = 300", "plant.imu_hz"),
+            ("[analysis]\neta = 4.0", "analysis.eta"),
+            ("[analysis]\neps_g = 20.0", "analysis.eps_g"),
+            (
+                "[initial]\nrotation = [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "initial.rotation",
+            ),
+            (
+                "[initial]\nrotation = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "initial.rotation",
+            ),
+            (
+                "[initial]\nposition_m = [1.0, nan, 0.0]",
+                "initial.position_m[1]",
+            ),
+            (
+                "[position]\nkx = 1.0\ntrigger = \"sometimes\"",
+                "position.trigger",
+            ),
+        ];
+        for (text, key) in cases {
+            let e = err(text);
+            assert_eq!(e.key, key, "{text}: {e}");
+            assert!(!e.to_string().contains('\n'));
+        }
+    }
+
+    #[test]
+    fn malformed_toml_says_where() {
+        let e = err("[attitude\neps = 1");
+        assert!(e.rule.contains("malformed TOML"), "{e}");
+        assert_eq!(e.key, "line 1");
+    }
+}
