@@ -1,0 +1,86 @@
+//! `uav-stack`: the one command users start with.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use uav_runtime::config::Config;
+use uav_services::exit::CommandError;
+
+#[derive(Parser)]
+#[command(
+    name = "uav-stack",
+    version,
+    about = "uav-rt: a hierarchical VTOL UAV controller (Bertrand, Hamel, Piet-Lahanier) as a real-time multi-process stack"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The paper's section-6 stability analysis for a configuration.
+    Analyze {
+        /// TOML configuration; every key has a default.
+        #[arg(long, value_name = "F")]
+        config: Option<PathBuf>,
+        /// Print JSON (keys as in tests/reference/case1-analysis.json).
+        #[arg(long)]
+        json: bool,
+    },
+    /// The closed loop in one process, deterministic, at the configured rates.
+    Sim {
+        /// TOML configuration; every key has a default.
+        #[arg(long, value_name = "F")]
+        config: Option<PathBuf>,
+        /// Simulated time in seconds.
+        #[arg(long, value_name = "S", default_value_t = 20.0)]
+        duration: f64,
+        /// Write the trajectory as CSV (reference column names) to this file.
+        #[arg(long, value_name = "F.csv")]
+        out: Option<PathBuf>,
+    },
+    /// Print the effective configuration as TOML.
+    Config {
+        /// TOML configuration to read; without it, the defaults.
+        #[arg(long, value_name = "F")]
+        config: Option<PathBuf>,
+    },
+}
+
+fn run(cli: Cli) -> Result<String, CommandError> {
+    match cli.command {
+        Command::Analyze { config, json } => {
+            let config = Config::load(config.as_deref())?;
+            let a = uav_services::analyze::analyse(&config)?;
+            Ok(if json {
+                format!("{:#}\n", uav_services::analyze::to_json(&a))
+            } else {
+                uav_services::analyze::to_text(&a, config.attitude.l)
+            })
+        }
+        Command::Sim {
+            config,
+            duration,
+            out,
+        } => {
+            let config = Config::load(config.as_deref())?;
+            uav_services::simulate::run(&config, duration, out.as_deref())
+        }
+        Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(text) => {
+            print!("{text}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("uav-stack: {e}");
+            ExitCode::from(e.exit_code() as u8)
+        }
+    }
+}

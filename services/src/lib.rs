@@ -1,0 +1,8 @@
+//! The uav-rt processes. Each binary's `main` is thin: it parses its
+//! arguments and calls one function here, which wires `uav-runtime` to
+//! `uav-math`.
+
+pub mod analyze;
+pub mod exit;
+pub mod flight_log;
+pub mod simulate;

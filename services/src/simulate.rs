@@ -1,0 +1,104 @@
+//! `uav-stack sim`: the single-process closed loop, its CSV and its summary.
+
+use std::io::Write;
+use std::path::Path;
+
+use nalgebra::Vector3;
+use uav_math::sim::{FlightSummary, SimRow, Simulation, summarize};
+use uav_runtime::config::Config;
+
+use crate::exit::{CommandError, io_context};
+use crate::flight_log::{COLUMNS, Row, format_row};
+
+/// Runs the configured closed loop for `duration_s`.
+pub fn simulate(config: &Config, duration_s: f64) -> (Simulation, Vec<SimRow>) {
+    let mut sim = Simulation::new(config.sim_setup());
+    let rows = sim.run(duration_s);
+    (sim, rows)
+}
+
+/// Writes the rows as the flight-log CSV.
+pub fn write_csv(path: &Path, rows: &[SimRow], eps: f64) -> Result<(), CommandError> {
+    let file = std::fs::File::create(path)
+        .map_err(io_context(format!("cannot create {}", path.display())))?;
+    let mut out = std::io::BufWriter::new(file);
+    let write_err = || io_context(format!("cannot write {}", path.display()));
+    writeln!(out, "{COLUMNS}").map_err(write_err())?;
+    let mut line = String::new();
+    for r in rows {
+        let omega_scaled: Vector3<f64> = r.state.omega_rad_s * eps;
+        format_row(
+            &mut line,
+            &Row {
+                t_s: r.t_s,
+                pos_m: &r.state.pos_m,
+                vel_m_s: &r.state.vel_m_s,
+                q_m: &r.virtual_state.q_m,
+                w_m: &r.virtual_state.w_m,
+                r: &r.state.r,
+                omega_scaled: &omega_scaled,
+                thrust_n: r.command.thrust_n,
+                torque_nm: &r.command.torque_nm,
+            },
+        );
+        writeln!(out, "{line}").map_err(write_err())?;
+    }
+    out.flush().map_err(write_err())
+}
+
+pub fn summary_text(config: &Config, s: &FlightSummary, rows: usize) -> String {
+    let r = config.rates();
+    let settle = s
+        .settling_time_s
+        .map_or("not settled".to_string(), |t| format!("{t:.3} s"));
+    let v_verdict = if s.v_final < s.v_initial {
+        "decreased"
+    } else {
+        "did NOT decrease"
+    };
+    format!(
+        "sim: {:.3} s, physics {} Hz, IMU {} Hz, camera {} Hz, position loop {} Hz, attitude loop {} Hz, eps {}\n\
+         \x20 final position error   {:.3e} m\n\
+         \x20 settling time ({} cm)   {settle}\n\
+         \x20 largest tilt           {:.3} deg\n\
+         \x20 thrust range           {:.4} .. {:.4} N\n\
+         \x20 Lyapunov V             {:.4e} -> {:.4e}: {v_verdict} ({} rises over {rows} samples)\n",
+        s.duration_s,
+        r.physics_hz,
+        r.imu_hz,
+        r.camera_hz,
+        r.position_hz,
+        r.attitude_hz,
+        config.attitude.eps,
+        s.final_position_error_m,
+        s.settle_band_m * 100.0,
+        s.max_tilt_deg,
+        s.thrust_min_n,
+        s.thrust_max_n,
+        s.v_initial,
+        s.v_final,
+        s.v_increases,
+    )
+}
+
+/// The whole command.
+pub fn run(config: &Config, duration_s: f64, out: Option<&Path>) -> Result<String, CommandError> {
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        return Err(CommandError::Failed(format!(
+            "--duration {duration_s}: must be a number of seconds > 0"
+        )));
+    }
+    let (sim, rows) = simulate(config, duration_s);
+    let analysis = crate::analyze::analyse(config)?;
+    let summary = summarize(&rows, &sim, &analysis.section6.p4);
+    let mut text = summary_text(config, &summary, rows.len());
+    if let Some(path) = out {
+        write_csv(path, &rows, config.attitude.eps)?;
+        text.push_str(&format!(
+            "  wrote {} ({} rows)\n",
+            path.display(),
+            rows.len()
+        ));
+    }
+    Ok(text)
+}
