@@ -438,7 +438,7 @@ impl Config {
             ("attitude.rate_hz", a.rate_hz),
         ] {
             rate(key, hz)?;
-            if pl.physics_hz % hz != 0 {
+            if !pl.physics_hz.is_multiple_of(hz) {
                 return Err(ConfigError::new(
                     key,
                     hz,
