@@ -1,1 +1,1330 @@
-//! (being written)
+//! The only uav-rt code that touches iceoryx2.
+//!
+//! * A **run id** (`[A-Za-z0-9_-]{1,32}`) isolates one stack: every process of the run builds
+//!   its iceoryx2 [`Config`] with [`iox_config`], which sets the prefix `uav.<run>.` on every
+//!   file iceoryx2 creates and the root directory `/tmp/uav-rt/iox2/<run>/`. Two runs never
+//!   meet; [`teardown`] removes everything a run left behind. (`.` cannot occur in a run id, so
+//!   the prefix of run `a` is never a prefix of run `a_b`'s.)
+//! * Every topic is declared from its [`Topic`] descriptor by one function
+//!   ([`open_pubsub`]/[`open_event`]), which every process calls, so publisher and subscriber
+//!   can never disagree on type or QoS. Each topic is a publish-subscribe service and an event
+//!   service of the same name; a [`Publisher`] made with [`Wakeup::Notify`] notifies after each
+//!   send, so a [`Listener`] can sleep until data arrives.
+//! * Samples are always copied out and released at once; nothing holds a sample across cycles.
+//! * Nodes are created with iceoryx2's signal handling disabled: [`crate::shutdown`] owns
+//!   SIGTERM/SIGINT.
+//! * [`StateStore`] keeps one `Copy` value in an iceoryx2 blackboard (the position loop's
+//!   virtual states, the plant's state) so that a restarted process resumes from it.
+
+use core::fmt;
+use core::marker::PhantomData;
+use core::time::Duration;
+use std::sync::Once;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{Node, NodeBuilder, NodeState, NodeView};
+use iceoryx2::port::listener::{Listener as IoxListener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier as IoxNotifier;
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::writer::{EntryHandleMut, Writer};
+use iceoryx2::prelude::{
+    CallbackProgression, FileName, LogLevel, NodeName, Path, SemanticString, ServiceName,
+    SignalHandlingMode, ZeroCopySend, ipc,
+};
+use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::blackboard::PortFactory as BlackboardFactory;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use uav_msgs::{Header, Message, Qos, Topic};
+
+use crate::clock;
+
+/// Directory under which each run gets its iceoryx2 root `<base>/<run>/`.
+pub const IOX2_ROOT_BASE: &str = "/tmp/uav-rt/iox2";
+/// Directory of shared memory objects.
+const SHM_DIR: &str = "/dev/shm";
+/// Longest run id: keeps every iceoryx2 file name and unix socket path (108 bytes) in bounds.
+pub const MAX_RUN_ID_LEN: usize = 32;
+/// Attempts of an open-or-create that hit a service being torn down or half-cleaned.
+const OPEN_ATTEMPTS: u32 = 20;
+const OPEN_RETRY_PAUSE: Duration = Duration::from_millis(10);
+
+/// What went wrong in the IPC layer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum IpcError {
+    /// The run id is empty, too long or has characters other than `[A-Za-z0-9_-]`.
+    InvalidRunId(String),
+    /// A node, service or port name is not acceptable to iceoryx2.
+    InvalidName { name: String, reason: String },
+    /// The iceoryx2 node could not be created (permissions, full /dev/shm, ...).
+    Node { node: String, detail: String },
+    /// The service exists in this run but with another message type, layout or QoS.
+    Incompatible { service: String, detail: String },
+    /// The service could not be opened or created for another reason (permissions, corrupted
+    /// after retries, too many nodes, ...).
+    ServiceUnavailable { service: String, detail: String },
+    /// A port (publisher, subscriber, notifier, listener, reader, writer) could not be created,
+    /// typically because the service's maximum number of that port is reached.
+    Port { service: String, detail: String },
+    /// Publishing or notifying failed.
+    Send { service: String, detail: String },
+    /// Receiving or waiting failed.
+    Receive { service: String, detail: String },
+    /// Listing or cleaning the run's nodes failed.
+    Nodes(String),
+}
+
+impl fmt::Display for IpcError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            IpcError::InvalidRunId(r) => write!(
+                f,
+                "invalid run id `{r}`: use 1 to {MAX_RUN_ID_LEN} characters of A-Z, a-z, 0-9, `-`, `_`"
+            ),
+            IpcError::InvalidName { name, reason } => {
+                write!(f, "invalid iceoryx2 name `{name}`: {reason}")
+            }
+            IpcError::Node { node, detail } => {
+                write!(f, "cannot create iceoryx2 node `{node}`: {detail}")
+            }
+            IpcError::Incompatible { service, detail } => write!(
+                f,
+                "service `{service}` of this run exists with another message layout or QoS: {detail}"
+            ),
+            IpcError::ServiceUnavailable { service, detail } => {
+                write!(f, "cannot open or create service `{service}`: {detail}")
+            }
+            IpcError::Port { service, detail } => {
+                write!(f, "cannot create a port on service `{service}`: {detail}")
+            }
+            IpcError::Send { service, detail } => {
+                write!(f, "cannot send on service `{service}`: {detail}")
+            }
+            IpcError::Receive { service, detail } => {
+                write!(f, "cannot receive on service `{service}`: {detail}")
+            }
+            IpcError::Nodes(d) => write!(f, "cannot list or clean the run's nodes: {d}"),
+        }
+    }
+}
+
+impl std::error::Error for IpcError {}
+
+fn init_logging() {
+    static ONCE: Once = Once::new();
+    // iceoryx2 reports every failure it returns at debug level, and warns when it falls back to
+    // its defaults; we pass our config explicitly and report errors ourselves, so only its own
+    // errors are shown unless IOX2_LOG_LEVEL says otherwise.
+    ONCE.call_once(|| iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error));
+}
+
+/// Checks a run id: 1 to [`MAX_RUN_ID_LEN`] of `[A-Za-z0-9_-]`.
+pub fn validate_run_id(run_id: &str) -> Result<(), IpcError> {
+    let ok = !run_id.is_empty()
+        && run_id.len() <= MAX_RUN_ID_LEN
+        && run_id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(IpcError::InvalidRunId(run_id.to_string()))
+    }
+}
+
+/// The prefix of every iceoryx2 file of the run: `uav.<run>.`.
+pub fn run_prefix(run_id: &str) -> String {
+    format!("uav.{run_id}.")
+}
+
+/// The iceoryx2 root directory of the run: `/tmp/uav-rt/iox2/<run>/`.
+pub fn run_root(run_id: &str) -> String {
+    format!("{IOX2_ROOT_BASE}/{run_id}/")
+}
+
+/// The iceoryx2 config of a run: default settings with the run's prefix and root path, and no
+/// config file (so every process of the run agrees whatever files exist on the machine).
+pub fn iox_config(run_id: &str) -> Result<Config, IpcError> {
+    init_logging();
+    validate_run_id(run_id)?;
+    let mut cfg = Config::default();
+    let prefix = run_prefix(run_id);
+    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| IpcError::InvalidName {
+        name: prefix.clone(),
+        reason: format!("{e:?}"),
+    })?;
+    let root = run_root(run_id);
+    let root_path = Path::new(root.as_bytes()).map_err(|e| IpcError::InvalidName {
+        name: root.clone(),
+        reason: format!("{e:?}"),
+    })?;
+    cfg.global.set_root_path(&root_path);
+    Ok(cfg)
+}
+
+/// Removes everything the run left on the machine: `/dev/shm/uav.<run>.*` and the root directory
+/// (and the empty parents `/tmp/uav-rt/iox2`, `/tmp/uav-rt`). Call it only when no process of the
+/// run is alive. Returns the number of shared memory objects removed. Best effort, never fails.
+pub fn teardown(run_id: &str) -> usize {
+    if validate_run_id(run_id).is_err() {
+        return 0;
+    }
+    let prefix = run_prefix(run_id);
+    let mut removed = 0;
+    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
+        for entry in dir.flatten() {
+            let name = entry.file_name();
+            if name.to_string_lossy().starts_with(&prefix)
+                && std::fs::remove_file(entry.path()).is_ok()
+            {
+                removed += 1;
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(run_root(run_id));
+    // Empty parents only; another run may still use them.
+    let _ = std::fs::remove_dir(IOX2_ROOT_BASE);
+    let _ = std::fs::remove_dir("/tmp/uav-rt");
+    removed
+}
+
+/// Paths a run has left: shared memory objects with its prefix and the files under its root.
+/// Empty after a clean shutdown plus [`teardown`].
+pub fn leftovers(run_id: &str) -> Vec<String> {
+    let prefix = run_prefix(run_id);
+    let mut out = Vec::new();
+    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
+        for e in dir.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&prefix) {
+                out.push(e.path().display().to_string());
+            }
+        }
+    }
+    fn walk(p: &std::path::Path, out: &mut Vec<String>) {
+        out.push(p.display().to_string());
+        if let Ok(dir) = std::fs::read_dir(p) {
+            for e in dir.flatten() {
+                walk(&e.path(), out);
+            }
+        }
+    }
+    let root = run_root(run_id);
+    if std::path::Path::new(&root).exists() {
+        walk(std::path::Path::new(&root), &mut out);
+    }
+    out.sort();
+    out
+}
+
+/// Liveness of a node of the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeLiveness {
+    Alive,
+    /// Its process died without cleaning up; [`cleanup_dead_nodes`] removes its resources.
+    Dead,
+    /// Not readable by this process, or inconsistent.
+    Unknown,
+}
+
+/// One node of the run, from [`list_nodes`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeInfo {
+    pub name: Option<String>,
+    pub pid: Option<i32>,
+    pub liveness: NodeLiveness,
+}
+
+fn node_details<V: NodeView>(v: &V) -> (Option<String>, Option<i32>) {
+    match v.details() {
+        Some(d) => (
+            Some(d.name().as_str().to_string()),
+            Some(d.process_id().value()),
+        ),
+        None => (None, None),
+    }
+}
+
+/// Lists the nodes of the run (name, pid, liveness).
+pub fn list_nodes(run_id: &str) -> Result<Vec<NodeInfo>, IpcError> {
+    let cfg = iox_config(run_id)?;
+    let mut out = Vec::new();
+    Node::<ipc::Service>::list(&cfg, |state| {
+        let info = match &state {
+            NodeState::Alive(v) => {
+                let (name, pid) = node_details(v);
+                NodeInfo {
+                    name,
+                    pid,
+                    liveness: NodeLiveness::Alive,
+                }
+            }
+            NodeState::Dead(v) => {
+                let (name, pid) = node_details(v);
+                NodeInfo {
+                    name,
+                    pid,
+                    liveness: NodeLiveness::Dead,
+                }
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => NodeInfo {
+                name: None,
+                pid: None,
+                liveness: NodeLiveness::Unknown,
+            },
+        };
+        out.push(info);
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Nodes(format!("{e:?}")))?;
+    Ok(out)
+}
+
+/// Removes the stale resources of every dead node of the run (its ports are deregistered from
+/// all services, so a restarted process finds free publisher slots and a publisher stops
+/// delivering to a dead subscriber). Returns how many dead nodes were cleaned. iceoryx2 does
+/// nothing in the background: the supervisor calls this before restarting a process. (Creating
+/// a node also cleans dead nodes, by iceoryx2's default.)
+pub fn cleanup_dead_nodes(run_id: &str) -> Result<usize, IpcError> {
+    let cfg = iox_config(run_id)?;
+    let mut dead = Vec::new();
+    Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Dead(v) = state {
+            dead.push(v);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Nodes(format!("{e:?}")))?;
+    let mut cleaned = 0;
+    for v in dead {
+        if v.try_remove_stale_resources().is_ok() {
+            cleaned += 1;
+        }
+    }
+    Ok(cleaned)
+}
+
+/// Whether a [`Publisher`] fires the topic's event after each sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wakeup {
+    /// `send` also notifies (one syscall): for event-triggered consumers.
+    Notify,
+    /// `send` only publishes: for timer-triggered consumers.
+    Silent,
+}
+
+/// One process's iceoryx2 node in a run.
+pub struct Ipc {
+    run_id: String,
+    node: Node<ipc::Service>,
+}
+
+impl fmt::Debug for Ipc {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Ipc")
+            .field("run_id", &self.run_id)
+            .field("node", &self.node.name().as_str())
+            .finish()
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| IpcError::InvalidName {
+        name: name.to_string(),
+        reason: format!("{e:?}"),
+    })
+}
+
+fn pubsub_open_hint(e: &PublishSubscribeOpenError) -> Option<&'static str> {
+    use PublishSubscribeOpenError as E;
+    Some(match e {
+        E::IncompatibleTypes => "its message type name, size or alignment differ from ours",
+        E::IncompatibleMessagingPattern => "it is not a publish-subscribe service",
+        E::IncompatibleAttributes => "its attributes differ",
+        E::DoesNotSupportRequestedMinBufferSize => "its subscriber buffer is smaller than ours",
+        E::DoesNotSupportRequestedMinHistorySize => "its history is shorter than ours",
+        E::DoesNotSupportRequestedMinSubscriberBorrowedSamples => {
+            "it allows fewer borrowed samples than ours"
+        }
+        E::DoesNotSupportRequestedAmountOfPublishers => "it allows fewer publishers than ours",
+        E::DoesNotSupportRequestedAmountOfSubscribers => "it allows fewer subscribers than ours",
+        E::DoesNotSupportRequestedAmountOfNodes => "it allows fewer nodes than ours",
+        E::IncompatibleOverflowBehavior => "its safe-overflow setting differs from ours",
+        _ => return None,
+    })
+}
+
+fn event_open_hint(e: &EventOpenError) -> Option<&'static str> {
+    use EventOpenError as E;
+    Some(match e {
+        E::IncompatibleMessagingPattern => "it is not an event service",
+        E::IncompatibleAttributes => "its attributes differ",
+        E::IncompatibleDeadline => "its deadline differs",
+        E::IncompatibleNotifierCreatedEvent
+        | E::IncompatibleNotifierDroppedEvent
+        | E::IncompatibleNotifierDeadEvent => "its notifier life-cycle events differ",
+        E::DoesNotSupportRequestedAmountOfNotifiers => "it allows fewer notifiers than ours",
+        E::DoesNotSupportRequestedAmountOfListeners => "it allows fewer listeners than ours",
+        E::DoesNotSupportRequestedMaxEventId => "its largest event id is smaller than ours",
+        E::DoesNotSupportRequestedAmountOfNodes => "it allows fewer nodes than ours",
+        _ => return None,
+    })
+}
+
+/// Declares the publish-subscribe service `name` with payload `M` and QoS `qos` (open or create,
+/// retrying while a previous instance is being torn down). Every topic goes through this
+/// function; tests use it directly to provoke a mismatch.
+pub(crate) fn open_pubsub<M>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    qos: &Qos,
+) -> Result<PubSubFactory<ipc::Service, M, ()>, IpcError>
+where
+    M: fmt::Debug + Copy + ZeroCopySend + 'static,
+{
+    let sname = service_name(name)?;
+    let mut last = String::new();
+    for _ in 0..OPEN_ATTEMPTS {
+        let r = node
+            .service_builder(&sname)
+            .publish_subscribe::<M>()
+            .history_size(qos.history_size)
+            .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(qos.enable_safe_overflow)
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .max_nodes(qos.max_nodes)
+            .open_or_create();
+        use PublishSubscribeCreateError as C;
+        use PublishSubscribeOpenError as O;
+        use PublishSubscribeOpenOrCreateError as E;
+        match r {
+            Ok(f) => return Ok(f),
+            Err(E::PublishSubscribeOpenError(o)) if pubsub_open_hint(&o).is_some() => {
+                return Err(IpcError::Incompatible {
+                    service: name.to_string(),
+                    detail: format!("{} ({o:?})", pubsub_open_hint(&o).unwrap_or_default()),
+                });
+            }
+            Err(
+                e @ (E::SystemInFlux
+                | E::PublishSubscribeOpenError(
+                    O::IsMarkedForDestruction
+                    | O::ServiceInCorruptedState
+                    | O::DoesNotExist
+                    | O::HangsInCreation,
+                )
+                | E::PublishSubscribeCreateError(
+                    C::AlreadyExists
+                    | C::IsBeingCreatedByAnotherInstance
+                    | C::ServiceInCorruptedState
+                    | C::HangsInCreation,
+                )),
+            ) => {
+                last = format!("{e:?}");
+                node.try_cleanup_dead_nodes();
+                std::thread::sleep(OPEN_RETRY_PAUSE);
+            }
+            Err(e) => {
+                return Err(IpcError::ServiceUnavailable {
+                    service: name.to_string(),
+                    detail: format!("{e:?}"),
+                });
+            }
+        }
+    }
+    Err(IpcError::ServiceUnavailable {
+        service: name.to_string(),
+        detail: format!("still failing after {OPEN_ATTEMPTS} attempts: {last}"),
+    })
+}
+
+/// Declares the event service `name` sized after the topic's QoS (notifiers = publishers,
+/// listeners = subscribers).
+pub(crate) fn open_event(
+    node: &Node<ipc::Service>,
+    name: &str,
+    qos: &Qos,
+) -> Result<EventFactory<ipc::Service>, IpcError> {
+    let sname = service_name(name)?;
+    let mut last = String::new();
+    for _ in 0..OPEN_ATTEMPTS {
+        let r = node
+            .service_builder(&sname)
+            .event()
+            .max_notifiers(qos.max_publishers)
+            .max_listeners(qos.max_subscribers)
+            .max_nodes(qos.max_nodes)
+            .open_or_create();
+        use EventCreateError as C;
+        use EventOpenError as O;
+        use EventOpenOrCreateError as E;
+        match r {
+            Ok(f) => return Ok(f),
+            Err(E::EventOpenError(o)) if event_open_hint(&o).is_some() => {
+                return Err(IpcError::Incompatible {
+                    service: name.to_string(),
+                    detail: format!("{} ({o:?})", event_open_hint(&o).unwrap_or_default()),
+                });
+            }
+            Err(
+                e @ (E::SystemInFlux
+                | E::EventOpenError(
+                    O::IsMarkedForDestruction
+                    | O::ServiceInCorruptedState
+                    | O::DoesNotExist
+                    | O::HangsInCreation,
+                )
+                | E::EventCreateError(
+                    C::AlreadyExists
+                    | C::IsBeingCreatedByAnotherInstance
+                    | C::ServiceInCorruptedState,
+                )),
+            ) => {
+                last = format!("{e:?}");
+                node.try_cleanup_dead_nodes();
+                std::thread::sleep(OPEN_RETRY_PAUSE);
+            }
+            Err(e) => {
+                return Err(IpcError::ServiceUnavailable {
+                    service: name.to_string(),
+                    detail: format!("{e:?}"),
+                });
+            }
+        }
+    }
+    Err(IpcError::ServiceUnavailable {
+        service: name.to_string(),
+        detail: format!("still failing after {OPEN_ATTEMPTS} attempts: {last}"),
+    })
+}
+
+impl Ipc {
+    /// Creates this process's node `node_name` in run `run_id`.
+    pub fn new(run_id: &str, node_name: &str) -> Result<Ipc, IpcError> {
+        let cfg = iox_config(run_id)?;
+        let name = NodeName::new(node_name).map_err(|e| IpcError::InvalidName {
+            name: node_name.to_string(),
+            reason: format!("{e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| IpcError::Node {
+                node: node_name.to_string(),
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Ipc {
+            run_id: run_id.to_string(),
+            node,
+        })
+    }
+
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    pub fn node_name(&self) -> &str {
+        self.node.name().as_str()
+    }
+
+    /// Removes the stale resources of dead nodes of this run; returns how many were cleaned.
+    pub fn cleanup_dead_nodes(&self) -> usize {
+        self.node.try_cleanup_dead_nodes().cleanups as usize
+    }
+
+    /// A publisher on topic `T`; with [`Wakeup::Notify`] it also owns a notifier on the topic's
+    /// event service.
+    pub fn publisher<T: Topic>(&self, wakeup: Wakeup) -> Result<Publisher<T>, IpcError> {
+        let factory = open_pubsub::<T::Msg>(&self.node, T::NAME, &T::QOS)?;
+        let port = factory
+            .publisher_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                service: T::NAME.to_string(),
+                detail: format!("publisher: {e:?}"),
+            })?;
+        let notifier = match wakeup {
+            Wakeup::Silent => None,
+            Wakeup::Notify => Some(
+                open_event(&self.node, T::NAME, &T::QOS)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| IpcError::Port {
+                        service: T::NAME.to_string(),
+                        detail: format!("notifier: {e:?}"),
+                    })?,
+            ),
+        };
+        Ok(Publisher {
+            port,
+            notifier,
+            seq: 0,
+            _topic: PhantomData,
+        })
+    }
+
+    /// A subscriber on topic `T`.
+    pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<T>, IpcError> {
+        let factory = open_pubsub::<T::Msg>(&self.node, T::NAME, &T::QOS)?;
+        let port = factory
+            .subscriber_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                service: T::NAME.to_string(),
+                detail: format!("subscriber: {e:?}"),
+            })?;
+        Ok(Subscriber {
+            port,
+            _topic: PhantomData,
+        })
+    }
+
+    /// A listener on topic `T`'s event service, woken by publishers made with [`Wakeup::Notify`].
+    pub fn listener<T: Topic>(&self) -> Result<Listener<T>, IpcError> {
+        let port = open_event(&self.node, T::NAME, &T::QOS)?
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                service: T::NAME.to_string(),
+                detail: format!("listener: {e:?}"),
+            })?;
+        Ok(Listener {
+            port,
+            _topic: PhantomData,
+        })
+    }
+
+    /// Opens the state store `name` of this run, or creates it holding `initial`. See
+    /// [`StateStore`].
+    pub fn state_store<V>(&self, name: &str, initial: V) -> Result<StateStore<V>, IpcError>
+    where
+        V: fmt::Debug + Copy + ZeroCopySend + 'static,
+    {
+        StateStore::open_or_create(self, name, initial)
+    }
+}
+
+/// A typed publisher: stamps `header.seq` (from 0) and `header.publish_ns`, publishes, and
+/// notifies if made with [`Wakeup::Notify`].
+pub struct Publisher<T: Topic> {
+    port: IoxPublisher<ipc::Service, T::Msg, ()>,
+    notifier: Option<IoxNotifier<ipc::Service>>,
+    seq: u64,
+    _topic: PhantomData<T>,
+}
+
+impl<T: Topic> Publisher<T> {
+    /// Sets `seq` and `publish_ns` (now) in `msg`'s header, sends it to every subscriber
+    /// (overwriting the oldest queued sample of a full subscriber), then notifies. Returns the
+    /// header as sent. Does not allocate.
+    pub fn send(&mut self, mut msg: T::Msg) -> Result<Header, IpcError> {
+        let sample = self.port.loan_uninit().map_err(|e| IpcError::Send {
+            service: T::NAME.to_string(),
+            detail: format!("loan: {e:?}"),
+        })?;
+        let h = msg.header_mut();
+        h.seq = self.seq;
+        h.publish_ns = clock::now_ns();
+        let header = *h;
+        sample
+            .write_payload(msg)
+            .send()
+            .map_err(|e| IpcError::Send {
+                service: T::NAME.to_string(),
+                detail: format!("{e:?}"),
+            })?;
+        self.seq += 1;
+        if let Some(n) = &self.notifier {
+            n.notify().map_err(|e| IpcError::Send {
+                service: T::NAME.to_string(),
+                detail: format!("notify: {e:?}"),
+            })?;
+        }
+        Ok(header)
+    }
+
+    /// Connects subscribers that appeared since the last send and hands them the history
+    /// (the last sample on control topics). iceoryx2 does this only inside `send`, so a
+    /// subscriber created after the publisher's last send gets nothing until the next send or
+    /// this call: a producer that stops sending while it waits for an answer (lockstep) must
+    /// call this while waiting, or a restarted consumer never sees the sample it must answer.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        self.port.update_connections().map_err(|e| IpcError::Send {
+            service: T::NAME.to_string(),
+            detail: format!("update connections: {e:?}"),
+        })
+    }
+
+    /// Sequence number the next message will carry.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Whether `send` also notifies.
+    pub fn notifies(&self) -> bool {
+        self.notifier.is_some()
+    }
+}
+
+/// A typed subscriber; samples are copied out and released at once.
+pub struct Subscriber<T: Topic> {
+    port: IoxSubscriber<ipc::Service, T::Msg, ()>,
+    _topic: PhantomData<T>,
+}
+
+impl<T: Topic> Subscriber<T> {
+    fn receive_err(e: impl fmt::Debug) -> IpcError {
+        IpcError::Receive {
+            service: T::NAME.to_string(),
+            detail: format!("{e:?}"),
+        }
+    }
+
+    /// Drains everything queued and returns the newest sample, or `None` if nothing new arrived
+    /// since the last call (latest-value-wins).
+    pub fn latest(&mut self) -> Result<Option<T::Msg>, IpcError> {
+        let mut newest = None;
+        while let Some(s) = self.port.receive().map_err(Self::receive_err)? {
+            newest = Some(*s.payload());
+        }
+        Ok(newest)
+    }
+
+    /// The oldest unread sample, or `None` if none is queued (for the recorder, which must see
+    /// every sample in order).
+    // Not an Iterator: it is fallible and `None` means "nothing yet", not "finished".
+    #[allow(clippy::should_implement_trait)]
+    pub fn next(&mut self) -> Result<Option<T::Msg>, IpcError> {
+        Ok(self
+            .port
+            .receive()
+            .map_err(Self::receive_err)?
+            .map(|s| *s.payload()))
+    }
+
+    /// Whether a sample is queued.
+    pub fn has_samples(&self) -> Result<bool, IpcError> {
+        self.port.has_samples().map_err(Self::receive_err)
+    }
+
+    /// This subscriber's queue length.
+    pub fn buffer_size(&self) -> usize {
+        self.port.buffer_size()
+    }
+}
+
+/// Wake-ups on a topic's event service.
+pub struct Listener<T: Topic> {
+    port: IoxListener<ipc::Service>,
+    _topic: PhantomData<T>,
+}
+
+impl<T: Topic> Listener<T> {
+    fn wait_err(e: impl fmt::Debug) -> IpcError {
+        IpcError::Receive {
+            service: T::NAME.to_string(),
+            detail: format!("wait: {e:?}"),
+        }
+    }
+
+    /// Blocks until a notification arrives or `timeout` passes; true if woken by a
+    /// notification. Every pending notification is consumed, so one wake-up covers all sends
+    /// since the last call (read the subscriber with `latest()` afterwards). A signal ends the
+    /// wait early (false).
+    pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        match self.port.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n > 0),
+            Err(ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(Self::wait_err(e)),
+        }
+    }
+
+    /// Consumes pending notifications without blocking; true if there were any.
+    pub fn drain(&self) -> Result<bool, IpcError> {
+        self.port
+            .try_wait(|_| {})
+            .map(|n| n > 0)
+            .map_err(Self::wait_err)
+    }
+}
+
+/// Writer slots of a [`StateStore`] (see there): the store survives this many writer deaths
+/// minus one.
+pub const STATE_SLOTS: u64 = 16;
+const STATE_MAX_READERS: usize = 8;
+const STATE_MAX_NODES: usize = 16;
+
+/// A value and the store-wide write counter at which it was written.
+#[derive(Debug, Clone, Copy)]
+#[repr(C)]
+struct Stamped<V> {
+    seq: u64,
+    value: V,
+}
+
+// SAFETY: `Stamped` is `repr(C)` and holds only a `u64` and a `V` that is itself
+// `ZeroCopySend`. Its type name is the Rust one (`uav_runtime::ipc::Stamped<V>`), the same in
+// every process since all link this crate.
+unsafe impl<V: ZeroCopySend> ZeroCopySend for Stamped<V> {}
+
+/// One `Copy` value kept in shared memory under a name, for a process to resume from after a
+/// restart, built on an iceoryx2 blackboard service. Reads and writes are lock-free.
+///
+/// **Lifetime.** A blackboard, like every iceoryx2 service, lives as long as some node has it
+/// open. When the only process using it dies and its node is cleaned up, the service and its
+/// value are removed, so a restarted process finds no store and starts from `initial`. For a
+/// bumpless restart the supervisor therefore opens the store too (as a reader) and keeps it
+/// open for the run; then a value written by a process that was SIGKILLed is read back by its
+/// successor (tested). The store does not say whether its value is fresh: put a time stamp in
+/// `V` if the reader must decide.
+///
+/// **Writer slots.** In iceoryx2 0.10 a blackboard entry admits one writer handle, and the
+/// handle of a SIGKILLed writer is *never released*: cleaning up the dead node frees its writer
+/// port but the entry stays claimed (`HandleAlreadyExists`), so a restarted process could read
+/// but never write again. The store therefore holds [`STATE_SLOTS`] entries (keys
+/// `0..STATE_SLOTS`) of `(seq, V)`: a writer claims the first free entry and stamps each write
+/// with a counter above every stamp in the store; `read` returns the value with the highest
+/// stamp. Each writer death leaks one entry, so a run survives `STATE_SLOTS - 1` of them; then
+/// `write` fails with a clear [`IpcError::Port`].
+///
+/// One writer at a time (iceoryx2 allows one writer port per blackboard): the writer is created
+/// on the first `write` and fails while another live process holds it (a dead writer's port is
+/// released by [`cleanup_dead_nodes`], which creating a node also does).
+pub struct StateStore<V: fmt::Debug + Copy + ZeroCopySend + 'static> {
+    name: String,
+    factory: BlackboardFactory<ipc::Service, u64>,
+    entries: Vec<EntryHandle<ipc::Service, u64, Stamped<V>>>,
+    _reader: Reader<ipc::Service, u64>,
+    writer: Option<StoreWriter<V>>,
+    created: bool,
+}
+
+struct StoreWriter<V: fmt::Debug + Copy + ZeroCopySend + 'static> {
+    // field order = drop order: the entry handle before its port
+    entry: EntryHandleMut<ipc::Service, u64, Stamped<V>>,
+    _port: Writer<ipc::Service, u64>,
+    seq: u64,
+}
+
+impl<V: fmt::Debug + Copy + ZeroCopySend + 'static> StateStore<V> {
+    /// Opens the store `name`, or creates it holding `initial` if it does not exist.
+    pub fn open_or_create(ipc: &Ipc, name: &str, initial: V) -> Result<Self, IpcError> {
+        let sname = service_name(name)?;
+        let unavailable = |detail: String| IpcError::ServiceUnavailable {
+            service: name.to_string(),
+            detail,
+        };
+        let mut last = String::new();
+        let mut opened = None;
+        for _ in 0..OPEN_ATTEMPTS {
+            match ipc
+                .node
+                .service_builder(&sname)
+                .blackboard_opener::<u64>()
+                .max_readers(STATE_MAX_READERS)
+                .max_nodes(STATE_MAX_NODES)
+                .open()
+            {
+                Ok(f) => {
+                    opened = Some((f, false));
+                    break;
+                }
+                Err(BlackboardOpenError::DoesNotExist) => {}
+                Err(
+                    e @ (BlackboardOpenError::IsMarkedForDestruction
+                    | BlackboardOpenError::ServiceInCorruptedState
+                    | BlackboardOpenError::HangsInCreation),
+                ) => {
+                    last = format!("{e:?}");
+                    ipc.node.try_cleanup_dead_nodes();
+                    std::thread::sleep(OPEN_RETRY_PAUSE);
+                    continue;
+                }
+                Err(
+                    e @ (BlackboardOpenError::IncompatibleKeys
+                    | BlackboardOpenError::IncompatibleAttributes
+                    | BlackboardOpenError::IncompatibleMessagingPattern
+                    | BlackboardOpenError::DoesNotSupportRequestedAmountOfReaders
+                    | BlackboardOpenError::DoesNotSupportRequestedAmountOfNodes),
+                ) => {
+                    return Err(IpcError::Incompatible {
+                        service: name.to_string(),
+                        detail: format!("blackboard {e:?}"),
+                    });
+                }
+                Err(e) => return Err(unavailable(format!("{e:?}"))),
+            }
+            let mut creator = ipc
+                .node
+                .service_builder(&sname)
+                .blackboard_creator::<u64>()
+                .max_readers(STATE_MAX_READERS)
+                .max_nodes(STATE_MAX_NODES);
+            for k in 0..STATE_SLOTS {
+                creator = creator.add::<Stamped<V>>(
+                    k,
+                    Stamped {
+                        seq: 0,
+                        value: initial,
+                    },
+                );
+            }
+            match creator.create() {
+                Ok(f) => {
+                    opened = Some((f, true));
+                    break;
+                }
+                Err(
+                    e @ (BlackboardCreateError::AlreadyExists
+                    | BlackboardCreateError::IsBeingCreatedByAnotherInstance
+                    | BlackboardCreateError::ServiceInCorruptedState
+                    | BlackboardCreateError::HangsInCreation),
+                ) => {
+                    last = format!("{e:?}");
+                    std::thread::sleep(OPEN_RETRY_PAUSE);
+                }
+                Err(e) => return Err(unavailable(format!("{e:?}"))),
+            }
+        }
+        let Some((factory, created)) = opened else {
+            return Err(unavailable(format!(
+                "still failing after {OPEN_ATTEMPTS} attempts: {last}"
+            )));
+        };
+        let reader = factory
+            .reader_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                service: name.to_string(),
+                detail: format!("reader: {e:?}"),
+            })?;
+        let mut entries = Vec::with_capacity(STATE_SLOTS as usize);
+        for k in 0..STATE_SLOTS {
+            entries.push(
+                reader
+                    .entry::<Stamped<V>>(&k)
+                    .map_err(|e| IpcError::Incompatible {
+                        service: name.to_string(),
+                        detail: format!(
+                            "its value type name, size or alignment differ from ours ({e:?})"
+                        ),
+                    })?,
+            );
+        }
+        Ok(StateStore {
+            name: name.to_string(),
+            factory,
+            entries,
+            _reader: reader,
+            writer: None,
+            created,
+        })
+    }
+
+    /// True if this call created the store (so it holds `initial`), false if it already existed.
+    pub fn created(&self) -> bool {
+        self.created
+    }
+
+    fn newest(&self) -> Stamped<V> {
+        let mut best = *self.entries[0].get();
+        for e in &self.entries[1..] {
+            let v = *e.get();
+            if v.seq > best.seq {
+                best = v;
+            }
+        }
+        best
+    }
+
+    /// The most recently written value (or `initial` if none was written).
+    pub fn read(&self) -> V {
+        self.newest().value
+    }
+
+    /// Replaces the value. The first call claims the store's writer port and a free slot.
+    pub fn write(&mut self, v: V) -> Result<(), IpcError> {
+        if self.writer.is_none() {
+            let port_err = |d: String| IpcError::Port {
+                service: self.name.clone(),
+                detail: d,
+            };
+            let port = self
+                .factory
+                .writer_builder()
+                .create()
+                .map_err(|e| port_err(format!("writer: {e:?}")))?;
+            let entry = (0..STATE_SLOTS)
+                .find_map(|k| port.entry::<Stamped<V>>(&k).ok())
+                .ok_or_else(|| {
+                    port_err(format!(
+                        "all {STATE_SLOTS} writer slots are held by live or dead writers"
+                    ))
+                })?;
+            let seq = self.newest().seq;
+            self.writer = Some(StoreWriter {
+                entry,
+                _port: port,
+                seq,
+            });
+        }
+        if let Some(w) = &mut self.writer {
+            w.seq += 1;
+            w.entry.update_with_copy(Stamped {
+                seq: w.seq,
+                value: v,
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use uav_msgs::{
+        ActuatorTopic, CONTROL_QOS, CameraTopic, Imu, ImuTopic, LOG_QOS, Truth, TruthTopic,
+    };
+
+    /// A run id unique to this test and process, torn down when dropped (even on failure).
+    struct Run(String);
+    impl Run {
+        fn new(tag: &str) -> Run {
+            let id = format!("t{}-{tag}", std::process::id());
+            teardown(&id);
+            Run(id)
+        }
+    }
+    impl Drop for Run {
+        fn drop(&mut self) {
+            teardown(&self.0);
+        }
+    }
+
+    fn imu(x: f64) -> Imu {
+        Imu {
+            omega_rad_s: [x, 0.0, 0.0],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn run_ids_are_checked() {
+        assert!(validate_run_id("abc-1_X").is_ok());
+        for bad in ["", "a.b", "a/b", "a b", &"x".repeat(MAX_RUN_ID_LEN + 1)] {
+            let e = iox_config(bad).unwrap_err();
+            assert!(matches!(e, IpcError::InvalidRunId(_)), "{bad}: {e}");
+        }
+        let longest = "x".repeat(MAX_RUN_ID_LEN);
+        assert!(iox_config(&longest).is_ok());
+    }
+
+    #[test]
+    fn latest_value_wins() {
+        let run = Run::new("latest");
+        let a = Ipc::new(&run.0, "plant").unwrap();
+        let b = Ipc::new(&run.0, "attitude").unwrap();
+        let mut sub = b.subscriber::<ImuTopic>().unwrap();
+        let mut publ = a.publisher::<ImuTopic>(Wakeup::Silent).unwrap();
+        assert_eq!(sub.latest().unwrap(), None);
+        for k in 0..5 {
+            publ.send(imu(k as f64)).unwrap();
+        }
+        let got = sub.latest().unwrap().expect("a sample");
+        assert_eq!(got.header.seq, 4);
+        assert_eq!(got.omega_rad_s[0], 4.0);
+        assert!(got.header.publish_ns > 0 && got.header.publish_ns <= clock::now_ns());
+        assert_eq!(sub.latest().unwrap(), None, "nothing new");
+        // a late subscriber gets the last sample (history 1), but only once the publisher
+        // updates its connections (at its next send, or explicitly)
+        let mut late = b.subscriber::<ImuTopic>().unwrap();
+        assert_eq!(late.next().unwrap(), None);
+        publ.update_connections().unwrap();
+        assert_eq!(late.next().unwrap().map(|m| m.header.seq), Some(4));
+        assert_eq!(late.next().unwrap(), None);
+    }
+
+    #[test]
+    fn recorder_sees_every_truth_sample_in_order() {
+        let run = Run::new("truth");
+        let a = Ipc::new(&run.0, "plant").unwrap();
+        let b = Ipc::new(&run.0, "recorder").unwrap();
+        let mut sub = b.subscriber::<TruthTopic>().unwrap();
+        assert_eq!(sub.buffer_size(), LOG_QOS.subscriber_max_buffer_size);
+        let mut publ = a.publisher::<TruthTopic>(Wakeup::Silent).unwrap();
+        for k in 0..1000 {
+            publ.send(Truth {
+                t_s: k as f64 * 1e-3,
+                ..Default::default()
+            })
+            .unwrap();
+        }
+        for k in 0..1000u64 {
+            let m = sub
+                .next()
+                .unwrap()
+                .unwrap_or_else(|| panic!("sample {k} missing"));
+            assert_eq!(m.header.seq, k);
+            assert_eq!(m.t_s, k as f64 * 1e-3);
+        }
+        assert_eq!(sub.next().unwrap(), None);
+    }
+
+    #[test]
+    fn runs_do_not_meet() {
+        let r1 = Run::new("iso1");
+        let r2 = Run::new("iso2");
+        let a = Ipc::new(&r1.0, "plant").unwrap();
+        let b = Ipc::new(&r2.0, "plant").unwrap();
+        let mut s1 = a.subscriber::<CameraTopic>().unwrap();
+        let mut s2 = b.subscriber::<CameraTopic>().unwrap();
+        let mut p1 = a.publisher::<CameraTopic>(Wakeup::Silent).unwrap();
+        p1.send(Default::default()).unwrap();
+        assert!(s1.latest().unwrap().is_some());
+        assert_eq!(s2.latest().unwrap(), None);
+        // and each run lists only its own nodes
+        assert_eq!(list_nodes(&r2.0).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn teardown_leaves_nothing() {
+        let run = Run::new("teardown");
+        {
+            let a = Ipc::new(&run.0, "plant").unwrap();
+            let b = Ipc::new(&run.0, "attitude").unwrap();
+            let mut p = a.publisher::<ActuatorTopic>(Wakeup::Notify).unwrap();
+            let mut s = b.subscriber::<ActuatorTopic>().unwrap();
+            let l = b.listener::<ActuatorTopic>().unwrap();
+            let mut st = a.state_store::<[f64; 6]>("pos_state", [0.0; 6]).unwrap();
+            st.write([1.0; 6]).unwrap();
+            p.send(Default::default()).unwrap();
+            assert!(l.wait(Duration::from_secs(1)).unwrap());
+            assert!(s.latest().unwrap().is_some());
+            assert!(!leftovers(&run.0).is_empty());
+        }
+        // What a clean shutdown leaves behind.
+        let after_drop = leftovers(&run.0);
+        eprintln!("after clean drop: {after_drop:#?}");
+        teardown(&run.0);
+        assert_eq!(leftovers(&run.0), Vec::<String>::new());
+        assert!(!std::path::Path::new(&run_root(&run.0)).exists());
+    }
+
+    #[derive(Debug, Clone, Copy, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("uav_rt::Imu")]
+    struct ImposterImu {
+        r: [f64; 9],
+    }
+
+    #[derive(Debug, Clone, Copy, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("test::Other")]
+    struct Other {
+        x: u64,
+    }
+
+    #[test]
+    fn incompatible_service_is_named() {
+        let run = Run::new("mismatch");
+        let a = Ipc::new(&run.0, "plant").unwrap();
+        let _p = a.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
+        // same type name, other layout
+        let e = open_pubsub::<ImposterImu>(&a.node, ImuTopic::NAME, &CONTROL_QOS)
+            .err()
+            .unwrap();
+        assert!(matches!(e, IpcError::Incompatible { .. }), "{e}");
+        let msg = e.to_string();
+        assert!(
+            msg.starts_with(
+                "service `imu` of this run exists with another message layout or QoS: "
+            ),
+            "{msg}"
+        );
+        eprintln!("{msg}");
+        // other type
+        let e = open_pubsub::<Other>(&a.node, ImuTopic::NAME, &CONTROL_QOS)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("IncompatibleTypes"), "{e}");
+        // same type, other QoS
+        let e = open_pubsub::<Imu>(&a.node, ImuTopic::NAME, &LOG_QOS)
+            .err()
+            .unwrap();
+        assert!(matches!(e, IpcError::Incompatible { .. }), "{e}");
+        eprintln!("{e}");
+        // a blackboard with another value type
+        let _s = a.state_store::<[f64; 6]>("st", [0.0; 6]).unwrap();
+        let e = a.state_store::<[f64; 3]>("st", [0.0; 3]).err().unwrap();
+        assert!(matches!(e, IpcError::Incompatible { .. }), "{e}");
+    }
+
+    #[test]
+    fn notifier_wakes_listener() {
+        let run = Run::new("event");
+        let a = Ipc::new(&run.0, "plant").unwrap();
+        let b = Ipc::new(&run.0, "attitude").unwrap();
+        let l = b.listener::<ImuTopic>().unwrap();
+        let mut s = b.subscriber::<ImuTopic>().unwrap();
+        let mut p = a.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
+        let mut silent = a.publisher::<ImuTopic>(Wakeup::Silent).unwrap();
+        let t0 = clock::now_ns();
+        assert!(!l.wait(Duration::from_millis(20)).unwrap(), "timeout");
+        assert!(clock::now_ns() - t0 >= 19_000_000);
+        for _ in 0..3 {
+            p.send(imu(1.0)).unwrap();
+        }
+        assert!(l.wait(Duration::from_secs(1)).unwrap());
+        // all three notifications were consumed by one wait
+        assert!(!l.wait(Duration::from_millis(5)).unwrap());
+        assert_eq!(s.latest().unwrap().map(|m| m.header.seq), Some(2));
+        silent.send(imu(2.0)).unwrap();
+        assert!(!l.drain().unwrap());
+        assert_eq!(s.latest().unwrap().map(|m| m.omega_rad_s[0]), Some(2.0));
+        // woken from another thread while blocked
+        let run_id = run.0.clone();
+        let h = std::thread::spawn(move || {
+            let c = Ipc::new(&run_id, "position").unwrap();
+            let mut p = c.publisher::<ImuTopic>(Wakeup::Notify);
+            std::thread::sleep(Duration::from_millis(50));
+            p.as_mut().unwrap().send(imu(3.0)).unwrap();
+        });
+        drop(p); // free the publisher slot (max 2) for the thread
+        assert!(l.wait(Duration::from_secs(5)).unwrap());
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn state_survives_its_writer_while_someone_holds_it() {
+        let run = Run::new("state");
+        let holder = Ipc::new(&run.0, "supervisor").unwrap();
+        let keep;
+        {
+            let a = Ipc::new(&run.0, "position").unwrap();
+            let mut st = a.state_store::<[f64; 6]>("pos_state", [0.0; 6]).unwrap();
+            assert!(st.created());
+            assert_eq!(st.read(), [0.0; 6]);
+            keep = holder
+                .state_store::<[f64; 6]>("pos_state", [9.0; 6])
+                .unwrap();
+            assert!(!keep.created());
+            st.write([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
+        }
+        let c = Ipc::new(&run.0, "position").unwrap();
+        let mut st = c.state_store::<[f64; 6]>("pos_state", [9.0; 6]).unwrap();
+        assert!(!st.created());
+        assert_eq!(st.read(), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        // the writer slot is free again
+        st.write([7.0; 6]).unwrap();
+        assert_eq!(keep.read(), [7.0; 6]);
+    }
+
+    #[test]
+    fn state_without_holder_is_gone_with_its_last_user() {
+        let run = Run::new("state2");
+        {
+            let a = Ipc::new(&run.0, "position").unwrap();
+            let mut st = a.state_store::<u64>("s", 0).unwrap();
+            st.write(42).unwrap();
+        }
+        let c = Ipc::new(&run.0, "position").unwrap();
+        let st = c.state_store::<u64>("s", 5).unwrap();
+        assert!(st.created());
+        assert_eq!(st.read(), 5);
+    }
+
+    /// Child process for `dead_node_is_cleaned_and_state_survives`: not a test on its own.
+    #[test]
+    #[ignore]
+    fn child_publisher() {
+        let Ok(run) = std::env::var("UAV_RT_TEST_CHILD_RUN") else {
+            return;
+        };
+        let a = Ipc::new(&run, "child").unwrap();
+        let mut p = a.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
+        let mut st = a.state_store::<u64>("s", 0).unwrap();
+        st.write(1234).unwrap();
+        p.send(imu(5.0)).unwrap();
+        println!("ready");
+        loop {
+            std::thread::sleep(Duration::from_secs(1));
+        }
+    }
+
+    #[test]
+    fn dead_node_is_cleaned_and_state_survives() {
+        use std::io::BufRead;
+        let run = Run::new("dead");
+        let holder = Ipc::new(&run.0, "supervisor").unwrap();
+        let mut sub = holder.subscriber::<ImuTopic>().unwrap();
+        let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "ipc::tests::child_publisher",
+                "--ignored",
+                "--nocapture",
+            ])
+            .env("UAV_RT_TEST_CHILD_RUN", &run.0)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        while !line.contains("ready") {
+            line.clear();
+            assert!(out.read_line(&mut line).unwrap() > 0, "child ended early");
+        }
+        let keep = holder.state_store::<u64>("s", 0).unwrap();
+        assert!(!keep.created());
+        assert_eq!(sub.latest().unwrap().map(|m| m.omega_rad_s[0]), Some(5.0));
+        let pid = child.id() as i32;
+        let alive = list_nodes(&run.0).unwrap();
+        assert!(
+            alive
+                .iter()
+                .any(|n| n.pid == Some(pid) && n.liveness == NodeLiveness::Alive),
+            "{alive:?}"
+        );
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        let nodes = list_nodes(&run.0).unwrap();
+        assert!(
+            nodes
+                .iter()
+                .any(|n| n.name.as_deref() == Some("child") && n.liveness == NodeLiveness::Dead),
+            "{nodes:?}"
+        );
+        assert_eq!(cleanup_dead_nodes(&run.0).unwrap(), 1);
+        assert!(
+            list_nodes(&run.0)
+                .unwrap()
+                .iter()
+                .all(|n| n.liveness == NodeLiveness::Alive)
+        );
+        // the value written by the killed process is still there
+        assert_eq!(keep.read(), 1234);
+        // and a restarted process can publish and write again (slots freed)
+        let c = Ipc::new(&run.0, "child").unwrap();
+        let mut st = c.state_store::<u64>("s", 0).unwrap();
+        assert_eq!(st.read(), 1234);
+        st.write(99).unwrap(); // claims a fresh slot: the dead writer's stays claimed
+        assert_eq!(st.read(), 99);
+        assert_eq!(keep.read(), 99);
+        let mut p = c.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
+        let mut p2 = holder.publisher::<ImuTopic>(Wakeup::Silent).unwrap();
+        p.send(imu(6.0)).unwrap();
+        p2.send(imu(7.0)).unwrap();
+        let got = sub.latest().unwrap().unwrap();
+        assert!(got.omega_rad_s[0] == 6.0 || got.omega_rad_s[0] == 7.0);
+    }
+}
