@@ -2,7 +2,7 @@
 //!
 //! * A **run id** (`[A-Za-z0-9_-]{1,32}`) isolates one stack: every process of the run builds
 //!   its iceoryx2 [`Config`] with [`iox_config`], which sets the prefix `uav.<run>.` on every
-//!   file iceoryx2 creates and the root directory `/tmp/uav-rt/iox2/<run>/`. Two runs never
+//!   file iceoryx2 creates and the root directory `/tmp/uav-iox2/<run>/`. Two runs never
 //!   meet; [`teardown`] removes everything a run left behind. (`.` cannot occur in a run id, so
 //!   the prefix of run `a` is never a prefix of run `a_b`'s.)
 //! * Every topic is declared from its [`Topic`] descriptor by one function
@@ -46,12 +46,16 @@ use uav_msgs::{Header, Message, Qos, Topic};
 
 use crate::clock;
 
-/// Directory under which each run gets its iceoryx2 root `<base>/<run>/`.
-pub const IOX2_ROOT_BASE: &str = "/tmp/uav-rt/iox2";
+/// Directory under which each run gets its iceoryx2 root `<base>/<run>/`. Kept short: see
+/// [`MAX_RUN_ID_LEN`].
+pub const IOX2_ROOT_BASE: &str = "/tmp/uav-iox2";
 /// Directory of shared memory objects.
 const SHM_DIR: &str = "/dev/shm";
-/// Longest run id: keeps every iceoryx2 file name and unix socket path (108 bytes) in bounds.
-pub const MAX_RUN_ID_LEN: usize = 32;
+/// Longest run id. The run id appears twice in a listener's unix socket path,
+/// `<base>/<run>/uav.<run>.<u128 id, up to 39 digits>.event`, which must fit `sun_path`
+/// (107 bytes + NUL): 65 + 2 * run <= 107. Longer ids made listener creation fail with
+/// `ResourceCreationFailed` (measured: 25 characters with the old, longer base failed).
+pub const MAX_RUN_ID_LEN: usize = 20;
 /// Attempts of an open-or-create that hit a service being torn down or half-cleaned.
 const OPEN_ATTEMPTS: u32 = 20;
 const OPEN_RETRY_PAUSE: Duration = Duration::from_millis(10);
@@ -144,7 +148,7 @@ pub fn run_prefix(run_id: &str) -> String {
     format!("uav.{run_id}.")
 }
 
-/// The iceoryx2 root directory of the run: `/tmp/uav-rt/iox2/<run>/`.
+/// The iceoryx2 root directory of the run: `/tmp/uav-iox2/<run>/`.
 pub fn run_root(run_id: &str) -> String {
     format!("{IOX2_ROOT_BASE}/{run_id}/")
 }
@@ -170,7 +174,7 @@ pub fn iox_config(run_id: &str) -> Result<Config, IpcError> {
 }
 
 /// Removes everything the run left on the machine: `/dev/shm/uav.<run>.*` and the root directory
-/// (and the empty parents `/tmp/uav-rt/iox2`, `/tmp/uav-rt`). Call it only when no process of the
+/// (and the base `/tmp/uav-iox2` if empty). Call it only when no process of the
 /// run is alive. Returns the number of shared memory objects removed. Best effort, never fails.
 pub fn teardown(run_id: &str) -> usize {
     if validate_run_id(run_id).is_err() {
@@ -189,9 +193,8 @@ pub fn teardown(run_id: &str) -> usize {
         }
     }
     let _ = std::fs::remove_dir_all(run_root(run_id));
-    // Empty parents only; another run may still use them.
+    // The base only if empty; another run may still use it.
     let _ = std::fs::remove_dir(IOX2_ROOT_BASE);
-    let _ = std::fs::remove_dir("/tmp/uav-rt");
     removed
 }
 
@@ -993,7 +996,8 @@ impl<V: fmt::Debug + Copy + ZeroCopySend + 'static> StateStore<V> {
 mod tests {
     use super::*;
     use uav_msgs::{
-        ActuatorTopic, CONTROL_QOS, CameraTopic, Imu, ImuTopic, LOG_QOS, Truth, TruthTopic,
+        ActuatorTopic, CONTROL_QOS, CameraTopic, Imu, ImuTopic, LOG_QOS, SetpointTopic, Truth,
+        TruthTopic,
     };
 
     /// A run id unique to this test and process, torn down when dropped (even on failure).
@@ -1027,6 +1031,29 @@ mod tests {
         }
         let longest = "x".repeat(MAX_RUN_ID_LEN);
         assert!(iox_config(&longest).is_ok());
+    }
+
+    #[test]
+    fn longest_run_id_works_end_to_end() {
+        let mut id = format!("t{}-", std::process::id());
+        while id.len() < MAX_RUN_ID_LEN {
+            id.push('x');
+        }
+        let run = Run(id);
+        teardown(&run.0);
+        let a = Ipc::new(&run.0, "a_node_name_of_some_length").unwrap();
+        let mut p = a.publisher::<SetpointTopic>(Wakeup::Notify).unwrap();
+        let l = a.listener::<SetpointTopic>().unwrap();
+        let mut s = a.subscriber::<SetpointTopic>().unwrap();
+        let mut st = a.state_store::<u64>("position_state", 1).unwrap();
+        st.write(2).unwrap();
+        p.send(Default::default()).unwrap();
+        assert!(l.wait(Duration::from_secs(1)).unwrap());
+        assert!(s.latest().unwrap().is_some());
+        // the listener socket, with the longest (39-digit) port id, fits sun_path
+        let worst = run_root(&run.0).len() + run_prefix(&run.0).len() + 39 + ".event".len();
+        assert!(worst <= 107, "{worst}");
+        assert!(leftovers(&run.0).iter().any(|p| p.ends_with(".event")));
     }
 
     #[test]
