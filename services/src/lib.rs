@@ -3,6 +3,12 @@
 //! `uav-math`.
 
 pub mod analyze;
+pub mod attitude_process;
 pub mod exit;
 pub mod flight_log;
+pub mod plant_process;
+pub mod position_process;
+pub mod process;
 pub mod simulate;
+pub mod wait;
+pub mod wire;

@@ -49,6 +49,7 @@ pub fn kron_i3(a: &Matrix4<f64>) -> DMatrix<f64> {
 pub fn characteristic_polynomial(a: &Matrix4<f64>) -> [f64; 5] {
     let mut coeffs = [1.0, 0.0, 0.0, 0.0, 0.0];
     let mut m = Matrix4::identity();
+    #[allow(clippy::needless_range_loop)] // k is also the degree
     for k in 1..=4 {
         let am = a * m;
         coeffs[k] = -am.trace() / k as f64;

@@ -121,7 +121,7 @@ impl Simulation {
     pub fn step(&mut self) -> Option<SimRow> {
         let rates = self.setup.rates;
         let k = self.tick;
-        let on = |hz: u32| k % rates.divisor(hz) == 0;
+        let on = |hz: u32| k.is_multiple_of(rates.divisor(hz));
         if on(rates.imu_hz) {
             self.imu = (self.state.r, self.state.omega_rad_s);
         }

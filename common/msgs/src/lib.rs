@@ -130,8 +130,10 @@ impl_message!(Imu, Camera, AttitudeSetpoint, Actuator, Truth);
 pub struct Qos {
     /// Samples a late subscriber receives on connecting.
     pub history_size: usize,
-    /// Samples a subscriber queues before the overflow rule applies.
+    /// Largest queue a subscriber may ask for (the recorder's, which must see every sample).
     pub subscriber_max_buffer_size: usize,
+    /// Queue of a consumer's subscriber: 1 on control topics (latest value wins).
+    pub consumer_buffer_size: usize,
     /// On a full subscriber queue the publisher overwrites the oldest sample (never blocks).
     pub enable_safe_overflow: bool,
     pub max_publishers: usize,
@@ -139,13 +141,20 @@ pub struct Qos {
     pub max_nodes: usize,
 }
 
-/// Control topics keep only the latest sample: history 1 (a late subscriber gets the last
-/// sample at once), buffer 1, safe overflow (a publisher never blocks on a dead or slow
-/// subscriber). Two publishers so that a restarted process (or a test publisher) fits beside a
-/// not yet cleaned dead one; eight subscribers for the consumer, a monitor, tests and a restart.
+/// Samples the recorder's subscriber on a control topic queues: 2 s at 1 kHz.
+pub const CONTROL_RECORD_BUFFER: usize = 2048;
+
+/// Control topics keep only the latest sample for their consumers: history 1 (a late
+/// subscriber gets the last sample at once), consumer buffer 1, safe overflow (a publisher
+/// never blocks on a dead or slow subscriber). The recorder alone subscribes with a deep queue
+/// ([`CONTROL_RECORD_BUFFER`]) on the same service, so that the flight log has every setpoint
+/// and actuator command while the loops still see only the newest. Two publishers so that a
+/// restarted process (or a test publisher) fits beside a not yet cleaned dead one; eight
+/// subscribers for the consumer, the recorder, tests and a restart.
 pub const CONTROL_QOS: Qos = Qos {
     history_size: 1,
-    subscriber_max_buffer_size: 1,
+    subscriber_max_buffer_size: CONTROL_RECORD_BUFFER,
+    consumer_buffer_size: 1,
     enable_safe_overflow: true,
     max_publishers: 2,
     max_subscribers: 8,
@@ -170,6 +179,7 @@ pub const LOG_BUFFER: usize = 8192;
 pub const LOG_QOS: Qos = Qos {
     history_size: 0,
     subscriber_max_buffer_size: LOG_BUFFER,
+    consumer_buffer_size: LOG_BUFFER,
     enable_safe_overflow: true,
     max_publishers: 2,
     max_subscribers: 4,
@@ -261,7 +271,7 @@ mod tests {
         ];
         assert_eq!(names, ["imu", "camera", "setpoint", "actuator", "truth"]);
         assert_eq!(ImuTopic::QOS.history_size, 1);
-        assert_eq!(ImuTopic::QOS.subscriber_max_buffer_size, 1);
+        assert_eq!(ImuTopic::QOS.consumer_buffer_size, 1);
         const { assert!(ActuatorTopic::QOS.enable_safe_overflow) };
         // ~2 s at 4 kHz
         const { assert!(TruthTopic::QOS.subscriber_max_buffer_size >= 8000) };

@@ -77,6 +77,9 @@ pub struct PositionSection {
     pub yaw_rad: f64,
     pub rate_hz: u32,
     pub trigger: Trigger,
+    /// Timer trigger: each release comes this long after the camera sample
+    /// time it is meant to read.
+    pub phase_us: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -88,6 +91,9 @@ pub struct AttitudeSection {
     pub eps: f64,
     pub rate_hz: u32,
     pub trigger: Trigger,
+    /// Timer trigger: each release comes this long after the IMU sample
+    /// time it is meant to read.
+    pub phase_us: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -174,6 +180,7 @@ impl Default for PositionSection {
             yaw_rad: 0.0,
             rate_hz: 50,
             trigger: Trigger::Timer,
+            phase_us: 400,
         }
     }
 }
@@ -186,6 +193,7 @@ impl Default for AttitudeSection {
             eps: 0.1,
             rate_hz: 1000,
             trigger: Trigger::Timer,
+            phase_us: 150,
         }
     }
 }
@@ -507,6 +515,18 @@ impl Config {
                 ));
             }
         }
+        for (key, phase_us, hz) in [
+            ("position.phase_us", p.phase_us, p.rate_hz),
+            ("attitude.phase_us", a.phase_us, a.rate_hz),
+        ] {
+            if u128::from(phase_us) * u128::from(hz) >= 1_000_000 {
+                return Err(ConfigError::new(
+                    key,
+                    phase_us,
+                    "must be shorter than the loop's period",
+                ));
+            }
+        }
         if self.realtime.fifo_priority > 99 {
             return Err(ConfigError::new(
                 "realtime.fifo_priority",
@@ -522,6 +542,32 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// The extra rules of lockstep mode: every controller tick is a tick of
+    /// the sensor it reads, and every position tick an attitude tick, so that
+    /// the plant knows which answers to wait for.
+    pub fn validate_lockstep(&self) -> Result<(), ConfigError> {
+        let (p, a, pl) = (&self.position, &self.attitude, &self.plant);
+        let rule = |key: &str, hz: u32, of: &str, of_hz: u32| {
+            if of_hz.is_multiple_of(hz) {
+                Ok(())
+            } else {
+                Err(ConfigError::new(
+                    key,
+                    hz,
+                    format!("must divide {of} = {of_hz} in lockstep mode"),
+                ))
+            }
+        };
+        rule(
+            "position.rate_hz",
+            p.rate_hz,
+            "plant.camera_hz",
+            pl.camera_hz,
+        )?;
+        rule("attitude.rate_hz", a.rate_hz, "plant.imu_hz", pl.imu_hz)?;
+        rule("position.rate_hz", p.rate_hz, "attitude.rate_hz", a.rate_hz)
     }
 
     pub fn vehicle(&self) -> Vehicle {

@@ -576,11 +576,23 @@ impl Ipc {
         })
     }
 
-    /// A subscriber on topic `T`.
+    /// A consumer's subscriber on topic `T`: queue of `T::QOS.consumer_buffer_size` (1 on
+    /// control topics: latest value wins).
     pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<T>, IpcError> {
+        self.subscriber_with_buffer(T::QOS.consumer_buffer_size)
+    }
+
+    /// The recorder's subscriber on topic `T`: the deepest queue the service allows, so that
+    /// every sample is seen in order (read it with [`Subscriber::next`]).
+    pub fn recorder<T: Topic>(&self) -> Result<Subscriber<T>, IpcError> {
+        self.subscriber_with_buffer(T::QOS.subscriber_max_buffer_size)
+    }
+
+    fn subscriber_with_buffer<T: Topic>(&self, buffer: usize) -> Result<Subscriber<T>, IpcError> {
         let factory = open_pubsub::<T::Msg>(&self.node, T::NAME, &T::QOS)?;
         let port = factory
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .map_err(|e| IpcError::Port {
                 service: T::NAME.to_string(),

@@ -1,0 +1,186 @@
+//! What the three process binaries share: their command line, their
+//! start-up (config, stop signals, dying with the supervisor, real-time
+//! set-up, iceoryx2 node) and the statistics they leave in the run
+//! directory when they stop.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+use serde::{Deserialize, Serialize};
+use uav_runtime::clock::now_ns;
+use uav_runtime::config::Config;
+use uav_runtime::ipc::Ipc;
+use uav_runtime::rt::{RtRequest, apply_and_log};
+use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, install_stop_handler};
+
+use crate::exit::{CommandError, io_context};
+
+/// How the stack advances (DESIGN section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Every process keeps its own clock-driven schedule; latest value wins.
+    Realtime,
+    /// The plant advances only when the commands computed from its last
+    /// outputs have arrived; reproduces `uav-stack sim` to the last bit.
+    Lockstep,
+}
+
+/// Command line of `uav-plant`, `uav-position` and `uav-attitude`.
+#[derive(Debug, Clone, Args)]
+pub struct ProcessArgs {
+    /// TOML configuration (the same file for every process of a stack).
+    #[arg(long, value_name = "F")]
+    pub config: Option<PathBuf>,
+    /// Run id: the iceoryx2 prefix and root of this stack (1-32 of [A-Za-z0-9_-]).
+    #[arg(long, value_name = "ID", default_value = "manual")]
+    pub run_id: String,
+    #[arg(long, value_enum, default_value = "realtime")]
+    pub mode: Mode,
+    /// CLOCK_MONOTONIC time (ns) of physics tick 0, shared by the stack; default: now + 0.5 s.
+    #[arg(long, value_name = "NS")]
+    pub t0_ns: Option<u64>,
+    /// Directory to write this process's statistics (`<name>.stats.json`) into.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Plant only: stop after this simulated time (s); default: run until stopped.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+}
+
+/// A started process: its configuration, node and real-time outcome lines.
+pub struct Started {
+    pub name: &'static str,
+    pub config: Config,
+    pub ipc: Ipc,
+    pub rt_lines: Vec<String>,
+    pub t0_ns: u64,
+}
+
+/// Which core a process is pinned to.
+fn core_of(config: &Config, name: &str) -> usize {
+    match name {
+        "plant" => config.cores.plant,
+        "position" => config.cores.position,
+        _ => config.cores.attitude,
+    }
+}
+
+/// Start-up common to every process, in this order: config (status 2 on a
+/// violation), stop handler, die with the supervisor, real-time set-up
+/// (each refused step logged in one line), iceoryx2 node.
+pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandError> {
+    let config = Config::load(args.config.as_deref())?;
+    install_stop_handler();
+    // Started by the supervisor (which says so in the environment): die with it.
+    // Started by hand: live on.
+    if std::env::var_os(PARENT_PID_ENV).is_some()
+        && let ParentWatch::ParentGone { expected, actual } = die_with_parent(None)
+    {
+        return Err(CommandError::Failed(format!(
+            "{name}: supervisor {expected} is gone (parent is now {actual})"
+        )));
+    }
+    let rt = &config.realtime;
+    let request = RtRequest {
+        core: rt.pin_cores.then(|| core_of(&config, name)),
+        mlockall: rt.mlockall,
+        fifo_priority: (rt.fifo_priority > 0).then_some(rt.fifo_priority as i32),
+        timer_slack_ns: (rt.timer_slack_ns > 0).then_some(rt.timer_slack_ns),
+    };
+    let rt_lines = apply_and_log(&request)
+        .iter()
+        .map(|o| format!("{name}: {o}"))
+        .collect();
+    let ipc =
+        Ipc::new(&args.run_id, name).map_err(|e| CommandError::Failed(format!("{name}: {e}")))?;
+    let t0_ns = args.t0_ns.unwrap_or_else(|| now_ns() + 500_000_000);
+    Ok(Started {
+        name,
+        config,
+        ipc,
+        rt_lines,
+        t0_ns,
+    })
+}
+
+/// An IPC failure of process `name` as a command error.
+pub fn ipc_err(name: &str) -> impl Fn(uav_runtime::ipc::IpcError) -> CommandError + '_ {
+    move |e| CommandError::Failed(format!("{name}: {e}"))
+}
+
+/// How long a lockstep wait blocks before it looks at the stop flag again.
+pub const WAIT_SLICE: Duration = Duration::from_millis(20);
+
+/// Counts of one process's loop, written to `<out>/<name>.stats.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ProcessStats {
+    pub name: String,
+    pub pid: u32,
+    /// Loop cycles that ran (released and computed).
+    pub cycles: u64,
+    /// Releases skipped after an overrun (timer trigger).
+    pub skipped_releases: u64,
+    /// Outputs published.
+    pub published: u64,
+    pub first_cycle_ns: u64,
+    pub last_cycle_ns: u64,
+    /// Measured cycle rate, `(cycles - 1) / (last - first)`.
+    pub rate_hz: f64,
+    pub rt: Vec<String>,
+}
+
+impl ProcessStats {
+    pub fn new(started: &Started) -> Self {
+        Self {
+            name: started.name.to_string(),
+            pid: std::process::id(),
+            rt: started.rt_lines.clone(),
+            ..Self::default()
+        }
+    }
+
+    /// Counts one cycle that started at `now`.
+    pub fn cycle(&mut self, now: u64) {
+        if self.cycles == 0 {
+            self.first_cycle_ns = now;
+        }
+        self.last_cycle_ns = now;
+        self.cycles += 1;
+    }
+
+    /// Finishes the figures and writes them, if an output directory was given.
+    pub fn finish(mut self, out: Option<&std::path::Path>) -> Result<(), CommandError> {
+        let span = self.last_cycle_ns.saturating_sub(self.first_cycle_ns);
+        self.rate_hz = if self.cycles > 1 && span > 0 {
+            (self.cycles - 1) as f64 * 1e9 / span as f64
+        } else {
+            0.0
+        };
+        let Some(dir) = out else {
+            eprintln!(
+                "{}: {} cycles at {:.2} Hz",
+                self.name, self.cycles, self.rate_hz
+            );
+            return Ok(());
+        };
+        let path = dir.join(format!("{}.stats.json", self.name));
+        let tmp = path.with_extension("json.tmp");
+        let text = serde_json::to_string_pretty(&self).expect("stats serialise");
+        std::fs::write(&tmp, text)
+            .map_err(io_context(format!("cannot write {}", tmp.display())))?;
+        std::fs::rename(&tmp, &path).map_err(io_context(format!("cannot write {}", path.display())))
+    }
+}
+
+/// A binary's `main`: runs `body`, prints an error once, maps it to the exit status.
+pub fn main_with(body: impl FnOnce() -> Result<(), CommandError>) -> std::process::ExitCode {
+    match body() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e}");
+            std::process::ExitCode::from(e.exit_code() as u8)
+        }
+    }
+}
