@@ -7,6 +7,8 @@
 use std::fmt::Write as _;
 
 use nalgebra::{Matrix3, Vector3};
+use uav_math::sim::Rates;
+use uav_msgs::{Actuator, AttitudeSetpoint, Truth};
 
 /// Columns of the combined log (`sim` CSV): the reference's columns, then
 /// the applied torque.
@@ -48,4 +50,78 @@ pub fn format_row(out: &mut String, row: &Row) {
     push(out, row.thrust_n);
     push(out, uav_math::so3::tilt_deg(row.r));
     row.torque_nm.iter().for_each(|x| push(out, *x));
+}
+
+/// Columns of the recorder's `truth.csv`: the state columns of [`COLUMNS`]
+/// (same names, same values in lockstep), then the sample's bookkeeping.
+pub const TRUTH_COLUMNS: &str = "t,x,y,z,vx,vy,vz,\
+r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz,tick,seq,sample_ns";
+
+/// Columns of `setpoint.csv`: `t` of the camera sample behind it.
+pub const SETPOINT_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,\
+rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz";
+
+/// Columns of `actuator.csv`: `t` of the IMU sample behind it.
+pub const ACTUATOR_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,setpoint_tick";
+
+fn push_all(out: &mut String, values: &[f64]) {
+    values.iter().for_each(|x| push(out, *x));
+}
+
+fn push_int(out: &mut String, v: u64) {
+    let _ = write!(out, ",{v}");
+}
+
+/// A `truth.csv` row (no newline) into `out`, cleared first.
+pub fn format_truth(out: &mut String, m: &Truth, rates: &Rates, eps: f64) {
+    out.clear();
+    push(out, rates.tick_time_s(m.header.tick));
+    push_all(out, &m.pos_m);
+    push_all(out, &m.vel_m_s);
+    push_all(out, &m.r);
+    push_all(out, &m.omega_rad_s.map(|w| w * eps));
+    push(out, m.thrust_n);
+    push(
+        out,
+        uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(&m.r)),
+    );
+    push_all(out, &m.torque_nm);
+    push_int(out, m.header.tick);
+    push_int(out, m.header.seq);
+    push_int(out, m.header.sample_ns);
+}
+
+/// A `setpoint.csv` row.
+pub fn format_setpoint(out: &mut String, m: &AttitudeSetpoint, rates: &Rates) {
+    out.clear();
+    push(out, rates.tick_time_s(m.header.tick));
+    for v in [
+        m.header.tick,
+        m.header.seq,
+        m.header.sample_ns,
+        m.header.publish_ns,
+    ] {
+        push_int(out, v);
+    }
+    push_all(out, &m.rd);
+    push(out, m.thrust_n);
+    push_all(out, &m.q_m);
+    push_all(out, &m.w_m);
+}
+
+/// An `actuator.csv` row.
+pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
+    out.clear();
+    push(out, rates.tick_time_s(m.header.tick));
+    for v in [
+        m.header.tick,
+        m.header.seq,
+        m.header.sample_ns,
+        m.header.publish_ns,
+    ] {
+        push_int(out, v);
+    }
+    push(out, m.thrust_n);
+    push_all(out, &m.torque_nm);
+    push_int(out, m.setpoint_tick);
 }

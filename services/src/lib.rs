@@ -9,6 +9,8 @@ pub mod flight_log;
 pub mod plant_process;
 pub mod position_process;
 pub mod process;
+pub mod recorder;
 pub mod simulate;
+pub mod supervisor;
 pub mod wait;
 pub mod wire;

@@ -75,8 +75,21 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 let release = periodic.wait();
                 stats.cycle(release.start_ns);
                 stats.skipped_releases += release.skipped;
-                // Physics keeps up with the clock through skipped releases.
+                // Physics keeps up with the clock through skipped releases,
+                // and the flight log keeps every truth row.
                 while tick < release.index {
+                    if tick.is_multiple_of(truth_div) {
+                        let at_ns = s.t0_ns + tick * period_ns;
+                        truth_pub
+                            .send(wire::truth(
+                                &state,
+                                &cmd,
+                                rates.tick_time_s(tick),
+                                tick,
+                                at_ns,
+                            ))
+                            .map_err(&err)?;
+                    }
                     state = plant.step(&state, &cmd, dt_s);
                     tick += 1;
                 }

@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use uav_runtime::config::Config;
 use uav_services::exit::CommandError;
+use uav_services::process::Mode;
+use uav_services::supervisor::RunOptions;
 
 #[derive(Parser)]
 #[command(
@@ -41,6 +43,35 @@ enum Command {
         #[arg(long, value_name = "F.csv")]
         out: Option<PathBuf>,
     },
+    /// Fly the stack: plant, position loop and attitude loop as three
+    /// processes over iceoryx2 shared memory, with the flight recorded.
+    Run {
+        /// TOML configuration; every key has a default.
+        #[arg(long, value_name = "F")]
+        config: Option<PathBuf>,
+        /// realtime: each process on its own clock; lockstep: the plant waits
+        /// for the commands of its last outputs (equals `sim` to the last bit).
+        #[arg(long, value_enum, default_value = "realtime")]
+        mode: Mode,
+        /// Simulated time in seconds.
+        #[arg(long, value_name = "S", default_value_t = 15.0)]
+        duration: f64,
+        /// Run directory (default runs/<UTC time>-<run id>).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Run id: iceoryx2 prefix and root of this stack (default: unique).
+        #[arg(long, value_name = "ID")]
+        run_id: Option<String>,
+        /// Fail if the run takes longer than this (wall-clock seconds).
+        #[arg(long, value_name = "S")]
+        timeout: Option<f64>,
+    },
+    /// Remove what crashed runs left in /dev/shm and the iceoryx2 root.
+    Clean {
+        /// Only this run (default: every run with no live process).
+        #[arg(long, value_name = "ID")]
+        run_id: Option<String>,
+    },
     /// Print the effective configuration as TOML.
     Config {
         /// TOML configuration to read; without it, the defaults.
@@ -68,6 +99,22 @@ fn run(cli: Cli) -> Result<String, CommandError> {
             let config = Config::load(config.as_deref())?;
             uav_services::simulate::run(&config, duration, out.as_deref())
         }
+        Command::Run {
+            config,
+            mode,
+            duration,
+            out,
+            run_id,
+            timeout,
+        } => uav_services::supervisor::run(&RunOptions {
+            config,
+            mode,
+            duration_s: duration,
+            out,
+            run_id,
+            timeout_s: timeout,
+        }),
+        Command::Clean { run_id } => uav_services::supervisor::clean(run_id.as_deref()),
         Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
     }
 }

@@ -1,0 +1,209 @@
+//! The flight recorder, a thread of the supervisor: drains the truth, the
+//! setpoints and the actuator commands through deep-queued subscribers and
+//! writes them as CSV into the run directory, flushed every drain so that
+//! what was written survives a kill. Sequence gaps are counted, never
+//! hidden.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use uav_math::sim::Rates;
+use uav_msgs::{
+    Actuator, ActuatorTopic, AttitudeSetpoint, Message, SetpointTopic, Topic, Truth, TruthTopic,
+};
+use uav_runtime::ipc::{Ipc, Subscriber};
+
+use crate::flight_log::{self, TRUTH_COLUMNS};
+
+/// What the recorder has seen so far (shared with the live status line).
+#[derive(Debug, Clone, Default)]
+pub struct RecorderStats {
+    pub truth_rows: u64,
+    pub setpoint_rows: u64,
+    pub actuator_rows: u64,
+    /// Samples missing between consecutive sequence numbers, per topic.
+    pub truth_lost: u64,
+    pub setpoint_lost: u64,
+    pub actuator_lost: u64,
+    pub last_truth: Option<Truth>,
+    pub max_tilt_deg: f64,
+    pub thrust_min_n: f64,
+    pub thrust_max_n: f64,
+}
+
+/// One CSV file and the sequence bookkeeping of its topic.
+struct Table<T: Topic> {
+    sub: Subscriber<T>,
+    out: BufWriter<File>,
+    path: PathBuf,
+    next_seq: Option<u64>,
+}
+
+impl<T: Topic> Table<T> {
+    fn open(ipc: &Ipc, dir: &Path, file: &str, columns: &str) -> Result<Self, String> {
+        let sub = ipc.recorder::<T>().map_err(|e| format!("recorder: {e}"))?;
+        let path = dir.join(file);
+        let f =
+            File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let mut out = BufWriter::new(f);
+        writeln!(out, "{columns}").map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        Ok(Self {
+            sub,
+            out,
+            path,
+            next_seq: None,
+        })
+    }
+
+    /// Drains every queued sample through `row`; returns the number lost
+    /// (sequence gaps) and written.
+    fn drain(
+        &mut self,
+        line: &mut String,
+        mut row: impl FnMut(&T::Msg, &mut String),
+    ) -> Result<(u64, u64), String> {
+        let (mut lost, mut written) = (0, 0);
+        while let Some(m) = self.sub.next().map_err(|e| format!("recorder: {e}"))? {
+            let seq = m.header().seq;
+            if let Some(expected) = self.next_seq {
+                // A restarted publisher starts again at 0: not a loss.
+                if seq > expected {
+                    lost += seq - expected;
+                }
+            }
+            self.next_seq = Some(seq + 1);
+            row(&m, line);
+            writeln!(self.out, "{line}")
+                .map_err(|e| format!("cannot write {}: {e}", self.path.display()))?;
+            written += 1;
+        }
+        self.out
+            .flush()
+            .map_err(|e| format!("cannot write {}: {e}", self.path.display()))?;
+        Ok((lost, written))
+    }
+}
+
+/// A running recorder.
+pub struct Recorder {
+    stop: Arc<AtomicBool>,
+    stats: Arc<Mutex<RecorderStats>>,
+    thread: JoinHandle<Result<(), String>>,
+}
+
+impl Recorder {
+    /// Starts the recorder thread and returns once its subscribers exist (so
+    /// that no sample published afterwards is missed).
+    pub fn start(run_id: &str, dir: &Path, rates: Rates, eps: f64) -> Result<Recorder, String> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let stats = Arc::new(Mutex::new(RecorderStats {
+            thrust_min_n: f64::INFINITY,
+            thrust_max_n: f64::NEG_INFINITY,
+            ..RecorderStats::default()
+        }));
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+        let (run_id, dir) = (run_id.to_string(), dir.to_path_buf());
+        let (stop2, stats2) = (stop.clone(), stats.clone());
+        let thread = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || record(&run_id, &dir, rates, eps, &stop2, &stats2, ready_tx))
+            .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
+        match ready_rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => Ok(Recorder {
+                stop,
+                stats,
+                thread,
+            }),
+            Ok(Err(e)) => Err(e),
+            Err(_) => Err("the recorder did not start within 10 s".into()),
+        }
+    }
+
+    pub fn stats(&self) -> RecorderStats {
+        self.stats.lock().expect("recorder stats").clone()
+    }
+
+    /// Drains what is left, closes the files and returns the final figures.
+    pub fn finish(self) -> Result<RecorderStats, String> {
+        self.stop.store(true, Ordering::SeqCst);
+        self.thread
+            .join()
+            .map_err(|_| "the recorder thread panicked".to_string())??;
+        Ok(self.stats.lock().expect("recorder stats").clone())
+    }
+}
+
+fn record(
+    run_id: &str,
+    dir: &Path,
+    rates: Rates,
+    eps: f64,
+    stop: &AtomicBool,
+    stats: &Mutex<RecorderStats>,
+    ready: mpsc::Sender<Result<(), String>>,
+) -> Result<(), String> {
+    let opened = (|| {
+        let ipc = Ipc::new(run_id, "recorder").map_err(|e| format!("recorder: {e}"))?;
+        let truth = Table::<TruthTopic>::open(&ipc, dir, "truth.csv", TRUTH_COLUMNS)?;
+        let setpoint =
+            Table::<SetpointTopic>::open(&ipc, dir, "setpoint.csv", flight_log::SETPOINT_COLUMNS)?;
+        let actuator =
+            Table::<ActuatorTopic>::open(&ipc, dir, "actuator.csv", flight_log::ACTUATOR_COLUMNS)?;
+        Ok::<_, String>((ipc, truth, setpoint, actuator))
+    })();
+    let (_ipc, mut truth, mut setpoint, mut actuator) = match opened {
+        Ok(t) => {
+            let _ = ready.send(Ok(()));
+            t
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e.clone()));
+            return Err(e);
+        }
+    };
+    let mut line = String::with_capacity(1024);
+    loop {
+        // Read the flag before draining, so the last drain follows the stop.
+        let stopping = stop.load(Ordering::SeqCst);
+        let mut s = stats.lock().expect("recorder stats").clone();
+        let (lost, n) = truth.drain(&mut line, |m: &Truth, line| {
+            flight_log::format_truth(line, m, &rates, eps);
+            s.max_tilt_deg =
+                s.max_tilt_deg
+                    .max(uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(
+                        &m.r,
+                    )));
+            s.last_truth = Some(*m);
+        })?;
+        s.truth_lost += lost;
+        s.truth_rows += n;
+        let (lost, n) = setpoint.drain(&mut line, |m: &AttitudeSetpoint, line| {
+            flight_log::format_setpoint(line, m, &rates);
+        })?;
+        s.setpoint_lost += lost;
+        s.setpoint_rows += n;
+        let (lost, n) = actuator.drain(&mut line, |m: &Actuator, line| {
+            flight_log::format_actuator(line, m, &rates);
+            s.thrust_min_n = s.thrust_min_n.min(m.thrust_n);
+            s.thrust_max_n = s.thrust_max_n.max(m.thrust_n);
+        })?;
+        s.actuator_lost += lost;
+        s.actuator_rows += n;
+        *stats.lock().expect("recorder stats") = s;
+        if stopping {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+}
+
+/// Position error of a truth sample (the set point is the origin).
+pub fn position_error_m(t: &Truth) -> f64 {
+    Vector3::from(t.pos_m).norm()
+}
