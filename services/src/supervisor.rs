@@ -42,10 +42,19 @@ struct Proc {
     exited: Option<ExitStatus>,
 }
 
-/// Where the process binaries are: next to this one.
+/// Environment variable naming another directory to take the process
+/// binaries from (tests use it to start a process that fails).
+pub const BIN_DIR_ENV: &str = "UAV_RT_BIN_DIR";
+
+/// Where the process binaries are: next to this one, or in `$UAV_RT_BIN_DIR`.
 fn binary(name: &str) -> Result<PathBuf, CommandError> {
-    let me = std::env::current_exe().map_err(io_context("cannot locate uav-stack"))?;
-    let path = me.with_file_name(format!("uav-{name}"));
+    let file = format!("uav-{name}");
+    let path = match std::env::var_os(BIN_DIR_ENV) {
+        Some(dir) => PathBuf::from(dir).join(file),
+        None => std::env::current_exe()
+            .map_err(io_context("cannot locate uav-stack"))?
+            .with_file_name(file),
+    };
     if path.exists() {
         Ok(path)
     } else {

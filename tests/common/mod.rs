@@ -1,0 +1,234 @@
+//! What the multi-process tests share: the real binaries, a run directory
+//! and run id per test, a time bound on every process, a machine-wide lock
+//! for the tests that fly in real time, and CSV helpers.
+#![allow(dead_code)]
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+pub fn uav_stack() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_uav-stack"))
+}
+
+pub fn bin_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_uav-stack"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// A fresh directory and a run id (within iceoryx2's 20 characters) for one test.
+pub struct Run {
+    pub dir: PathBuf,
+    pub id: String,
+}
+
+impl Run {
+    pub fn new(tag: &str) -> Run {
+        let id = format!("t{}{}", std::process::id() % 100_000, tag);
+        assert!(id.len() <= 20, "run id {id} too long");
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+            .join("stack")
+            .join(&id);
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Run { dir, id }
+    }
+
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+
+    /// Writes a config file into the run directory and returns its path.
+    pub fn config(&self, name: &str, toml: &str) -> PathBuf {
+        let p = self.path(name);
+        std::fs::write(&p, toml).unwrap();
+        p
+    }
+
+    /// `uav-stack run` of this run (own id and directory) plus `args`.
+    pub fn run_cmd(&self, args: &[&str]) -> Command {
+        let mut c = uav_stack();
+        c.arg("run")
+            .args(["--run-id", &self.id, "--out"])
+            .arg(self.path("out"))
+            .args(args);
+        c
+    }
+
+    pub fn summary(&self) -> serde_json::Value {
+        let text = std::fs::read_to_string(self.path("out/summary.json")).expect("summary.json");
+        serde_json::from_str(&text).unwrap()
+    }
+
+    pub fn out(&self, name: &str) -> PathBuf {
+        self.path("out").join(name)
+    }
+
+    /// Nothing of this run left in /dev/shm or its iceoryx2 root.
+    pub fn assert_nothing_left(&self) {
+        let left = uav_runtime::ipc::leftovers(&self.id);
+        assert!(left.is_empty(), "run {} left: {left:?}", self.id);
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        // Clean up even when the test failed.
+        let _ = uav_runtime::ipc::cleanup_dead_nodes(&self.id);
+        uav_runtime::ipc::teardown(&self.id);
+    }
+}
+
+/// Runs a command to completion within `limit`, killing it past the bound.
+pub fn run_bounded(cmd: &mut Command, limit: Duration) -> Output {
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    let start = Instant::now();
+    loop {
+        if let Some(_) = child.try_wait().unwrap() {
+            return child.wait_with_output().unwrap();
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "{cmd:?} did not finish within {limit:?}\nstdout: {}\nstderr: {}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn assert_success(out: &Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\nstdout: {}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Held while a test flies a stack in real time: one at a time on the
+/// machine, across test binaries (an flock on a file in the temp dir).
+pub struct RealtimeLock(std::fs::File);
+
+pub fn realtime_lock() -> RealtimeLock {
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(std::env::temp_dir().join("uav-rt-realtime-tests.lock"))
+        .unwrap();
+    // SAFETY: flock on an open file descriptor.
+    let rc = unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&f), libc::LOCK_EX) };
+    assert_eq!(rc, 0);
+    RealtimeLock(f)
+}
+
+/// A CSV file as a header and rows of strings (values kept as written, so
+/// that comparisons are bit-exact).
+pub struct Csv {
+    pub columns: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    pub fn read(path: &Path) -> Csv {
+        let text =
+            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let mut lines = text.lines();
+        let columns = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect();
+        Csv { columns, rows }
+    }
+
+    pub fn index(&self) -> HashMap<&str, usize> {
+        self.columns
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (c.as_str(), i))
+            .collect()
+    }
+
+    pub fn col(&self, name: &str) -> usize {
+        self.columns
+            .iter()
+            .position(|c| c == name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    }
+
+    pub fn f64s(&self, name: &str) -> Vec<f64> {
+        let i = self.col(name);
+        self.rows.iter().map(|r| r[i].parse().unwrap()).collect()
+    }
+
+    pub fn u64s(&self, name: &str) -> Vec<u64> {
+        let i = self.col(name);
+        self.rows.iter().map(|r| r[i].parse().unwrap()).collect()
+    }
+}
+
+/// Asserts that every column the two files share is equal, value for value,
+/// as text (so to the last bit).
+pub fn assert_same_shared_columns(a: &Csv, b: &Csv, what: &str) {
+    assert_eq!(a.rows.len(), b.rows.len(), "{what}: row counts");
+    let ib = b.index();
+    let shared: Vec<(usize, usize, &str)> = a
+        .columns
+        .iter()
+        .enumerate()
+        .filter_map(|(i, c)| ib.get(c.as_str()).map(|j| (i, *j, c.as_str())))
+        .collect();
+    assert!(
+        shared.len() >= 20,
+        "{what}: only {} shared columns",
+        shared.len()
+    );
+    for (k, (ra, rb)) in a.rows.iter().zip(&b.rows).enumerate() {
+        for (i, j, name) in &shared {
+            assert_eq!(ra[*i], rb[*j], "{what}: row {k}, column {name}");
+        }
+    }
+}
+
+/// Checks that sequence numbers run 0, 1, 2, ... with no gap.
+pub fn assert_contiguous(seq: &[u64], what: &str) {
+    assert!(!seq.is_empty(), "{what}: empty");
+    for (i, w) in seq.windows(2).enumerate() {
+        assert_eq!(w[1], w[0] + 1, "{what}: gap after row {i}");
+    }
+}
+
+/// A config with an initial rotation of `deg` degrees about `axis`.
+pub fn rotated_start_toml(deg: f64, axis: [f64; 3]) -> String {
+    let axis = nalgebra::Vector3::from(axis).normalize();
+    let r = nalgebra::Rotation3::new(axis * deg.to_radians()).into_inner();
+    format!(
+        "[initial]\nrotation = [[{:?}, {:?}, {:?}], [{:?}, {:?}, {:?}], [{:?}, {:?}, {:?}]]\n",
+        r[(0, 0)],
+        r[(0, 1)],
+        r[(0, 2)],
+        r[(1, 0)],
+        r[(1, 1)],
+        r[(1, 2)],
+        r[(2, 0)],
+        r[(2, 1)],
+        r[(2, 2)]
+    )
+}
