@@ -4,6 +4,7 @@
 pub mod clock;
 pub mod config;
 pub mod ipc;
+pub mod latency;
 pub mod periodic;
 pub mod rt;
 pub mod shutdown;
