@@ -663,11 +663,27 @@ pub struct LatencyRow {
 /// The process name of merged rows.
 pub const ALL_PROCESSES: &str = "all";
 
-/// Reads every `<process>.latency.json` of a run directory (and their `.hlog` files), in process
-/// name order. For a metric that two or more processes have (wake-up lateness, execution,
-/// response, ...) it adds a row of process [`ALL_PROCESSES`] with the exact merge (`add`) of their
-/// histograms (misses summed, longest run the largest).
-pub fn read_run(dir: &Path) -> io::Result<Vec<LatencyRow>> {
+/// Every histogram of a run directory: `(process, loop, metric, histogram)` read from the
+/// `.hlog` files that the `<process>.latency.json` reports list, in process name order.
+pub fn read_run_histograms(
+    dir: &Path,
+) -> io::Result<Vec<(String, String, String, Histogram<u64>)>> {
+    Ok(read_reports(dir)?
+        .into_iter()
+        .map(|r| (r.process, r.loop_name, r.metric, r.hist))
+        .collect())
+}
+
+struct ReportEntry {
+    process: String,
+    loop_name: String,
+    metric: String,
+    hist: Histogram<u64>,
+    misses: u64,
+    longest_miss_run: u64,
+}
+
+fn read_reports(dir: &Path) -> io::Result<Vec<ReportEntry>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
         .flatten()
         .map(|e| e.path())
@@ -678,8 +694,7 @@ pub fn read_run(dir: &Path) -> io::Result<Vec<LatencyRow>> {
         })
         .collect();
     files.sort();
-    let mut rows = Vec::new();
-    let mut by_metric: BTreeMap<String, (Vec<Histogram<u64>>, u64, u64)> = BTreeMap::new();
+    let mut out = Vec::new();
     for f in files {
         let text = std::fs::read_to_string(&f)?;
         let v: Value =
@@ -696,21 +711,41 @@ pub fn read_run(dir: &Path) -> io::Result<Vec<LatencyRow>> {
                 let hlog = m["hlog"]
                     .as_str()
                     .ok_or_else(|| invalid(format!("{}: {metric}: no hlog", f.display())))?;
-                let h = from_interval_log(&std::fs::read_to_string(dir.join(hlog))?)?;
-                rows.push(LatencyRow {
+                let hist = from_interval_log(&std::fs::read_to_string(dir.join(hlog))?)?;
+                out.push(ReportEntry {
                     process: process.clone(),
                     loop_name: loop_name.clone(),
                     metric: metric.clone(),
-                    p: Percentiles::of(&h),
+                    hist,
                     misses,
                     longest_miss_run: run,
                 });
-                let e = by_metric.entry(metric.clone()).or_default();
-                e.0.push(h);
-                e.1 += misses;
-                e.2 = e.2.max(run);
             }
         }
+    }
+    Ok(out)
+}
+
+/// Reads every `<process>.latency.json` of a run directory (and their `.hlog` files), in process
+/// name order. For a metric that two or more processes have (wake-up lateness, execution,
+/// response, ...) it adds a row of process [`ALL_PROCESSES`] with the exact merge (`add`) of their
+/// histograms (misses summed, longest run the largest).
+pub fn read_run(dir: &Path) -> io::Result<Vec<LatencyRow>> {
+    let mut rows = Vec::new();
+    let mut by_metric: BTreeMap<String, (Vec<Histogram<u64>>, u64, u64)> = BTreeMap::new();
+    for e in read_reports(dir)? {
+        rows.push(LatencyRow {
+            process: e.process,
+            loop_name: e.loop_name,
+            metric: e.metric.clone(),
+            p: Percentiles::of(&e.hist),
+            misses: e.misses,
+            longest_miss_run: e.longest_miss_run,
+        });
+        let m = by_metric.entry(e.metric).or_default();
+        m.0.push(e.hist);
+        m.1 += e.misses;
+        m.2 = m.2.max(e.longest_miss_run);
     }
     for (metric, (hists, misses, run)) in by_metric {
         if hists.len() >= 2 {

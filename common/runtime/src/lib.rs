@@ -6,5 +6,6 @@ pub mod config;
 pub mod ipc;
 pub mod latency;
 pub mod periodic;
+pub mod plots;
 pub mod rt;
 pub mod shutdown;
