@@ -663,11 +663,12 @@ pub struct LatencyRow {
 /// The process name of merged rows.
 pub const ALL_PROCESSES: &str = "all";
 
+/// `(process, loop, metric, histogram)`.
+pub type NamedHistogram = (String, String, String, Histogram<u64>);
+
 /// Every histogram of a run directory: `(process, loop, metric, histogram)` read from the
 /// `.hlog` files that the `<process>.latency.json` reports list, in process name order.
-pub fn read_run_histograms(
-    dir: &Path,
-) -> io::Result<Vec<(String, String, String, Histogram<u64>)>> {
+pub fn read_run_histograms(dir: &Path) -> io::Result<Vec<NamedHistogram>> {
     Ok(read_reports(dir)?
         .into_iter()
         .map(|r| (r.process, r.loop_name, r.metric, r.hist))

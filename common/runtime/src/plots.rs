@@ -387,6 +387,9 @@ pub fn read_flight(csv: &Path) -> io::Result<Flight> {
 
 struct FlightChart<'a>(&'a Flight);
 
+/// A panel of the flight plot: its y label and its (label, values) curves.
+type Panel<'a> = (&'a str, Vec<(&'a str, &'a [f64])>);
+
 fn range(vals: &[&[f64]]) -> (f64, f64) {
     let (lo, hi) = vals
         .iter()
@@ -413,7 +416,7 @@ impl Render for FlightChart<'_> {
         let area = area.titled("flight", ("sans-serif", 22)).map_err(err)?;
         let panels = area.split_evenly((3, 1));
         let (t0, t1) = range(&[&f.t]);
-        let series: [(&str, Vec<(&str, &[f64])>); 3] = [
+        let series: [Panel<'_>; 3] = [
             (
                 "position (m)",
                 vec![("x", &f.x[..]), ("y", &f.y[..]), ("z (down)", &f.z[..])],
