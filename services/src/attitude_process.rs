@@ -1,40 +1,64 @@
 //! `uav-attitude`: the attitude law (35) on the latest IMU sample and the
-//! latest setpoint, publishing thrust and torque. Stateless.
+//! latest setpoint, publishing thrust and torque. The law is stateless, so a
+//! restarted attitude loop takes over at once.
+//!
+//! Faults (real time): a stale setpoint (position loop dead) is replaced by
+//! the failsafe setpoint: level, the last yaw, hover thrust. A stale IMU
+//! (plant dead) stops the publishing (the plant then falls back itself).
 
 use nalgebra::Vector3;
 use uav_math::attitude::AttitudeController;
-use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Imu, ImuTopic, SetpointTopic};
+use uav_math::position::AttitudeSetpoint as MathSetpoint;
+use uav_math::so3::exp;
+use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Imu, ImuTopic, SetpointTopic, event};
+use uav_runtime::clock::now_ns;
 use uav_runtime::config::Trigger;
 use uav_runtime::ipc::{IpcError, Publisher, Wakeup};
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
+use crate::events::Events;
 use crate::exit::CommandError;
-use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, start};
+use crate::input::{Freshness, Input};
+use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start};
+use crate::validate::{self, Limits};
 use crate::wait::wait_for;
 use crate::wire;
 
 /// The torque for one IMU sample and setpoint, published.
-fn cycle(
+fn publish(
     ctl: &AttitudeController,
     imu: &Imu,
-    sp: &AttitudeSetpoint,
+    sp: &MathSetpoint,
+    behind: &uav_msgs::Header,
     out: &mut Publisher<ActuatorTopic>,
 ) -> Result<(), IpcError> {
-    let setpoint = wire::setpoint(sp);
     let torque = ctl.torque_nm(
-        &setpoint.rd,
+        &sp.rd,
         &wire::imu_rotation(imu),
         &Vector3::from(imu.omega_rad_s),
     );
     out.send(Actuator {
         header: wire::header(imu.header.tick, imu.header.sample_ns),
-        thrust_n: setpoint.thrust_n,
+        thrust_n: sp.thrust_n,
         torque_nm: torque.into(),
-        setpoint_sample_ns: sp.header.sample_ns,
-        setpoint_tick: sp.header.tick,
+        setpoint_sample_ns: behind.sample_ns,
+        setpoint_tick: behind.tick,
     })?;
     Ok(())
+}
+
+/// Yaw of a desired attitude: heading of its first axis.
+fn yaw_of(rd: &[f64; 9]) -> f64 {
+    rd[3].atan2(rd[0])
+}
+
+/// The failsafe setpoint: level, with `yaw_rad`, at hover thrust.
+fn level_hold(yaw_rad: f64, hover_n: f64) -> MathSetpoint {
+    MathSetpoint {
+        rd: exp(&Vector3::new(0.0, 0.0, yaw_rad)),
+        thrust_n: hover_n,
+    }
 }
 
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
@@ -42,77 +66,160 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let err = ipc_err("attitude");
     let cfg = s.config;
     let rates = cfg.rates();
+    let realtime = args.mode == Mode::Realtime;
     let ctl = AttitudeController::new(cfg.attitude_gains(), &cfg.vehicle());
-    let mut imu_sub = s.ipc.subscriber::<ImuTopic>().map_err(&err)?;
-    let mut sp_sub = s.ipc.subscriber::<SetpointTopic>().map_err(&err)?;
-    let lockstep = args.mode == Mode::Lockstep;
-    let wakeup = if lockstep {
-        Wakeup::Notify
-    } else {
+    let limits = Limits::for_vehicle(&cfg.vehicle());
+    let timeout = |ms| realtime.then(|| ms_to_ns(ms));
+    let mut imu = Input::new(
+        s.ipc.subscriber::<ImuTopic>().map_err(&err)?,
+        timeout(cfg.attitude.imu_timeout_ms),
+    );
+    let mut setpoint = Input::new(
+        s.ipc.subscriber::<SetpointTopic>().map_err(&err)?,
+        timeout(cfg.attitude.setpoint_timeout_ms),
+    );
+    let wakeup = if realtime {
         Wakeup::Silent
+    } else {
+        Wakeup::Notify
     };
     let mut out = s.ipc.publisher::<ActuatorTopic>(wakeup).map_err(&err)?;
+    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE).map_err(&err)?;
+    events
+        .emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0)
+        .map_err(&err)?;
     let mut stats = ProcessStats::new(&s);
-    let mut setpoint: Option<AttitudeSetpoint> = None;
     let (att_div, pos_div) = (
         rates.divisor(rates.attitude_hz),
         rates.divisor(rates.position_hz),
     );
-    if lockstep || cfg.attitude.trigger == Trigger::Event {
-        let imu_listener = s.ipc.listener::<ImuTopic>().map_err(&err)?;
+    let event_driven = !realtime || cfg.attitude.trigger == Trigger::Event;
+    let imu_listener = event_driven
+        .then(|| s.ipc.listener::<ImuTopic>())
+        .transpose()
+        .map_err(&err)?;
+    if !realtime {
+        let imu_listener = imu_listener.expect("lockstep listens");
         let sp_listener = s.ipc.listener::<SetpointTopic>().map_err(&err)?;
         let mut last_tick: Option<u64> = None;
         while !stop_requested() {
             let fresh =
                 |m: &Imu| m.header.tick.is_multiple_of(att_div) && Some(m.header.tick) != last_tick;
-            let Some(imu) = wait_for(&mut imu_sub, &imu_listener, fresh, &[&out]).map_err(&err)?
+            let Some(m) =
+                wait_for(imu.subscriber(), &imu_listener, fresh, &[&out]).map_err(&err)?
             else {
                 break;
             };
-            let tick = imu.header.tick;
-            stats.cycle(uav_runtime::clock::now_ns());
+            let tick = m.header.tick;
+            stats.cycle(now_ns());
             last_tick = Some(tick);
-            if lockstep && tick.is_multiple_of(pos_div) {
+            if tick.is_multiple_of(pos_div) {
                 // The setpoint computed from this tick's camera sample.
-                match wait_for(
-                    &mut sp_sub,
+                let answer = wait_for(
+                    setpoint.subscriber(),
                     &sp_listener,
                     |sp| sp.header.tick == tick,
                     &[&out],
-                )
-                .map_err(&err)?
-                {
-                    Some(sp) => setpoint = Some(sp),
+                );
+                match answer.map_err(&err)? {
+                    Some(sp) => setpoint.set(sp),
                     None => break,
                 }
-            } else if let Some(sp) = sp_sub.latest().map_err(&err)? {
-                setpoint = Some(sp);
             }
-            if let Some(sp) = &setpoint {
-                cycle(&ctl, &imu, sp, &mut out).map_err(&err)?;
+            if let Some(sp) = setpoint.last() {
+                publish(&ctl, &m, &wire::setpoint(sp), &sp.header, &mut out).map_err(&err)?;
                 stats.published += 1;
             }
         }
-    } else {
-        let period_ns = 1_000_000_000 / u64::from(rates.attitude_hz);
-        let first = s.t0_ns + cfg.attitude.phase_us * 1000;
-        let mut periodic = Periodic::new(period_ns, first, cfg.realtime.spin_us * 1000);
-        let mut imu: Option<Imu> = None;
-        while !stop_requested() {
-            let release = periodic.wait();
-            stats.cycle(release.start_ns);
-            stats.skipped_releases += release.skipped;
-            if let Some(m) = imu_sub.latest().map_err(&err)? {
-                imu = Some(m);
-            }
-            if let Some(sp) = sp_sub.latest().map_err(&err)? {
-                setpoint = Some(sp);
-            }
-            if let (Some(m), Some(sp)) = (&imu, &setpoint) {
-                cycle(&ctl, m, sp, &mut out).map_err(&err)?;
-                stats.published += 1;
-            }
-        }
+        return stats.finish(args.out.as_deref());
     }
+    let period_ns = 1_000_000_000 / u64::from(rates.attitude_hz);
+    let first = s.t0_ns + cfg.attitude.phase_us * 1000;
+    let mut periodic = Periodic::new(period_ns, first, cfg.realtime.spin_us * 1000);
+    let hover_n = cfg.vehicle().hover_thrust_n();
+    let mut yaw = cfg.position.yaw_rad;
+    let mut in_failsafe = false;
+    let mut last_imu_tick: Option<u64> = None;
+    while !stop_requested() {
+        match &imu_listener {
+            None => {
+                let release = periodic.wait();
+                stats.cycle(release.start_ns);
+                stats.skipped_releases += release.skipped;
+            }
+            Some(l) => {
+                // A timeout still checks the ages (a dead plant).
+                if l.wait(std::time::Duration::from_nanos(5 * period_ns))
+                    .map_err(&err)?
+                {
+                    stats.cycle(now_ns());
+                }
+            }
+        }
+        let tick = last_imu_tick.unwrap_or(0);
+        let rejected = imu.poll(validate::imu).map_err(&err)?;
+        events
+            .rejected(rejected, event::INPUT_IMU, tick)
+            .map_err(&err)?;
+        let rejected = setpoint
+            .poll(|sp| validate::setpoint(sp, &limits))
+            .map_err(&err)?;
+        events
+            .rejected(rejected, event::INPUT_SETPOINT, tick)
+            .map_err(&err)?;
+        let now = now_ns();
+        let (imu_fresh, change) = imu.check(now);
+        events
+            .transition(change, event::INPUT_IMU, tick)
+            .map_err(&err)?;
+        let (sp_fresh, change) = setpoint.check(now);
+        events
+            .transition(change, event::INPUT_SETPOINT, tick)
+            .map_err(&err)?;
+        let Freshness::Fresh(m) = imu_fresh else {
+            continue; // no attitude measurement: publish nothing, wait
+        };
+        if imu_listener.is_some() && last_imu_tick == Some(m.header.tick) {
+            continue; // woken without a new sample
+        }
+        last_imu_tick = Some(m.header.tick);
+        let (sp, behind) = match sp_fresh {
+            Freshness::Fresh(sp) => {
+                yaw = yaw_of(&sp.rd);
+                if in_failsafe {
+                    in_failsafe = false;
+                    events
+                        .emit(
+                            event::FAILSAFE_LEFT,
+                            event::INPUT_SETPOINT,
+                            0.0,
+                            m.header.tick,
+                        )
+                        .map_err(&err)?;
+                }
+                (wire::setpoint(&sp), sp.header)
+            }
+            Freshness::Stale { last, age_ns } => {
+                if !in_failsafe {
+                    in_failsafe = true;
+                    let age_ms = age_ns as f64 * 1e-6;
+                    events
+                        .emit(
+                            event::FAILSAFE_ENTERED,
+                            event::INPUT_SETPOINT,
+                            age_ms,
+                            m.header.tick,
+                        )
+                        .map_err(&err)?;
+                }
+                (level_hold(yaw, hover_n), last.header)
+            }
+            Freshness::Missing => (level_hold(yaw, hover_n), AttitudeSetpoint::default().header),
+        };
+        publish(&ctl, &m, &sp, &behind, &mut out).map_err(&err)?;
+        stats.published += 1;
+    }
+    stats.rejected.insert("imu".into(), imu.rejected);
+    stats.rejected.insert("setpoint".into(), setpoint.rejected);
     stats.finish(args.out.as_deref())
 }

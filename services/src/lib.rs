@@ -4,13 +4,16 @@
 
 pub mod analyze;
 pub mod attitude_process;
+pub mod events;
 pub mod exit;
 pub mod flight_log;
+pub mod input;
 pub mod plant_process;
 pub mod position_process;
 pub mod process;
 pub mod recorder;
 pub mod simulate;
 pub mod supervisor;
+pub mod validate;
 pub mod wait;
 pub mod wire;

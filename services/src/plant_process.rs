@@ -2,19 +2,32 @@
 //! latest actuator command, and publishes the IMU, the camera and the truth
 //! on their ticks. Per physics tick `k`, the order of `uav-math`'s `sim`:
 //! sensors of tick `k`, the command to hold, the truth row, one step.
+//!
+//! Faults (real time): a stale actuator command is held for
+//! `actuator_hold_ms`, then the safe fallback (hover thrust, zero torque)
+//! is applied and reported. The state is saved every step, and a restarted
+//! plant resumes from it at the current tick (the downtime is a gap in the
+//! log, reported as an event).
 
-use uav_math::plant::{ActuatorCommand, Plant};
-use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, TruthTopic};
+use nalgebra::Vector3;
+use uav_math::plant::{ActuatorCommand, Plant, RigidBodyState};
+use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::Trigger;
-use uav_runtime::ipc::Wakeup;
+use uav_runtime::ipc::{StateStore, Wakeup};
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
+use crate::events::Events;
 use crate::exit::CommandError;
-use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, start};
+use crate::input::{Freshness, Input};
+use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start};
+use crate::validate::{self, Limits};
 use crate::wait::wait_for;
 use crate::wire;
+
+/// Name of the plant's state store.
+pub const STATE_STORE: &str = "plant-state";
 
 /// Wake-ups the consumer needs: events in lockstep and for an event trigger.
 fn wakeup(mode: Mode, consumer: Trigger) -> Wakeup {
@@ -25,11 +38,83 @@ fn wakeup(mode: Mode, consumer: Trigger) -> Wakeup {
     }
 }
 
+fn saved(tick: u64, s: &RigidBodyState, cmd: &ActuatorCommand) -> PlantSaved {
+    PlantSaved {
+        valid: 1,
+        tick,
+        pos_m: s.pos_m.into(),
+        vel_m_s: s.vel_m_s.into(),
+        r: uav_math::so3::to_row_major(&s.r),
+        omega_rad_s: s.omega_rad_s.into(),
+        thrust_n: cmd.thrust_n,
+        torque_nm: cmd.torque_nm.into(),
+    }
+}
+
+fn restored(p: &PlantSaved) -> (RigidBodyState, ActuatorCommand) {
+    (
+        RigidBodyState {
+            pos_m: Vector3::from(p.pos_m),
+            vel_m_s: Vector3::from(p.vel_m_s),
+            r: uav_math::so3::from_row_major(&p.r),
+            omega_rad_s: Vector3::from(p.omega_rad_s),
+        },
+        ActuatorCommand {
+            thrust_n: p.thrust_n,
+            torque_nm: Vector3::from(p.torque_nm),
+        },
+    )
+}
+
+/// The command to hold in real time, from the actuator input's freshness.
+struct CommandHold {
+    fallback: ActuatorCommand,
+    hold_ns: u64,
+    started_ns: u64,
+    in_fallback: bool,
+}
+
+impl CommandHold {
+    /// Returns the command to apply, and whether the fallback was just
+    /// entered (`Some(true)`) or left (`Some(false)`).
+    fn apply(
+        &mut self,
+        f: Freshness<uav_msgs::Actuator>,
+        cmd: &mut ActuatorCommand,
+        now: u64,
+        timeout_ns: u64,
+    ) -> Option<bool> {
+        let too_old = match f {
+            Freshness::Fresh(a) => {
+                *cmd = wire::command(&a);
+                return self.in_fallback.then(|| {
+                    self.in_fallback = false;
+                    false
+                });
+            }
+            Freshness::Stale { last, age_ns } => {
+                if !self.in_fallback {
+                    *cmd = wire::command(&last);
+                }
+                age_ns > timeout_ns + self.hold_ns
+            }
+            Freshness::Missing => now.saturating_sub(self.started_ns) > timeout_ns + self.hold_ns,
+        };
+        if too_old && !self.in_fallback {
+            self.in_fallback = true;
+            *cmd = self.fallback;
+            return Some(true);
+        }
+        None
+    }
+}
+
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let s = start("plant", args)?;
     let err = ipc_err("plant");
     let cfg = &s.config;
     let rates = cfg.rates();
+    let realtime = args.mode == Mode::Realtime;
     let mut imu_pub = s
         .ipc
         .publisher::<ImuTopic>(wakeup(args.mode, cfg.attitude.trigger))
@@ -42,64 +127,96 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         .ipc
         .publisher::<TruthTopic>(Wakeup::Silent)
         .map_err(&err)?;
-    let mut act_sub = s.ipc.subscriber::<ActuatorTopic>().map_err(&err)?;
-    let act_listener = match args.mode {
-        Mode::Lockstep => Some(s.ipc.listener::<ActuatorTopic>().map_err(&err)?),
-        Mode::Realtime => None,
-    };
+    let mut events = Events::new(&s.ipc, event::SOURCE_PLANT).map_err(&err)?;
+    let timeout_ns = ms_to_ns(cfg.plant.actuator_timeout_ms);
+    let mut actuator = Input::new(
+        s.ipc.subscriber::<ActuatorTopic>().map_err(&err)?,
+        realtime.then_some(timeout_ns),
+    );
+    let act_listener = (!realtime)
+        .then(|| s.ipc.listener::<ActuatorTopic>())
+        .transpose()
+        .map_err(&err)?;
+    let mut store = realtime
+        .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PlantSaved::default()))
+        .transpose()
+        .map_err(&err)?;
+    let limits = Limits::for_vehicle(&cfg.vehicle());
     let plant = Plant::new(cfg.vehicle());
     let dt_s = rates.ticks_to_s(1);
     let period_ns = 1_000_000_000 / u64::from(rates.physics_hz);
     let last_tick = args
         .duration
         .map(|d| (d * f64::from(rates.physics_hz)).round() as u64);
+    let div = |hz| rates.divisor(hz);
     let (imu_div, cam_div, truth_div, att_div) = (
-        rates.divisor(rates.imu_hz),
-        rates.divisor(rates.camera_hz),
-        rates.divisor(rates.log_hz),
-        rates.divisor(rates.attitude_hz),
+        div(rates.imu_hz),
+        div(rates.camera_hz),
+        div(rates.log_hz),
+        div(rates.attitude_hz),
     );
-    let mut state = cfg.initial_state();
-    // Before the first command arrives, real time holds hover thrust; in
-    // lockstep the first command is always waited for.
-    let mut cmd = ActuatorCommand {
+    let hover = ActuatorCommand {
         thrust_n: cfg.vehicle().hover_thrust_n(),
         ..ActuatorCommand::default()
     };
+    let mut hold = CommandHold {
+        fallback: hover,
+        hold_ns: ms_to_ns(cfg.plant.actuator_hold_ms),
+        started_ns: now_ns(),
+        in_fallback: false,
+    };
+    // Before the first command arrives, real time holds hover thrust; in
+    // lockstep the first command is always waited for.
+    let (mut state, mut cmd) = (cfg.initial_state(), hover);
+    let resume = store.as_ref().map(|st| st.read()).filter(|p| p.valid == 1);
+    if let Some(p) = &resume {
+        (state, cmd) = restored(p);
+    }
     let mut stats = ProcessStats::new(&s);
     let mut periodic = Periodic::new(period_ns, s.t0_ns, cfg.realtime.spin_us * 1000);
     let mut tick: u64 = 0;
+    let mut first = true;
     while !stop_requested() && last_tick.is_none_or(|last| tick <= last) {
-        let sample_ns = match args.mode {
-            Mode::Realtime => {
-                let release = periodic.wait();
-                stats.cycle(release.start_ns);
-                stats.skipped_releases += release.skipped;
-                // Physics keeps up with the clock through skipped releases,
-                // and the flight log keeps every truth row.
-                while tick < release.index {
-                    if tick.is_multiple_of(truth_div) {
-                        let at_ns = s.t0_ns + tick * period_ns;
-                        truth_pub
-                            .send(wire::truth(
-                                &state,
-                                &cmd,
-                                rates.tick_time_s(tick),
-                                tick,
-                                at_ns,
-                            ))
-                            .map_err(&err)?;
-                    }
-                    state = plant.step(&state, &cmd, dt_s);
-                    tick += 1;
+        let sample_ns = if realtime {
+            let release = periodic.wait();
+            stats.cycle(release.start_ns);
+            if first {
+                // A restarted plant resumes its saved state at the current
+                // tick; the downtime is a gap in the log.
+                tick = release.index;
+                if let Some(p) = &resume {
+                    let gap_ms = rates.ticks_to_s(tick.saturating_sub(p.tick)) * 1e3;
+                    events
+                        .emit(event::RESUMED_FROM_SAVED, event::SOURCE_PLANT, gap_ms, tick)
+                        .map_err(&err)?;
                 }
-                release.release_ns
+                first = false;
+            } else {
+                stats.skipped_releases += release.skipped;
             }
-            Mode::Lockstep => {
-                let now = now_ns();
-                stats.cycle(now);
-                now
+            // Physics keeps up with the clock through skipped releases,
+            // and the flight log keeps every truth row.
+            while tick < release.index {
+                if tick.is_multiple_of(truth_div) {
+                    let at_ns = s.t0_ns + tick * period_ns;
+                    truth_pub
+                        .send(wire::truth(
+                            &state,
+                            &cmd,
+                            rates.tick_time_s(tick),
+                            tick,
+                            at_ns,
+                        ))
+                        .map_err(&err)?;
+                }
+                state = plant.step(&state, &cmd, dt_s);
+                tick += 1;
             }
+            release.release_ns
+        } else {
+            let now = now_ns();
+            stats.cycle(now);
+            now
         };
         if tick.is_multiple_of(imu_div) {
             imu_pub
@@ -113,14 +230,33 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         }
         match &act_listener {
             None => {
-                if let Some(a) = act_sub.latest().map_err(&err)? {
-                    cmd = wire::command(&a);
+                let rejected = actuator
+                    .poll(|a| validate::actuator(a, &limits))
+                    .map_err(&err)?;
+                events
+                    .rejected(rejected, event::INPUT_ACTUATOR, tick)
+                    .map_err(&err)?;
+                let now = now_ns();
+                let (fresh, change) = actuator.check(now);
+                events
+                    .transition(change, event::INPUT_ACTUATOR, tick)
+                    .map_err(&err)?;
+                match hold.apply(fresh, &mut cmd, now, timeout_ns) {
+                    Some(true) => {
+                        events.emit(event::FALLBACK_APPLIED, event::INPUT_ACTUATOR, 0.0, tick)
+                    }
+                    Some(false) => {
+                        events.emit(event::FAILSAFE_LEFT, event::INPUT_ACTUATOR, 0.0, tick)
+                    }
+                    None => Ok(()),
                 }
+                .map_err(&err)?;
             }
             Some(listener) if tick.is_multiple_of(att_div) => {
                 // Lockstep: the command computed from this tick's samples.
+                let sub = actuator.subscriber();
                 let answer = wait_for(
-                    &mut act_sub,
+                    sub,
                     listener,
                     |a| a.header.tick == tick,
                     &[&imu_pub, &cam_pub],
@@ -139,8 +275,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 .map_err(&err)?;
             stats.published += 1;
         }
+        if let Some(st) = &mut store {
+            st.write(saved(tick, &state, &cmd)).map_err(&err)?;
+        }
         state = plant.step(&state, &cmd, dt_s);
         tick += 1;
     }
+    stats.rejected.insert("actuator".into(), actuator.rejected);
     stats.finish(args.out.as_deref())
 }

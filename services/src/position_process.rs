@@ -1,29 +1,61 @@
 //! `uav-position`: the position law (15)-(16) on the latest camera sample,
 //! publishing the attitude setpoint `(R^d, T)` and its virtual states.
+//!
+//! Faults (real time): a stale camera stops the publishing (the attitude
+//! loop then holds the vehicle level). The virtual states are saved every
+//! cycle; a restarted position loop resumes from them if they are fresh
+//! (bumpless), otherwise it starts as Proposition 1 does.
 
 use nalgebra::Vector3;
-use uav_math::position::PositionController;
+use uav_math::position::{PositionController, VirtualState};
 use uav_math::sim::Rates;
-use uav_msgs::{Camera, CameraTopic, SetpointTopic};
+use uav_msgs::{Camera, CameraTopic, PositionSaved, SetpointTopic, event};
+use uav_runtime::clock::now_ns;
 use uav_runtime::config::{Config, Trigger};
-use uav_runtime::ipc::{IpcError, Publisher, Wakeup};
+use uav_runtime::ipc::{IpcError, Publisher, StateStore, Wakeup};
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
+use crate::events::Events;
 use crate::exit::CommandError;
-use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, start};
+use crate::input::{Freshness, Input};
+use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start};
+use crate::validate;
 use crate::wait::wait_for;
 use crate::wire;
 
-/// The controller and what it last consumed.
+/// Name of the position loop's state store.
+pub const STATE_STORE: &str = "position-state";
+
+/// The controller, what it last consumed, and where it saves its state.
 struct PositionLoop {
     config: Config,
     rates: Rates,
     controller: Option<PositionController>,
     last_tick: Option<u64>,
+    store: Option<StateStore<PositionSaved>>,
 }
 
 impl PositionLoop {
+    /// Resumes from the saved virtual states if they are fresh enough.
+    /// Returns their age in ms if it did.
+    fn resume(&mut self, now: u64) -> Option<f64> {
+        let saved = self.store.as_ref()?.read();
+        let age_ms = now.saturating_sub(saved.sample_ns) as f64 * 1e-6;
+        if saved.valid != 1 || age_ms > self.config.position.resume_max_age_ms {
+            return None;
+        }
+        let v = VirtualState {
+            q_m: Vector3::from(saved.q_m),
+            w_m: Vector3::from(saved.w_m),
+            held_pos_m: Vector3::from(saved.held_pos_m),
+        };
+        let (g, veh) = (self.config.position_gains(), self.config.vehicle());
+        self.controller = Some(PositionController::resume(g, veh, v));
+        self.last_tick = Some(saved.tick);
+        Some(age_ms)
+    }
+
     /// One cycle on camera sample `cam`: `dt` from the sample ticks (0 for
     /// the first, which starts the virtual states as Proposition 1 does).
     fn cycle(&mut self, cam: &Camera, out: &mut Publisher<SetpointTopic>) -> Result<(), IpcError> {
@@ -36,10 +68,20 @@ impl PositionLoop {
             .controller
             .get_or_insert_with(|| PositionController::new(gains, vehicle, pos));
         let sp = ctl.update(pos, dt);
-        let v = ctl.state();
+        let v = *ctl.state();
         let h = wire::header(cam.header.tick, cam.header.sample_ns);
         out.send(wire::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
         self.last_tick = Some(cam.header.tick);
+        if let Some(store) = &mut self.store {
+            store.write(PositionSaved {
+                valid: 1,
+                tick: cam.header.tick,
+                sample_ns: cam.header.sample_ns,
+                q_m: v.q_m.into(),
+                w_m: v.w_m.into(),
+                held_pos_m: v.held_pos_m.into(),
+            })?;
+        }
         Ok(())
     }
 }
@@ -49,61 +91,104 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let err = ipc_err("position");
     let cfg = s.config;
     let rates = cfg.rates();
-    let mut cam_sub = s.ipc.subscriber::<CameraTopic>().map_err(&err)?;
-    let event_driven = args.mode == Mode::Lockstep || cfg.position.trigger == Trigger::Event;
-    let cam_listener = if event_driven {
-        Some(s.ipc.listener::<CameraTopic>().map_err(&err)?)
-    } else {
-        None
-    };
-    let wakeup = if args.mode == Mode::Lockstep {
-        Wakeup::Notify
-    } else {
+    let realtime = args.mode == Mode::Realtime;
+    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION).map_err(&err)?;
+    let timeout = realtime.then(|| ms_to_ns(cfg.position.camera_timeout_ms));
+    let mut camera = Input::new(s.ipc.subscriber::<CameraTopic>().map_err(&err)?, timeout);
+    let event_driven = !realtime || cfg.position.trigger == Trigger::Event;
+    let listener = event_driven
+        .then(|| s.ipc.listener::<CameraTopic>())
+        .transpose()
+        .map_err(&err)?;
+    let wakeup = if realtime {
         Wakeup::Silent
+    } else {
+        Wakeup::Notify
     };
     let mut out = s.ipc.publisher::<SetpointTopic>(wakeup).map_err(&err)?;
+    let store = realtime
+        .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PositionSaved::default()))
+        .transpose()
+        .map_err(&err)?;
     let mut lp = PositionLoop {
         config: cfg,
         rates,
         controller: None,
         last_tick: None,
+        store,
     };
     let mut stats = ProcessStats::new(&s);
+    let resumed = lp.resume(now_ns());
+    let (kind, value) = resumed.map_or((event::FRESH_START, 0.0), |age| {
+        (event::RESUMED_FROM_SAVED, age)
+    });
+    events
+        .emit(
+            kind,
+            event::SOURCE_POSITION,
+            value,
+            lp.last_tick.unwrap_or(0),
+        )
+        .map_err(&err)?;
     let div = rates.divisor(rates.position_hz);
-    match cam_listener {
-        Some(listener) => {
-            // Every new camera sample that falls on a position tick.
-            while !stop_requested() {
-                let last = lp.last_tick;
-                let fresh =
-                    |c: &Camera| c.header.tick.is_multiple_of(div) && Some(c.header.tick) != last;
-                let Some(cam) = wait_for(&mut cam_sub, &listener, fresh, &[&out]).map_err(&err)?
-                else {
-                    break;
-                };
-                stats.cycle(uav_runtime::clock::now_ns());
+    if !realtime {
+        // Lockstep: every camera sample that falls on a position tick.
+        let listener = listener.expect("lockstep listens");
+        while !stop_requested() {
+            let last = lp.last_tick;
+            let fresh =
+                |c: &Camera| c.header.tick.is_multiple_of(div) && Some(c.header.tick) != last;
+            let Some(cam) =
+                wait_for(camera.subscriber(), &listener, fresh, &[&out]).map_err(&err)?
+            else {
+                break;
+            };
+            stats.cycle(now_ns());
+            lp.cycle(&cam, &mut out).map_err(&err)?;
+            stats.published += 1;
+        }
+        return stats.finish(args.out.as_deref());
+    }
+    let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
+    let first = s.t0_ns + cfg.position.phase_us * 1000;
+    let mut periodic = Periodic::new(period_ns, first, cfg.realtime.spin_us * 1000);
+    let wait_ns = timeout.unwrap_or(period_ns);
+    while !stop_requested() {
+        // Released by the timer, or woken by the camera's event.
+        match &listener {
+            None => {
+                let release = periodic.wait();
+                stats.cycle(release.start_ns);
+                stats.skipped_releases += release.skipped;
+            }
+            Some(l) => {
+                // A timeout still checks the camera's age (a dead plant).
+                if l.wait(std::time::Duration::from_nanos(wait_ns))
+                    .map_err(&err)?
+                {
+                    stats.cycle(now_ns());
+                }
+            }
+        }
+        let rejected = camera.poll(validate::camera).map_err(&err)?;
+        let tick = lp.last_tick.unwrap_or(0);
+        events
+            .rejected(rejected, event::INPUT_CAMERA, tick)
+            .map_err(&err)?;
+        let (fresh, change) = camera.check(now_ns());
+        events
+            .transition(change, event::INPUT_CAMERA, tick)
+            .map_err(&err)?;
+        if let Freshness::Fresh(cam) = fresh {
+            // The timer runs every release; an event, once per new sample on a position tick.
+            let due = listener.is_none()
+                || (Some(cam.header.tick) != lp.last_tick && cam.header.tick.is_multiple_of(div));
+            if due {
                 lp.cycle(&cam, &mut out).map_err(&err)?;
                 stats.published += 1;
             }
         }
-        None => {
-            let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
-            let first = s.t0_ns + cfg.position.phase_us * 1000;
-            let mut periodic = Periodic::new(period_ns, first, cfg.realtime.spin_us * 1000);
-            let mut latest: Option<Camera> = None;
-            while !stop_requested() {
-                let release = periodic.wait();
-                stats.cycle(release.start_ns);
-                stats.skipped_releases += release.skipped;
-                if let Some(c) = cam_sub.latest().map_err(&err)? {
-                    latest = Some(c);
-                }
-                if let Some(cam) = latest {
-                    lp.cycle(&cam, &mut out).map_err(&err)?;
-                    stats.published += 1;
-                }
-            }
-        }
     }
+    stats.rejected.insert("camera".into(), camera.rejected);
     stats.finish(args.out.as_deref())
 }

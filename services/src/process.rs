@@ -124,6 +124,8 @@ pub struct ProcessStats {
     pub skipped_releases: u64,
     /// Outputs published.
     pub published: u64,
+    /// Samples rejected (NaN, infinity, out of range), per input.
+    pub rejected: std::collections::BTreeMap<String, u64>,
     pub first_cycle_ns: u64,
     pub last_cycle_ns: u64,
     /// Measured cycle rate, `(cycles - 1) / (last - first)`.
@@ -183,4 +185,9 @@ pub fn main_with(body: impl FnOnce() -> Result<(), CommandError>) -> std::proces
             std::process::ExitCode::from(e.exit_code() as u8)
         }
     }
+}
+
+/// Milliseconds of the config as nanoseconds.
+pub fn ms_to_ns(ms: f64) -> u64 {
+    (ms * 1e6).round() as u64
 }

@@ -123,7 +123,123 @@ macro_rules! impl_message {
         }
     )*};
 }
-impl_message!(Imu, Camera, AttitudeSetpoint, Actuator, Truth);
+/// Something that happened in the stack: a stale input detected, a
+/// failsafe entered or left, a sample rejected, a process killed, exited,
+/// restarted or resumed. Every process (and the supervisor) publishes these
+/// on one topic and the recorder writes them to `events.csv`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::Event")]
+pub struct Event {
+    /// `sample_ns` is when it happened; `tick` the physics tick if known.
+    pub header: Header,
+    /// One of the [`event`] kinds.
+    pub kind: u32,
+    /// The process that reports it ([`event::SOURCE_PLANT`] ...).
+    pub source: u32,
+    /// What it is about: an input ([`event::INPUT_IMU`] ...) or a process.
+    pub subject: u32,
+    pub _reserved: u32,
+    /// A number that goes with it (an age in ms, a count, a pid).
+    pub value: f64,
+}
+
+/// Codes of [`Event`]; `name` gives their words for the log.
+pub mod event {
+    pub const STARTED: u32 = 1;
+    pub const INPUT_STALE: u32 = 2;
+    pub const INPUT_BACK: u32 = 3;
+    pub const FAILSAFE_ENTERED: u32 = 4;
+    pub const FAILSAFE_LEFT: u32 = 5;
+    pub const REJECTED: u32 = 6;
+    pub const RESUMED_FROM_SAVED: u32 = 7;
+    pub const FRESH_START: u32 = 8;
+    pub const KILL_SENT: u32 = 9;
+    pub const PROCESS_EXITED: u32 = 10;
+    pub const DEAD_NODE_CLEANED: u32 = 11;
+    pub const RESTARTED: u32 = 12;
+    pub const FALLBACK_APPLIED: u32 = 13;
+
+    pub const SOURCE_SUPERVISOR: u32 = 0;
+    pub const SOURCE_PLANT: u32 = 1;
+    pub const SOURCE_POSITION: u32 = 2;
+    pub const SOURCE_ATTITUDE: u32 = 3;
+
+    pub const INPUT_IMU: u32 = 11;
+    pub const INPUT_CAMERA: u32 = 12;
+    pub const INPUT_SETPOINT: u32 = 13;
+    pub const INPUT_ACTUATOR: u32 = 14;
+
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            STARTED => "started",
+            INPUT_STALE => "input_stale",
+            INPUT_BACK => "input_back",
+            FAILSAFE_ENTERED => "failsafe_entered",
+            FAILSAFE_LEFT => "failsafe_left",
+            REJECTED => "rejected",
+            RESUMED_FROM_SAVED => "resumed_from_saved",
+            FRESH_START => "fresh_start",
+            KILL_SENT => "kill_sent",
+            PROCESS_EXITED => "process_exited",
+            DEAD_NODE_CLEANED => "dead_node_cleaned",
+            RESTARTED => "restarted",
+            FALLBACK_APPLIED => "fallback_applied",
+            _ => "unknown",
+        }
+    }
+
+    /// Words for a source or subject code.
+    pub fn party(code: u32) -> &'static str {
+        match code {
+            SOURCE_SUPERVISOR => "supervisor",
+            SOURCE_PLANT => "plant",
+            SOURCE_POSITION => "position",
+            SOURCE_ATTITUDE => "attitude",
+            INPUT_IMU => "imu",
+            INPUT_CAMERA => "camera",
+            INPUT_SETPOINT => "setpoint",
+            INPUT_ACTUATOR => "actuator",
+            _ => "-",
+        }
+    }
+}
+
+/// What the position loop saves every cycle so that a restarted one
+/// resumes where the dead one stopped (bumpless).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::PositionSaved")]
+pub struct PositionSaved {
+    /// 0 until a position loop has saved a state.
+    pub valid: u64,
+    /// Tick and time of the camera sample the state belongs to.
+    pub tick: u64,
+    pub sample_ns: u64,
+    pub q_m: [f64; 3],
+    pub w_m: [f64; 3],
+    pub held_pos_m: [f64; 3],
+}
+
+/// What the plant saves every physics step so that a restarted plant
+/// resumes from it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::PlantSaved")]
+pub struct PlantSaved {
+    /// 0 until a plant has saved a state.
+    pub valid: u64,
+    /// The tick this state is at (before stepping it).
+    pub tick: u64,
+    pub pos_m: [f64; 3],
+    pub vel_m_s: [f64; 3],
+    pub r: [f64; 9],
+    pub omega_rad_s: [f64; 3],
+    pub thrust_n: f64,
+    pub torque_nm: [f64; 3],
+}
+
+impl_message!(Imu, Camera, AttitudeSetpoint, Actuator, Truth, Event);
 
 /// Quality of service of a publish-subscribe service (and the sizes of its event twin).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -132,7 +248,7 @@ pub struct Qos {
     pub history_size: usize,
     /// Largest queue a subscriber may ask for (the recorder's, which must see every sample).
     pub subscriber_max_buffer_size: usize,
-    /// Queue of a consumer's subscriber: 1 on control topics (latest value wins).
+    /// Queue of a consumer's subscriber, drained every cycle (newest valid sample wins).
     pub consumer_buffer_size: usize,
     /// On a full subscriber queue the publisher overwrites the oldest sample (never blocks).
     pub enable_safe_overflow: bool,
@@ -144,21 +260,24 @@ pub struct Qos {
 /// Samples the recorder's subscriber on a control topic queues: 2 s at 1 kHz.
 pub const CONTROL_RECORD_BUFFER: usize = 2048;
 
-/// Control topics keep only the latest sample for their consumers: history 1 (a late
-/// subscriber gets the last sample at once), consumer buffer 1, safe overflow (a publisher
-/// never blocks on a dead or slow subscriber). The recorder alone subscribes with a deep queue
-/// ([`CONTROL_RECORD_BUFFER`]) on the same service, so that the flight log has every setpoint
-/// and actuator command while the loops still see only the newest. Two publishers so that a
-/// restarted process (or a test publisher) fits beside a not yet cleaned dead one; eight
-/// subscribers for the consumer, the recorder, tests and a restart.
+/// Control topics are latest-value-wins for their consumers: history 1 (a late subscriber
+/// gets the last sample at once), safe overflow (a publisher never blocks on a dead or slow
+/// subscriber), and a consumer queue of 4 that the consumer drains every cycle, keeping the
+/// newest *valid* sample. The queue is 4 rather than 1 so that a malformed sample (NaN, out of
+/// range) can neither hide the good sample published just before it nor go uncounted: every
+/// sample that arrived since the last cycle is checked. The recorder alone subscribes with a
+/// deep queue ([`CONTROL_RECORD_BUFFER`]) on the same service, so that the flight log has every
+/// setpoint and actuator command. Two publishers so that a restarted process (or a test
+/// publisher) fits beside a not yet cleaned dead one; eight subscribers for the consumer, the
+/// recorder, tests and a restart.
 pub const CONTROL_QOS: Qos = Qos {
     history_size: 1,
     subscriber_max_buffer_size: CONTROL_RECORD_BUFFER,
-    consumer_buffer_size: 1,
+    consumer_buffer_size: 4,
     enable_safe_overflow: true,
     max_publishers: 2,
     max_subscribers: 8,
-    max_nodes: 16,
+    max_nodes: 24,
 };
 
 /// Samples a log subscriber can queue: 2.05 s at a 4 kHz truth rate.
@@ -183,7 +302,19 @@ pub const LOG_QOS: Qos = Qos {
     enable_safe_overflow: true,
     max_publishers: 2,
     max_subscribers: 4,
-    max_nodes: 16,
+    max_nodes: 24,
+};
+
+/// The event stream: deep for the recorder, room for every process, the
+/// supervisor and restarted processes beside not yet cleaned dead ones.
+pub const EVENT_QOS: Qos = Qos {
+    history_size: 0,
+    subscriber_max_buffer_size: 1024,
+    consumer_buffer_size: 1024,
+    enable_safe_overflow: true,
+    max_publishers: 12,
+    max_subscribers: 4,
+    max_nodes: 24,
 };
 
 /// A topic: one publish-subscribe service plus an event service of the same name.
@@ -229,6 +360,10 @@ topic!(
     /// Plant to recorder, every physics step that is logged.
     TruthTopic, Truth, "truth", LOG_QOS
 );
+topic!(
+    /// Every process and the supervisor to the recorder.
+    EventTopic, Event, "events", EVENT_QOS
+);
 
 #[cfg(test)]
 mod tests {
@@ -271,7 +406,7 @@ mod tests {
         ];
         assert_eq!(names, ["imu", "camera", "setpoint", "actuator", "truth"]);
         assert_eq!(ImuTopic::QOS.history_size, 1);
-        assert_eq!(ImuTopic::QOS.consumer_buffer_size, 1);
+        assert_eq!(ImuTopic::QOS.consumer_buffer_size, 4);
         const { assert!(ActuatorTopic::QOS.enable_safe_overflow) };
         // ~2 s at 4 kHz
         const { assert!(TruthTopic::QOS.subscriber_max_buffer_size >= 8000) };

@@ -80,6 +80,11 @@ pub struct PositionSection {
     /// Timer trigger: each release comes this long after the camera sample
     /// time it is meant to read.
     pub phase_us: u64,
+    /// A camera sample older than this is stale: stop publishing, wait.
+    pub camera_timeout_ms: f64,
+    /// A restarted position loop resumes from the saved virtual states if
+    /// they are at most this old; otherwise it starts as Proposition 1.
+    pub resume_max_age_ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -94,6 +99,11 @@ pub struct AttitudeSection {
     /// Timer trigger: each release comes this long after the IMU sample
     /// time it is meant to read.
     pub phase_us: u64,
+    /// An IMU sample older than this is stale: stop publishing, wait.
+    pub imu_timeout_ms: f64,
+    /// A setpoint whose camera sample is older than this is stale: hold the
+    /// vehicle level with the last yaw at hover thrust.
+    pub setpoint_timeout_ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -111,6 +121,25 @@ pub struct PlantSection {
     pub camera_hz: u32,
     /// Rate of the truth stream (the flight log) and of `sim`'s CSV rows.
     pub truth_hz: u32,
+    /// An actuator command whose IMU sample is older than this is stale.
+    pub actuator_timeout_ms: f64,
+    /// A stale command is held this much longer, then the safe fallback
+    /// (hover thrust, zero torque) is applied.
+    pub actuator_hold_ms: f64,
+}
+
+/// What the supervisor does when a process dies.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupervisorSection {
+    /// Restart a process that died.
+    pub restart: bool,
+    /// Wait this long after cleaning the dead node before restarting.
+    pub restart_backoff_ms: f64,
+    /// At most this many restarts within `restart_window_s`; one more stops
+    /// the run with an error.
+    pub max_restarts: u32,
+    pub restart_window_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -158,6 +187,7 @@ pub struct Config {
     pub initial: InitialSection,
     pub cores: CoresSection,
     pub realtime: RealtimeSection,
+    pub supervisor: SupervisorSection,
 }
 
 // Defaults: reference case 1 (tests/reference/case1.toml), physics 4 kHz,
@@ -181,6 +211,8 @@ impl Default for PositionSection {
             rate_hz: 50,
             trigger: Trigger::Timer,
             phase_us: 400,
+            camera_timeout_ms: 100.0,
+            resume_max_age_ms: 1000.0,
         }
     }
 }
@@ -194,6 +226,8 @@ impl Default for AttitudeSection {
             rate_hz: 1000,
             trigger: Trigger::Timer,
             phase_us: 150,
+            imu_timeout_ms: 5.0,
+            setpoint_timeout_ms: 60.0,
         }
     }
 }
@@ -212,6 +246,18 @@ impl Default for PlantSection {
             imu_hz: 1000,
             camera_hz: 50,
             truth_hz: 200,
+            actuator_timeout_ms: 5.0,
+            actuator_hold_ms: 20.0,
+        }
+    }
+}
+impl Default for SupervisorSection {
+    fn default() -> Self {
+        Self {
+            restart: true,
+            restart_backoff_ms: 20.0,
+            max_restarts: 5,
+            restart_window_s: 10.0,
         }
     }
 }
@@ -499,6 +545,37 @@ impl Config {
                 "initial.rotation",
                 shown,
                 "must have determinant +1 (a rotation, not a reflection)",
+            ));
+        }
+        for (key, ms) in [
+            ("position.camera_timeout_ms", p.camera_timeout_ms),
+            ("position.resume_max_age_ms", p.resume_max_age_ms),
+            ("attitude.imu_timeout_ms", a.imu_timeout_ms),
+            ("attitude.setpoint_timeout_ms", a.setpoint_timeout_ms),
+            ("plant.actuator_timeout_ms", pl.actuator_timeout_ms),
+            (
+                "supervisor.restart_window_s",
+                self.supervisor.restart_window_s,
+            ),
+        ] {
+            positive(key, ms)?;
+        }
+        for (key, ms) in [
+            ("plant.actuator_hold_ms", pl.actuator_hold_ms),
+            (
+                "supervisor.restart_backoff_ms",
+                self.supervisor.restart_backoff_ms,
+            ),
+        ] {
+            if !(ms.is_finite() && ms >= 0.0) {
+                return Err(ConfigError::new(key, ms, "must be a finite number >= 0"));
+            }
+        }
+        if self.supervisor.restart && self.supervisor.max_restarts == 0 {
+            return Err(ConfigError::new(
+                "supervisor.max_restarts",
+                0,
+                "must be >= 1 when supervisor.restart is on",
             ));
         }
         let cores = crate::rt::online_cores();

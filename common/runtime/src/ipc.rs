@@ -576,8 +576,8 @@ impl Ipc {
         })
     }
 
-    /// A consumer's subscriber on topic `T`: queue of `T::QOS.consumer_buffer_size` (1 on
-    /// control topics: latest value wins).
+    /// A consumer's subscriber on topic `T`: queue of `T::QOS.consumer_buffer_size` (4 on
+    /// control topics, drained every cycle: latest value wins).
     pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<T>, IpcError> {
         self.subscriber_with_buffer(T::QOS.consumer_buffer_size)
     }
@@ -725,6 +725,17 @@ impl<T: Topic> Subscriber<T> {
             .receive()
             .map_err(Self::receive_err)?
             .map(|s| *s.payload()))
+    }
+
+    /// Hands every queued sample, oldest first, to `f`; returns how many (a consumer checks
+    /// each and keeps the newest valid one).
+    pub fn drain_each(&mut self, mut f: impl FnMut(T::Msg)) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(s) = self.port.receive().map_err(Self::receive_err)? {
+            f(*s.payload());
+            n += 1;
+        }
+        Ok(n)
     }
 
     /// Whether a sample is queued.

@@ -1,0 +1,132 @@
+//! Checks of incoming samples. A sample with NaN, infinity or a value out
+//! of its physical range is rejected, counted and treated as missing. The
+//! ranges are wide (physically absurd values, not saturation): they catch a
+//! broken producer without ever touching a real command.
+
+use uav_math::params::Vehicle;
+use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Imu};
+
+/// Largest position magnitude accepted (m).
+pub const MAX_POSITION_M: f64 = 1.0e4;
+/// Largest body rate accepted (rad/s).
+pub const MAX_RATE_RAD_S: f64 = 1.0e3;
+/// Largest thrust accepted, as a multiple of `m g`.
+pub const MAX_THRUST_G: f64 = 10.0;
+/// Largest angular acceleration a torque may ask for (rad/s^2): the torque
+/// bound is this times the largest principal inertia.
+pub const MAX_ANGULAR_ACCEL: f64 = 1.0e6;
+/// Largest `|R^T R - I|` entry accepted for a rotation.
+pub const ROTATION_TOLERANCE: f64 = 1.0e-6;
+
+/// The bounds for one vehicle.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    pub thrust_max_n: f64,
+    pub torque_max_nm: f64,
+}
+
+impl Limits {
+    pub fn for_vehicle(v: &Vehicle) -> Self {
+        Self {
+            thrust_max_n: MAX_THRUST_G * v.hover_thrust_n(),
+            torque_max_nm: MAX_ANGULAR_ACCEL * v.inertia_kg_m2.max(),
+        }
+    }
+}
+
+fn finite(values: &[f64]) -> bool {
+    values.iter().all(|x| x.is_finite())
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+fn rotation(r: &[f64; 9]) -> bool {
+    let m = uav_math::so3::from_row_major(r);
+    finite(r)
+        && uav_math::so3::orthonormality_error(&m) <= ROTATION_TOLERANCE
+        && m.determinant() > 0.0
+}
+
+pub fn imu(m: &Imu) -> bool {
+    rotation(&m.r) && finite(&m.omega_rad_s) && norm(&m.omega_rad_s) <= MAX_RATE_RAD_S
+}
+
+pub fn camera(m: &Camera) -> bool {
+    finite(&m.pos_m) && norm(&m.pos_m) <= MAX_POSITION_M
+}
+
+pub fn setpoint(m: &AttitudeSetpoint, limits: &Limits) -> bool {
+    rotation(&m.rd)
+        && m.thrust_n.is_finite()
+        && (0.0..=limits.thrust_max_n).contains(&m.thrust_n)
+        && finite(&m.q_m)
+        && finite(&m.w_m)
+}
+
+pub fn actuator(m: &Actuator, limits: &Limits) -> bool {
+    m.thrust_n.is_finite()
+        && (0.0..=limits.thrust_max_n).contains(&m.thrust_n)
+        && finite(&m.torque_nm)
+        && norm(&m.torque_nm) <= limits.torque_max_nm
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> Limits {
+        Limits {
+            thrust_max_n: 98.1,
+            torque_max_nm: 14_800.0,
+        }
+    }
+
+    fn good_setpoint() -> AttitudeSetpoint {
+        AttitudeSetpoint {
+            rd: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            thrust_n: 9.81,
+            ..AttitudeSetpoint::default()
+        }
+    }
+
+    #[test]
+    fn a_good_setpoint_passes_and_each_corruption_is_rejected() {
+        assert!(setpoint(&good_setpoint(), &limits()));
+        let corrupt: [fn(&mut AttitudeSetpoint); 6] = [
+            |s| s.thrust_n = f64::NAN,
+            |s| s.thrust_n = f64::INFINITY,
+            |s| s.thrust_n = -1.0,
+            |s| s.thrust_n = 1e6,
+            |s| s.rd[4] = 1.1,
+            |s| s.q_m[0] = f64::NAN,
+        ];
+        for c in corrupt {
+            let mut s = good_setpoint();
+            c(&mut s);
+            assert!(!setpoint(&s, &limits()), "{s:?}");
+        }
+    }
+
+    #[test]
+    fn a_reflection_is_not_a_rotation() {
+        let mut s = good_setpoint();
+        s.rd[0] = -1.0;
+        assert!(!setpoint(&s, &limits()));
+    }
+
+    #[test]
+    fn actuator_torque_and_thrust_bounds() {
+        let mut a = Actuator {
+            thrust_n: 9.81,
+            torque_nm: [5.5, 5.5, 0.5],
+            ..Actuator::default()
+        };
+        assert!(actuator(&a, &limits()));
+        a.torque_nm[1] = 1e9;
+        assert!(!actuator(&a, &limits()));
+        a.torque_nm[1] = f64::NEG_INFINITY;
+        assert!(!actuator(&a, &limits()));
+    }
+}
