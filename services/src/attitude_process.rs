@@ -135,7 +135,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     }
     let period_ns = 1_000_000_000 / u64::from(rates.attitude_hz);
     let first = s.t0_ns + cfg.attitude.phase_us * 1000;
-    let mut periodic = Periodic::new(period_ns, first, cfg.realtime.spin_us * 1000);
+    let mut periodic = Periodic::joining(period_ns, first, cfg.realtime.spin_us * 1000, now_ns());
     let hover_n = cfg.vehicle().hover_thrust_n();
     let mut yaw = cfg.position.yaw_rad;
     let mut in_failsafe = false;

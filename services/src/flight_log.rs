@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 
 use nalgebra::{Matrix3, Vector3};
 use uav_math::sim::Rates;
-use uav_msgs::{Actuator, AttitudeSetpoint, Truth};
+use uav_msgs::{Actuator, AttitudeSetpoint, Event, Truth, event};
 
 /// Columns of the combined log (`sim` CSV): the reference's columns, then
 /// the applied torque.
@@ -124,4 +124,23 @@ pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
     push(out, m.thrust_n);
     push_all(out, &m.torque_nm);
     push_int(out, m.setpoint_tick);
+}
+
+/// Columns of `events.csv`: `t` in seconds since the stack's time origin.
+pub const EVENT_COLUMNS: &str = "t,wall_ns,tick,source,kind,subject,value";
+
+/// An `events.csv` row.
+pub fn format_event(out: &mut String, m: &Event, t0_ns: u64) {
+    out.clear();
+    push(out, (m.header.sample_ns as f64 - t0_ns as f64) * 1e-9);
+    push_int(out, m.header.sample_ns);
+    push_int(out, m.header.tick);
+    let _ = write!(
+        out,
+        ",{},{},{}",
+        event::party(m.source),
+        event::name(m.kind),
+        event::party(m.subject)
+    );
+    push(out, m.value);
 }

@@ -162,7 +162,8 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let mut hold = CommandHold {
         fallback: hover,
         hold_ns: ms_to_ns(cfg.plant.actuator_hold_ms),
-        started_ns: now_ns(),
+        // Counted from tick 0 (or from now, for a restarted plant).
+        started_ns: now_ns().max(s.t0_ns),
         in_fallback: false,
     };
     // Before the first command arrives, real time holds hover thrust; in
@@ -173,7 +174,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         (state, cmd) = restored(p);
     }
     let mut stats = ProcessStats::new(&s);
-    let mut periodic = Periodic::new(period_ns, s.t0_ns, cfg.realtime.spin_us * 1000);
+    let mut periodic = Periodic::joining(period_ns, s.t0_ns, cfg.realtime.spin_us * 1000, now_ns());
     let mut tick: u64 = 0;
     let mut first = true;
     while !stop_requested() && last_tick.is_none_or(|last| tick <= last) {

@@ -151,7 +151,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     }
     let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
     let first = s.t0_ns + cfg.position.phase_us * 1000;
-    let mut periodic = Periodic::new(period_ns, first, cfg.realtime.spin_us * 1000);
+    let mut periodic = Periodic::joining(period_ns, first, cfg.realtime.spin_us * 1000, now_ns());
     let wait_ns = timeout.unwrap_or(period_ns);
     while !stop_requested() {
         // Released by the timer, or woken by the camera's event.

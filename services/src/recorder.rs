@@ -15,7 +15,8 @@ use std::time::Duration;
 use nalgebra::Vector3;
 use uav_math::sim::Rates;
 use uav_msgs::{
-    Actuator, ActuatorTopic, AttitudeSetpoint, Message, SetpointTopic, Topic, Truth, TruthTopic,
+    Actuator, ActuatorTopic, AttitudeSetpoint, Event, EventTopic, Message, SetpointTopic, Topic,
+    Truth, TruthTopic,
 };
 use uav_runtime::ipc::{Ipc, Subscriber};
 
@@ -35,6 +36,8 @@ pub struct RecorderStats {
     pub max_tilt_deg: f64,
     pub thrust_min_n: f64,
     pub thrust_max_n: f64,
+    /// Every event, in arrival order (also in `events.csv`).
+    pub events: Vec<Event>,
 }
 
 /// One CSV file and the sequence bookkeeping of its topic.
@@ -100,7 +103,13 @@ pub struct Recorder {
 impl Recorder {
     /// Starts the recorder thread and returns once its subscribers exist (so
     /// that no sample published afterwards is missed).
-    pub fn start(run_id: &str, dir: &Path, rates: Rates, eps: f64) -> Result<Recorder, String> {
+    pub fn start(
+        run_id: &str,
+        dir: &Path,
+        rates: Rates,
+        eps: f64,
+        t0_ns: u64,
+    ) -> Result<Recorder, String> {
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Mutex::new(RecorderStats {
             thrust_min_n: f64::INFINITY,
@@ -112,7 +121,16 @@ impl Recorder {
         let (stop2, stats2) = (stop.clone(), stats.clone());
         let thread = std::thread::Builder::new()
             .name("recorder".into())
-            .spawn(move || record(&run_id, &dir, rates, eps, &stop2, &stats2, ready_tx))
+            .spawn(move || {
+                record(
+                    &run_id,
+                    &dir,
+                    (rates, eps, t0_ns),
+                    &stop2,
+                    &stats2,
+                    ready_tx,
+                )
+            })
             .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => Ok(Recorder {
@@ -142,8 +160,7 @@ impl Recorder {
 fn record(
     run_id: &str,
     dir: &Path,
-    rates: Rates,
-    eps: f64,
+    (rates, eps, t0_ns): (Rates, f64, u64),
     stop: &AtomicBool,
     stats: &Mutex<RecorderStats>,
     ready: mpsc::Sender<Result<(), String>>,
@@ -155,9 +172,10 @@ fn record(
             Table::<SetpointTopic>::open(&ipc, dir, "setpoint.csv", flight_log::SETPOINT_COLUMNS)?;
         let actuator =
             Table::<ActuatorTopic>::open(&ipc, dir, "actuator.csv", flight_log::ACTUATOR_COLUMNS)?;
-        Ok::<_, String>((ipc, truth, setpoint, actuator))
+        let events = Table::<EventTopic>::open(&ipc, dir, "events.csv", flight_log::EVENT_COLUMNS)?;
+        Ok::<_, String>((ipc, truth, setpoint, actuator, events))
     })();
-    let (_ipc, mut truth, mut setpoint, mut actuator) = match opened {
+    let (_ipc, mut truth, mut setpoint, mut actuator, mut events) = match opened {
         Ok(t) => {
             let _ = ready.send(Ok(()));
             t
@@ -195,11 +213,17 @@ fn record(
         })?;
         s.actuator_lost += lost;
         s.actuator_rows += n;
+        // Event sequence numbers are per publisher (several), so no gap count.
+        events.drain(&mut line, |m: &Event, line| {
+            flight_log::format_event(line, m, t0_ns);
+            s.events.push(*m);
+        })?;
         *stats.lock().expect("recorder stats") = s;
         if stopping {
             return Ok(());
         }
-        std::thread::sleep(Duration::from_micros(500));
+        // Queues hold 2 s of every topic: a 2 ms drain period is ample.
+        std::thread::sleep(Duration::from_millis(2));
     }
 }
 

@@ -43,6 +43,18 @@ impl Periodic {
         }
     }
 
+    /// A schedule on the grid `first_release_ns + k * period_ns` that a
+    /// process joins at `now_ns` (a restarted one, long after the grid
+    /// began): its first release is the next grid point, and the grid points
+    /// before it are not counted as skipped.
+    pub fn joining(period_ns: u64, first_release_ns: u64, spin_ns: u64, now_ns: u64) -> Self {
+        let mut p = Self::new(period_ns, first_release_ns, spin_ns);
+        if now_ns > first_release_ns {
+            p.next_index = (now_ns - first_release_ns).div_ceil(period_ns);
+        }
+        p
+    }
+
     pub fn period_ns(&self) -> u64 {
         self.period_ns
     }
@@ -91,6 +103,14 @@ impl Periodic {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn joining_late_starts_at_the_next_grid_point_without_skips() {
+        let mut p = Periodic::joining(1_000, 10_000, 0, 25_500);
+        assert_eq!(p.advance(25_600), (16, 26_000, 0));
+        let mut q = Periodic::joining(1_000, 10_000, 0, 5_000);
+        assert_eq!(q.advance(5_000), (0, 10_000, 0));
+    }
 
     #[test]
     fn no_drift_when_on_time() {

@@ -65,6 +65,16 @@ enum Command {
         /// Fail if the run takes longer than this (wall-clock seconds).
         #[arg(long, value_name = "S")]
         timeout: Option<f64>,
+        /// SIGKILL process NAME (plant, position, attitude) TIME seconds after
+        /// the start; repeatable.
+        #[arg(long, value_name = "NAME@TIME")]
+        kill: Vec<String>,
+        /// N SIGKILLs of random processes at random times (real time only).
+        #[arg(long, value_name = "N")]
+        chaos: Option<u32>,
+        /// Seed of the --chaos schedule (the same seed gives the same kills).
+        #[arg(long, value_name = "S", default_value_t = 1)]
+        seed: u64,
     },
     /// Remove what crashed runs left in /dev/shm and the iceoryx2 root.
     Clean {
@@ -106,14 +116,22 @@ fn run(cli: Cli) -> Result<String, CommandError> {
             out,
             run_id,
             timeout,
-        } => uav_services::supervisor::run(&RunOptions {
-            config,
-            mode,
-            duration_s: duration,
-            out,
-            run_id,
-            timeout_s: timeout,
-        }),
+            kill,
+            chaos,
+            seed,
+        } => {
+            let kills = uav_services::supervisor::faults::schedule(&kill, chaos, seed, duration)
+                .map_err(CommandError::Failed)?;
+            uav_services::supervisor::run(&RunOptions {
+                config,
+                mode,
+                duration_s: duration,
+                out,
+                run_id,
+                timeout_s: timeout,
+                kills,
+            })
+        }
         Command::Clean { run_id } => uav_services::supervisor::clean(run_id.as_deref()),
         Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
     }

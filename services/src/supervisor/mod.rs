@@ -4,21 +4,26 @@
 //! writes the run directory: the configuration, the flight log CSVs, each
 //! process's log and statistics, and `summary.json`.
 
-use std::fs::File;
+pub mod faults;
+
 use std::io::{IsTerminal, Write};
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::json;
+use uav_msgs::{PlantSaved, PositionSaved, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::Config;
-use uav_runtime::ipc::{self, NodeLiveness};
+use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested};
 
+use crate::events::Events;
 use crate::exit::{CommandError, io_context};
 use crate::process::{Mode, ProcessStats};
 use crate::recorder::{Recorder, RecorderStats, position_error_m};
+use crate::{plant_process, position_process};
 
 /// Options of `uav-stack run`.
 #[derive(Debug, Clone)]
@@ -30,16 +35,32 @@ pub struct RunOptions {
     pub run_id: Option<String>,
     /// Wall-clock bound on the whole run; past it the run fails.
     pub timeout_s: Option<f64>,
+    /// SIGKILLs to send, sorted by time (from `--kill` and `--chaos`).
+    pub kills: Vec<faults::Kill>,
 }
 
 /// The three processes, in start order.
 pub const PROCESSES: [&str; 3] = ["position", "attitude", "plant"];
 
-/// A started child process.
+/// One process of the stack across its restarts.
 struct Proc {
     name: &'static str,
     child: Child,
     exited: Option<ExitStatus>,
+    /// When each restart happened, for the restart policy.
+    restarts: Vec<Instant>,
+    /// Set when the process died and is to be started again at that time.
+    restart_at: Option<Instant>,
+}
+
+impl Proc {
+    fn source(&self) -> u32 {
+        match self.name {
+            "plant" => event::SOURCE_PLANT,
+            "position" => event::SOURCE_POSITION,
+            _ => event::SOURCE_ATTITUDE,
+        }
+    }
 }
 
 /// Environment variable naming another directory to take the process
@@ -122,48 +143,47 @@ fn claim_run_id(run_id: &str) -> Result<(), CommandError> {
     Ok(())
 }
 
-fn spawn(
-    name: &'static str,
-    dir: &Path,
-    run_id: &str,
+/// What every start of a process needs.
+struct Launch<'a> {
+    dir: &'a Path,
+    run_id: &'a str,
     mode: Mode,
     t0_ns: u64,
     duration_s: f64,
-) -> Result<Proc, CommandError> {
-    let log_path = dir.join(format!("{name}.log"));
-    let log = File::create(&log_path)
-        .map_err(io_context(format!("cannot create {}", log_path.display())))?;
-    let mut cmd = Command::new(binary(name)?);
-    cmd.arg("--config")
-        .arg(dir.join("config.toml"))
-        .args([
-            "--run-id",
-            run_id,
-            "--mode",
-            if mode == Mode::Lockstep {
-                "lockstep"
-            } else {
-                "realtime"
-            },
-        ])
-        .args(["--t0-ns", &t0_ns.to_string()])
-        .arg("--out")
-        .arg(dir)
-        .env(PARENT_PID_ENV, std::process::id().to_string())
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(log);
-    if name == "plant" {
-        cmd.args(["--duration", &duration_s.to_string()]);
+}
+
+impl Launch<'_> {
+    /// Starts `uav-<name>`; its stderr is appended to `<dir>/<name>.log`
+    /// (so that a restarted process's log follows its predecessor's).
+    fn spawn(&self, name: &str) -> Result<Child, CommandError> {
+        let log_path = self.dir.join(format!("{name}.log"));
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(io_context(format!("cannot open {}", log_path.display())))?;
+        let mode = if self.mode == Mode::Lockstep {
+            "lockstep"
+        } else {
+            "realtime"
+        };
+        let mut cmd = Command::new(binary(name)?);
+        cmd.arg("--config")
+            .arg(self.dir.join("config.toml"))
+            .args(["--run-id", self.run_id, "--mode", mode])
+            .args(["--t0-ns", &self.t0_ns.to_string()])
+            .arg("--out")
+            .arg(self.dir)
+            .env(PARENT_PID_ENV, std::process::id().to_string())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log);
+        if name == "plant" {
+            cmd.args(["--duration", &self.duration_s.to_string()]);
+        }
+        cmd.spawn()
+            .map_err(io_context(format!("cannot start uav-{name}")))
     }
-    let child = cmd
-        .spawn()
-        .map_err(io_context(format!("cannot start uav-{name}")))?;
-    Ok(Proc {
-        name,
-        child,
-        exited: None,
-    })
 }
 
 /// Last line of a process's log, to say why it stopped.
@@ -209,12 +229,7 @@ fn stop_all(procs: &mut [Proc]) {
 }
 
 /// One status line (time, position error, tilt, measured loop rates).
-fn status_line(
-    stats: &RecorderStats,
-    prev: &RecorderStats,
-    dt_s: f64,
-    rates_hz: (f64, f64, f64),
-) -> String {
+fn status_line(stats: &RecorderStats, prev: &RecorderStats, dt_s: f64) -> String {
     let Some(t) = stats.last_truth else {
         return "waiting for the first sample".into();
     };
@@ -222,7 +237,6 @@ fn status_line(
         .last_truth
         .map_or(0.0, |p| (t.header.tick - p.header.tick) as f64 / dt_s);
     let tilt = uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(&t.r));
-    let _ = rates_hz;
     format!(
         "t {:6.2} s | error {:.4} m | tilt {:5.2} deg | plant {:6.0} Hz | position {:5.1} Hz | attitude {:6.1} Hz",
         t.t_s,
@@ -245,6 +259,11 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
             "--duration {}: must be a number of seconds > 0",
             opts.duration_s
         )));
+    }
+    if opts.mode == Mode::Lockstep && !opts.kills.is_empty() {
+        return Err(CommandError::Failed(
+            "--kill and --chaos need --mode realtime (lockstep is the deterministic mode: it does not restart processes)".into(),
+        ));
     }
     let run_id = opts.run_id.clone().unwrap_or_else(new_run_id);
     claim_run_id(&run_id)?;
@@ -270,6 +289,93 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
     Ok(text)
 }
 
+/// The supervisor's own iceoryx2 node: its event publisher, and the two
+/// state stores it keeps open so that they outlive the processes that write
+/// them (an iceoryx2 blackboard dies with its last user).
+struct Keeper {
+    ipc: Ipc,
+    events: Events,
+    position_store: Option<StateStore<PositionSaved>>,
+    plant_store: Option<StateStore<PlantSaved>>,
+}
+
+impl Keeper {
+    fn new(run_id: &str, realtime: bool) -> Result<Keeper, CommandError> {
+        let err = |e: ipc::IpcError| CommandError::Failed(format!("supervisor: {e}"));
+        let ipc = Ipc::new(run_id, "supervisor").map_err(err)?;
+        let events = Events::new(&ipc, event::SOURCE_SUPERVISOR).map_err(err)?;
+        let mut k = Keeper {
+            ipc,
+            events,
+            position_store: None,
+            plant_store: None,
+        };
+        if realtime {
+            k.position_store = Some(
+                StateStore::open_or_create(
+                    &k.ipc,
+                    position_process::STATE_STORE,
+                    PositionSaved::default(),
+                )
+                .map_err(err)?,
+            );
+            k.plant_store = Some(
+                StateStore::open_or_create(
+                    &k.ipc,
+                    plant_process::STATE_STORE,
+                    PlantSaved::default(),
+                )
+                .map_err(err)?,
+            );
+        }
+        Ok(k)
+    }
+
+    /// Before restarting `name`: replaces its store by a fresh one holding
+    /// the last value. A SIGKILLed writer never releases its blackboard
+    /// entry, so without this every death would use one up.
+    fn refresh_store(&mut self, name: &str) -> Result<(), ipc::IpcError> {
+        match name {
+            "position" => {
+                if let Some(old) = self.position_store.take() {
+                    let v = old.read();
+                    drop(old);
+                    self.position_store = Some(StateStore::open_or_create(
+                        &self.ipc,
+                        position_process::STATE_STORE,
+                        v,
+                    )?);
+                }
+            }
+            "plant" => {
+                if let Some(old) = self.plant_store.take() {
+                    let v = old.read();
+                    drop(old);
+                    self.plant_store = Some(StateStore::open_or_create(
+                        &self.ipc,
+                        plant_process::STATE_STORE,
+                        v,
+                    )?);
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn emit(&mut self, kind: u32, subject: u32, value: f64) {
+        // The event log is best effort; the run goes on without it.
+        let _ = self.events.emit(kind, subject, value, 0);
+    }
+}
+
+/// What the monitoring loop ended with.
+struct Flight {
+    outcome: Result<(), CommandError>,
+    wall_s: f64,
+    restarts: usize,
+}
+
 fn fly(
     config: &Config,
     opts: &RunOptions,
@@ -277,13 +383,28 @@ fn fly(
     dir: &Path,
 ) -> Result<String, CommandError> {
     let rates = config.rates();
-    let recorder =
-        Recorder::start(run_id, dir, rates, config.attitude.eps).map_err(CommandError::Failed)?;
+    let realtime = opts.mode == Mode::Realtime;
     let t0_ns = now_ns() + 300_000_000;
+    let recorder = Recorder::start(run_id, dir, rates, config.attitude.eps, t0_ns)
+        .map_err(CommandError::Failed)?;
+    let mut keeper = Keeper::new(run_id, realtime)?;
+    let launch = Launch {
+        dir,
+        run_id,
+        mode: opts.mode,
+        t0_ns,
+        duration_s: opts.duration_s,
+    };
     let mut procs = Vec::new();
     for name in PROCESSES {
-        match spawn(name, dir, run_id, opts.mode, t0_ns, opts.duration_s) {
-            Ok(p) => procs.push(p),
+        match launch.spawn(name) {
+            Ok(child) => procs.push(Proc {
+                name,
+                child,
+                exited: None,
+                restarts: Vec::new(),
+                restart_at: None,
+            }),
             Err(e) => {
                 stop_all(&mut procs);
                 let _ = recorder.finish();
@@ -291,12 +412,56 @@ fn fly(
             }
         }
     }
+    let flight = watch(config, opts, &launch, &mut procs, &mut keeper, &recorder);
+    stop_all(&mut procs);
+    drop(keeper);
+    let recorded = recorder.finish().map_err(CommandError::Failed)?;
+    flight.outcome?;
+    let truth = faults::read_truth(&dir.join("truth.csv")).map_err(CommandError::Failed)?;
+    let faults = faults::analyse(
+        &recorded.events,
+        &truth,
+        t0_ns,
+        uav_math::sim::SETTLE_BAND_M,
+    );
+    let summary = summary_json(
+        config,
+        opts,
+        run_id,
+        dir,
+        &procs,
+        &recorded,
+        flight.wall_s,
+        flight.restarts,
+        &faults,
+    )?;
+    let path = dir.join("summary.json");
+    std::fs::write(&path, format!("{summary:#}\n"))
+        .map_err(io_context(format!("cannot write {}", path.display())))?;
+    Ok(summary_text(&summary, dir))
+}
+
+/// The monitoring loop: sends the scheduled kills, sees processes exit,
+/// restarts them under the restart policy, shows the live status, and ends
+/// when the plant finishes (or on a failure, a signal or the time bound).
+fn watch(
+    config: &Config,
+    opts: &RunOptions,
+    launch: &Launch,
+    procs: &mut [Proc],
+    keeper: &mut Keeper,
+    recorder: &Recorder,
+) -> Flight {
     let started = Instant::now();
     let timeout = Duration::from_secs_f64(opts.timeout_s.unwrap_or(30.0 + 10.0 * opts.duration_s));
     let live = opts.mode == Mode::Realtime && std::io::stderr().is_terminal();
+    let policy = &config.supervisor;
+    let restart_on = policy.restart && opts.mode == Mode::Realtime;
+    let mut kills: std::collections::VecDeque<faults::Kill> = opts.kills.iter().cloned().collect();
     let (mut prev, mut prev_at) = (recorder.stats(), Instant::now());
-    let outcome: Result<(), CommandError> = loop {
-        std::thread::sleep(Duration::from_millis(20));
+    let mut restarts = 0;
+    let outcome = loop {
+        std::thread::sleep(Duration::from_millis(5));
         if stop_requested() {
             break Err(CommandError::Failed("stopped by a signal".into()));
         }
@@ -306,6 +471,17 @@ fn fly(
                 timeout.as_secs_f64()
             )));
         }
+        let t_s = (now_ns() as f64 - launch.t0_ns as f64) * 1e-9;
+        while kills.front().is_some_and(|k| k.at_s <= t_s) {
+            let k = kills.pop_front().expect("a due kill");
+            if let Some(p) = procs
+                .iter_mut()
+                .find(|p| p.name == k.process && p.exited.is_none())
+            {
+                signal(p, libc::SIGKILL);
+                keeper.emit(event::KILL_SENT, p.source(), f64::from(p.child.id()));
+            }
+        }
         let mut failed = None;
         let mut plant_done = false;
         for p in procs.iter_mut() {
@@ -313,19 +489,55 @@ fn fly(
                 && let Ok(Some(st)) = p.child.try_wait()
             {
                 p.exited = Some(st);
-            }
-            match p.exited {
-                Some(st) if st.success() && p.name == "plant" => plant_done = true,
-                Some(st) => {
-                    failed.get_or_insert_with(|| {
-                        format!(
-                            "uav-{} stopped ({st}): {}",
-                            p.name,
-                            last_log_line(dir, p.name)
-                        )
-                    });
+                if st.success() && p.name == "plant" {
+                    plant_done = true;
+                    continue;
                 }
-                None => {}
+                keeper.emit(
+                    event::PROCESS_EXITED,
+                    p.source(),
+                    f64::from(st.code().or(st.signal()).unwrap_or(-1)),
+                );
+                let window = Duration::from_secs_f64(policy.restart_window_s);
+                p.restarts.retain(|t| t.elapsed() <= window);
+                if !restart_on {
+                    failed = Some(format!(
+                        "uav-{} stopped ({st}): {}",
+                        p.name,
+                        last_log_line(launch.dir, p.name)
+                    ));
+                } else if p.restarts.len() >= policy.max_restarts as usize {
+                    failed = Some(format!(
+                        "uav-{} died {} times within {} s (supervisor.max_restarts = {}): giving up; last: {st}",
+                        p.name,
+                        p.restarts.len() + 1,
+                        policy.restart_window_s,
+                        policy.max_restarts
+                    ));
+                } else {
+                    p.restart_at = Some(
+                        Instant::now() + Duration::from_secs_f64(policy.restart_backoff_ms * 1e-3),
+                    );
+                }
+            }
+            if p.restart_at.is_some_and(|t| Instant::now() >= t) {
+                let cleaned = ipc::cleanup_dead_nodes(launch.run_id).unwrap_or(0);
+                keeper.emit(event::DEAD_NODE_CLEANED, p.source(), cleaned as f64);
+                if let Err(e) = keeper.refresh_store(p.name) {
+                    failed = Some(format!("cannot keep the state of uav-{}: {e}", p.name));
+                    continue;
+                }
+                match launch.spawn(p.name) {
+                    Ok(child) => {
+                        keeper.emit(event::RESTARTED, p.source(), f64::from(child.id()));
+                        p.child = child;
+                        p.exited = None;
+                        p.restart_at = None;
+                        p.restarts.push(Instant::now());
+                        restarts += 1;
+                    }
+                    Err(e) => failed = Some(e.to_string()),
+                }
             }
         }
         if let Some(why) = failed {
@@ -336,12 +548,7 @@ fn fly(
         }
         if live && prev_at.elapsed() >= Duration::from_millis(500) {
             let now = recorder.stats();
-            let line = status_line(
-                &now,
-                &prev,
-                prev_at.elapsed().as_secs_f64(),
-                (0.0, 0.0, 0.0),
-            );
+            let line = status_line(&now, &prev, prev_at.elapsed().as_secs_f64());
             eprint!("\r{line}");
             let _ = std::io::stderr().flush();
             (prev, prev_at) = (now, Instant::now());
@@ -350,17 +557,14 @@ fn fly(
     if live {
         eprintln!();
     }
-    let wall_s = started.elapsed().as_secs_f64();
-    stop_all(&mut procs);
-    let recorded = recorder.finish().map_err(CommandError::Failed)?;
-    outcome?;
-    let summary = summary_json(config, opts, run_id, dir, &procs, &recorded, wall_s)?;
-    let path = dir.join("summary.json");
-    std::fs::write(&path, format!("{summary:#}\n"))
-        .map_err(io_context(format!("cannot write {}", path.display())))?;
-    Ok(summary_text(&summary, dir))
+    Flight {
+        outcome,
+        wall_s: started.elapsed().as_secs_f64(),
+        restarts,
+    }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn summary_json(
     config: &Config,
     opts: &RunOptions,
@@ -369,6 +573,8 @@ fn summary_json(
     procs: &[Proc],
     rec: &RecorderStats,
     wall_s: f64,
+    restarts: usize,
+    faults: &[faults::FaultReport],
 ) -> Result<serde_json::Value, CommandError> {
     let last = rec
         .last_truth
@@ -399,6 +605,8 @@ fn summary_json(
             "configured_rate_hz": configured,
             "skipped_releases": stats.skipped_releases,
             "published": stats.published,
+            "rejected": stats.rejected,
+            "restarts": p.restarts.len(),
             "rt": stats.rt,
         }));
     }
@@ -413,6 +621,9 @@ fn summary_json(
         "thrust_min_n": rec.thrust_min_n,
         "thrust_max_n": rec.thrust_max_n,
         "processes": processes,
+        "restarts": restarts,
+        "kills": opts.kills,
+        "faults": faults,
         "recorder": {
             "truth_rows": rec.truth_rows,
             "setpoint_rows": rec.setpoint_rows,
