@@ -206,14 +206,16 @@ struct IoxPong {
     rx: ipc::Subscriber<ImuTopic>,
     listener: Option<ipc::Listener<ImuTopic>>,
     interval_ns: u64,
-    last_rx_ns: u64,
+    /// Send time of the last ping (on the sender's grid).
+    last_sent_ns: u64,
 }
 
 impl Pong for IoxPong {
     fn recv(&mut self) -> Option<(Imu, u64)> {
-        if self.listener.is_none() && self.last_rx_ns > 0 {
-            // polled like a timer loop: sleep, then spin from half an interval before it is due
-            sleep_until_ns(self.last_rx_ns + self.interval_ns / 2, 0);
+        if self.listener.is_none() && self.last_sent_ns > 0 {
+            // polled like a timer loop on the sender's grid: sleep, then spin from half an
+            // interval before the next ping is due (a late wake-up delays one sample only)
+            sleep_until_ns(self.last_sent_ns + self.interval_ns / 2, 0);
         }
         loop {
             if let Some(l) = &self.listener {
@@ -221,7 +223,7 @@ impl Pong for IoxPong {
             }
             if let Some(m) = self.rx.latest().ok()? {
                 let t = now_ns();
-                self.last_rx_ns = t;
+                self.last_sent_ns = m.header.publish_ns;
                 return Some((m, t));
             }
             if self.listener.is_none() {
@@ -362,7 +364,7 @@ fn child_main(a: &Args, kind: &str) {
                 rx,
                 listener,
                 interval_ns: a.interval_ns,
-                last_rx_ns: 0,
+                last_sent_ns: 0,
             })
         }
         "unix-dgram" => {
@@ -452,7 +454,7 @@ fn read_ready(child: &mut Child) -> (String, bool) {
     let mut it = line.split_whitespace();
     assert_eq!(it.next(), Some("ready"), "child said `{line}`");
     let rest: Vec<&str> = it.collect();
-    let fifo = rest.iter().any(|s| *s == "fifo=true");
+    let fifo = rest.contains(&"fifo=true");
     let extra = rest
         .iter()
         .find(|s| !s.starts_with("fifo="))
@@ -633,7 +635,12 @@ fn ratio(a: u64, b: u64) -> String {
     if b == 0 {
         "-".into()
     } else {
-        format!("{:.1}x", a as f64 / b as f64)
+        let r = a as f64 / b as f64;
+        if r < 0.1 {
+            format!("{r:.3}x")
+        } else {
+            format!("{r:.1}x")
+        }
     }
 }
 
