@@ -20,6 +20,7 @@ pub mod lyapunov;
 pub mod params;
 pub mod plant;
 pub mod position;
+pub mod sampled;
 pub mod sim;
 pub mod so3;
 
