@@ -169,6 +169,29 @@ fn each_broken_config_exits_with_status_2_and_names_the_key() {
         ),
         ("[attitude]\neps = \"fast\"\n", "attitude.eps"),
         ("[attitude\neps = 1\n", "line 1"),
+        (
+            "[attitude]\nsetpoint_timeout_ms = 0\n",
+            "attitude.setpoint_timeout_ms",
+        ),
+        (
+            "[attitude]\nimu_timeout_ms = -5\n",
+            "attitude.imu_timeout_ms",
+        ),
+        (
+            "[position]\ncamera_timeout_ms = nan\n",
+            "position.camera_timeout_ms",
+        ),
+        ("[plant]\nactuator_hold_ms = -1\n", "plant.actuator_hold_ms"),
+        (
+            "[supervisor]\nmax_restarts = 0\n",
+            "supervisor.max_restarts",
+        ),
+        ("[supervisor]\nrestart = \"yes\"\n", "supervisor.restart"),
+        (
+            "[supervisor]\nrestart_window_s = 0\n",
+            "supervisor.restart_window_s",
+        ),
+        ("[supervisor]\nbackoff = 1\n", "supervisor.backoff"),
     ];
     for (i, (text, key)) in cases.iter().enumerate() {
         let path = scratch(&format!("broken-{i}.toml"));

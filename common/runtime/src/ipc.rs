@@ -226,6 +226,31 @@ pub fn leftovers(run_id: &str) -> Vec<String> {
     out
 }
 
+/// Makes the run's files owner-only. iceoryx2 0.10 creates every data,
+/// connection and management segment `0600`, but the small
+/// `…global_mgmt` segment of a prefix `0666` (writable by every user) and
+/// its root directories `0750`; this closes both, so that no other Unix user
+/// can open, list or write anything of the stack. Best effort (a file owned
+/// by another user of the same run is left as it is).
+fn restrict_to_owner(run_id: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = run_prefix(run_id);
+    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
+        for e in dir.flatten() {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            if name.starts_with(&prefix) && name.ends_with("global_mgmt") {
+                let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+            }
+        }
+    }
+    let root = run_root(run_id);
+    for sub in ["", "nodes", "services"] {
+        let p = std::path::Path::new(&root).join(sub);
+        let _ = std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o700));
+    }
+}
+
 /// Liveness of a node of the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeLiveness {
@@ -526,6 +551,7 @@ impl Ipc {
                 node: node_name.to_string(),
                 detail: format!("{e:?}"),
             })?;
+        restrict_to_owner(run_id);
         Ok(Ipc {
             run_id: run_id.to_string(),
             node,
