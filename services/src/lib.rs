@@ -4,6 +4,7 @@
 
 pub mod analyze;
 pub mod attitude_process;
+pub mod certify;
 pub mod events;
 pub mod exit;
 pub mod flight_log;

@@ -31,6 +31,10 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// A timing-aware stability certificate: eps*, the continuous and the
+    /// sampled-data boundaries at the configured rates and latencies, delay
+    /// margins, the stale-setpoint hold, an empirical sweep and a verdict.
+    Certify(uav_services::certify::CertifyArgs),
     /// The closed loop in one process, deterministic, at the configured rates.
     Sim {
         /// TOML configuration; every key has a default.
@@ -101,6 +105,7 @@ fn run(cli: Cli) -> Result<String, CommandError> {
                 uav_services::analyze::to_text(&a, config.attitude.l)
             })
         }
+        Command::Certify(args) => uav_services::certify::run(&args),
         Command::Sim {
             config,
             duration,
