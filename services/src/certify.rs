@@ -725,6 +725,7 @@ fn draw_chart<DB: plotters::prelude::DrawingBackend>(
     hi: f64,
 ) -> Result<(), String> {
     use plotters::prelude::*;
+    use plotters::style::text_anchor::{HPos, Pos, VPos};
     area.fill(&WHITE).map_err(|e| e.to_string())?;
     let mut chart = ChartBuilder::on(&area)
         .caption(
@@ -768,14 +769,22 @@ fn draw_chart<DB: plotters::prelude::DrawingBackend>(
             .map_err(|e| e.to_string())?;
         chart
             .draw_series(std::iter::once(Text::new(
-                format!("{name} {x:.3e}"),
+                format!(" {name} {x:.3e} "),
                 (*x, y),
-                ("sans-serif", 13).into_font().color(color),
+                ("sans-serif", 13).into_font().color(color).pos(Pos::new(
+                    if *x > (lo * hi).sqrt() {
+                        HPos::Right
+                    } else {
+                        HPos::Left
+                    },
+                    VPos::Center,
+                )),
             )))
             .map_err(|e| e.to_string())?;
     }
     chart
         .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
