@@ -14,13 +14,16 @@ use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Imu, ImuTopic, Setpoin
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::Trigger;
 use uav_runtime::ipc::{IpcError, Publisher, Wakeup};
+use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
 use crate::events::Events;
 use crate::exit::CommandError;
 use crate::input::{Freshness, Input};
-use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start};
+use crate::process::{
+    Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
+};
 use crate::validate::{self, Limits};
 use crate::wait::wait_for;
 use crate::wire;
@@ -32,7 +35,7 @@ fn publish(
     sp: &MathSetpoint,
     behind: &uav_msgs::Header,
     out: &mut Publisher<ActuatorTopic>,
-) -> Result<(), IpcError> {
+) -> Result<uav_msgs::Header, IpcError> {
     let torque = ctl.torque_nm(
         &sp.rd,
         &wire::imu_rotation(imu),
@@ -44,8 +47,26 @@ fn publish(
         torque_nm: torque.into(),
         setpoint_sample_ns: behind.sample_ns,
         setpoint_tick: behind.tick,
-    })?;
-    Ok(())
+    })
+}
+
+/// Input indices of the attitude loop's timer.
+const IMU: usize = 0;
+const SETPOINT: usize = 1;
+
+/// Records a published cycle: response, execution and the inputs' ages
+/// (the setpoint's only when a real one was used).
+fn record(
+    timer: &mut LoopTimer,
+    sent: &uav_msgs::Header,
+    imu: &Imu,
+    setpoint: Option<&uav_msgs::Header>,
+) {
+    timer.on_publish(sent.publish_ns);
+    timer.record_input_age(IMU, sent.publish_ns.saturating_sub(imu.header.sample_ns));
+    if let Some(sp) = setpoint {
+        timer.record_input_age(SETPOINT, sent.publish_ns.saturating_sub(sp.sample_ns));
+    }
 }
 
 /// Yaw of a desired attitude: heading of its first axis.
@@ -64,7 +85,7 @@ fn level_hold(yaw_rad: f64, hover_n: f64) -> MathSetpoint {
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let s = start("attitude", args)?;
     let err = ipc_err("attitude");
-    let cfg = s.config;
+    let cfg = s.config.clone();
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
     let ctl = AttitudeController::new(cfg.attitude_gains(), &cfg.vehicle());
@@ -89,6 +110,11 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         .emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0)
         .map_err(&err)?;
     let mut stats = ProcessStats::new(&s);
+    let period_ns = 1_000_000_000 / u64::from(rates.attitude_hz);
+    let deadline = Some(cfg.deadline_ns("attitude"));
+    let mut timer = LoopTimer::new("attitude", period_ns, deadline, &["imu", "setpoint"], &[]);
+    let mut overrun = Overrun::new(&cfg, "attitude");
+    let started_ns = now_ns();
     let (att_div, pos_div) = (
         rates.divisor(rates.attitude_hz),
         rates.divisor(rates.position_hz),
@@ -112,6 +138,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             };
             let tick = m.header.tick;
             stats.cycle(now_ns());
+            timer.on_release(m.header.publish_ns, now_ns(), 0);
             last_tick = Some(tick);
             if tick.is_multiple_of(pos_div) {
                 // The setpoint computed from this tick's camera sample.
@@ -127,13 +154,16 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 }
             }
             if let Some(sp) = setpoint.last() {
-                publish(&ctl, &m, &wire::setpoint(sp), &sp.header, &mut out).map_err(&err)?;
+                overrun.maybe();
+                let sent =
+                    publish(&ctl, &m, &wire::setpoint(sp), &sp.header, &mut out).map_err(&err)?;
+                record(&mut timer, &sent, &m, Some(&sp.header));
                 stats.published += 1;
             }
         }
+        write_timing(args.out.as_deref(), "attitude", &timer, started_ns)?;
         return stats.finish(args.out.as_deref());
     }
-    let period_ns = 1_000_000_000 / u64::from(rates.attitude_hz);
     let first = s.t0_ns + cfg.attitude.phase_us * 1000;
     let mut periodic = Periodic::joining(period_ns, first, cfg.realtime.spin_us * 1000, now_ns());
     let hover_n = cfg.vehicle().hover_thrust_n();
@@ -146,6 +176,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 let release = periodic.wait();
                 stats.cycle(release.start_ns);
                 stats.skipped_releases += release.skipped;
+                timer.on_release(release.release_ns, release.start_ns, release.skipped);
             }
             Some(l) => {
                 // A timeout still checks the ages (a dead plant).
@@ -183,6 +214,10 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             continue; // woken without a new sample
         }
         last_imu_tick = Some(m.header.tick);
+        if imu_listener.is_some() {
+            // Event trigger: released by the IMU sample's publication.
+            timer.on_release(m.header.publish_ns, now_ns(), 0);
+        }
         let (sp, behind) = match sp_fresh {
             Freshness::Fresh(sp) => {
                 yaw = yaw_of(&sp.rd);
@@ -216,10 +251,14 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             }
             Freshness::Missing => (level_hold(yaw, hover_n), AttitudeSetpoint::default().header),
         };
-        publish(&ctl, &m, &sp, &behind, &mut out).map_err(&err)?;
+        overrun.maybe();
+        let sent = publish(&ctl, &m, &sp, &behind, &mut out).map_err(&err)?;
+        let used = matches!(sp_fresh, Freshness::Fresh(_)).then_some(&behind);
+        record(&mut timer, &sent, &m, used);
         stats.published += 1;
     }
     stats.rejected.insert("imu".into(), imu.rejected);
     stats.rejected.insert("setpoint".into(), setpoint.rejected);
+    write_timing(args.out.as_deref(), "attitude", &timer, started_ns)?;
     stats.finish(args.out.as_deref())
 }

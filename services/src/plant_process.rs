@@ -15,13 +15,16 @@ use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, eve
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::Trigger;
 use uav_runtime::ipc::{StateStore, Wakeup};
+use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
 use crate::events::Events;
 use crate::exit::CommandError;
 use crate::input::{Freshness, Input};
-use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start};
+use crate::process::{
+    Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
+};
 use crate::validate::{self, Limits};
 use crate::wait::wait_for;
 use crate::wire;
@@ -174,6 +177,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         (state, cmd) = restored(p);
     }
     let mut stats = ProcessStats::new(&s);
+    let deadline = Some(cfg.deadline_ns("plant"));
+    let extras = ["end_to_end_imu", "end_to_end_camera"];
+    let mut timer = LoopTimer::new("plant", period_ns, deadline, &["actuator"], &extras);
+    let mut overrun = Overrun::new(cfg, "plant");
+    let mut last_cmd_ns = 0;
+    let started_ns = now_ns();
     let mut periodic = Periodic::joining(period_ns, s.t0_ns, cfg.realtime.spin_us * 1000, now_ns());
     let mut tick: u64 = 0;
     let mut first = true;
@@ -181,6 +190,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         let sample_ns = if realtime {
             let release = periodic.wait();
             stats.cycle(release.start_ns);
+            timer.on_release(release.release_ns, release.start_ns, release.skipped);
             if first {
                 // A restarted plant resumes its saved state at the current
                 // tick; the downtime is a gap in the log.
@@ -217,6 +227,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         } else {
             let now = now_ns();
             stats.cycle(now);
+            timer.on_release(now, now, 0);
             now
         };
         if tick.is_multiple_of(imu_div) {
@@ -239,6 +250,17 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                     .map_err(&err)?;
                 let now = now_ns();
                 let (fresh, change) = actuator.check(now);
+                if let Freshness::Fresh(a) = fresh
+                    && a.header.publish_ns != last_cmd_ns
+                {
+                    // A new command applied: how old its samples are now.
+                    last_cmd_ns = a.header.publish_ns;
+                    timer.record_input_age(0, now.saturating_sub(a.header.publish_ns));
+                    timer.record(0, now.saturating_sub(a.header.sample_ns));
+                    if a.setpoint_sample_ns > 0 {
+                        timer.record(1, now.saturating_sub(a.setpoint_sample_ns));
+                    }
+                }
                 events
                     .transition(change, event::INPUT_ACTUATOR, tick)
                     .map_err(&err)?;
@@ -281,7 +303,10 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         }
         state = plant.step(&state, &cmd, dt_s);
         tick += 1;
+        overrun.maybe();
+        timer.on_publish(now_ns());
     }
     stats.rejected.insert("actuator".into(), actuator.rejected);
+    write_timing(args.out.as_deref(), "plant", &timer, started_ns)?;
     stats.finish(args.out.as_deref())
 }

@@ -13,13 +13,16 @@ use uav_msgs::{Camera, CameraTopic, PositionSaved, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::{Config, Trigger};
 use uav_runtime::ipc::{IpcError, Publisher, StateStore, Wakeup};
+use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
 use crate::events::Events;
 use crate::exit::CommandError;
 use crate::input::{Freshness, Input};
-use crate::process::{Mode, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start};
+use crate::process::{
+    Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
+};
 use crate::validate;
 use crate::wait::wait_for;
 use crate::wire;
@@ -34,6 +37,8 @@ struct PositionLoop {
     controller: Option<PositionController>,
     last_tick: Option<u64>,
     store: Option<StateStore<PositionSaved>>,
+    timer: LoopTimer,
+    overrun: Overrun,
 }
 
 impl PositionLoop {
@@ -70,7 +75,11 @@ impl PositionLoop {
         let sp = ctl.update(pos, dt);
         let v = *ctl.state();
         let h = wire::header(cam.header.tick, cam.header.sample_ns);
-        out.send(wire::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
+        self.overrun.maybe();
+        let sent = out.send(wire::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
+        self.timer.on_publish(sent.publish_ns);
+        self.timer
+            .record_input_age(0, sent.publish_ns.saturating_sub(cam.header.sample_ns));
         self.last_tick = Some(cam.header.tick);
         if let Some(store) = &mut self.store {
             store.write(PositionSaved {
@@ -89,7 +98,7 @@ impl PositionLoop {
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let s = start("position", args)?;
     let err = ipc_err("position");
-    let cfg = s.config;
+    let cfg = s.config.clone();
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
     let mut events = Events::new(&s.ipc, event::SOURCE_POSITION).map_err(&err)?;
@@ -110,13 +119,18 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PositionSaved::default()))
         .transpose()
         .map_err(&err)?;
+    let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
+    let deadline = Some(cfg.deadline_ns("position"));
     let mut lp = PositionLoop {
-        config: cfg,
+        config: cfg.clone(),
         rates,
         controller: None,
         last_tick: None,
         store,
+        timer: LoopTimer::new("position", period_ns, deadline, &["camera"], &[]),
+        overrun: Overrun::new(&cfg, "position"),
     };
+    let started_ns = now_ns();
     let mut stats = ProcessStats::new(&s);
     let resumed = lp.resume(now_ns());
     let (kind, value) = resumed.map_or((event::FRESH_START, 0.0), |age| {
@@ -144,12 +158,13 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 break;
             };
             stats.cycle(now_ns());
+            lp.timer.on_release(cam.header.publish_ns, now_ns(), 0);
             lp.cycle(&cam, &mut out).map_err(&err)?;
             stats.published += 1;
         }
+        write_timing(args.out.as_deref(), "position", &lp.timer, started_ns)?;
         return stats.finish(args.out.as_deref());
     }
-    let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
     let first = s.t0_ns + cfg.position.phase_us * 1000;
     let mut periodic = Periodic::joining(period_ns, first, cfg.realtime.spin_us * 1000, now_ns());
     let wait_ns = timeout.unwrap_or(period_ns);
@@ -160,6 +175,8 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 let release = periodic.wait();
                 stats.cycle(release.start_ns);
                 stats.skipped_releases += release.skipped;
+                lp.timer
+                    .on_release(release.release_ns, release.start_ns, release.skipped);
             }
             Some(l) => {
                 // A timeout still checks the camera's age (a dead plant).
@@ -184,11 +201,16 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             let due = listener.is_none()
                 || (Some(cam.header.tick) != lp.last_tick && cam.header.tick.is_multiple_of(div));
             if due {
+                if listener.is_some() {
+                    // Event trigger: released by the camera sample's publication.
+                    lp.timer.on_release(cam.header.publish_ns, now_ns(), 0);
+                }
                 lp.cycle(&cam, &mut out).map_err(&err)?;
                 stats.published += 1;
             }
         }
     }
     stats.rejected.insert("camera".into(), camera.rejected);
+    write_timing(args.out.as_deref(), "position", &lp.timer, started_ns)?;
     stats.finish(args.out.as_deref())
 }

@@ -191,3 +191,50 @@ pub fn main_with(body: impl FnOnce() -> Result<(), CommandError>) -> std::proces
 pub fn ms_to_ns(ms: f64) -> u64 {
     (ms * 1e6).round() as u64
 }
+
+/// The `[testing]` overrun of a loop: busy-waits inside every `every`-th
+/// cycle so that the cycle misses its deadline (and, when long enough, the
+/// next releases are skipped).
+pub struct Overrun {
+    spec: Option<(u64, u64)>,
+    cycle: u64,
+}
+
+impl Overrun {
+    pub fn new(config: &Config, name: &str) -> Self {
+        Self {
+            spec: config.overrun(name),
+            cycle: 0,
+        }
+    }
+
+    /// Call once per cycle, before publishing.
+    pub fn maybe(&mut self) {
+        self.cycle += 1;
+        if let Some((ns, every)) = self.spec
+            && self.cycle.is_multiple_of(every)
+        {
+            let until = now_ns() + ns;
+            while now_ns() < until {
+                std::hint::spin_loop();
+            }
+        }
+    }
+}
+
+/// Writes a loop's histograms (V2 logs, `.hgrm`, `<name>.latency.json`)
+/// into the run directory, if there is one.
+pub fn write_timing(
+    out: Option<&std::path::Path>,
+    name: &str,
+    timer: &uav_runtime::latency::LoopTimer,
+    started_ns: u64,
+) -> Result<(), CommandError> {
+    let Some(dir) = out else { return Ok(()) };
+    let elapsed = Duration::from_nanos(now_ns().saturating_sub(started_ns));
+    uav_runtime::latency::write_process_report(dir, name, &[timer], elapsed)
+        .map(|_| ())
+        .map_err(io_context(format!(
+            "{name}: cannot write its latency report"
+        )))
+}

@@ -85,6 +85,8 @@ pub struct PositionSection {
     /// A restarted position loop resumes from the saved virtual states if
     /// they are at most this old; otherwise it starts as Proposition 1.
     pub resume_max_age_ms: f64,
+    /// Deadline of a cycle (release to publish); 0 means the period.
+    pub deadline_us: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -104,6 +106,8 @@ pub struct AttitudeSection {
     /// A setpoint whose camera sample is older than this is stale: hold the
     /// vehicle level with the last yaw at hover thrust.
     pub setpoint_timeout_ms: f64,
+    /// Deadline of a cycle (release to publish); 0 means the period.
+    pub deadline_us: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -126,6 +130,30 @@ pub struct PlantSection {
     /// A stale command is held this much longer, then the safe fallback
     /// (hover thrust, zero torque) is applied.
     pub actuator_hold_ms: f64,
+    /// Deadline of a physics cycle (release to done); 0 means the period.
+    pub deadline_us: u64,
+}
+
+/// Fault injection for tests and demonstrations: make one loop overrun.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TestingSection {
+    /// `plant`, `position`, `attitude`, or empty (off).
+    pub overrun_loop: String,
+    /// Busy-wait this long inside the cycle before publishing...
+    pub overrun_us: u64,
+    /// ...every this many cycles.
+    pub overrun_every: u64,
+}
+
+impl Default for TestingSection {
+    fn default() -> Self {
+        Self {
+            overrun_loop: String::new(),
+            overrun_us: 0,
+            overrun_every: 0,
+        }
+    }
 }
 
 /// What the supervisor does when a process dies.
@@ -176,7 +204,7 @@ pub struct RealtimeSection {
     pub spin_us: u64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub vehicle: VehicleSection,
@@ -188,6 +216,7 @@ pub struct Config {
     pub cores: CoresSection,
     pub realtime: RealtimeSection,
     pub supervisor: SupervisorSection,
+    pub testing: TestingSection,
 }
 
 // Defaults: reference case 1 (tests/reference/case1.toml), physics 4 kHz,
@@ -213,6 +242,7 @@ impl Default for PositionSection {
             phase_us: 400,
             camera_timeout_ms: 100.0,
             resume_max_age_ms: 1000.0,
+            deadline_us: 0,
         }
     }
 }
@@ -228,6 +258,7 @@ impl Default for AttitudeSection {
             phase_us: 150,
             imu_timeout_ms: 5.0,
             setpoint_timeout_ms: 60.0,
+            deadline_us: 0,
         }
     }
 }
@@ -248,6 +279,7 @@ impl Default for PlantSection {
             truth_hz: 200,
             actuator_timeout_ms: 5.0,
             actuator_hold_ms: 20.0,
+            deadline_us: 0,
         }
     }
 }
@@ -571,6 +603,21 @@ impl Config {
                 return Err(ConfigError::new(key, ms, "must be a finite number >= 0"));
             }
         }
+        let t = &self.testing;
+        if !["", "plant", "position", "attitude"].contains(&t.overrun_loop.as_str()) {
+            return Err(ConfigError::new(
+                "testing.overrun_loop",
+                format!("{:?}", t.overrun_loop),
+                "must be \"plant\", \"position\", \"attitude\" or empty (off)",
+            ));
+        }
+        if !t.overrun_loop.is_empty() && t.overrun_every == 0 {
+            return Err(ConfigError::new(
+                "testing.overrun_every",
+                0,
+                "must be >= 1 when testing.overrun_loop is set",
+            ));
+        }
         if self.supervisor.restart && self.supervisor.max_restarts == 0 {
             return Err(ConfigError::new(
                 "supervisor.max_restarts",
@@ -645,6 +692,27 @@ impl Config {
         )?;
         rule("attitude.rate_hz", a.rate_hz, "plant.imu_hz", pl.imu_hz)?;
         rule("position.rate_hz", p.rate_hz, "attitude.rate_hz", a.rate_hz)
+    }
+
+    /// Deadline of a loop in ns: its `deadline_us`, or its period.
+    pub fn deadline_ns(&self, name: &str) -> u64 {
+        let (us, hz) = match name {
+            "plant" => (self.plant.deadline_us, self.plant.physics_hz),
+            "position" => (self.position.deadline_us, self.position.rate_hz),
+            _ => (self.attitude.deadline_us, self.attitude.rate_hz),
+        };
+        if us > 0 {
+            us * 1000
+        } else {
+            1_000_000_000 / u64::from(hz)
+        }
+    }
+
+    /// The test overrun of loop `name`: `(busy-wait ns, every n cycles)`.
+    pub fn overrun(&self, name: &str) -> Option<(u64, u64)> {
+        let t = &self.testing;
+        (t.overrun_loop == name && t.overrun_us > 0)
+            .then_some((t.overrun_us * 1000, t.overrun_every))
     }
 
     pub fn vehicle(&self) -> Vehicle {

@@ -424,7 +424,7 @@ fn fly(
         t0_ns,
         uav_math::sim::SETTLE_BAND_M,
     );
-    let summary = summary_json(
+    let mut summary = summary_json(
         config,
         opts,
         run_id,
@@ -435,6 +435,23 @@ fn fly(
         flight.restarts,
         &faults,
     )?;
+    // Latency: every process's histograms merged into latency.md and the
+    // summary; then the plots.
+    let latency = uav_runtime::latency::merge_run(dir).map_err(io_context(format!(
+        "cannot merge the latency reports in {}",
+        dir.display()
+    )))?;
+    summary["latency"] = latency;
+    let plots = uav_runtime::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
+    summary["plots"] = json!(
+        plots
+            .iter()
+            .map(|p| p
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default())
+            .collect::<Vec<_>>()
+    );
     let path = dir.join("summary.json");
     std::fs::write(&path, format!("{summary:#}\n"))
         .map_err(io_context(format!("cannot write {}", path.display())))?;
@@ -677,6 +694,32 @@ fn summary_text(s: &serde_json::Value, dir: &Path) -> String {
         r["setpoint_lost"],
         r["actuator_lost"]
     ));
+    if let Some(lat) = s["latency"].as_object() {
+        out.push_str(
+            "  latency (us)            wake-up p50 / p99 / p99.9    response p99.9    misses\n",
+        );
+        for name in ["plant", "position", "attitude"] {
+            let Some(m) = lat.get(name) else { continue };
+            let us = |metric: &str, q: &str| {
+                m[metric][q]
+                    .as_f64()
+                    .map_or("n/a".to_string(), |v| format!("{:.0}", v / 1e3))
+            };
+            out.push_str(&format!(
+                "  {:<9}               {:>6} / {:>6} / {:>6}    {:>8}          {}\n",
+                name,
+                us("wakeup_lateness", "p50_ns"),
+                us("wakeup_lateness", "p99_ns"),
+                us("wakeup_lateness", "p99_9_ns"),
+                us("response", "p99_9_ns"),
+                m["response"]["misses"],
+            ));
+        }
+        out.push_str(&format!(
+            "  full table: {}\n",
+            dir.join("latency.md").display()
+        ));
+    }
     out.push_str(&format!("run directory: {}\n", dir.display()));
     out
 }

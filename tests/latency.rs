@@ -1,0 +1,240 @@
+//! The latency histograms of a real run: counts against cycles, the
+//! `.hgrm` files against the V2 logs, exact merging, the report and plots,
+//! and deadline misses from a loop made to overrun. No test asserts a
+//! latency or a wall time: the figures belong in bench/.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use uav_runtime::latency::{from_interval_log, merge, parse_hgrm, read_run_histograms};
+
+fn fly(run: &Run, config: &str, seconds: &str) -> serde_json::Value {
+    let cfg = run.config("latency.toml", config);
+    let mut cmd = run.run_cmd(&["--duration", seconds, "--config"]);
+    cmd.arg(&cfg);
+    assert_success(&run_bounded(&mut cmd, Duration::from_secs(60)), "run");
+    run.assert_nothing_left();
+    run.summary()
+}
+
+fn read_json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn a_short_run_writes_histograms_report_plots_and_the_latency_block_and_the_counts_match() {
+    let _lock = realtime_lock();
+    let run = Run::new("lat");
+    let s = fly(&run, "", "4");
+    // The latency block: every process, the metrics of DESIGN section 4.
+    let lat = &s["latency"];
+    for (process, metrics) in [
+        (
+            "plant",
+            &[
+                "wakeup_lateness",
+                "execution",
+                "response",
+                "input_age_actuator",
+                "end_to_end_imu",
+                "end_to_end_camera",
+            ][..],
+        ),
+        (
+            "position",
+            &[
+                "wakeup_lateness",
+                "execution",
+                "response",
+                "input_age_camera",
+            ][..],
+        ),
+        (
+            "attitude",
+            &[
+                "wakeup_lateness",
+                "execution",
+                "response",
+                "input_age_imu",
+                "input_age_setpoint",
+            ][..],
+        ),
+    ] {
+        for m in metrics {
+            for key in [
+                "n",
+                "p50_ns",
+                "p90_ns",
+                "p99_ns",
+                "p99_9_ns",
+                "p99_99_ns",
+                "max_ns",
+                "misses",
+                "longest_miss_run",
+            ] {
+                assert!(
+                    lat[process][m][key].is_number(),
+                    "latency.{process}.{m}.{key} missing: {lat}"
+                );
+            }
+        }
+    }
+    let md = std::fs::read_to_string(run.out("latency.md")).unwrap();
+    assert!(
+        md.contains("| process") && md.contains("p99.9") && md.contains("attitude"),
+        "{md}"
+    );
+    for plot in [
+        "flight.png",
+        "latency.wakeup_lateness.png",
+        "latency.response.png",
+        "latency.end_to_end_imu.png",
+    ] {
+        let meta = std::fs::metadata(run.out(plot)).unwrap_or_else(|_| panic!("no {plot}"));
+        assert!(meta.len() > 1000, "{plot} is empty");
+    }
+    // Histogram counts match the cycles each loop ran.
+    for p in s["processes"].as_array().unwrap() {
+        let name = p["name"].as_str().unwrap();
+        let report = read_json(&run.out(&format!("{name}.latency.json")));
+        let lp = &report["loops"][0];
+        let cycles = lp["cycles"].as_u64().unwrap();
+        let skipped = lp["skipped"].as_u64().unwrap();
+        let published = lp["published"].as_u64().unwrap();
+        assert_eq!(
+            cycles,
+            p["cycles"].as_u64().unwrap(),
+            "{name}: timer and loop disagree"
+        );
+        let n = |m: &str| lp["metrics"][m]["n"].as_u64().unwrap();
+        assert_eq!(
+            n("wakeup_lateness"),
+            cycles + skipped,
+            "{name}: one lateness per release, skipped ones back-filled"
+        );
+        assert_eq!(n("execution"), published, "{name}");
+        assert!(
+            n("response") >= published && n("response") <= published + skipped,
+            "{name}"
+        );
+        assert_eq!(
+            lat[name]["wakeup_lateness"]["n"].as_u64().unwrap(),
+            cycles + skipped
+        );
+    }
+}
+
+#[test]
+fn hgrm_files_parse_in_four_columns_agree_with_the_v2_logs_and_merging_is_exact() {
+    let _lock = realtime_lock();
+    let run = Run::new("hgrm");
+    let s = fly(&run, "", "3");
+    let dir = run.path("out");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+        let path = entry.path();
+        if path.extension().is_none_or(|e| e != "hgrm") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        // The plotter's layout: a header line, then four numeric columns.
+        let data: Vec<&str> = text
+            .lines()
+            .filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit()))
+            .collect();
+        assert!(
+            text.lines().any(|l| l.contains("Value")
+                && l.contains("Percentile")
+                && l.contains("TotalCount"))
+        );
+        for l in &data {
+            let cols: Vec<&str> = l.split_whitespace().collect();
+            assert!(
+                cols.len() == 4 || (cols.len() == 3 && l.contains("1.000000")),
+                "{}: {l}",
+                path.display()
+            );
+            assert!(cols.iter().take(3).all(|c| c.parse::<f64>().is_ok()), "{l}");
+        }
+        let hgrm = parse_hgrm(&text).unwrap();
+        let hlog =
+            from_interval_log(&std::fs::read_to_string(path.with_extension("hlog")).unwrap())
+                .unwrap();
+        assert_eq!(hgrm.total_count, hlog.len(), "{}", path.display());
+        assert!(
+            (hgrm.max - hlog.max() as f64 / 1000.0).abs() <= hgrm.max * 1e-3 + 0.01,
+            "{}",
+            path.display()
+        );
+        let last = hgrm.rows.last().unwrap();
+        assert_eq!(last.total_count, hlog.len());
+        checked += 1;
+    }
+    assert!(checked >= 15, "only {checked} .hgrm files");
+    // Merging the processes' response histograms is exact.
+    let all = read_run_histograms(&dir).unwrap();
+    let responses: Vec<_> = all
+        .iter()
+        .filter(|(_, _, m, _)| m == "response")
+        .map(|(_, _, _, h)| h)
+        .collect();
+    assert_eq!(responses.len(), 3);
+    let merged = merge(responses.iter().copied());
+    assert_eq!(merged.len(), responses.iter().map(|h| h.len()).sum::<u64>());
+    assert_eq!(
+        merged.max(),
+        responses.iter().map(|h| h.max()).max().unwrap()
+    );
+    assert_eq!(
+        s["latency"]["all"]["response"]["n"].as_u64().unwrap(),
+        merged.len()
+    );
+    assert_eq!(
+        s["latency"]["all"]["response"]["max_ns"].as_u64().unwrap(),
+        merged.max()
+    );
+}
+
+#[test]
+fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
+    let _lock = realtime_lock();
+    let run = Run::new("over");
+    // Every 500th attitude cycle busy-waits 2.5 ms: its response is over the
+    // 1 ms deadline, and the release 1 ms after it has wholly passed when the
+    // loop gets back (skipped; the one at 2 ms runs late).
+    let s = fly(
+        &run,
+        "[testing]\noverrun_loop = \"attitude\"\noverrun_us = 2500\noverrun_every = 500\n",
+        "4",
+    );
+    let report = read_json(&run.out("attitude.latency.json"));
+    let lp = &report["loops"][0];
+    let cycles = lp["cycles"].as_u64().unwrap();
+    let overruns = cycles / 500;
+    assert!(overruns >= 6, "{cycles} cycles");
+    let (misses, skipped) = (
+        lp["misses"].as_u64().unwrap(),
+        lp["skipped"].as_u64().unwrap(),
+    );
+    assert!(
+        skipped >= 2 * overruns,
+        "skipped {skipped} for {overruns} overruns"
+    );
+    assert!(
+        misses >= 3 * overruns,
+        "misses {misses} for {overruns} overruns: each is one late response and two skipped releases"
+    );
+    assert!(lp["longest_miss_run"].as_u64().unwrap() >= 3);
+    // Corrected for coordinated omission: the back-filled responses reach past two periods.
+    assert!(
+        s["latency"]["attitude"]["response"]["max_ns"]
+            .as_u64()
+            .unwrap()
+            >= 2_500_000
+    );
+    // The other loops were not asked to overrun.
+    let cfg_free = read_json(&run.out("position.latency.json"));
+    assert!(cfg_free["loops"][0]["cycles"].as_u64().unwrap() > 0);
+}
