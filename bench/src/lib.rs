@@ -1,1 +1,3 @@
 //! Shared pieces of the uav-rt benchmarks.
+
+pub mod stackbench;

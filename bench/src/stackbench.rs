@@ -1,0 +1,449 @@
+//! Pieces shared by the `stack` and `chaos` benchmarks: finding and running `uav-stack`, the
+//! machine's conditions, defensive reads of `summary.json`, `cyclictest`'s histogram output and
+//! percentiles of plain samples.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::{Value, json};
+
+/// The stack's binaries, expected next to the running benchmark (`target/release`).
+pub const STACK_BINARIES: [&str; 4] = ["uav-stack", "uav-plant", "uav-position", "uav-attitude"];
+
+/// Path of `uav-stack` next to the current executable, or an error saying what to build.
+pub fn find_stack() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("current executable: {e}"))?;
+    let dir = exe
+        .parent()
+        .ok_or_else(|| "current executable has no directory".to_string())?;
+    let missing: Vec<&str> = STACK_BINARIES
+        .iter()
+        .copied()
+        .filter(|b| !dir.join(b).is_file())
+        .collect();
+    if missing.is_empty() {
+        Ok(dir.join("uav-stack"))
+    } else {
+        Err(format!(
+            "{} not found in {}: run `cargo build --release` first (the benchmark runs the real \
+             stack binaries)",
+            missing.join(", "),
+            dir.display()
+        ))
+    }
+}
+
+/// Where `name` is on `PATH`, if anywhere.
+pub fn which(name: &str) -> Option<PathBuf> {
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path)
+        .map(|d| d.join(name))
+        .find(|p| p.is_file())
+}
+
+/// First line of `cmd args` (stdout, else stderr), trimmed; `?` if it does not run.
+pub fn first_line(cmd: &Path, args: &[&str]) -> String {
+    Command::new(cmd)
+        .args(args)
+        .output()
+        .ok()
+        .and_then(|o| {
+            let text = if o.stdout.is_empty() {
+                o.stderr
+            } else {
+                o.stdout
+            };
+            String::from_utf8_lossy(&text)
+                .lines()
+                .map(str::trim)
+                .find(|l| !l.is_empty())
+                .map(str::to_string)
+        })
+        .unwrap_or_else(|| "?".into())
+}
+
+/// A file's contents trimmed, `?` if unreadable.
+pub fn read_trim(p: &str) -> String {
+    std::fs::read_to_string(p)
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "?".into())
+}
+
+/// `/proc/loadavg`'s three load averages.
+pub fn loadavg() -> String {
+    read_trim("/proc/loadavg")
+        .split_whitespace()
+        .take(3)
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// The machine's fixed conditions: kernel, CPU, cores, clock source, idle driver.
+pub fn machine() -> Value {
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "?".into());
+    json!({
+        "kernel": read_trim("/proc/sys/kernel/osrelease"),
+        "kernel_version": read_trim("/proc/sys/kernel/version"),
+        "cpu_model": model,
+        "nproc": uav_runtime::rt::online_cores(),
+        "clocksource": read_trim("/sys/devices/system/clocksource/clocksource0/current_clocksource"),
+        "cpuidle_driver": read_trim("/sys/devices/system/cpu/cpuidle/current_driver"),
+        "preempt": read_trim("/sys/kernel/debug/sched/preempt"),
+    })
+}
+
+/// Markdown bullet lines of [`machine`].
+pub fn machine_markdown(m: &Value) -> String {
+    let s = |k: &str| {
+        m[k].as_str()
+            .map_or_else(|| m[k].to_string(), str::to_string)
+    };
+    format!(
+        "* kernel: {} `{}`\n* CPU: {}, nproc {}\n* clocksource: {}, cpuidle driver: {}\n",
+        s("kernel"),
+        s("kernel_version"),
+        s("cpu_model"),
+        s("nproc"),
+        s("clocksource"),
+        s("cpuidle_driver")
+    )
+}
+
+/// Whether this process may use `SCHED_FIFO` at `priority`: root, or an `RLIMIT_RTPRIO` soft
+/// limit of at least `priority`. Returns the reason in words.
+pub fn fifo_allowed(priority: i32) -> (bool, String) {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        return (true, "running as root".into());
+    }
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: `lim` is a valid rlimit to write into.
+    let rc = unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) };
+    if rc != 0 {
+        return (false, "getrlimit(RLIMIT_RTPRIO) failed".into());
+    }
+    if lim.rlim_cur >= priority as libc::rlim_t {
+        (
+            true,
+            format!("RLIMIT_RTPRIO {} >= {priority}", lim.rlim_cur),
+        )
+    } else {
+        (
+            false,
+            format!(
+                "not root and RLIMIT_RTPRIO {} < {priority} (`ulimit -r`)",
+                lim.rlim_cur
+            ),
+        )
+    }
+}
+
+/// A `uav-stack run` command with its common arguments.
+pub fn stack_run(
+    stack: &Path,
+    config: &Path,
+    duration_s: f64,
+    out: &Path,
+    run_id: &str,
+) -> Command {
+    let mut c = Command::new(stack);
+    c.arg("run")
+        .arg("--config")
+        .arg(config)
+        .args(["--mode", "realtime", "--duration", &format!("{duration_s}")])
+        .arg("--out")
+        .arg(out)
+        .args(["--run-id", run_id]);
+    c
+}
+
+/// Reads `<dir>/summary.json`.
+pub fn read_summary(dir: &Path) -> Result<Value, String> {
+    let p = dir.join("summary.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))
+}
+
+/// The `latency` block of a run: from `summary.json` if it has one, else merged from the run's
+/// `<process>.latency.json` reports if there are any, else `None`.
+pub fn run_latency(dir: &Path, summary: &Value) -> Option<Value> {
+    if let Some(l) = summary.get("latency").filter(|l| l.is_object()) {
+        return Some(l.clone());
+    }
+    let rows = uav_runtime::latency::read_run(dir).ok()?;
+    (!rows.is_empty()).then(|| uav_runtime::latency::latency_json(&rows))
+}
+
+/// `latency.<process>.<metric>`, also found as `<loop>.<metric>` for a process with several
+/// loops (the first such key).
+pub fn metric<'a>(latency: Option<&'a Value>, process: &str, metric: &str) -> Option<&'a Value> {
+    let p = latency?.get(process)?.as_object()?;
+    p.get(metric).or_else(|| {
+        p.iter()
+            .find(|(k, _)| k.rsplit_once('.').is_some_and(|(_, m)| m == metric))
+            .map(|(_, v)| v)
+    })
+}
+
+/// `field` of a metric as a number.
+pub fn field(m: Option<&Value>, field: &str) -> Option<u64> {
+    m?.get(field)?.as_u64()
+}
+
+/// A process entry of `summary.json`'s `processes`.
+pub fn process<'a>(summary: &'a Value, name: &str) -> Option<&'a Value> {
+    summary["processes"]
+        .as_array()?
+        .iter()
+        .find(|p| p["name"] == name)
+}
+
+/// µs from ns with a precision fitting its size; `n/a` for `None`.
+pub fn us(ns: Option<u64>) -> String {
+    match ns {
+        None => "n/a".into(),
+        Some(ns) => {
+            let v = ns as f64 / 1000.0;
+            if v < 10.0 {
+                format!("{v:.2}")
+            } else if v < 1000.0 {
+                format!("{v:.1}")
+            } else {
+                format!("{v:.0}")
+            }
+        }
+    }
+}
+
+/// A number with `digits` decimals, `n/a` for `None`.
+pub fn num(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "n/a".into(), |v| format!("{v:.digits$}"))
+}
+
+// ---------------------------------------------------------------------------------------------
+// cyclictest
+
+/// `cyclictest -h US` output: per-thread histograms with 1 µs buckets.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Cyclic {
+    /// `(bucket µs, count per thread)`.
+    pub buckets: Vec<(u64, Vec<u64>)>,
+    /// Samples above the histogram's range, per thread.
+    pub overflows: Vec<u64>,
+    pub max_us: Vec<u64>,
+    pub min_us: Vec<u64>,
+    pub avg_us: Vec<u64>,
+    pub total: Vec<u64>,
+}
+
+fn numbers(s: &str) -> Vec<u64> {
+    s.split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect()
+}
+
+/// Parses the histogram that `cyclictest -q -h US` prints on exit.
+pub fn parse_cyclictest(text: &str) -> Cyclic {
+    let mut c = Cyclic::default();
+    for line in text.lines() {
+        let line = line.trim();
+        if let Some(rest) = line.strip_prefix('#') {
+            let rest = rest.trim();
+            let after = |k: &str| rest.strip_prefix(k).map(numbers);
+            if let Some(v) = after("Total:") {
+                c.total = v;
+            } else if let Some(v) = after("Min Latencies:") {
+                c.min_us = v;
+            } else if let Some(v) = after("Avg Latencies:") {
+                c.avg_us = v;
+            } else if let Some(v) = after("Max Latencies:") {
+                c.max_us = v;
+            } else if let Some(v) = after("Histogram Overflows:") {
+                c.overflows = v;
+            }
+        } else if line.starts_with(|ch: char| ch.is_ascii_digit()) {
+            let v = numbers(line);
+            if v.len() >= 2 {
+                c.buckets.push((v[0], v[1..].to_vec()));
+            }
+        }
+    }
+    c
+}
+
+/// Percentiles of every thread's samples together, in ns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CyclicStats {
+    pub n: u64,
+    pub p50_ns: u64,
+    pub p99_ns: u64,
+    pub p99_9_ns: u64,
+    pub max_ns: u64,
+    /// Samples at least 1 ms late.
+    pub over_1ms: u64,
+    pub overflows: u64,
+}
+
+impl Cyclic {
+    /// Merged over the threads. A quantile that falls among the overflows (beyond the
+    /// histogram's range) is given as the largest latency seen.
+    pub fn stats(&self) -> Option<CyclicStats> {
+        let hist: u64 = self.buckets.iter().flat_map(|(_, c)| c).sum();
+        let overflows: u64 = self.overflows.iter().sum();
+        let n = hist + overflows;
+        if n == 0 {
+            return None;
+        }
+        let max_us = self
+            .max_us
+            .iter()
+            .copied()
+            .max()
+            .or_else(|| {
+                self.buckets
+                    .iter()
+                    .rev()
+                    .find(|(_, c)| c.iter().any(|&x| x > 0))
+                    .map(|(b, _)| *b)
+            })
+            .unwrap_or(0);
+        let q = |f: f64| {
+            let rank = ((f * n as f64).ceil() as u64).max(1);
+            let mut seen = 0;
+            for (b, c) in &self.buckets {
+                seen += c.iter().sum::<u64>();
+                if seen >= rank {
+                    return b * 1000;
+                }
+            }
+            max_us * 1000
+        };
+        let over_1ms = self
+            .buckets
+            .iter()
+            .filter(|(b, _)| *b >= 1000)
+            .flat_map(|(_, c)| c)
+            .sum::<u64>()
+            + overflows;
+        Some(CyclicStats {
+            n,
+            p50_ns: q(0.5),
+            p99_ns: q(0.99),
+            p99_9_ns: q(0.999),
+            max_ns: max_us * 1000,
+            over_1ms,
+            overflows,
+        })
+    }
+}
+
+impl Cyclic {
+    /// Every thread's samples in one histogram (ns; overflows recorded at the largest latency
+    /// seen), for percentile plots beside ours.
+    pub fn histogram(&self) -> hdrhistogram::Histogram<u64> {
+        let mut h = uav_runtime::latency::new_histogram();
+        for (b, c) in &self.buckets {
+            let n: u64 = c.iter().sum();
+            if n > 0 {
+                let _ = h.record_n(b * 1000, n);
+            }
+        }
+        let over: u64 = self.overflows.iter().sum();
+        if over > 0 {
+            let max = self.max_us.iter().copied().max().unwrap_or(0);
+            let _ = h.record_n(max * 1000, over);
+        }
+        h
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Plain samples
+
+/// Nearest-rank percentiles (p50, p90, p99, max) of `v`; `None` if empty.
+pub fn percentiles(v: &[f64]) -> Option<[f64; 4]> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    let q = |f: f64| s[((f * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1];
+    Some([q(0.5), q(0.9), q(0.99), s[s.len() - 1]])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SAMPLE: &str = "# /dev/cpu_dma_latency set to 0us\n\
+        000000 000000\t000000\n\
+        000020 000004\t000001\n\
+        000021 000005\t000007\n\
+        000090 000000\t000001\n\
+        001500 000001\t000000\n\
+        # Total: 000000011 000000010\n\
+        # Min Latencies: 00020 00020\n\
+        # Avg Latencies: 00150 00025\n\
+        # Max Latencies: 01500 12000\n\
+        # Histogram Overflows: 00001 00001\n\
+        # Histogram Overflow at cycle number:\n\
+        # Thread 0: 00007\n\
+        # Thread 1: 00003\n";
+
+    #[test]
+    fn cyclictest_histogram_output_parses_into_merged_percentiles() {
+        let c = parse_cyclictest(SAMPLE);
+        assert_eq!(c.buckets.len(), 5);
+        assert_eq!(c.buckets[1], (20, vec![4, 1]));
+        assert_eq!(c.total, vec![11, 10]);
+        assert_eq!(c.max_us, vec![1500, 12000]);
+        assert_eq!(c.overflows, vec![1, 1]);
+        let s = c.stats().unwrap();
+        // 5 + 12 + 1 + 1 in range, 2 overflows
+        assert_eq!(s.n, 21);
+        assert_eq!(s.p50_ns, 21_000);
+        assert_eq!(s.p99_ns, 12_000_000, "beyond the range: the largest seen");
+        assert_eq!(s.max_ns, 12_000_000);
+        assert_eq!(s.over_1ms, 3);
+        assert_eq!(parse_cyclictest("").stats(), None);
+    }
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(percentiles(&v), Some([50.0, 90.0, 99.0, 100.0]));
+        assert_eq!(percentiles(&[]), None);
+        assert_eq!(percentiles(&[3.0]), Some([3.0; 4]));
+    }
+
+    #[test]
+    fn latency_metrics_are_read_defensively() {
+        let l = json!({"plant": {"wakeup_lateness": {"p50_ns": 5}, "physics.execution": {"p50_ns": 7}}});
+        assert_eq!(
+            field(metric(Some(&l), "plant", "wakeup_lateness"), "p50_ns"),
+            Some(5)
+        );
+        assert_eq!(
+            field(metric(Some(&l), "plant", "execution"), "p50_ns"),
+            Some(7)
+        );
+        assert_eq!(
+            field(metric(Some(&l), "attitude", "execution"), "p50_ns"),
+            None
+        );
+        assert_eq!(field(metric(None, "plant", "execution"), "p50_ns"), None);
+        assert_eq!(us(None), "n/a");
+        assert_eq!(us(Some(22_500)), "22.5");
+    }
+}
