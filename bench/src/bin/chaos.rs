@@ -1,0 +1,445 @@
+//! Chaos soak: hundreds of random SIGKILLs through `uav-stack run --chaos`, survival and
+//! recovery percentiles.
+//!
+//! ```text
+//! cargo run --release -p uav-bench --bin chaos -- [--kills 200] [--seed 1] [--per-run 20]
+//!     [--gap-s 1.5] [--fifo PRIO] [--out results]
+//! ```
+//!
+//! The kills are spread over several runs of `uav-stack run --mode realtime --chaos K --seed S`
+//! (run `i` gets seed `S + i`), each `4 + K * gap` s long: the supervisor places its K kills at
+//! random between 2 s after the start and 2 s before the end, at least 0.5 s apart, so the mean
+//! time between kills is about `gap`. The runs use the stack's default configuration except
+//! `[supervisor] max_restarts` (raised so the restart policy never ends the soak) and, with
+//! `--fifo`, `[realtime] fifo_priority`.
+//!
+//! Writes `<out>/chaos/report.md` and `report.json`; each run's directory stays under
+//! `<out>/chaos/runs/`.
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::Instant;
+
+use serde_json::{Value, json};
+use uav_bench::stackbench::{self as sb, num};
+
+const PROCESSES: [&str; 3] = ["plant", "position", "attitude"];
+/// The supervisor's smallest time between two chaos kills, and its margins.
+const SPACING_S: f64 = 0.5;
+const MARGIN_S: f64 = 2.0;
+/// The restart limit of the soak's config: high enough never to be reached.
+const MAX_RESTARTS: u32 = 100_000;
+/// The recovery band of `recover_s` (the supervisor's).
+const BAND_M: f64 = 0.05;
+
+#[derive(Debug, Clone)]
+struct Args {
+    kills: u32,
+    seed: u64,
+    per_run: u32,
+    gap_s: f64,
+    fifo: i32,
+    out: PathBuf,
+}
+
+fn usage() -> ! {
+    eprintln!(
+        "usage: chaos [--kills N] [--seed S] [--per-run K] [--gap-s G] [--fifo PRIO] [--out DIR]"
+    );
+    std::process::exit(2)
+}
+
+fn parse_args() -> Args {
+    let mut a = Args {
+        kills: 200,
+        seed: 1,
+        per_run: 20,
+        gap_s: 1.5,
+        fifo: 0,
+        out: PathBuf::from("results"),
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(k) = it.next() {
+        let mut v = || it.next().unwrap_or_else(|| usage());
+        match k.as_str() {
+            "--kills" => a.kills = v().parse().unwrap_or_else(|_| usage()),
+            "--seed" => a.seed = v().parse().unwrap_or_else(|_| usage()),
+            "--per-run" => a.per_run = v().parse().unwrap_or_else(|_| usage()),
+            "--gap-s" => a.gap_s = v().parse().unwrap_or_else(|_| usage()),
+            "--fifo" => a.fifo = v().parse().unwrap_or_else(|_| usage()),
+            "--out" => a.out = PathBuf::from(v()),
+            _ => usage(),
+        }
+    }
+    if a.kills == 0
+        || a.per_run == 0
+        || !(a.gap_s.is_finite() && a.gap_s >= SPACING_S + 0.01)
+        || !(0..=99).contains(&a.fifo)
+    {
+        usage()
+    }
+    a
+}
+
+/// One run of the soak.
+#[derive(Debug)]
+struct Run {
+    index: usize,
+    seed: u64,
+    duration_s: f64,
+    scheduled: u32,
+    completed: bool,
+    error: Option<String>,
+    summary: Value,
+    faults: Vec<Fault>,
+    wall_s: f64,
+}
+
+/// One kill as the supervisor measured it, with the position error at the kill from the flight
+/// log.
+#[derive(Debug, Clone)]
+struct Fault {
+    process: String,
+    raw: Value,
+    error_at_kill_m: Option<f64>,
+}
+
+impl Fault {
+    fn get(&self, k: &str) -> Option<f64> {
+        self.raw.get(k)?.as_f64()
+    }
+    fn has(&self, k: &str) -> bool {
+        self.get(k).is_some()
+    }
+}
+
+/// `(t, |position|)` rows of a run's `truth.csv` (the set point is the origin).
+fn read_errors(path: &Path) -> Vec<(f64, f64)> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |n: &str| header.iter().position(|c| *c == n);
+    let (Some(t), Some(x), Some(y), Some(z)) = (col("t"), col("x"), col("y"), col("z")) else {
+        return Vec::new();
+    };
+    lines
+        .filter_map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            let f = |i: usize| v.get(i).and_then(|s| s.parse::<f64>().ok());
+            let (t, x, y, z) = (f(t)?, f(x)?, f(y)?, f(z)?);
+            Some((t, (x * x + y * y + z * z).sqrt()))
+        })
+        .collect()
+}
+
+fn error_at(rows: &[(f64, f64)], t: f64) -> Option<f64> {
+    rows.iter()
+        .take_while(|(ti, _)| *ti <= t)
+        .last()
+        .map(|r| r.1)
+}
+
+fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: u32) -> Run {
+    let seed = a.seed + index as u64;
+    let duration_s = 2.0 * MARGIN_S + a.gap_s * f64::from(k);
+    let run_dir = dir.join(format!("run-{index:03}"));
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let run_id = format!("ch{}-{index}", std::process::id() % 100_000);
+    eprintln!("run {index}: --chaos {k} --seed {seed} --duration {duration_s}");
+    let started = Instant::now();
+    let out = sb::stack_run(stack, config, duration_s, &run_dir, &run_id)
+        .args(["--chaos", &k.to_string(), "--seed", &seed.to_string()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .output();
+    let wall_s = started.elapsed().as_secs_f64();
+    let mut error = match &out {
+        Err(e) => Some(format!("cannot run uav-stack: {e}")),
+        Ok(o) if !o.status.success() => Some(format!(
+            "uav-stack {}: {}",
+            o.status,
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .rfind(|l| !l.trim().is_empty())
+                .unwrap_or("")
+        )),
+        Ok(_) => None,
+    };
+    let completed = error.is_none();
+    let summary = sb::read_summary(&run_dir).unwrap_or_else(|e| {
+        error.get_or_insert(e);
+        Value::Null
+    });
+    let errors = read_errors(&run_dir.join("truth.csv"));
+    let faults: Vec<Fault> = summary["faults"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|f| Fault {
+            process: f["process"].as_str().unwrap_or("?").to_string(),
+            raw: f.clone(),
+            error_at_kill_m: f["kill_at_s"].as_f64().and_then(|t| error_at(&errors, t)),
+        })
+        .collect();
+    if let Some(e) = &error {
+        eprintln!("  {e}");
+    }
+    eprintln!(
+        "  {} kills measured, {} restarts, {:.1} s wall",
+        faults.len(),
+        summary["restarts"].as_u64().unwrap_or(0),
+        wall_s
+    );
+    Run {
+        index,
+        seed,
+        duration_s,
+        scheduled: k,
+        completed,
+        error,
+        summary,
+        faults,
+        wall_s,
+    }
+}
+
+const METRICS: [(&str, &str, usize); 8] = [
+    ("detect_ms", "kill → consumer sees the input stale (ms)", 1),
+    ("exit_seen_ms", "kill → supervisor sees the exit (ms)", 1),
+    ("restart_ms", "kill → restarted process spawned (ms)", 1),
+    ("back_ms", "kill → consumer sees fresh data again (ms)", 1),
+    ("recover_s", "kill → back within 5 cm for good (s)", 2),
+    ("max_tilt_deg", "largest tilt until the next kill (deg)", 2),
+    ("altitude_loss_m", "largest altitude loss (m)", 4),
+    ("max_position_error_m", "largest position error (m)", 3),
+];
+
+fn main() {
+    let a = parse_args();
+    let stack = match sb::find_stack() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("chaos: {e}");
+            std::process::exit(1);
+        }
+    };
+    let out = a.out.join("chaos");
+    let runs_dir = out.join("runs");
+    std::fs::create_dir_all(&runs_dir).expect("results dir");
+    let config = runs_dir.join("chaos.toml");
+    let mut config_text = format!(
+        "# written by the chaos soak: the restart policy must not end the soak\n\
+         [supervisor]\nrestart = true\nmax_restarts = {MAX_RESTARTS}\n"
+    );
+    if a.fifo > 0 {
+        config_text.push_str(&format!("\n[realtime]\nfifo_priority = {}\n", a.fifo));
+    }
+    std::fs::write(&config, &config_text).expect("config");
+    let machine = sb::machine();
+    let load_before = sb::loadavg();
+    let started = Instant::now();
+    let mut runs = Vec::new();
+    let mut left = a.kills;
+    while left > 0 {
+        let k = left.min(a.per_run);
+        runs.push(run_once(&stack, &a, &runs_dir, &config, runs.len(), k));
+        left -= k;
+    }
+    let load_after = sb::loadavg();
+    let total_s = started.elapsed().as_secs_f64();
+    let faults: Vec<&Fault> = runs.iter().flat_map(|r| &r.faults).collect();
+    let scheduled: u32 = runs.iter().map(|r| r.scheduled).sum();
+    let completed = runs.iter().filter(|r| r.completed).count();
+    let fifo_text = if a.fifo == 0 {
+        "not requested (SCHED_OTHER)".to_string()
+    } else {
+        let (ok, why) = sb::fifo_allowed(a.fifo);
+        format!(
+            "requested at {} ({}: {why})",
+            a.fifo,
+            if ok { "allowed" } else { "not allowed" }
+        )
+    };
+
+    // -----------------------------------------------------------------------------------------
+    // Report
+    let mut md = String::new();
+    md.push_str("# Chaos soak: random SIGKILLs of the stack's processes\n\n");
+    md.push_str(&format!(
+        "{} kills over {} runs of `uav-stack run --mode realtime --chaos K --seed S` (at most {} \
+         kills per run, seeds {}..{}, each run `4 + K x {}` s: kills between 2 s after the \
+         start and 2 s before the end, at least 0.5 s apart, about {} s apart on average). \
+         Stack defaults except `[supervisor] max_restarts = {MAX_RESTARTS}` (the default 5 per \
+         10 s would end the soak){}. The vehicle starts at the default initial state, 1.5 m \
+         from the set point, so the first kills of each run hit it in flight; `in band at kill` \
+         counts kills with the vehicle already within 5 cm. A fault's window ends at the next \
+         kill: `recovered` means back within 5 cm for the rest of that window. Total {:.0} \
+         s.\n\n",
+        scheduled,
+        runs.len(),
+        a.per_run,
+        a.seed,
+        a.seed + runs.len() as u64 - 1,
+        a.gap_s,
+        a.gap_s,
+        if a.fifo > 0 {
+            format!(", `[realtime] fifo_priority = {}`", a.fifo)
+        } else {
+            String::new()
+        },
+        total_s
+    ));
+    md.push_str("## Machine\n\n");
+    md.push_str(&sb::machine_markdown(&machine));
+    md.push_str(&format!(
+        "* load average before: {load_before}; after: {load_after} (other work may share the \
+         machine)\n* SCHED_FIFO: {fifo_text}\n\n"
+    ));
+
+    md.push_str(&format!(
+        "## Survival\n\nRuns completed (exit status 0, summary written): **{completed} of {}**. \
+         Kills scheduled {scheduled}, sent and measured {}.\n\n\
+         | killed | kills | detected | failsafe | exit seen | restarted | back | recovered | in \
+         band at kill | recovered of those |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        runs.len(),
+        faults.len()
+    ));
+    let mut jcounts = serde_json::Map::new();
+    for p in PROCESSES.iter().copied().chain(["all"]) {
+        let fs: Vec<&&Fault> = faults
+            .iter()
+            .filter(|f| p == "all" || f.process == p)
+            .collect();
+        let count = |pred: &dyn Fn(&Fault) -> bool| fs.iter().filter(|f| pred(f)).count();
+        let in_band = |f: &Fault| f.error_at_kill_m.is_some_and(|e| e < BAND_M);
+        let c = [
+            fs.len(),
+            count(&|f| f.has("detect_ms")),
+            count(&|f| f.raw["failsafe"] == true),
+            count(&|f| f.has("exit_seen_ms")),
+            count(&|f| f.has("restart_ms")),
+            count(&|f| f.has("back_ms")),
+            count(&|f| f.has("recover_s")),
+            count(&in_band),
+            count(&|f| in_band(f) && f.has("recover_s")),
+        ];
+        md.push_str(&format!(
+            "| {p} | {} |\n",
+            c.iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(" | ")
+        ));
+        jcounts.insert(
+            p.into(),
+            json!({
+                "kills": c[0], "detected": c[1], "failsafe": c[2], "exit_seen": c[3],
+                "restarted": c[4], "back": c[5], "recovered": c[6], "in_band_at_kill": c[7],
+                "recovered_of_in_band": c[8],
+            }),
+        );
+    }
+    md.push('\n');
+
+    md.push_str(
+        "## Percentiles\n\nNearest rank over the kills that have the value (n).\n\n\
+         | measure | killed | n | p50 | p90 | p99 | max |\n|---|---|---:|---:|---:|---:|---:|\n",
+    );
+    let mut jpct = serde_json::Map::new();
+    for (key, what, digits) in METRICS {
+        let mut jm = serde_json::Map::new();
+        for p in PROCESSES.iter().copied().chain(["all"]) {
+            let v: Vec<f64> = faults
+                .iter()
+                .filter(|f| p == "all" || f.process == p)
+                .filter_map(|f| f.get(key))
+                .collect();
+            let q = sb::percentiles(&v);
+            let cell = |i: usize| num(q.map(|q| q[i]), digits);
+            md.push_str(&format!(
+                "| {} | {p} | {} | {} | {} | {} | {} |\n",
+                if p == "plant" {
+                    format!("`{key}`: {what}")
+                } else {
+                    String::new()
+                },
+                v.len(),
+                cell(0),
+                cell(1),
+                cell(2),
+                cell(3)
+            ));
+            jm.insert(
+                p.into(),
+                json!({"n": v.len(), "p50": q.map(|q| q[0]), "p90": q.map(|q| q[1]),
+                       "p99": q.map(|q| q[2]), "max": q.map(|q| q[3])}),
+            );
+        }
+        jpct.insert(key.into(), Value::Object(jm));
+    }
+    md.push('\n');
+
+    md.push_str(
+        "## Runs\n\n| run | seed | duration s | kills | measured | restarts | completed | wall s \
+         |\n|---:|---:|---:|---:|---:|---:|---|---:|\n",
+    );
+    for r in &runs {
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+            r.index,
+            r.seed,
+            r.duration_s,
+            r.scheduled,
+            r.faults.len(),
+            r.summary["restarts"]
+                .as_u64()
+                .map_or("n/a".into(), |v| v.to_string()),
+            match &r.error {
+                None => "yes".to_string(),
+                Some(e) => format!("**no**: {e}"),
+            },
+            r.wall_s
+        ));
+    }
+    md.push('\n');
+
+    let report = json!({
+        "kills_requested": a.kills,
+        "kills_scheduled": scheduled,
+        "kills_measured": faults.len(),
+        "per_run": a.per_run,
+        "gap_s": a.gap_s,
+        "seed": a.seed,
+        "config": config_text,
+        "total_s": total_s,
+        "machine": machine,
+        "loadavg_before": load_before,
+        "loadavg_after": load_after,
+        "sched_fifo": fifo_text,
+        "runs_completed": completed,
+        "runs": runs.iter().map(|r| json!({
+            "index": r.index, "seed": r.seed, "duration_s": r.duration_s,
+            "kills": r.scheduled, "measured": r.faults.len(), "completed": r.completed,
+            "error": r.error, "restarts": r.summary["restarts"], "wall_s": r.wall_s,
+            "faults": r.faults.iter().map(|f| {
+                let mut v = f.raw.clone();
+                if let Some(o) = v.as_object_mut() {
+                    o.insert("error_at_kill_m".into(), json!(f.error_at_kill_m));
+                }
+                v
+            }).collect::<Vec<_>>(),
+        })).collect::<Vec<_>>(),
+        "counts": jcounts,
+        "percentiles": jpct,
+    });
+    std::fs::write(out.join("report.md"), &md).expect("report.md");
+    std::fs::write(
+        out.join("report.json"),
+        serde_json::to_string_pretty(&report).expect("json") + "\n",
+    )
+    .expect("report.json");
+    println!("{md}");
+    eprintln!("wrote {}", out.display());
+}
