@@ -116,6 +116,7 @@ pub struct Certificate {
 }
 
 const STALE_BOUND_M: f64 = 0.05;
+const LOWER_SWEEP_S: f64 = 30.0;
 const STALE_SCAN_S: f64 = 5.0;
 const STALE_HORIZON_S: f64 = 10.0;
 const MAX_EXTRA_DELAY_S: (f64, f64) = (2.0, 0.5);
@@ -143,7 +144,8 @@ pub fn converges(setup: &SimSetup, eps: f64, duration_s: f64) -> bool {
 }
 
 /// The empirical window: from a converging start, grow (shrink) `eps` by
-/// 1.5 until it stops converging, then bisect to 0.5 %.
+/// 1.5 until it stops converging, then bisect to 0.5 % (the lower end with
+/// at most 30 s per point).
 pub fn empirical_window(
     setup: &SimSetup,
     start: f64,
@@ -154,6 +156,15 @@ pub fn empirical_window(
         return (None, None);
     }
     let edge = |factor: f64, limit: f64| {
+        // The lower end is an instability of the fast attitude loop, plain
+        // within 30 s; the upper end is a slow oscillation of the position
+        // loop and needs the whole duration.
+        let d = if factor < 1.0 {
+            duration_s.min(LOWER_SWEEP_S)
+        } else {
+            duration_s
+        };
+        let ok = |e: f64| converges(setup, e, d);
         let (mut good, mut bad) = (start, start * factor);
         while ok(bad) {
             good = bad;
