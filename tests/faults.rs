@@ -215,6 +215,43 @@ fn the_position_loop_restarts_bumpless_from_its_saved_virtual_states() {
 }
 
 #[test]
+fn a_kill_from_outside_is_handled_like_ours() {
+    let _lock = realtime_lock();
+    let run = Run::new("ext");
+    let cfg = run.config("faults.toml", FAULT_CONFIG);
+    let mut cmd = run.run_cmd(&["--duration", "10", "--config"]);
+    cmd.arg(&cfg);
+    let handle = std::thread::spawn(move || run_bounded(&mut cmd, Duration::from_secs(60)));
+    let t0 = std::time::Instant::now();
+    let attitude = loop {
+        let nodes = uav_runtime::ipc::list_nodes(&run.id).unwrap_or_default();
+        if let Some(n) = nodes.iter().find(|n| n.name.as_deref() == Some("attitude")) {
+            break n.pid.unwrap() as i32;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "stack did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_secs(5));
+    // SAFETY: kill -9 of the stack's attitude process.
+    assert_eq!(unsafe { libc::kill(attitude, libc::SIGKILL) }, 0);
+    assert_success(&handle.join().unwrap(), "run");
+    let s = run.summary();
+    assert_eq!(s["restarts"], 1, "{s}");
+    let f = &s["faults"][0];
+    assert_eq!(f["process"], "attitude");
+    assert_eq!(f["external"], true);
+    assert!(
+        f["restart_ms"].is_number() && f["back_ms"].is_number(),
+        "{f}"
+    );
+    assert!(s["final_position_error_m"].as_f64().unwrap() < 0.05);
+    run.assert_nothing_left();
+}
+
+#[test]
 fn a_chaos_run_with_a_fixed_seed_survives_every_kill() {
     let _lock = realtime_lock();
     let run = Run::new("chaos");

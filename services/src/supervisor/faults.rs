@@ -154,7 +154,11 @@ pub fn read_truth(path: &std::path::Path) -> Result<Vec<TruthPoint>, String> {
 #[derive(Debug, Clone, Serialize)]
 pub struct FaultReport {
     pub process: String,
+    /// The kill (ours), or the supervisor seeing the exit (a kill from
+    /// outside, or a crash): the times below count from here.
     pub kill_at_s: f64,
+    /// Killed by someone else than the supervisor (`kill -9 PID`, a crash).
+    pub external: bool,
     /// Kill to the first consumer reporting the killed process's output stale.
     pub detect_ms: Option<f64>,
     /// Kill to the supervisor seeing the process exit.
@@ -199,9 +203,20 @@ pub fn analyse(
     band_m: f64,
 ) -> Vec<FaultReport> {
     let t_of = |e: &Event| (e.header.sample_ns as f64 - t0_ns as f64) * 1e-9;
+    // A fault starts with our kill, or with an exit nobody announced.
+    let announced = |exit: &Event| {
+        events.iter().any(|k| {
+            k.kind == event::KILL_SENT
+                && k.subject == exit.subject
+                && k.header.sample_ns <= exit.header.sample_ns
+                && exit.header.sample_ns - k.header.sample_ns < 1_000_000_000
+        })
+    };
     let kills: Vec<&Event> = events
         .iter()
-        .filter(|e| e.kind == event::KILL_SENT)
+        .filter(|e| {
+            e.kind == event::KILL_SENT || (e.kind == event::PROCESS_EXITED && !announced(e))
+        })
         .collect();
     let end_s = truth.last().map_or(0.0, |p| p.t_s);
     let mut out = Vec::new();
@@ -241,6 +256,7 @@ pub fn analyse(
         out.push(FaultReport {
             process,
             kill_at_s: t_kill,
+            external: k.kind == event::PROCESS_EXITED,
             detect_ms,
             exit_seen_ms,
             restart_ms,
