@@ -172,7 +172,10 @@ fn a_configuration_outside_the_window_is_refused_and_does_not_converge_in_lockst
     let s: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     let e = s["final_position_error_m"].as_f64().unwrap_or(f64::NAN);
-    assert!(e.is_nan() || e >= 1.5, "final position error {e}: it converged");
+    assert!(
+        e.is_nan() || e >= 1.5,
+        "final position error {e}: it converged"
+    );
 }
 
 #[test]

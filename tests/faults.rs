@@ -226,7 +226,7 @@ fn a_kill_from_outside_is_handled_like_ours() {
     let attitude = loop {
         let nodes = uav_runtime::ipc::list_nodes(&run.id).unwrap_or_default();
         if let Some(n) = nodes.iter().find(|n| n.name.as_deref() == Some("attitude")) {
-            break n.pid.unwrap() as i32;
+            break n.pid.unwrap();
         }
         assert!(
             t0.elapsed() < Duration::from_secs(20),
@@ -381,7 +381,7 @@ fn stack_pids(run: &Run) -> Vec<i32> {
         .unwrap_or_default()
         .iter()
         .filter(|n| matches!(n.name.as_deref(), Some("plant" | "position" | "attitude")))
-        .filter_map(|n| n.pid.map(|p| p as i32))
+        .filter_map(|n| n.pid)
         .collect()
 }
 

@@ -91,7 +91,7 @@ pub fn run_bounded(cmd: &mut Command, limit: Duration) -> Output {
         .expect("spawn");
     let start = Instant::now();
     loop {
-        if let Some(_) = child.try_wait().unwrap() {
+        if child.try_wait().unwrap().is_some() {
             return child.wait_with_output().unwrap();
         }
         if start.elapsed() > limit {

@@ -135,7 +135,7 @@ pub struct PlantSection {
 }
 
 /// Fault injection for tests and demonstrations: make one loop overrun.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct TestingSection {
     /// `plant`, `position`, `attitude`, or empty (off).
@@ -144,16 +144,6 @@ pub struct TestingSection {
     pub overrun_us: u64,
     /// ...every this many cycles.
     pub overrun_every: u64,
-}
-
-impl Default for TestingSection {
-    fn default() -> Self {
-        Self {
-            overrun_loop: String::new(),
-            overrun_us: 0,
-            overrun_every: 0,
-        }
-    }
 }
 
 /// What the supervisor does when a process dies.

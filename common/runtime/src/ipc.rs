@@ -1041,6 +1041,30 @@ impl<V: fmt::Debug + Copy + ZeroCopySend + 'static> StateStore<V> {
     }
 }
 
+/// Run ids that have something on this machine: a root directory under
+/// [`IOX2_ROOT_BASE`] or shared memory objects named `uav.<run>.…`.
+pub fn runs_on_machine() -> Vec<String> {
+    let mut ids = std::collections::BTreeSet::new();
+    if let Ok(dir) = std::fs::read_dir(IOX2_ROOT_BASE) {
+        for e in dir.flatten() {
+            ids.insert(e.file_name().to_string_lossy().to_string());
+        }
+    }
+    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if let Some(rest) = name.strip_prefix("uav.")
+                && let Some((id, _)) = rest.split_once('.')
+            {
+                ids.insert(id.to_string());
+            }
+        }
+    }
+    ids.into_iter()
+        .filter(|id| validate_run_id(id).is_ok())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1403,28 +1427,4 @@ mod tests {
         let got = sub.latest().unwrap().unwrap();
         assert!(got.omega_rad_s[0] == 6.0 || got.omega_rad_s[0] == 7.0);
     }
-}
-
-/// Run ids that have something on this machine: a root directory under
-/// [`IOX2_ROOT_BASE`] or shared memory objects named `uav.<run>.…`.
-pub fn runs_on_machine() -> Vec<String> {
-    let mut ids = std::collections::BTreeSet::new();
-    if let Ok(dir) = std::fs::read_dir(IOX2_ROOT_BASE) {
-        for e in dir.flatten() {
-            ids.insert(e.file_name().to_string_lossy().to_string());
-        }
-    }
-    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
-        for e in dir.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            if let Some(rest) = name.strip_prefix("uav.")
-                && let Some((id, _)) = rest.split_once('.')
-            {
-                ids.insert(id.to_string());
-            }
-        }
-    }
-    ids.into_iter()
-        .filter(|id| validate_run_id(id).is_ok())
-        .collect()
 }
