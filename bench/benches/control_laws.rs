@@ -22,7 +22,12 @@ fn vehicle() -> Vehicle {
 
 fn control_laws(c: &mut Criterion) {
     let att = AttitudeController::new(
-        AttitudeGains { l: 10.0, l1: 5.0, l2: 10.0, eps: 0.1 },
+        AttitudeGains {
+            l: 10.0,
+            l1: 5.0,
+            l2: 10.0,
+            eps: 0.1,
+        },
         &vehicle(),
     );
     let rd = exp(&Vector3::new(0.05, -0.08, 0.0));
@@ -32,7 +37,12 @@ fn control_laws(c: &mut Criterion) {
         b.iter(|| att.torque_nm(black_box(&rd), black_box(&r), black_box(&omega)))
     });
 
-    let gains = PositionGains { kx: 1.0, kv: 1.0, k1: 1.0, yaw_rad: 0.0 };
+    let gains = PositionGains {
+        kx: 1.0,
+        kv: 1.0,
+        k1: 1.0,
+        yaw_rad: 0.0,
+    };
     let mut pos = PositionController::new(gains, vehicle(), Vector3::new(1.0, -1.0, 0.5));
     let xi = Vector3::new(0.9, -0.95, 0.45);
     c.bench_function("position law (15)-(16), one update", |b| {
@@ -46,7 +56,10 @@ fn control_laws(c: &mut Criterion) {
         r,
         omega_rad_s: omega,
     };
-    let cmd = ActuatorCommand { thrust_n: 9.9, torque_nm: Vector3::new(0.01, -0.02, 0.001) };
+    let cmd = ActuatorCommand {
+        thrust_n: 9.9,
+        torque_nm: Vector3::new(0.01, -0.02, 0.001),
+    };
     c.bench_function("plant, one RKMK4 physics step", |b| {
         b.iter(|| plant.step(black_box(&s), black_box(&cmd), black_box(2.5e-4)))
     });
