@@ -74,11 +74,43 @@ fn yaw_of(rd: &[f64; 9]) -> f64 {
     rd[3].atan2(rd[0])
 }
 
-/// The failsafe setpoint: level, with `yaw_rad`, at hover thrust.
-fn level_hold(yaw_rad: f64, hover_n: f64) -> MathSetpoint {
-    MathSetpoint {
-        rd: exp(&Vector3::new(0.0, 0.0, yaw_rad)),
-        thrust_n: hover_n,
+/// Chooses the setpoint the law uses: the fresh one, or the failsafe one
+/// (level, the last yaw, hover thrust) when it is stale or missing.
+struct SetpointGuard {
+    yaw_rad: f64,
+    hover_n: f64,
+    in_failsafe: bool,
+}
+
+impl SetpointGuard {
+    fn level_hold(&self) -> MathSetpoint {
+        MathSetpoint {
+            rd: exp(&Vector3::new(0.0, 0.0, self.yaw_rad)),
+            thrust_n: self.hover_n,
+        }
+    }
+
+    /// The setpoint, the header of the sample behind it, and the failsafe
+    /// event to report if it was just entered or left (kind, age in ms).
+    fn choose(
+        &mut self,
+        f: Freshness<AttitudeSetpoint>,
+    ) -> (MathSetpoint, uav_msgs::Header, Option<(u32, f64)>) {
+        match f {
+            Freshness::Fresh(sp) => {
+                self.yaw_rad = yaw_of(&sp.rd);
+                let left =
+                    std::mem::take(&mut self.in_failsafe).then_some((event::FAILSAFE_LEFT, 0.0));
+                (wire::setpoint(&sp), sp.header, left)
+            }
+            Freshness::Stale { last, age_ns } => {
+                let entered =
+                    (!self.in_failsafe).then_some((event::FAILSAFE_ENTERED, age_ns as f64 * 1e-6));
+                self.in_failsafe = true;
+                (self.level_hold(), last.header, entered)
+            }
+            Freshness::Missing => (self.level_hold(), uav_msgs::Header::default(), None),
+        }
     }
 }
 
@@ -166,9 +198,11 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     }
     let first = s.t0_ns + cfg.attitude.phase_us * 1000;
     let mut periodic = Periodic::joining(period_ns, first, cfg.realtime.spin_us * 1000, now_ns());
-    let hover_n = cfg.vehicle().hover_thrust_n();
-    let mut yaw = cfg.position.yaw_rad;
-    let mut in_failsafe = false;
+    let mut guard = SetpointGuard {
+        yaw_rad: cfg.position.yaw_rad,
+        hover_n: cfg.vehicle().hover_thrust_n(),
+        in_failsafe: false,
+    };
     let mut last_imu_tick: Option<u64> = None;
     while !stop_requested() {
         match &imu_listener {
@@ -218,39 +252,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             // Event trigger: released by the IMU sample's publication.
             timer.on_release(m.header.publish_ns, now_ns(), 0);
         }
-        let (sp, behind) = match sp_fresh {
-            Freshness::Fresh(sp) => {
-                yaw = yaw_of(&sp.rd);
-                if in_failsafe {
-                    in_failsafe = false;
-                    events
-                        .emit(
-                            event::FAILSAFE_LEFT,
-                            event::INPUT_SETPOINT,
-                            0.0,
-                            m.header.tick,
-                        )
-                        .map_err(&err)?;
-                }
-                (wire::setpoint(&sp), sp.header)
-            }
-            Freshness::Stale { last, age_ns } => {
-                if !in_failsafe {
-                    in_failsafe = true;
-                    let age_ms = age_ns as f64 * 1e-6;
-                    events
-                        .emit(
-                            event::FAILSAFE_ENTERED,
-                            event::INPUT_SETPOINT,
-                            age_ms,
-                            m.header.tick,
-                        )
-                        .map_err(&err)?;
-                }
-                (level_hold(yaw, hover_n), last.header)
-            }
-            Freshness::Missing => (level_hold(yaw, hover_n), AttitudeSetpoint::default().header),
-        };
+        let (sp, behind, change) = guard.choose(sp_fresh);
+        if let Some((kind, age_ms)) = change {
+            events
+                .emit(kind, event::INPUT_SETPOINT, age_ms, m.header.tick)
+                .map_err(&err)?;
+        }
         overrun.maybe();
         let sent = publish(&ctl, &m, &sp, &behind, &mut out).map_err(&err)?;
         let used = matches!(sp_fresh, Freshness::Fresh(_)).then_some(&behind);
