@@ -222,18 +222,7 @@ fn a_kill_from_outside_is_handled_like_ours() {
     let mut cmd = run.run_cmd(&["--duration", "10", "--config"]);
     cmd.arg(&cfg);
     let handle = std::thread::spawn(move || run_bounded(&mut cmd, Duration::from_secs(60)));
-    let t0 = std::time::Instant::now();
-    let attitude = loop {
-        let nodes = uav_runtime::ipc::list_nodes(&run.id).unwrap_or_default();
-        if let Some(n) = nodes.iter().find(|n| n.name.as_deref() == Some("attitude")) {
-            break n.pid.unwrap();
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "stack did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let attitude = wait_for_process(&run.id, "attitude");
     std::thread::sleep(Duration::from_secs(5));
     // SAFETY: kill -9 of the stack's attitude process.
     assert_eq!(unsafe { libc::kill(attitude, libc::SIGKILL) }, 0);
@@ -312,18 +301,7 @@ fn malformed_samples_are_rejected_counted_and_harmless() {
     let mut stack = run.run_cmd(&["--duration", "10"]);
     let handle = std::thread::spawn(move || run_bounded(&mut stack, Duration::from_secs(60)));
     // Inject once the stack flies.
-    let t0 = std::time::Instant::now();
-    while uav_runtime::ipc::list_nodes(&run.id)
-        .map(|n| n.len())
-        .unwrap_or(0)
-        < 5
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "stack did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_for_stack(&run.id);
     std::thread::sleep(Duration::from_secs(3));
     let inject = |topic: &str, count: &str| {
         let mut c = std::process::Command::new(bin_dir().join("uav-fixture-inject"));
@@ -375,16 +353,6 @@ fn malformed_samples_are_rejected_counted_and_harmless() {
     run.assert_nothing_left();
 }
 
-/// Pids of the stack's processes, from iceoryx2's node list.
-fn stack_pids(run: &Run) -> Vec<i32> {
-    uav_runtime::ipc::list_nodes(&run.id)
-        .unwrap_or_default()
-        .iter()
-        .filter(|n| matches!(n.name.as_deref(), Some("plant" | "position" | "attitude")))
-        .filter_map(|n| n.pid)
-        .collect()
-}
-
 fn alive(pid: i32) -> bool {
     // A zombie is dead: it runs nothing and holds no lock.
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
@@ -402,24 +370,8 @@ fn alive(pid: i32) -> bool {
 fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest() {
     let _lock = realtime_lock();
     let run = Run::new("sup");
-    let mut sup = run
-        .run_cmd(&["--duration", "60"])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = std::time::Instant::now();
-    let pids = loop {
-        let p = stack_pids(&run);
-        if p.len() == 3 {
-            break p;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "stack did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let mut sup = spawn_quiet(&mut run.run_cmd(&["--duration", "60"]));
+    let pids = wait_for_stack(&run.id);
     std::thread::sleep(Duration::from_secs(2));
     sup.kill().unwrap(); // SIGKILL
     let _ = sup.wait();
@@ -460,20 +412,15 @@ fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest(
 #[test]
 fn a_second_stack_with_the_same_run_id_is_refused() {
     let run = Run::new("same");
-    let mut first = run
-        .run_cmd(&["--mode", "lockstep", "--duration", "600", "--timeout", "60"])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = std::time::Instant::now();
-    while stack_pids(&run).len() < 3 {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "stack did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut first = spawn_quiet(&mut run.run_cmd(&[
+        "--mode",
+        "lockstep",
+        "--duration",
+        "600",
+        "--timeout",
+        "60",
+    ]));
+    wait_for_stack(&run.id);
     let mut second = uav_stack();
     second
         .args([
@@ -529,20 +476,15 @@ fn another_unix_user_cannot_open_the_stacks_shared_memory() {
         return;
     }
     let run = Run::new("user");
-    let mut stack = run
-        .run_cmd(&["--mode", "lockstep", "--duration", "600", "--timeout", "60"])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = std::time::Instant::now();
-    while stack_pids(&run).len() < 3 {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "stack did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut stack = spawn_quiet(&mut run.run_cmd(&[
+        "--mode",
+        "lockstep",
+        "--duration",
+        "600",
+        "--timeout",
+        "60",
+    ]));
+    wait_for_stack(&run.id);
     let files: Vec<String> = uav_runtime::ipc::leftovers(&run.id);
     let shm: Vec<&String> = files
         .iter()

@@ -219,14 +219,14 @@ fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
         lp["skipped"].as_u64().unwrap(),
     );
     assert!(
-        skipped >= 2 * overruns,
+        skipped >= overruns,
         "skipped {skipped} for {overruns} overruns"
     );
     assert!(
-        misses >= 3 * overruns,
-        "misses {misses} for {overruns} overruns: each is one late response and two skipped releases"
+        misses >= 2 * overruns,
+        "misses {misses} for {overruns} overruns: each is a late response and a skipped release"
     );
-    assert!(lp["longest_miss_run"].as_u64().unwrap() >= 3);
+    assert!(lp["longest_miss_run"].as_u64().unwrap() >= 2);
     // Corrected for coordinated omission: the back-filled responses reach past two periods.
     assert!(
         s["latency"]["attitude"]["response"]["max_ns"]

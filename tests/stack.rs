@@ -149,24 +149,15 @@ fn both_triggers_fly() {
 fn a_process_with_another_layout_or_qos_is_refused_clearly() {
     let run = Run::new("mis");
     // A stack that runs long enough for the fixture to meet it.
-    let mut stack = run
-        .run_cmd(&["--mode", "lockstep", "--duration", "600", "--timeout", "60"])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = std::time::Instant::now();
-    while uav_runtime::ipc::list_nodes(&run.id)
-        .map(|n| n.len())
-        .unwrap_or(0)
-        < 4
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "stack did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut stack = spawn_quiet(&mut run.run_cmd(&[
+        "--mode",
+        "lockstep",
+        "--duration",
+        "600",
+        "--timeout",
+        "60",
+    ]));
+    wait_for_stack(&run.id);
     let fixture = bin_dir().join("uav-fixture-mismatch");
     for variant in ["layout", "qos"] {
         let out = run_bounded(

@@ -232,3 +232,50 @@ pub fn rotated_start_toml(deg: f64, axis: [f64; 3]) -> String {
         r[(2, 2)]
     )
 }
+
+/// Pids of the stack's three processes (plant, position, attitude), from
+/// iceoryx2's node list.
+pub fn stack_pids(run_id: &str) -> Vec<i32> {
+    uav_runtime::ipc::list_nodes(run_id)
+        .unwrap_or_default()
+        .iter()
+        .filter(|n| matches!(n.name.as_deref(), Some("plant" | "position" | "attitude")))
+        .filter_map(|n| n.pid)
+        .collect()
+}
+
+/// Waits until all three processes of the run are up (at most 20 s) and
+/// returns their pids.
+pub fn wait_for_stack(run_id: &str) -> Vec<i32> {
+    let t0 = Instant::now();
+    loop {
+        let pids = stack_pids(run_id);
+        if pids.len() == 3 {
+            return pids;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "stack {run_id} did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Pid of one process of the run, once it is up.
+pub fn wait_for_process(run_id: &str, name: &str) -> i32 {
+    wait_for_stack(run_id);
+    uav_runtime::ipc::list_nodes(run_id)
+        .unwrap_or_default()
+        .iter()
+        .find(|n| n.name.as_deref() == Some(name))
+        .and_then(|n| n.pid)
+        .unwrap_or_else(|| panic!("no {name} in run {run_id}"))
+}
+
+/// Starts a command in the background with its output discarded.
+pub fn spawn_quiet(cmd: &mut Command) -> std::process::Child {
+    cmd.stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn")
+}
