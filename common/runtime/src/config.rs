@@ -307,7 +307,7 @@ impl Default for RealtimeSection {
         Self {
             pin_cores: true,
             mlockall: true,
-            fifo_priority: 0,
+            fifo_priority: 50,
             timer_slack_ns: 1,
             spin_us: 0,
         }

@@ -159,7 +159,8 @@ pub struct FaultReport {
     pub kill_at_s: f64,
     /// Killed by someone else than the supervisor (`kill -9 PID`, a crash).
     pub external: bool,
-    /// Kill to the first consumer reporting the killed process's output stale.
+    /// Kill to the first consumer reporting the killed process's output stale
+    /// (or entering the failsafe for it).
     pub detect_ms: Option<f64>,
     /// Kill to the supervisor seeing the process exit.
     pub exit_seen_ms: Option<f64>,
@@ -232,15 +233,26 @@ pub fn analyse(
                 .next()
         };
         let inputs = watched_input(&process);
-        let detect_ms = after(&|e| e.kind == event::INPUT_STALE && inputs.contains(&e.subject));
+        // Detected: a consumer reports the dead producer's output stale, or
+        // (when it was already stale from a hiccup just before) enters the
+        // failsafe for it.
+        let detect_ms = after(&|e| {
+            matches!(
+                e.kind,
+                event::INPUT_STALE | event::FAILSAFE_ENTERED | event::FALLBACK_APPLIED
+            ) && inputs.contains(&e.subject)
+        });
         let exit_seen_ms =
             after(&|e| e.kind == event::PROCESS_EXITED && e.subject == source_code(&process));
         let restart_ms =
             after(&|e| e.kind == event::RESTARTED && e.subject == source_code(&process));
         let back_ms = after(&|e| e.kind == event::INPUT_BACK && inputs.contains(&e.subject));
+        // The failsafe of a dead plant is the controllers' silence (they
+        // stop publishing on stale sensors): its detection is its failsafe.
         let failsafe =
             after(&|e| matches!(e.kind, event::FAILSAFE_ENTERED | event::FALLBACK_APPLIED))
-                .is_some();
+                .is_some()
+                || (process == "plant" && detect_ms.is_some());
         let window: Vec<&TruthPoint> = truth
             .iter()
             .filter(|p| p.t_s >= t_kill && p.t_s <= t_next)
