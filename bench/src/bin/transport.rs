@@ -849,12 +849,5 @@ fn main() {
         },
         "rows": jrows,
     });
-    std::fs::write(out.join("report.md"), &md).expect("report.md");
-    std::fs::write(
-        out.join("report.json"),
-        serde_json::to_string_pretty(&report).expect("json") + "\n",
-    )
-    .expect("report.json");
-    println!("{md}");
-    eprintln!("wrote {}", out.display());
+    uav_bench::write_report(&out, &md, &report);
 }
