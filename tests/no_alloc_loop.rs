@@ -1,0 +1,161 @@
+//! The attitude loop's steady-state cycle allocates nothing of its own after
+//! its warm-up: real iceoryx2 ports (IMU and setpoint in, actuator out),
+//! input validation and age checks, the law (35), the timing histograms. A
+//! counting global allocator (this test binary only) sees every allocation.
+//!
+//! iceoryx2 0.10 itself allocates exactly one small block per sent sample:
+//! `Publisher::loan_uninit` wraps each sample's shared state in a heap `Arc`
+//! (`ChunkMutSharedState::new`; upstream issue eclipse-iceoryx/iceoryx2#101,
+//! "Introduce `Rc` with custom allocator", is open). The test counts the
+//! sends and asserts that they are the only allocations.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use nalgebra::Vector3;
+use uav_math::attitude::AttitudeController;
+use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Header, Imu, ImuTopic, SetpointTopic};
+use uav_runtime::clock::now_ns;
+use uav_runtime::config::Config;
+use uav_runtime::ipc::{Ipc, Wakeup};
+use uav_runtime::latency::LoopTimer;
+use uav_services::input::{Freshness, Input};
+use uav_services::validate::{self, Limits};
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+
+#[test]
+fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
+    let run_id = format!("na{}", std::process::id() % 100_000);
+    let config = Config::default();
+    // Producers (the plant's and the position loop's side) and the consumer.
+    let producer = Ipc::new(&run_id, "producer").unwrap();
+    let consumer = Ipc::new(&run_id, "attitude").unwrap();
+    let mut imu_pub = producer.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
+    let mut sp_pub = producer.publisher::<SetpointTopic>(Wakeup::Silent).unwrap();
+    let mut act_sub = producer.subscriber::<ActuatorTopic>().unwrap();
+    let mut imu = Input::new(consumer.subscriber::<ImuTopic>().unwrap(), Some(5_000_000));
+    let mut setpoint = Input::new(
+        consumer.subscriber::<SetpointTopic>().unwrap(),
+        Some(60_000_000),
+    );
+    let mut out = consumer.publisher::<ActuatorTopic>(Wakeup::Silent).unwrap();
+    let ctl = AttitudeController::new(config.attitude_gains(), &config.vehicle());
+    let limits = Limits::for_vehicle(&config.vehicle());
+    let mut timer = LoopTimer::new("attitude", 1_000_000, None, &["imu", "setpoint"], &[]);
+    let mut applied = 0u64;
+    let sends = std::cell::Cell::new(0u64);
+
+    let mut cycle = |k: u64| {
+        let now = now_ns();
+        let h = Header {
+            sample_ns: now,
+            tick: k,
+            ..Header::default()
+        };
+        let omega = [0.1 * (k % 7) as f64, -0.05, 0.02];
+        imu_pub
+            .send(Imu {
+                header: h,
+                r: IDENTITY,
+                omega_rad_s: omega,
+            })
+            .unwrap();
+        sends.set(sends.get() + 1);
+        if k % 20 == 0 {
+            sp_pub
+                .send(AttitudeSetpoint {
+                    header: h,
+                    rd: IDENTITY,
+                    thrust_n: 9.81,
+                    ..AttitudeSetpoint::default()
+                })
+                .unwrap();
+            sends.set(sends.get() + 1);
+        }
+        // The consumer's cycle, as in uav-attitude.
+        timer.on_release(now, now_ns(), 0);
+        imu.poll(validate::imu).unwrap();
+        setpoint.poll(|sp| validate::setpoint(sp, &limits)).unwrap();
+        let t = now_ns();
+        let (Freshness::Fresh(m), _) = imu.check(t) else {
+            panic!("imu not fresh")
+        };
+        let (Freshness::Fresh(sp), _) = setpoint.check(t) else {
+            panic!("setpoint not fresh")
+        };
+        let rd = uav_math::so3::from_row_major(&sp.rd);
+        let r = uav_math::so3::from_row_major(&m.r);
+        let torque = ctl.torque_nm(&rd, &r, &Vector3::from(m.omega_rad_s));
+        let sent = out
+            .send(Actuator {
+                header: Header {
+                    sample_ns: m.header.sample_ns,
+                    tick: k,
+                    ..Header::default()
+                },
+                thrust_n: sp.thrust_n,
+                torque_nm: torque.into(),
+                setpoint_sample_ns: sp.header.sample_ns,
+                setpoint_tick: sp.header.tick,
+            })
+            .unwrap();
+        sends.set(sends.get() + 1);
+        timer.on_publish(sent.publish_ns);
+        timer.record_input_age(0, sent.publish_ns - m.header.sample_ns);
+        timer.record_input_age(1, sent.publish_ns - sp.header.sample_ns);
+        // The plant's side takes the command.
+        if act_sub.latest().unwrap().is_some() {
+            applied += 1;
+        }
+    };
+    for k in 0..200 {
+        cycle(k);
+    }
+    let warm_sends = sends.get();
+    COUNTING.store(true, Ordering::SeqCst);
+    for k in 200..5_200 {
+        cycle(k);
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    let allocations = ALLOCS.load(Ordering::SeqCst);
+    drop(cycle);
+    let counted_sends = sends.get() - warm_sends;
+    assert_eq!(applied, 5_200, "every command reached the plant's side");
+    assert_eq!(
+        allocations, counted_sends,
+        "5000 steady-state cycles: {allocations} allocations for {counted_sends} iceoryx2 sends (one each is iceoryx2's own)"
+    );
+    drop((producer, consumer));
+    uav_runtime::ipc::teardown(&run_id);
+}
