@@ -211,9 +211,10 @@ fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
     );
     let report = read_json(&run.out("attitude.latency.json"));
     let lp = &report["loops"][0];
-    let cycles = lp["cycles"].as_u64().unwrap();
-    let overruns = cycles / 500;
-    assert!(overruns >= 6, "{cycles} cycles");
+    // The overrun comes before a publish: every 500th published cycle.
+    let published = lp["published"].as_u64().unwrap();
+    let overruns = published / 500;
+    assert!(overruns >= 6, "{published} published cycles");
     let (misses, skipped) = (
         lp["misses"].as_u64().unwrap(),
         lp["skipped"].as_u64().unwrap(),
