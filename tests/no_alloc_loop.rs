@@ -92,7 +92,7 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
             })
             .unwrap();
         sends.set(sends.get() + 1);
-        if k % 20 == 0 {
+        if k.is_multiple_of(20) {
             sp_pub
                 .send(AttitudeSetpoint {
                     header: h,
@@ -149,7 +149,6 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
     }
     COUNTING.store(false, Ordering::SeqCst);
     let allocations = ALLOCS.load(Ordering::SeqCst);
-    drop(cycle);
     let counted_sends = sends.get() - warm_sends;
     assert_eq!(applied, 5_200, "every command reached the plant's side");
     assert_eq!(

@@ -1,0 +1,154 @@
+//! `summary.json` and the terminal report of a run.
+
+use std::path::Path;
+
+use serde_json::json;
+use uav_runtime::config::Config;
+
+use super::{Proc, RunOptions, faults};
+use crate::exit::CommandError;
+use crate::process::ProcessStats;
+use crate::recorder::{RecorderStats, position_error_m};
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn summary_json(
+    config: &Config,
+    opts: &RunOptions,
+    run_id: &str,
+    dir: &Path,
+    procs: &[Proc],
+    rec: &RecorderStats,
+    wall_s: f64,
+    restarts: usize,
+    faults: &[faults::FaultReport],
+) -> Result<serde_json::Value, CommandError> {
+    let last = rec
+        .last_truth
+        .ok_or_else(|| CommandError::Failed("the recorder received no truth sample".into()))?;
+    let mut processes = Vec::new();
+    for p in procs {
+        let path = dir.join(format!("{}.stats.json", p.name));
+        let stats: ProcessStats = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .ok_or_else(|| {
+                CommandError::Failed(format!(
+                    "uav-{} left no statistics ({})",
+                    p.name,
+                    path.display()
+                ))
+            })?;
+        let configured = match p.name {
+            "plant" => config.plant.physics_hz,
+            "position" => config.position.rate_hz,
+            _ => config.attitude.rate_hz,
+        };
+        processes.push(json!({
+            "name": stats.name,
+            "pid": stats.pid,
+            "cycles": stats.cycles,
+            "rate_hz": stats.rate_hz,
+            "configured_rate_hz": configured,
+            "skipped_releases": stats.skipped_releases,
+            "published": stats.published,
+            "rejected": stats.rejected,
+            "restarts": p.restarts.len(),
+            "rt": stats.rt,
+        }));
+    }
+    Ok(json!({
+        "run_id": run_id,
+        "mode": opts.mode,
+        "duration_s": last.t_s,
+        "wall_s": wall_s,
+        "speed_x_real_time": last.t_s / wall_s,
+        "final_position_error_m": position_error_m(&last),
+        "max_tilt_deg": rec.max_tilt_deg,
+        "thrust_min_n": rec.thrust_min_n,
+        "thrust_max_n": rec.thrust_max_n,
+        "processes": processes,
+        "restarts": restarts,
+        "kills": opts.kills,
+        "faults": faults,
+        "recorder": {
+            "truth_rows": rec.truth_rows,
+            "setpoint_rows": rec.setpoint_rows,
+            "actuator_rows": rec.actuator_rows,
+            "truth_lost": rec.truth_lost,
+            "setpoint_lost": rec.setpoint_lost,
+            "actuator_lost": rec.actuator_lost,
+        },
+        "config": {
+            "eps": config.attitude.eps,
+            "position_trigger": config.position.trigger,
+            "attitude_trigger": config.attitude.trigger,
+        },
+    }))
+}
+
+pub(super) fn summary_text(s: &serde_json::Value, dir: &Path) -> String {
+    let mut out = format!(
+        "run {} ({}): {:.2} s simulated in {:.2} s wall ({:.2}x real time)\n\
+         \x20 final position error   {:.3e} m\n\
+         \x20 largest tilt           {:.3} deg\n\
+         \x20 thrust range           {:.4} .. {:.4} N\n",
+        s["run_id"].as_str().unwrap_or(""),
+        s["mode"].as_str().unwrap_or(""),
+        s["duration_s"].as_f64().unwrap_or(0.0),
+        s["wall_s"].as_f64().unwrap_or(0.0),
+        s["speed_x_real_time"].as_f64().unwrap_or(0.0),
+        s["final_position_error_m"].as_f64().unwrap_or(f64::NAN),
+        s["max_tilt_deg"].as_f64().unwrap_or(f64::NAN),
+        s["thrust_min_n"].as_f64().unwrap_or(f64::NAN),
+        s["thrust_max_n"].as_f64().unwrap_or(f64::NAN),
+    );
+    for p in s["processes"].as_array().into_iter().flatten() {
+        out.push_str(&format!(
+            "  {:<9} pid {:<7} {:>7} cycles at {:>8.2} Hz (configured {} Hz), {} skipped releases\n",
+            p["name"].as_str().unwrap_or(""),
+            p["pid"],
+            p["cycles"],
+            p["rate_hz"].as_f64().unwrap_or(0.0),
+            p["configured_rate_hz"],
+            p["skipped_releases"],
+        ));
+    }
+    let r = &s["recorder"];
+    out.push_str(&format!(
+        "  recorded {} truth, {} setpoint, {} actuator rows; lost {} / {} / {}\n",
+        r["truth_rows"],
+        r["setpoint_rows"],
+        r["actuator_rows"],
+        r["truth_lost"],
+        r["setpoint_lost"],
+        r["actuator_lost"]
+    ));
+    if let Some(lat) = s["latency"].as_object() {
+        out.push_str(
+            "  latency (us)            wake-up p50 / p99 / p99.9    response p99.9    misses\n",
+        );
+        for name in ["plant", "position", "attitude"] {
+            let Some(m) = lat.get(name) else { continue };
+            let us = |metric: &str, q: &str| {
+                m[metric][q]
+                    .as_f64()
+                    .map_or("n/a".to_string(), |v| format!("{:.0}", v / 1e3))
+            };
+            out.push_str(&format!(
+                "  {:<9}               {:>6} / {:>6} / {:>6}    {:>8}          {}\n",
+                name,
+                us("wakeup_lateness", "p50_ns"),
+                us("wakeup_lateness", "p99_ns"),
+                us("wakeup_lateness", "p99_9_ns"),
+                us("response", "p99_9_ns"),
+                m["response"]["misses"],
+            ));
+        }
+        out.push_str(&format!(
+            "  full table: {}\n",
+            dir.join("latency.md").display()
+        ));
+    }
+    out.push_str(&format!("run directory: {}\n", dir.display()));
+    out
+}
