@@ -405,62 +405,43 @@ fn event_open_hint(e: &EventOpenError) -> Option<&'static str> {
     })
 }
 
-/// Declares the publish-subscribe service `name` with payload `M` and QoS `qos` (open or create,
-/// retrying while a previous instance is being torn down). Every topic goes through this
-/// function; tests use it directly to provoke a mismatch.
-pub(crate) fn open_pubsub<M>(
+/// What to do with an error of one attempt to open a service.
+enum Attempt {
+    /// The service exists with settings that do not match ours: say so.
+    Incompatible(String),
+    /// A previous instance is being torn down or created: clean and retry.
+    Retry,
+    /// Anything else: give up.
+    Fail,
+}
+
+/// Runs `open` until it succeeds, at most [`OPEN_ATTEMPTS`] times, cleaning
+/// dead nodes between attempts that `classify` says to retry.
+fn open_with_retries<F, E: fmt::Debug>(
     node: &Node<ipc::Service>,
     name: &str,
-    qos: &Qos,
-) -> Result<PubSubFactory<ipc::Service, M, ()>, IpcError>
-where
-    M: fmt::Debug + Copy + ZeroCopySend + 'static,
-{
-    let sname = service_name(name)?;
+    mut open: impl FnMut() -> Result<F, E>,
+    classify: impl Fn(&E) -> Attempt,
+) -> Result<F, IpcError> {
     let mut last = String::new();
     for _ in 0..OPEN_ATTEMPTS {
-        let r = node
-            .service_builder(&sname)
-            .publish_subscribe::<M>()
-            .history_size(qos.history_size)
-            .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
-            .subscriber_max_borrowed_samples(2)
-            .enable_safe_overflow(qos.enable_safe_overflow)
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .max_nodes(qos.max_nodes)
-            .open_or_create();
-        use PublishSubscribeCreateError as C;
-        use PublishSubscribeOpenError as O;
-        use PublishSubscribeOpenOrCreateError as E;
-        match r {
+        let e = match open() {
             Ok(f) => return Ok(f),
-            Err(E::PublishSubscribeOpenError(o)) if pubsub_open_hint(&o).is_some() => {
+            Err(e) => e,
+        };
+        match classify(&e) {
+            Attempt::Incompatible(detail) => {
                 return Err(IpcError::Incompatible {
                     service: name.to_string(),
-                    detail: format!("{} ({o:?})", pubsub_open_hint(&o).unwrap_or_default()),
+                    detail,
                 });
             }
-            Err(
-                e @ (E::SystemInFlux
-                | E::PublishSubscribeOpenError(
-                    O::IsMarkedForDestruction
-                    | O::ServiceInCorruptedState
-                    | O::DoesNotExist
-                    | O::HangsInCreation,
-                )
-                | E::PublishSubscribeCreateError(
-                    C::AlreadyExists
-                    | C::IsBeingCreatedByAnotherInstance
-                    | C::ServiceInCorruptedState
-                    | C::HangsInCreation,
-                )),
-            ) => {
+            Attempt::Retry => {
                 last = format!("{e:?}");
                 node.try_cleanup_dead_nodes();
                 std::thread::sleep(OPEN_RETRY_PAUSE);
             }
-            Err(e) => {
+            Attempt::Fail => {
                 return Err(IpcError::ServiceUnavailable {
                     service: name.to_string(),
                     detail: format!("{e:?}"),
@@ -474,6 +455,55 @@ where
     })
 }
 
+/// Declares the publish-subscribe service `name` with payload `M` and QoS `qos` (open or create,
+/// retrying while a previous instance is being torn down). Every topic goes through this
+/// function; tests use it directly to provoke a mismatch.
+pub(crate) fn open_pubsub<M>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    qos: &Qos,
+) -> Result<PubSubFactory<ipc::Service, M, ()>, IpcError>
+where
+    M: fmt::Debug + Copy + ZeroCopySend + 'static,
+{
+    let sname = service_name(name)?;
+    use PublishSubscribeCreateError as C;
+    use PublishSubscribeOpenError as O;
+    use PublishSubscribeOpenOrCreateError as E;
+    let open = || {
+        node.service_builder(&sname)
+            .publish_subscribe::<M>()
+            .history_size(qos.history_size)
+            .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(qos.enable_safe_overflow)
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .max_nodes(qos.max_nodes)
+            .open_or_create()
+    };
+    let classify = |e: &E| match e {
+        E::PublishSubscribeOpenError(o) if pubsub_open_hint(o).is_some() => Attempt::Incompatible(
+            format!("{} ({o:?})", pubsub_open_hint(o).unwrap_or_default()),
+        ),
+        E::SystemInFlux
+        | E::PublishSubscribeOpenError(
+            O::IsMarkedForDestruction
+            | O::ServiceInCorruptedState
+            | O::DoesNotExist
+            | O::HangsInCreation,
+        )
+        | E::PublishSubscribeCreateError(
+            C::AlreadyExists
+            | C::IsBeingCreatedByAnotherInstance
+            | C::ServiceInCorruptedState
+            | C::HangsInCreation,
+        ) => Attempt::Retry,
+        _ => Attempt::Fail,
+    };
+    open_with_retries(node, name, open, classify)
+}
+
 /// Declares the event service `name` sized after the topic's QoS (notifiers = publishers,
 /// listeners = subscribers).
 pub(crate) fn open_event(
@@ -482,56 +512,35 @@ pub(crate) fn open_event(
     qos: &Qos,
 ) -> Result<EventFactory<ipc::Service>, IpcError> {
     let sname = service_name(name)?;
-    let mut last = String::new();
-    for _ in 0..OPEN_ATTEMPTS {
-        let r = node
-            .service_builder(&sname)
+    use EventCreateError as C;
+    use EventOpenError as O;
+    use EventOpenOrCreateError as E;
+    let open = || {
+        node.service_builder(&sname)
             .event()
             .max_notifiers(qos.max_publishers)
             .max_listeners(qos.max_subscribers)
             .max_nodes(qos.max_nodes)
-            .open_or_create();
-        use EventCreateError as C;
-        use EventOpenError as O;
-        use EventOpenOrCreateError as E;
-        match r {
-            Ok(f) => return Ok(f),
-            Err(E::EventOpenError(o)) if event_open_hint(&o).is_some() => {
-                return Err(IpcError::Incompatible {
-                    service: name.to_string(),
-                    detail: format!("{} ({o:?})", event_open_hint(&o).unwrap_or_default()),
-                });
-            }
-            Err(
-                e @ (E::SystemInFlux
-                | E::EventOpenError(
-                    O::IsMarkedForDestruction
-                    | O::ServiceInCorruptedState
-                    | O::DoesNotExist
-                    | O::HangsInCreation,
-                )
-                | E::EventCreateError(
-                    C::AlreadyExists
-                    | C::IsBeingCreatedByAnotherInstance
-                    | C::ServiceInCorruptedState,
-                )),
-            ) => {
-                last = format!("{e:?}");
-                node.try_cleanup_dead_nodes();
-                std::thread::sleep(OPEN_RETRY_PAUSE);
-            }
-            Err(e) => {
-                return Err(IpcError::ServiceUnavailable {
-                    service: name.to_string(),
-                    detail: format!("{e:?}"),
-                });
-            }
-        }
-    }
-    Err(IpcError::ServiceUnavailable {
-        service: name.to_string(),
-        detail: format!("still failing after {OPEN_ATTEMPTS} attempts: {last}"),
-    })
+            .open_or_create()
+    };
+    let classify = |e: &E| match e {
+        E::EventOpenError(o) if event_open_hint(o).is_some() => Attempt::Incompatible(format!(
+            "{} ({o:?})",
+            event_open_hint(o).unwrap_or_default()
+        )),
+        E::SystemInFlux
+        | E::EventOpenError(
+            O::IsMarkedForDestruction
+            | O::ServiceInCorruptedState
+            | O::DoesNotExist
+            | O::HangsInCreation,
+        )
+        | E::EventCreateError(
+            C::AlreadyExists | C::IsBeingCreatedByAnotherInstance | C::ServiceInCorruptedState,
+        ) => Attempt::Retry,
+        _ => Attempt::Fail,
+    };
+    open_with_retries(node, name, open, classify)
 }
 
 impl Ipc {
