@@ -412,15 +412,7 @@ fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest(
 #[test]
 fn a_second_stack_with_the_same_run_id_is_refused() {
     let run = Run::new("same");
-    let mut first = spawn_quiet(&mut run.run_cmd(&[
-        "--mode",
-        "lockstep",
-        "--duration",
-        "600",
-        "--timeout",
-        "60",
-    ]));
-    wait_for_stack(&run.id);
+    let mut first = start_background_stack(&run);
     let mut second = uav_stack();
     second
         .args([
@@ -476,15 +468,7 @@ fn another_unix_user_cannot_open_the_stacks_shared_memory() {
         return;
     }
     let run = Run::new("user");
-    let mut stack = spawn_quiet(&mut run.run_cmd(&[
-        "--mode",
-        "lockstep",
-        "--duration",
-        "600",
-        "--timeout",
-        "60",
-    ]));
-    wait_for_stack(&run.id);
+    let mut stack = start_background_stack(&run);
     let files: Vec<String> = uav_runtime::ipc::leftovers(&run.id);
     let shm: Vec<&String> = files
         .iter()

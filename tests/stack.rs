@@ -149,15 +149,7 @@ fn both_triggers_fly() {
 fn a_process_with_another_layout_or_qos_is_refused_clearly() {
     let run = Run::new("mis");
     // A stack that runs long enough for the fixture to meet it.
-    let mut stack = spawn_quiet(&mut run.run_cmd(&[
-        "--mode",
-        "lockstep",
-        "--duration",
-        "600",
-        "--timeout",
-        "60",
-    ]));
-    wait_for_stack(&run.id);
+    let mut stack = start_background_stack(&run);
     let fixture = bin_dir().join("uav-fixture-mismatch");
     for variant in ["layout", "qos"] {
         let out = run_bounded(

@@ -279,3 +279,18 @@ pub fn spawn_quiet(cmd: &mut Command) -> std::process::Child {
         .spawn()
         .expect("spawn")
 }
+
+/// Starts a stack that flies (lockstep) until it is stopped, at most 60 s,
+/// output discarded; returns once its three processes are up.
+pub fn start_background_stack(run: &Run) -> std::process::Child {
+    let child = spawn_quiet(&mut run.run_cmd(&[
+        "--mode",
+        "lockstep",
+        "--duration",
+        "600",
+        "--timeout",
+        "60",
+    ]));
+    wait_for_stack(&run.id);
+    child
+}
