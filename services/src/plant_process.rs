@@ -14,7 +14,7 @@ use uav_math::plant::{ActuatorCommand, Plant, RigidBodyState};
 use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::Trigger;
-use uav_runtime::ipc::{StateStore, Wakeup};
+use uav_runtime::ipc::{IpcError, StateStore, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
@@ -112,6 +112,50 @@ impl CommandHold {
     }
 }
 
+/// The actuator input in real time: the newest valid command and its age,
+/// the hold-then-fallback, and the timing of each new command applied.
+struct ActuatorIn {
+    input: Input<ActuatorTopic>,
+    hold: CommandHold,
+    limits: Limits,
+    timeout_ns: u64,
+    last_cmd_ns: u64,
+}
+
+impl ActuatorIn {
+    /// Takes what arrived since the last cycle and updates the command to hold.
+    fn update(
+        &mut self,
+        cmd: &mut ActuatorCommand,
+        timer: &mut LoopTimer,
+        events: &mut Events,
+        tick: u64,
+    ) -> Result<(), IpcError> {
+        let limits = self.limits;
+        let rejected = self.input.poll(|a| validate::actuator(a, &limits))?;
+        events.rejected(rejected, event::INPUT_ACTUATOR, tick)?;
+        let now = now_ns();
+        let (fresh, change) = self.input.check(now);
+        if let Freshness::Fresh(a) = fresh
+            && a.header.publish_ns != self.last_cmd_ns
+        {
+            // A new command applied: how old its samples are now.
+            self.last_cmd_ns = a.header.publish_ns;
+            timer.record_input_age(0, now.saturating_sub(a.header.publish_ns));
+            timer.record(0, now.saturating_sub(a.header.sample_ns));
+            if a.setpoint_sample_ns > 0 {
+                timer.record(1, now.saturating_sub(a.setpoint_sample_ns));
+            }
+        }
+        events.transition(change, event::INPUT_ACTUATOR, tick)?;
+        match self.hold.apply(fresh, cmd, now, self.timeout_ns) {
+            Some(true) => events.emit(event::FALLBACK_APPLIED, event::INPUT_ACTUATOR, 0.0, tick),
+            Some(false) => events.emit(event::FAILSAFE_LEFT, event::INPUT_ACTUATOR, 0.0, tick),
+            None => Ok(()),
+        }
+    }
+}
+
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let s = start("plant", args)?;
     let err = ipc_err("plant");
@@ -132,10 +176,6 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         .map_err(&err)?;
     let mut events = Events::new(&s.ipc, event::SOURCE_PLANT).map_err(&err)?;
     let timeout_ns = ms_to_ns(cfg.plant.actuator_timeout_ms);
-    let mut actuator = Input::new(
-        s.ipc.subscriber::<ActuatorTopic>().map_err(&err)?,
-        realtime.then_some(timeout_ns),
-    );
     let act_listener = (!realtime)
         .then(|| s.ipc.listener::<ActuatorTopic>())
         .transpose()
@@ -144,7 +184,6 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PlantSaved::default()))
         .transpose()
         .map_err(&err)?;
-    let limits = Limits::for_vehicle(&cfg.vehicle());
     let plant = Plant::new(cfg.vehicle());
     let dt_s = rates.ticks_to_s(1);
     let period_ns = 1_000_000_000 / u64::from(rates.physics_hz);
@@ -162,12 +201,22 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         thrust_n: cfg.vehicle().hover_thrust_n(),
         ..ActuatorCommand::default()
     };
-    let mut hold = CommandHold {
-        fallback: hover,
-        hold_ns: ms_to_ns(cfg.plant.actuator_hold_ms),
-        // Counted from tick 0 (or from now, for a restarted plant).
-        started_ns: now_ns().max(s.t0_ns),
-        in_fallback: false,
+    let input = Input::new(
+        s.ipc.subscriber::<ActuatorTopic>().map_err(&err)?,
+        realtime.then_some(timeout_ns),
+    );
+    let mut actuator = ActuatorIn {
+        input,
+        hold: CommandHold {
+            fallback: hover,
+            hold_ns: ms_to_ns(cfg.plant.actuator_hold_ms),
+            // Counted from tick 0 (or from now, for a restarted plant).
+            started_ns: now_ns().max(s.t0_ns),
+            in_fallback: false,
+        },
+        limits: Limits::for_vehicle(&cfg.vehicle()),
+        timeout_ns,
+        last_cmd_ns: 0,
     };
     // Before the first command arrives, real time holds hover thrust; in
     // lockstep the first command is always waited for.
@@ -181,7 +230,6 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let extras = ["end_to_end_imu", "end_to_end_camera"];
     let mut timer = LoopTimer::new("plant", period_ns, deadline, &["actuator"], &extras);
     let mut overrun = Overrun::new(cfg, "plant");
-    let mut last_cmd_ns = 0;
     let started_ns = now_ns();
     let mut periodic = Periodic::joining(period_ns, s.t0_ns, cfg.realtime.spin_us * 1000, now_ns());
     let mut tick: u64 = 0;
@@ -241,43 +289,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 .map_err(&err)?;
         }
         match &act_listener {
-            None => {
-                let rejected = actuator
-                    .poll(|a| validate::actuator(a, &limits))
-                    .map_err(&err)?;
-                events
-                    .rejected(rejected, event::INPUT_ACTUATOR, tick)
-                    .map_err(&err)?;
-                let now = now_ns();
-                let (fresh, change) = actuator.check(now);
-                if let Freshness::Fresh(a) = fresh
-                    && a.header.publish_ns != last_cmd_ns
-                {
-                    // A new command applied: how old its samples are now.
-                    last_cmd_ns = a.header.publish_ns;
-                    timer.record_input_age(0, now.saturating_sub(a.header.publish_ns));
-                    timer.record(0, now.saturating_sub(a.header.sample_ns));
-                    if a.setpoint_sample_ns > 0 {
-                        timer.record(1, now.saturating_sub(a.setpoint_sample_ns));
-                    }
-                }
-                events
-                    .transition(change, event::INPUT_ACTUATOR, tick)
-                    .map_err(&err)?;
-                match hold.apply(fresh, &mut cmd, now, timeout_ns) {
-                    Some(true) => {
-                        events.emit(event::FALLBACK_APPLIED, event::INPUT_ACTUATOR, 0.0, tick)
-                    }
-                    Some(false) => {
-                        events.emit(event::FAILSAFE_LEFT, event::INPUT_ACTUATOR, 0.0, tick)
-                    }
-                    None => Ok(()),
-                }
-                .map_err(&err)?;
-            }
+            None => actuator
+                .update(&mut cmd, &mut timer, &mut events, tick)
+                .map_err(&err)?,
             Some(listener) if tick.is_multiple_of(att_div) => {
                 // Lockstep: the command computed from this tick's samples.
-                let sub = actuator.subscriber();
+                let sub = actuator.input.subscriber();
                 let answer = wait_for(
                     sub,
                     listener,
@@ -306,7 +323,9 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         overrun.maybe();
         timer.on_publish(now_ns());
     }
-    stats.rejected.insert("actuator".into(), actuator.rejected);
+    stats
+        .rejected
+        .insert("actuator".into(), actuator.input.rejected);
     write_timing(args.out.as_deref(), "plant", &timer, started_ns)?;
     stats.finish(args.out.as_deref())
 }
