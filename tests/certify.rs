@@ -3,36 +3,22 @@
 //! delays and rates, the verdict, and a lockstep run of a configuration
 //! outside the window.
 
+mod common;
+
+use common::{run_ok, uav_stack};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use serde_json::Value;
 
-fn uav_stack() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uav-stack"))
-}
-
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("certify");
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::scratch("certify", name)
 }
 
 fn write_config(name: &str, text: &str) -> PathBuf {
     let p = scratch(name);
     std::fs::write(&p, text).unwrap();
     p
-}
-
-fn run_ok(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        cmd,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
 }
 
 fn certify_json(args: &[&str], config: Option<&Path>) -> Value {

@@ -1,11 +1,10 @@
 //! `uav-stack analyze | sim | config` through the real binary.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn uav_stack() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uav-stack"))
-}
+use common::{run_ok, uav_stack};
+
+use std::path::{Path, PathBuf};
 
 fn reference(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -14,20 +13,7 @@ fn reference(name: &str) -> PathBuf {
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli");
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn run_ok(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        cmd,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+    common::scratch("cli", name)
 }
 
 /// Compares every number of `theirs` (nested arrays too) with `ours`.

@@ -149,6 +149,23 @@ pub fn fifo_allowed(priority: i32) -> (bool, String) {
     }
 }
 
+/// Why a `uav-stack run` failed, in one line (its last non-empty stderr
+/// line), or `None` if it succeeded.
+pub fn run_error(out: &std::io::Result<std::process::Output>) -> Option<String> {
+    match out {
+        Err(e) => Some(format!("cannot run uav-stack: {e}")),
+        Ok(o) if !o.status.success() => Some(format!(
+            "uav-stack {}: {}",
+            o.status,
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .rfind(|l| !l.trim().is_empty())
+                .unwrap_or("")
+        )),
+        Ok(_) => None,
+    }
+}
+
 /// A `uav-stack run` command with its common arguments.
 pub fn stack_run(
     stack: &Path,

@@ -72,6 +72,13 @@ fn push_int(out: &mut String, v: u64) {
     let _ = write!(out, ",{v}");
 }
 
+/// The bookkeeping columns `tick, seq, sample_ns, publish_ns`.
+fn push_header(out: &mut String, h: &uav_msgs::Header) {
+    for v in [h.tick, h.seq, h.sample_ns, h.publish_ns] {
+        push_int(out, v);
+    }
+}
+
 /// A `truth.csv` row (no newline) into `out`, cleared first.
 pub fn format_truth(out: &mut String, m: &Truth, rates: &Rates, eps: f64) {
     out.clear();
@@ -95,14 +102,7 @@ pub fn format_truth(out: &mut String, m: &Truth, rates: &Rates, eps: f64) {
 pub fn format_setpoint(out: &mut String, m: &AttitudeSetpoint, rates: &Rates) {
     out.clear();
     push(out, rates.tick_time_s(m.header.tick));
-    for v in [
-        m.header.tick,
-        m.header.seq,
-        m.header.sample_ns,
-        m.header.publish_ns,
-    ] {
-        push_int(out, v);
-    }
+    push_header(out, &m.header);
     push_all(out, &m.rd);
     push(out, m.thrust_n);
     push_all(out, &m.q_m);
@@ -113,14 +113,7 @@ pub fn format_setpoint(out: &mut String, m: &AttitudeSetpoint, rates: &Rates) {
 pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
     out.clear();
     push(out, rates.tick_time_s(m.header.tick));
-    for v in [
-        m.header.tick,
-        m.header.seq,
-        m.header.sample_ns,
-        m.header.publish_ns,
-    ] {
-        push_int(out, v);
-    }
+    push_header(out, &m.header);
     push(out, m.thrust_n);
     push_all(out, &m.torque_nm);
     push_int(out, m.setpoint_tick);

@@ -36,7 +36,8 @@ pub struct RecorderStats {
     pub max_tilt_deg: f64,
     pub thrust_min_n: f64,
     pub thrust_max_n: f64,
-    /// Every event, in arrival order (also in `events.csv`).
+    /// Every event, in arrival order (also in `events.csv`); filled by
+    /// [`Recorder::finish`] only, so that the live copy stays small.
     pub events: Vec<Event>,
 }
 
@@ -97,7 +98,7 @@ impl<T: Topic> Table<T> {
 pub struct Recorder {
     stop: Arc<AtomicBool>,
     stats: Arc<Mutex<RecorderStats>>,
-    thread: JoinHandle<Result<(), String>>,
+    thread: JoinHandle<Result<Vec<Event>, String>>,
 }
 
 impl Recorder {
@@ -150,10 +151,13 @@ impl Recorder {
     /// Drains what is left, closes the files and returns the final figures.
     pub fn finish(self) -> Result<RecorderStats, String> {
         self.stop.store(true, Ordering::SeqCst);
-        self.thread
+        let events = self
+            .thread
             .join()
             .map_err(|_| "the recorder thread panicked".to_string())??;
-        Ok(self.stats.lock().expect("recorder stats").clone())
+        let mut stats = self.stats.lock().expect("recorder stats").clone();
+        stats.events = events;
+        Ok(stats)
     }
 }
 
@@ -164,7 +168,7 @@ fn record(
     stop: &AtomicBool,
     stats: &Mutex<RecorderStats>,
     ready: mpsc::Sender<Result<(), String>>,
-) -> Result<(), String> {
+) -> Result<Vec<Event>, String> {
     let opened = (|| {
         let ipc = Ipc::new(run_id, "recorder").map_err(|e| format!("recorder: {e}"))?;
         let truth = Table::<TruthTopic>::open(&ipc, dir, "truth.csv", TRUTH_COLUMNS)?;
@@ -186,10 +190,12 @@ fn record(
         }
     };
     let mut line = String::with_capacity(1024);
+    let mut all_events = Vec::new();
+    // The thread's own figures; the shared copy is replaced after each drain.
+    let mut s = stats.lock().expect("recorder stats").clone();
     loop {
         // Read the flag before draining, so the last drain follows the stop.
         let stopping = stop.load(Ordering::SeqCst);
-        let mut s = stats.lock().expect("recorder stats").clone();
         let (lost, n) = truth.drain(&mut line, |m: &Truth, line| {
             flight_log::format_truth(line, m, &rates, eps);
             s.max_tilt_deg =
@@ -216,11 +222,11 @@ fn record(
         // Event sequence numbers are per publisher (several), so no gap count.
         events.drain(&mut line, |m: &Event, line| {
             flight_log::format_event(line, m, t0_ns);
-            s.events.push(*m);
+            all_events.push(*m);
         })?;
-        *stats.lock().expect("recorder stats") = s;
+        *stats.lock().expect("recorder stats") = s.clone();
         if stopping {
-            return Ok(());
+            return Ok(all_events);
         }
         // Queues hold 2 s of every topic: a 2 ms drain period is ample.
         std::thread::sleep(Duration::from_millis(2));

@@ -12,6 +12,25 @@ pub fn uav_stack() -> Command {
     Command::new(env!("CARGO_BIN_EXE_uav-stack"))
 }
 
+/// A file in a scratch directory `area` of the test target dir.
+pub fn scratch(area: &str, name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(area);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// Runs a command that must succeed; its stderr is in the failure message.
+pub fn run_ok(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{:?}: {}",
+        cmd,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 pub fn bin_dir() -> PathBuf {
     Path::new(env!("CARGO_BIN_EXE_uav-stack"))
         .parent()

@@ -155,18 +155,7 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
         .stderr(Stdio::piped())
         .output();
     let wall_s = started.elapsed().as_secs_f64();
-    let mut error = match &out {
-        Err(e) => Some(format!("cannot run uav-stack: {e}")),
-        Ok(o) if !o.status.success() => Some(format!(
-            "uav-stack {}: {}",
-            o.status,
-            String::from_utf8_lossy(&o.stderr)
-                .lines()
-                .rfind(|l| !l.trim().is_empty())
-                .unwrap_or("")
-        )),
-        Ok(_) => None,
-    };
+    let mut error = sb::run_error(&out);
     let completed = error.is_none();
     let summary = sb::read_summary(&run_dir).unwrap_or_else(|e| {
         error.get_or_insert(e);

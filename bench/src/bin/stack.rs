@@ -297,18 +297,7 @@ fn run_stack(
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .output();
-    let mut error = match &out {
-        Err(e) => Some(format!("cannot run uav-stack: {e}")),
-        Ok(o) if !o.status.success() => Some(format!(
-            "uav-stack {}: {}",
-            o.status,
-            String::from_utf8_lossy(&o.stderr)
-                .lines()
-                .last()
-                .unwrap_or("")
-        )),
-        Ok(_) => None,
-    };
+    let mut error = sb::run_error(&out);
     let summary = match sb::read_summary(&dir) {
         Ok(s) => s,
         Err(e) => {
