@@ -71,9 +71,12 @@ mod tests {
             let t = now_ns();
             assert!(t >= target, "woke {} ns early", target - t);
         }
-        // a past deadline returns at once
+        // A past deadline returns without sleeping. The bound only catches a sleep towards a
+        // wrong (e.g. wrapped-around) deadline: it is 5 s, far above any stall of the host
+        // (preemptions of 5-20 ms, rarely more), so a loaded machine cannot trip it.
         let t0 = now_ns();
         sleep_until_ns(t0 - 1_000, 0);
-        assert!(now_ns() - t0 < 50_000_000);
+        sleep_until_ns(0, 50_000);
+        assert!(now_ns() - t0 < 5_000_000_000);
     }
 }

@@ -133,6 +133,11 @@ pub struct LoopTimer {
     misses: u64,
     current_miss_run: u64,
     longest_miss_run: u64,
+    /// The first release due since the loop joined its schedule: the first
+    /// cycle's release minus the releases skipped before it (0 before any cycle).
+    first_release_ns: u64,
+    /// The release of the latest cycle.
+    last_release_ns: u64,
     // The release being served.
     release_ns: u64,
     start_ns: u64,
@@ -170,6 +175,8 @@ impl LoopTimer {
             misses: 0,
             current_miss_run: 0,
             longest_miss_run: 0,
+            first_release_ns: 0,
+            last_release_ns: 0,
             release_ns: 0,
             start_ns: 0,
             pending_skipped: 0,
@@ -206,6 +213,25 @@ impl LoopTimer {
     pub fn longest_miss_run(&self) -> u64 {
         self.longest_miss_run
     }
+    /// The first release due, on a periodic schedule: the first cycle's release minus the
+    /// releases skipped before it (0 before any cycle). For an event trigger the releases are
+    /// the producer's publish times and are not on a grid.
+    pub fn first_release_ns(&self) -> u64 {
+        self.first_release_ns
+    }
+    /// The release of the latest cycle (0 before any cycle).
+    pub fn last_release_ns(&self) -> u64 {
+        self.last_release_ns
+    }
+    /// Releases due from the first to the last, on a periodic schedule (one every period):
+    /// every one of them either ran or was skipped, so this equals `cycles + skipped`. Only
+    /// meaningful for a loop released by a periodic timer.
+    pub fn releases_due(&self) -> u64 {
+        if self.cycles == 0 {
+            return 0;
+        }
+        (self.last_release_ns - self.first_release_ns) / self.period_ns + 1
+    }
     /// Number of named inputs.
     pub fn inputs(&self) -> usize {
         self.inputs
@@ -240,6 +266,11 @@ impl LoopTimer {
     /// skipped releases) and counts the skipped releases as misses.
     #[inline]
     pub fn on_release(&mut self, release_ns: u64, start_ns: u64, skipped: u64) {
+        if self.cycles == 0 {
+            self.first_release_ns =
+                release_ns.saturating_sub(skipped.saturating_mul(self.period_ns));
+        }
+        self.last_release_ns = release_ns;
         self.cycles += 1;
         self.release_ns = release_ns;
         self.start_ns = start_ns;
@@ -317,6 +348,8 @@ impl LoopTimer {
         self.misses = 0;
         self.current_miss_run = 0;
         self.longest_miss_run = 0;
+        self.first_release_ns = 0;
+        self.last_release_ns = 0;
         self.open = false;
     }
 }
@@ -598,7 +631,8 @@ pub fn process_json_path(dir: &Path, process: &str) -> PathBuf {
 ///
 /// ```text
 /// { "process": .., "loops": [ { "loop": .., "period_ns", "deadline_ns", "cycles",
-///   "published", "skipped", "misses", "longest_miss_run", "duration_ns",
+///   "published", "skipped", "first_release_ns", "last_release_ns", "misses",
+///   "longest_miss_run", "duration_ns",
 ///   "metrics": { "<metric>": { "n", "p50_ns", "p90_ns", "p99_ns", "p99_9_ns", "p99_99_ns",
 ///   "max_ns", "misses", "longest_miss_run", "skipped", "hlog", "hgrm" } } } ] }
 /// ```
@@ -635,6 +669,8 @@ pub fn write_process_report(
             "cycles": lt.cycles(),
             "published": lt.published(),
             "skipped": lt.skipped(),
+            "first_release_ns": lt.first_release_ns(),
+            "last_release_ns": lt.last_release_ns(),
             "misses": lt.misses(),
             "longest_miss_run": lt.longest_miss_run(),
             "duration_ns": duration.as_nanos() as u64,
@@ -869,6 +905,8 @@ mod tests {
             assert_eq!(m.hist.len(), want, "{}", m.name);
         }
         assert_eq!((t.misses(), t.skipped(), t.longest_miss_run()), (0, 0, 0));
+        assert_eq!(t.releases_due(), 1000);
+        assert_eq!(t.first_release_ns(), 10 * MS);
         // 2 µs wake-up lateness, 100 µs execution, recorded within 0.1 %
         let w = t.metric("wakeup_lateness").unwrap();
         assert!(w.equivalent(w.value_at_quantile(0.5), 2_000));
@@ -884,6 +922,9 @@ mod tests {
         // misses) and runs release 8 at once, 0.5 ms late but within its deadline.
         run(&mut t, 20, |k| if k == 5 { 3_500_000 } else { 100_000 });
         assert_eq!(t.skipped(), 2);
+        // every release from the first to the last either ran or was skipped
+        assert_eq!(t.releases_due(), 20 + 2);
+        assert_eq!(t.last_release_ns() - t.first_release_ns(), 21 * MS);
         assert_eq!(t.misses(), 1 + 2);
         assert_eq!(t.longest_miss_run(), 3);
         assert_eq!(t.cycles(), 20);
@@ -899,6 +940,24 @@ mod tests {
         let mut t = LoopTimer::new("position", MS, Some(50_000), &[], &[]);
         run(&mut t, 10, |_| 100_000);
         assert_eq!((t.misses(), t.longest_miss_run(), t.skipped()), (10, 10, 0));
+    }
+
+    #[test]
+    fn releases_skipped_before_the_first_cycle_are_due_too() {
+        // A loop that joins its grid and is late for its first release: the scheduler skips
+        // two releases before the first cycle; they count from the first release due.
+        let mut t = LoopTimer::new("plant", MS, None, &[], &[]);
+        assert_eq!(t.releases_due(), 0);
+        t.on_release(13 * MS, 13 * MS + 500_000, 2);
+        t.on_publish(13 * MS + 600_000);
+        t.on_release(14 * MS, 14 * MS + 1_000, 0);
+        t.on_publish(14 * MS + 100_000);
+        assert_eq!(t.first_release_ns(), 11 * MS);
+        assert_eq!(t.last_release_ns(), 14 * MS);
+        assert_eq!(t.releases_due(), t.cycles() + t.skipped());
+        assert_eq!(t.releases_due(), 4);
+        t.reset();
+        assert_eq!((t.releases_due(), t.first_release_ns()), (0, 0));
     }
 
     #[test]

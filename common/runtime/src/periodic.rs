@@ -157,14 +157,23 @@ mod tests {
         let t0 = clock::now_ns() + 1_000_000;
         let mut p = Periodic::new(500_000, t0, 20_000);
         let mut skipped = 0;
+        let mut last: Option<u64> = None;
         for k in 0..20u64 {
             let r = p.wait();
             skipped += r.skipped;
             assert_eq!(r.release_ns, t0 + r.index * 500_000);
             assert!(r.start_ns >= r.release_ns);
             assert!(r.index >= k);
+            // each release follows the previous one after exactly the ones it skipped
+            assert_eq!(
+                r.index,
+                last.map_or(0, |l| l + 1) + r.skipped,
+                "release {k}"
+            );
+            last = Some(r.index);
         }
-        // on a loaded machine a few may be skipped; the grid holds regardless
-        assert!(skipped < 20);
+        // A preempted host skips releases (a 10 ms stall skips 20 of them); whatever it did,
+        // every release due up to the last one either ran or was counted as skipped.
+        assert_eq!(last, Some(20 + skipped - 1));
     }
 }
