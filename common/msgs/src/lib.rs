@@ -260,20 +260,28 @@ pub struct Qos {
 /// Samples the recorder's subscriber on a control topic queues: 2 s at 1 kHz.
 pub const CONTROL_RECORD_BUFFER: usize = 2048;
 
+/// Samples a consumer's subscriber on a control topic queues ([`CONTROL_QOS`]): 128 ms of the
+/// fastest control producer (1 kHz, the IMU and the actuator commands).
+pub const CONTROL_CONSUMER_BUFFER: usize = 128;
+
 /// Control topics are latest-value-wins for their consumers: history 1 (a late subscriber
 /// gets the last sample at once), safe overflow (a publisher never blocks on a dead or slow
-/// subscriber), and a consumer queue of 4 that the consumer drains every cycle, keeping the
-/// newest *valid* sample. The queue is 4 rather than 1 so that a malformed sample (NaN, out of
-/// range) can neither hide the good sample published just before it nor go uncounted: every
-/// sample that arrived since the last cycle is checked. The recorder alone subscribes with a
-/// deep queue ([`CONTROL_RECORD_BUFFER`]) on the same service, so that the flight log has every
-/// setpoint and actuator command. Two publishers so that a restarted process (or a test
+/// subscriber), and a consumer queue of [`CONTROL_CONSUMER_BUFFER`] that the consumer drains
+/// every cycle, keeping the newest *valid* sample. The queue is deep rather than 1 so that a
+/// malformed sample (NaN, out of range) can neither hide the good sample published just before
+/// it nor go uncounted: every sample that arrived since the last cycle is checked, even when
+/// the host preempted the consumer for tens of milliseconds (these shared hosts stall a vCPU
+/// for 5-20 ms, sometimes more, and a queue of 4 overflowed after a 4 ms stall of the plant at
+/// 1 kHz of commands, so injected samples went uncounted). Draining the queue every cycle
+/// keeps latest-value-wins: the newest valid sample is used, however many arrived. The recorder
+/// alone subscribes with a deeper queue ([`CONTROL_RECORD_BUFFER`]) on the same service, so
+/// that the flight log has every setpoint and actuator command. Two publishers so that a restarted process (or a test
 /// publisher) fits beside a not yet cleaned dead one; eight subscribers for the consumer, the
 /// recorder, tests and a restart.
 pub const CONTROL_QOS: Qos = Qos {
     history_size: 1,
     subscriber_max_buffer_size: CONTROL_RECORD_BUFFER,
-    consumer_buffer_size: 4,
+    consumer_buffer_size: CONTROL_CONSUMER_BUFFER,
     enable_safe_overflow: true,
     max_publishers: 2,
     max_subscribers: 8,
@@ -406,7 +414,11 @@ mod tests {
         ];
         assert_eq!(names, ["imu", "camera", "setpoint", "actuator", "truth"]);
         assert_eq!(ImuTopic::QOS.history_size, 1);
-        assert_eq!(ImuTopic::QOS.consumer_buffer_size, 4);
+        assert_eq!(ImuTopic::QOS.consumer_buffer_size, CONTROL_CONSUMER_BUFFER);
+        // a consumer's queue holds tens of ms of the 1 kHz producers, within what the
+        // service allows a subscriber
+        const { assert!(CONTROL_CONSUMER_BUFFER >= 64) };
+        const { assert!(CONTROL_CONSUMER_BUFFER <= CONTROL_QOS.subscriber_max_buffer_size) };
         const { assert!(ActuatorTopic::QOS.enable_safe_overflow) };
         // ~2 s at 4 kHz
         const { assert!(TruthTopic::QOS.subscriber_max_buffer_size >= 8000) };
