@@ -128,6 +128,8 @@ pub struct ProcessStats {
     pub rejected: std::collections::BTreeMap<String, u64>,
     pub first_cycle_ns: u64,
     pub last_cycle_ns: u64,
+    /// Time of physics tick 0, the origin of the stack's release grids.
+    pub t0_ns: u64,
     /// Measured cycle rate, `(cycles - 1) / (last - first)`.
     pub rate_hz: f64,
     pub rt: Vec<String>,
@@ -139,6 +141,7 @@ impl ProcessStats {
             name: started.name.to_string(),
             pid: std::process::id(),
             rt: started.rt_lines.clone(),
+            t0_ns: started.t0_ns,
             ..Self::default()
         }
     }

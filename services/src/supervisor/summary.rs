@@ -2,13 +2,79 @@
 
 use std::path::Path;
 
+use serde::Deserialize;
 use serde_json::json;
-use uav_runtime::config::Config;
+use uav_runtime::config::{Config, Trigger};
 
 use super::{Proc, RunOptions, faults};
 use crate::exit::CommandError;
 use crate::process::ProcessStats;
 use crate::recorder::{RecorderStats, position_error_m};
+
+/// What the release accounting reads of a loop in `<process>.latency.json`.
+#[derive(Debug, Deserialize)]
+struct LoopCounts {
+    period_ns: u64,
+    cycles: u64,
+    skipped: u64,
+    first_release_ns: u64,
+    last_release_ns: u64,
+}
+
+#[derive(Debug, Deserialize)]
+struct LatencyReport {
+    loops: Vec<LoopCounts>,
+}
+
+/// The release grid of a process in real time: its origin (tick 0 plus the
+/// loop's phase), or `None` when the loop is not released by a timer (an
+/// event trigger, or lockstep).
+fn grid_origin_ns(config: &Config, opts: &RunOptions, name: &str, t0_ns: u64) -> Option<u64> {
+    if opts.mode != crate::process::Mode::Realtime {
+        return None;
+    }
+    let (trigger, phase_us) = match name {
+        "plant" => (Trigger::Timer, 0),
+        "position" => (config.position.trigger, config.position.phase_us),
+        _ => (config.attitude.trigger, config.attitude.phase_us),
+    };
+    (trigger == Trigger::Timer).then_some(t0_ns + phase_us * 1000)
+}
+
+/// The release accounting of a timer-released loop (its last incarnation):
+/// the first and last release index on the grid, the releases due between
+/// them, and how many of them ran and were skipped (`ran + skipped = due`).
+fn releases(
+    dir: &Path,
+    name: &str,
+    origin_ns: Option<u64>,
+) -> Result<serde_json::Value, CommandError> {
+    let Some(origin) = origin_ns else {
+        return Ok(serde_json::Value::Null);
+    };
+    let path = uav_runtime::latency::process_json_path(dir, name);
+    let report: LatencyReport = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .ok_or_else(|| {
+            CommandError::Failed(format!(
+                "uav-{name} left no latency report ({})",
+                path.display()
+            ))
+        })?;
+    let Some(l) = report.loops.first().filter(|l| l.cycles > 0) else {
+        return Ok(serde_json::Value::Null);
+    };
+    let index = |ns: u64| ns.saturating_sub(origin) / l.period_ns;
+    let (first, last) = (index(l.first_release_ns), index(l.last_release_ns));
+    Ok(json!({
+        "first_index": first,
+        "last_index": last,
+        "due": last - first + 1,
+        "ran": l.cycles,
+        "skipped": l.skipped,
+    }))
+}
 
 #[allow(clippy::too_many_arguments)]
 pub(super) fn summary_json(
@@ -50,6 +116,7 @@ pub(super) fn summary_json(
             "rate_hz": stats.rate_hz,
             "configured_rate_hz": configured,
             "skipped_releases": stats.skipped_releases,
+            "releases": releases(dir, p.name, grid_origin_ns(config, opts, p.name, stats.t0_ns))?,
             "published": stats.published,
             "rejected": stats.rejected,
             "restarts": p.restarts.len(),
