@@ -2,15 +2,9 @@
 
 mod common;
 
-use common::{run_ok, uav_stack};
+use common::{reference, run_ok, uav_stack};
 
-use std::path::{Path, PathBuf};
-
-fn reference(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/reference")
-        .join(name)
-}
+use std::path::PathBuf;
 
 fn scratch(name: &str) -> PathBuf {
     common::scratch("cli", name)

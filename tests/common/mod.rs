@@ -1,6 +1,13 @@
 //! What the multi-process tests share: the real binaries, a run directory
 //! and run id per test, a time bound on every process, a machine-wide lock
 //! for the tests that fly in real time, and CSV helpers.
+//!
+//! Paths default to what cargo compiled in, and each can be moved by the
+//! environment, so that the built test binaries also run elsewhere (CI runs
+//! them a second time as an unprivileged user, from a copy it can read):
+//! `UAV_RT_BIN_DIR` the binaries (the supervisor takes its process binaries
+//! from there too), `UAV_RT_TEST_TMPDIR` the scratch space,
+//! `UAV_RT_REFERENCE_DIR` the files of `tests/reference`.
 #![allow(dead_code)]
 
 use std::collections::HashMap;
@@ -8,13 +15,42 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+/// `$name` as a path if it is set, else `default`.
+fn dir_from_env(name: &str, default: &str) -> PathBuf {
+    std::env::var_os(name)
+        .filter(|v| !v.is_empty())
+        .map_or_else(|| PathBuf::from(default), PathBuf::from)
+}
+
+/// Where `uav-stack`, the process binaries and the fixtures are:
+/// `$UAV_RT_BIN_DIR`, else where cargo built them.
+pub fn bin_dir() -> PathBuf {
+    let built = Path::new(env!("CARGO_BIN_EXE_uav-stack"))
+        .parent()
+        .unwrap()
+        .to_string_lossy()
+        .into_owned();
+    dir_from_env("UAV_RT_BIN_DIR", &built)
+}
+
 pub fn uav_stack() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uav-stack"))
+    Command::new(bin_dir().join("uav-stack"))
+}
+
+/// The tests' scratch space: `$UAV_RT_TEST_TMPDIR`, else cargo's target tmp dir.
+pub fn tmp_dir() -> PathBuf {
+    dir_from_env("UAV_RT_TEST_TMPDIR", env!("CARGO_TARGET_TMPDIR"))
+}
+
+/// A file of `tests/reference`: in `$UAV_RT_REFERENCE_DIR`, else in the source tree.
+pub fn reference(name: &str) -> PathBuf {
+    let tree = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/reference");
+    dir_from_env("UAV_RT_REFERENCE_DIR", tree).join(name)
 }
 
 /// A file in a scratch directory `area` of the test target dir.
 pub fn scratch(area: &str, name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(area);
+    let dir = tmp_dir().join(area);
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(name)
 }
@@ -31,13 +67,6 @@ pub fn run_ok(cmd: &mut Command) -> Output {
     out
 }
 
-pub fn bin_dir() -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_uav-stack"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
 /// A fresh directory and a run id (within iceoryx2's 20 characters) for one test.
 pub struct Run {
     pub dir: PathBuf,
@@ -48,9 +77,7 @@ impl Run {
     pub fn new(tag: &str) -> Run {
         let id = format!("t{}{}", std::process::id() % 100_000, tag);
         assert!(id.len() <= 20, "run id {id} too long");
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
-            .join("stack")
-            .join(&id);
+        let dir = tmp_dir().join("stack").join(&id);
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         Run { dir, id }
@@ -84,6 +111,13 @@ impl Run {
 
     pub fn out(&self, name: &str) -> PathBuf {
         self.path("out").join(name)
+    }
+
+    /// The configuration the run flew (`config.toml` of its directory).
+    pub fn effective_config(&self) -> uav_runtime::config::Config {
+        let path = self.out("config.toml");
+        uav_runtime::config::Config::load(Some(&path))
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
     }
 
     /// Nothing of this run left in /dev/shm or its iceoryx2 root.
@@ -137,16 +171,22 @@ pub fn assert_success(out: &Output, what: &str) {
 }
 
 /// Held while a test flies a stack in real time: one at a time on the
-/// machine, across test binaries (an flock on a file in the temp dir).
+/// machine, across test binaries and users (an flock on a file in the temp
+/// dir; whoever comes first creates it, and the others, who may not write
+/// it, lock it opened for reading).
 pub struct RealtimeLock(std::fs::File);
 
 pub fn realtime_lock() -> RealtimeLock {
-    let f = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(std::env::temp_dir().join("uav-rt-realtime-tests.lock"))
-        .unwrap();
+    let path = std::env::temp_dir().join("uav-rt-realtime-tests.lock");
+    let f = std::fs::File::open(&path)
+        .or_else(|_| {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .truncate(false)
+                .write(true)
+                .open(&path)
+        })
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     // SAFETY: flock on an open file descriptor.
     let rc = unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&f), libc::LOCK_EX) };
     assert_eq!(rc, 0);

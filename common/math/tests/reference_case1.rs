@@ -11,8 +11,13 @@ use uav_math::plant::RigidBodyState;
 use uav_math::sim::{Rates, SimSetup, Simulation};
 use uav_math::so3::{exp, orthonormality_error};
 
+/// `tests/reference`: `$UAV_RT_REFERENCE_DIR` if set (the test binary run from
+/// a copy, as CI's unprivileged pass does), else in the source tree.
 fn reference_dir() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/reference")
+    match std::env::var_os("UAV_RT_REFERENCE_DIR").filter(|v| !v.is_empty()) {
+        Some(dir) => dir.into(),
+        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/reference"),
+    }
 }
 
 fn vehicle() -> Vehicle {

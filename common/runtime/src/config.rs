@@ -791,10 +791,15 @@ mod tests {
 
     #[test]
     fn reference_case_1_parses_with_integers_as_numbers() {
-        let text = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/reference/case1.toml"),
-        )
-        .unwrap();
+        // `$UAV_RT_REFERENCE_DIR` when the test binary runs from a copy (CI's
+        // unprivileged pass), else the source tree.
+        let dir = std::env::var_os("UAV_RT_REFERENCE_DIR")
+            .filter(|v| !v.is_empty())
+            .map_or_else(
+                || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/reference"),
+                std::path::PathBuf::from,
+            );
+        let text = std::fs::read_to_string(dir.join("case1.toml")).unwrap();
         let c = Config::from_toml(&text).unwrap();
         assert_eq!(c.attitude.eps, 0.1);
         assert_eq!(c.vehicle.inertia_kg_m2, [0.0082, 0.0082, 0.0148]);
