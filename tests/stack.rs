@@ -72,10 +72,61 @@ fn two_stacks_at_once_do_not_interfere() {
     b.assert_nothing_left();
 }
 
+/// A process of a summary, by name.
+fn process<'a>(s: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == name)
+        .unwrap_or_else(|| panic!("no process {name}: {s}"))
+}
+
+fn count(v: &serde_json::Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no count {key}: {v}"))
+}
+
+/// The release accounting of a timer-released loop: every release due from
+/// its first to its last either ran or was skipped, and the loop's own cycle
+/// count is the timer's. Returns (first index, last index).
+fn assert_releases_accounted(p: &serde_json::Value) -> (u64, u64) {
+    let name = &p["name"];
+    let r = &p["releases"];
+    assert!(r.is_object(), "{name}: no release accounting: {p}");
+    let (first, last) = (count(r, "first_index"), count(r, "last_index"));
+    assert_eq!(count(r, "due"), last - first + 1, "{name}: {r}");
+    assert_eq!(
+        count(r, "ran") + count(r, "skipped"),
+        count(r, "due"),
+        "{name}: releases that ran + skipped = releases due: {r}"
+    );
+    assert_eq!(count(r, "ran"), count(p, "cycles"), "{name}: {p}");
+    (first, last)
+}
+
+/// Sample ticks that strictly increase, each a multiple of `every`: at most
+/// one output per sample, never an older one.
+fn assert_one_output_per_sample(ticks: &[u64], every: u64, what: &str) {
+    assert!(!ticks.is_empty(), "{what}: no rows");
+    assert!(
+        ticks.iter().all(|t| t % every == 0),
+        "{what}: off the sample grid"
+    );
+    if let Some(w) = ticks.windows(2).find(|w| w[1] <= w[0]) {
+        panic!("{what}: tick {} after {}", w[1], w[0]);
+    }
+}
+
+// What a preempted host changes is how many releases ran and how many were
+// skipped, never their sum, the physics ticks or the recorded samples: the
+// test asserts those, and the behaviour (it converges), not a rate.
 #[test]
-fn real_time_run_converges_with_three_processes_at_their_rates() {
+fn real_time_run_converges_with_three_processes_and_accounts_for_every_release() {
     let _lock = realtime_lock();
     let run = Run::new("rt");
+    let duration_s = 15.0;
     let out = run_bounded(
         &mut run.run_cmd(&["--duration", "15"]),
         Duration::from_secs(90),
@@ -93,35 +144,73 @@ fn real_time_run_converges_with_three_processes_at_their_rates() {
         procs.iter().map(|p| p["pid"].as_u64().unwrap()).collect();
     assert_eq!(pids.len(), 3, "three distinct processes: {procs:?}");
     assert!(!pids.contains(&u64::from(std::process::id())));
-    for p in procs {
-        let (cycles, hz) = (
-            p["cycles"].as_f64().unwrap(),
-            p["configured_rate_hz"].as_f64().unwrap(),
-        );
-        let expected = hz * 15.0;
+    // The plant: released on its grid from its first release to tick
+    // N = physics_hz x duration, stepping physics through every release it
+    // skipped. Its first release is tick 0 when it is up before the stack's
+    // time origin (300 ms after the supervisor starts the processes; on a
+    // loaded host it can be later, and the plant then joins its grid there).
+    // Its last release is N, or later when a stall spans it (physics then
+    // catches up with the clock before the loop sees it is done).
+    let cfg = run.effective_config();
+    let rates = cfg.rates();
+    let plant = process(&s, "plant");
+    let n = u64::from(rates.physics_hz) * duration_s as u64;
+    let (first, last) = assert_releases_accounted(plant);
+    assert!(
+        first < n / 2,
+        "the plant joined at release {first}: {plant}"
+    );
+    assert!(last >= n, "the plant's last release {last} < tick {n}");
+    // The controllers, released on their own grids until the supervisor stops
+    // them after the plant's last tick: their grids cover the whole flight.
+    for (name, phase_us, hz) in [
+        ("position", cfg.position.phase_us, rates.position_hz),
+        ("attitude", cfg.attitude.phase_us, rates.attitude_hz),
+    ] {
+        let (_, last) = assert_releases_accounted(process(&s, name));
         assert!(
-            (cycles - expected).abs() <= 0.02 * expected,
-            "{}: {cycles} cycles, expected {expected}",
-            p["name"]
+            phase_us as f64 * 1e-6 + (last + 1) as f64 / f64::from(hz) >= duration_s,
+            "{name}: last release {last} before the end of the flight"
         );
     }
-    // The recorder lost nothing: sequence numbers without a gap in every log.
+    // Physics ticks: a truth row on every `truth_hz` tick from the plant's
+    // first release through its last, none missing, none twice.
     let truth = Csv::read(&run.out("truth.csv"));
-    assert_contiguous(&truth.u64s("seq"), "truth seq");
     let ticks = truth.u64s("tick");
+    let every = rates.divisor(rates.log_hz);
+    let expected: Vec<u64> = (first.div_ceil(every)..=last / every)
+        .map(|k| k * every)
+        .collect();
+    assert_eq!(
+        (ticks.first(), ticks.last(), ticks.len()),
+        (expected.first(), expected.last(), expected.len()),
+        "truth rows from tick {first} through tick {last}"
+    );
+    assert!(ticks == expected, "truth rows every {every} physics ticks");
     assert!(
-        ticks.windows(2).all(|w| w[1] == w[0] + 20),
-        "truth rows every 20 physics ticks"
+        ticks.contains(&n),
+        "physics reached tick {n} = physics_hz x duration"
     );
-    assert_contiguous(
-        &Csv::read(&run.out("actuator.csv")).u64s("seq"),
-        "actuator seq",
+    // Every sample recorded, nothing lost: sequence numbers without a gap in
+    // every log, and as many commands and setpoints as the loops published.
+    assert_contiguous(&truth.u64s("seq"), "truth seq");
+    let actuator = Csv::read(&run.out("actuator.csv"));
+    let setpoint = Csv::read(&run.out("setpoint.csv"));
+    assert_contiguous(&actuator.u64s("seq"), "actuator seq");
+    assert_contiguous(&setpoint.u64s("seq"), "setpoint seq");
+    let rec = &s["recorder"];
+    for topic in ["truth", "setpoint", "actuator"] {
+        assert_eq!(count(rec, &format!("{topic}_lost")), 0, "{topic}: {rec}");
+    }
+    assert_eq!(count(rec, "truth_rows"), ticks.len() as u64);
+    assert_eq!(
+        count(rec, "actuator_rows"),
+        count(process(&s, "attitude"), "published")
     );
-    assert_contiguous(
-        &Csv::read(&run.out("setpoint.csv")).u64s("seq"),
-        "setpoint seq",
+    assert_eq!(
+        count(rec, "setpoint_rows"),
+        count(process(&s, "position"), "published")
     );
-    assert_eq!(s["recorder"]["truth_lost"], 0);
     run.assert_nothing_left();
 }
 
@@ -141,6 +230,29 @@ fn both_triggers_fly() {
         assert_eq!(s["config"]["attitude_trigger"], trigger);
         let err = s["final_position_error_m"].as_f64().unwrap();
         assert!(err < 0.05, "{trigger}: final error {err} m");
+        // The accounting: the plant always keeps its grid; a timer-triggered
+        // controller accounts for every release, an event-triggered one has
+        // no grid and computes at most once per sample, from the newest one.
+        assert_releases_accounted(process(&s, "plant"));
+        for name in ["position", "attitude"] {
+            let p = process(&s, name);
+            if trigger == "timer" {
+                assert_releases_accounted(p);
+            } else {
+                assert!(p["releases"].is_null(), "{name}: {p}");
+            }
+        }
+        if trigger == "event" {
+            let rates = run.effective_config().rates();
+            let actuator = Csv::read(&run.out("actuator.csv")).u64s("tick");
+            let setpoint = Csv::read(&run.out("setpoint.csv")).u64s("tick");
+            let (imu, position) = (
+                rates.divisor(rates.imu_hz),
+                rates.divisor(rates.position_hz),
+            );
+            assert_one_output_per_sample(&actuator, imu, "actuator");
+            assert_one_output_per_sample(&setpoint, position, "setpoint");
+        }
         run.assert_nothing_left();
     }
 }
