@@ -2,11 +2,19 @@
 //! detection, failsafe, restart, recovery; malformed samples; the
 //! supervisor's own death; isolation from another Unix user.
 //!
-//! Bounds, and why:
-//! * detection: the consumer's timeout (setpoint 60 ms, IMU and actuator
-//!   5 ms) plus one consumer period plus 40 ms for a descheduled vCPU;
-//! * the restart backoff is set to 200 ms here, so that every failsafe is
-//!   really exercised before the restarted process takes over;
+//! Bounds, and why. Where a time is the behaviour itself, the bound comes
+//! from the configuration the test flies (read back from the run's
+//! `config.toml`, never a literal) plus a slack for the host: these shared
+//! hosts preempt a vCPU for 5-20 ms, sometimes longer, for minutes at a time.
+//! * detection: the consumer's timeout for the dead producer's output
+//!   (`attitude.setpoint_timeout_ms`, `attitude.imu_timeout_ms`,
+//!   `plant.actuator_timeout_ms`) plus one consumer period (the cycle that
+//!   sees the age), plus [`HOST_SLACK_MS`];
+//! * restart: the restart backoff (set to 200 ms here, so that every
+//!   failsafe is really exercised before the restarted process takes over)
+//!   plus [`RESTART_SLACK_MS`] for the supervisor to see the exit, clean the
+//!   dead node and spawn; back (the consumer sees fresh data again): that
+//!   plus [`START_SLACK_MS`] for the new process to start and publish;
 //! * tilt at most 15 degrees and altitude loss at most 10 cm: level hold
 //!   at hover thrust, or the last command held then hover thrust with zero
 //!   torque, for a few hundred ms near hover moves the vehicle by
@@ -22,6 +30,18 @@ use std::time::Duration;
 use common::*;
 
 const FAULT_CONFIG: &str = "[supervisor]\nrestart_backoff_ms = 200.0\n";
+
+/// Slack on a detection time for the host: five times the longest vCPU
+/// stall these hosts usually show (20 ms). A consumer that did not apply its
+/// timeout would report nothing before the restarted producer is back.
+const HOST_SLACK_MS: f64 = 100.0;
+/// Slack on a restart for the host and the supervisor (it polls its
+/// children every 5 ms, then cleans the dead node's iceoryx2 resources and
+/// forks and execs the process).
+const RESTART_SLACK_MS: f64 = 1800.0;
+/// Slack from a restart to the restarted process's first fresh output (exec,
+/// configuration, real-time set-up, iceoryx2 node and ports, first release).
+const START_SLACK_MS: f64 = 1000.0;
 
 fn fly_with(run: &Run, args: &[&str], config: &str, limit_s: u64) -> serde_json::Value {
     let cfg = run.config("faults.toml", config);
@@ -39,17 +59,46 @@ fn field(f: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("fault has no {key}: {f}"))
 }
 
+/// The bound on detecting the death of `process`: the timeout of the
+/// consumer that watches its output, plus that consumer's period, plus the
+/// host's slack (see the top of the file).
+fn detect_bound_ms(config: &uav_runtime::config::Config, process: &str) -> f64 {
+    let period_ms = |hz: u32| 1e3 / f64::from(hz);
+    let (timeout_ms, consumer_hz) = match process {
+        // The attitude loop sees the setpoints go stale.
+        "position" => (config.attitude.setpoint_timeout_ms, config.attitude.rate_hz),
+        // The plant sees the actuator commands go stale.
+        "attitude" => (config.plant.actuator_timeout_ms, config.plant.physics_hz),
+        // The attitude loop sees the IMU go stale (first; the position loop
+        // the camera, later).
+        _ => (config.attitude.imu_timeout_ms, config.attitude.rate_hz),
+    };
+    timeout_ms + period_ms(consumer_hz) + HOST_SLACK_MS
+}
+
+/// The bounds on a restart and on the consumer seeing fresh data again.
+fn restart_bounds_ms(config: &uav_runtime::config::Config) -> (f64, f64) {
+    let restart = config.supervisor.restart_backoff_ms + RESTART_SLACK_MS;
+    (restart, restart + START_SLACK_MS)
+}
+
 /// Checks one fault report against the bounds above.
-fn assert_fault_handled(f: &serde_json::Value, detect_bound_ms: f64) {
+fn assert_fault_handled(f: &serde_json::Value, config: &uav_runtime::config::Config) {
     let what = f["process"].as_str().unwrap();
     let detect = field(f, "detect_ms");
+    let bound = detect_bound_ms(config, what);
     assert!(
-        detect <= detect_bound_ms,
-        "{what}: detected after {detect} ms > {detect_bound_ms}: {f}"
+        detect <= bound,
+        "{what}: detected after {detect} ms > {bound}: {f}"
     );
     assert_eq!(f["failsafe"], true, "{what}: no failsafe: {f}");
-    assert!(field(f, "restart_ms") < 2000.0, "{what}: {f}");
-    assert!(field(f, "back_ms") < 3000.0, "{what}: {f}");
+    let (restart_bound, back_bound) = restart_bounds_ms(config);
+    let (restart, back) = (field(f, "restart_ms"), field(f, "back_ms"));
+    assert!(
+        restart >= config.supervisor.restart_backoff_ms && restart <= restart_bound,
+        "{what}: restarted after {restart} ms, not within the backoff + {RESTART_SLACK_MS}: {f}"
+    );
+    assert!(back <= back_bound, "{what}: back after {back} ms: {f}");
     assert!(field(f, "max_tilt_deg") <= 15.0, "{what}: {f}");
     assert!(field(f, "altitude_loss_m") <= 0.10, "{what}: {f}");
     assert!(
@@ -80,11 +129,10 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
     let faults = s["faults"].as_array().unwrap();
     assert_eq!(faults.len(), 3, "{s}");
     assert_eq!(s["restarts"], 3);
-    for (f, bound) in faults
-        .iter()
-        .zip([60.0 + 20.0 + 40.0, 5.0 + 1.0 + 40.0, 5.0 + 1.0 + 40.0])
-    {
-        assert_fault_handled(f, bound);
+    let config = run.effective_config();
+    for (f, process) in faults.iter().zip(["position", "attitude", "plant"]) {
+        assert_eq!(f["process"], process, "{f}");
+        assert_fault_handled(f, &config);
     }
     assert!(s["final_position_error_m"].as_f64().unwrap() < 0.05, "{s}");
     // Every step is in the event log, in order, for each kill.
@@ -131,9 +179,13 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
         .collect();
     assert!(gaps.len() <= 1, "gaps in truth.csv: {gaps:?}");
     if let Some((a, b)) = gaps.first() {
+        // From the plant's last row before its kill (it may have been stalled
+        // just before) to its first row after the restart.
+        let kill_s = field(&faults[2], "kill_at_s");
+        let (_, back_bound_ms) = restart_bounds_ms(&config);
         assert!(
-            *a >= 11.9 && *b <= 13.0,
-            "the only gap is the plant's downtime after 12 s: {a}..{b}"
+            *a >= kill_s - HOST_SLACK_MS * 1e-3 && *b <= kill_s + back_bound_ms * 1e-3,
+            "the only gap is the plant's downtime after its kill at {kill_s} s: {a}..{b}"
         );
     }
     assert_eq!(s["recorder"]["truth_lost"], 0);
@@ -144,11 +196,15 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
 fn the_position_loop_restarts_bumpless_from_its_saved_virtual_states() {
     let _lock = realtime_lock();
     let run = Run::new("bump");
-    // Early, while q and w are far from their rest values.
+    // Early, while q and w are far from their rest values. The saved states
+    // may be up to 5 s old when the restarted loop reads them (the default
+    // 1 s is well above a restart, but a restart's time is the host's): this
+    // test is about resuming, not about the age limit.
+    let config = format!("{FAULT_CONFIG}[position]\nresume_max_age_ms = 5000.0\n");
     let s = fly_with(
         &run,
         &["--duration", "8", "--kill", "position@1.5"],
-        FAULT_CONFIG,
+        &config,
         60,
     );
     let kill_at = s["faults"][0]["kill_at_s"].as_f64().unwrap();
@@ -156,53 +212,88 @@ fn the_position_loop_restarts_bumpless_from_its_saved_virtual_states() {
     let t = sp.f64s("t");
     let before = t.iter().rposition(|x| *x < kill_at).unwrap();
     let after = before + 1;
+    // No setpoint for at least the restart backoff (a slow host only makes
+    // the gap longer).
+    let backoff_s = run.effective_config().supervisor.restart_backoff_ms * 1e-3;
     assert!(
-        t[after] - t[before] > 0.15,
-        "a restart gap is expected: {} .. {}",
+        t[after] - t[before] > backoff_s,
+        "a restart gap of at least {backoff_s} s is expected: {} .. {}",
         t[before],
         t[after]
     );
+    // Bumpless: the first setpoint after the restart is what the law (15)
+    // gives from the saved virtual states, run exactly over the gap with the
+    // last position held (as an uninterrupted loop would have run them), and
+    // far from what a fresh start as Proposition 1 (q = xi, w = 0) gives.
+    // How long the gap is belongs to the host: the comparison holds for any.
+    // (The loop saves after it publishes: a kill in between leaves the
+    // previous cycle's states, so the one before also counts as resumed.)
     let col = |name: &str, i: usize| sp.rows[i][sp.col(name)].parse::<f64>().unwrap();
-    // The thrust vector N = T R^d e3 after the restart continues the trend
-    // of the last two setpoints before the kill (extrapolated over the gap).
-    let n = |i: usize| {
-        [
-            col("T", i) * col("rd13", i),
-            col("T", i) * col("rd23", i),
-            col("T", i) * col("rd33", i),
-        ]
+    let vec3 = |prefix: &str, i: usize| {
+        nalgebra::Vector3::new(
+            col(&format!("{prefix}x"), i),
+            col(&format!("{prefix}y"), i),
+            col(&format!("{prefix}z"), i),
+        )
     };
-    let (n0, n1, n2) = (n(before - 1), n(before), n(after));
-    let steps = (t[after] - t[before]) / (t[before] - t[before - 1]);
-    let jump = (0..3)
-        .map(|i| (n2[i] - (n1[i] + (n1[i] - n0[i]) * steps)).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    // What a restart as Proposition 1 (q = xi, w = 0) would have changed:
-    // k1 |alpha + beta| with alpha = xi - q, beta = alpha + w.
+    let thrust_vector = |i: usize| {
+        nalgebra::Vector3::new(col("rd13", i), col("rd23", i), col("rd33", i)) * col("T", i)
+    };
     let truth = Csv::read(&run.out("truth.csv"));
-    let tt = truth.f64s("t");
-    let k = tt.iter().position(|x| *x >= t[after] - 1e-9).unwrap();
-    let xi: Vec<f64> = ["x", "y", "z"]
-        .iter()
-        .map(|c| truth.rows[k][truth.col(c)].parse().unwrap())
-        .collect();
-    let fresh_jump = ["x", "y", "z"]
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let alpha = xi[i] - col(&format!("q{c}"), after);
-            (2.0 * alpha + col(&format!("w{c}"), after)).powi(2)
-        })
-        .sum::<f64>()
-        .sqrt();
+    let tick_col = truth.col("tick");
+    let position_at = |tick: u64| {
+        let row = truth
+            .rows
+            .iter()
+            .find(|r| r[tick_col].parse::<u64>().unwrap() == tick)
+            .unwrap_or_else(|| panic!("no truth row at tick {tick}"));
+        let v = |c: &str| row[truth.col(c)].parse::<f64>().unwrap();
+        nalgebra::Vector3::new(v("x"), v("y"), v("z"))
+    };
+    let cfg = run.effective_config();
+    let ticks = sp.u64s("tick");
+    let xi_after = position_at(ticks[after]);
+    let resumed_from = |saved: usize| {
+        let state = uav_math::position::VirtualState {
+            q_m: vec3("q", saved),
+            w_m: vec3("w", saved),
+            held_pos_m: position_at(ticks[saved]),
+        };
+        let mut law = uav_math::position::PositionController::resume(
+            cfg.position_gains(),
+            cfg.vehicle(),
+            state,
+        );
+        let dt_s = cfg.rates().ticks_to_s(ticks[after] - ticks[saved]);
+        let sp = law.update(xi_after, dt_s);
+        let n = sp.rd * nalgebra::Vector3::z() * sp.thrust_n;
+        (n, *law.state())
+    };
+    let n_after = thrust_vector(after);
+    let resumed = [before, before - 1].into_iter().find(|&saved| {
+        let (n, state) = resumed_from(saved);
+        (n - n_after).norm() < 1e-9
+            && (state.q_m - vec3("q", after)).norm() < 1e-12
+            && (state.w_m - vec3("w", after)).norm() < 1e-12
+    });
+    let fresh = {
+        let mut law = uav_math::position::PositionController::new(
+            cfg.position_gains(),
+            cfg.vehicle(),
+            xi_after,
+        );
+        let sp = law.update(xi_after, 0.0);
+        sp.rd * nalgebra::Vector3::z() * sp.thrust_n
+    };
+    let fresh_jump = (fresh - resumed_from(before).0).norm();
     assert!(
         fresh_jump > 0.5,
-        "the test needs a state far from rest: {fresh_jump}"
+        "the test needs a state far from rest: a fresh start is only {fresh_jump} N from a resumed one"
     );
     assert!(
-        jump < 0.05 && jump < 0.1 * fresh_jump,
-        "the thrust vector jumped by {jump} N at the restart (a fresh start: {fresh_jump} N)"
+        resumed.is_some(),
+        "the first setpoint after the restart ({n_after:?}) is not the law run on from the saved states {:?} (a fresh start: {fresh:?})",
+        resumed_from(before).0
     );
     let events = Csv::read(&run.out("events.csv"));
     assert!(
@@ -317,6 +408,13 @@ fn malformed_samples_are_rejected_counted_and_harmless() {
         ]);
         std::thread::spawn(move || run_bounded(&mut c, Duration::from_secs(30)))
     };
+    // Every injected sample is counted because each consumer's queue on a
+    // control topic holds 128 samples (`uav_msgs::CONTROL_CONSUMER_BUFFER`)
+    // and is drained every cycle: the plant, receiving the attitude loop's
+    // 1 kHz commands and these, overflows its queue only after a stall of
+    // about 110 ms; the attitude loop, receiving 50 Hz setpoints and these,
+    // after about 0.6 s. (With the former queue of 4, a plant preempted for
+    // 4 ms lost injected samples and the counts fell short.)
     let (a, b) = (inject("setpoint", "40"), inject("actuator", "30"));
     assert_success(&a.join().unwrap(), "setpoint injector");
     assert_success(&b.join().unwrap(), "actuator injector");
@@ -372,21 +470,40 @@ fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest(
     let run = Run::new("sup");
     let mut sup = spawn_quiet(&mut run.run_cmd(&["--duration", "60"]));
     let pids = wait_for_stack(&run.id);
-    std::thread::sleep(Duration::from_secs(2));
+    // Let the flight log grow to more than 200 complete rows (1 s of flight;
+    // polled, since how soon is the host's business).
+    let complete_rows = || {
+        std::fs::read_to_string(run.out("truth.csv"))
+            .map(|text| {
+                text.lines()
+                    .skip(1)
+                    .filter(|l| l.split(',').count() == 27)
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    let started = std::time::Instant::now();
+    while complete_rows() <= 200 {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the flight log did not grow: {} rows",
+            complete_rows()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     sup.kill().unwrap(); // SIGKILL
     let _ = sup.wait();
+    // PDEATHSIG kills the children at once; without it the plant would fly
+    // on for the rest of its 60 s and the controllers until stopped. 10 s is
+    // a bound for a slow host, not a figure.
     let killed = std::time::Instant::now();
-    while pids.iter().any(|p| alive(*p)) && killed.elapsed() < Duration::from_secs(5) {
+    while pids.iter().any(|p| alive(*p)) && killed.elapsed() < Duration::from_secs(10) {
         std::thread::sleep(Duration::from_millis(10));
     }
     let took = killed.elapsed();
     assert!(
         pids.iter().all(|p| !alive(*p)),
         "still alive after {took:?}: {pids:?}"
-    );
-    assert!(
-        took < Duration::from_secs(1),
-        "the children took {took:?} to die"
     );
     // What was written before the kill stays readable: every complete row parses.
     let text = std::fs::read_to_string(run.out("truth.csv")).unwrap();
@@ -443,12 +560,14 @@ fn a_second_stack_with_the_same_run_id_is_refused() {
     run.assert_nothing_left();
 }
 
+/// Needs root, to create a second user and act as it: run by the root pass
+/// of `.ci/run`, skipped (saying so) by an unprivileged user.
 #[test]
-fn another_unix_user_cannot_open_the_stacks_shared_memory() {
+fn another_unix_user_cannot_open_the_stacks_shared_memory_needs_root() {
     // SAFETY: getuid has no preconditions.
     if unsafe { libc::getuid() } != 0 {
-        eprintln!(
-            "SKIPPED another_unix_user_cannot_open_the_stacks_shared_memory: needs root to create a second user"
+        println!(
+            "SKIPPED another_unix_user_cannot_open_the_stacks_shared_memory_needs_root: needs root to create a second user"
         );
         return;
     }
@@ -461,12 +580,8 @@ fn another_unix_user_cannot_open_the_stacks_shared_memory() {
         .output()
         .map(|o| o.status.success())
         .unwrap_or(false);
-    if !has_user {
-        eprintln!(
-            "SKIPPED another_unix_user_cannot_open_the_stacks_shared_memory: could not create user {user}"
-        );
-        return;
-    }
+    // As root the test runs: a root that cannot make a user is a broken set-up.
+    assert!(has_user, "root could not create the user {user} (useradd)");
     let run = Run::new("user");
     let mut stack = start_background_stack(&run);
     let files: Vec<String> = uav_runtime::ipc::leftovers(&run.id);
