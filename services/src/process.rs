@@ -12,6 +12,7 @@ use uav_runtime::clock::now_ns;
 use uav_runtime::config::Config;
 use uav_runtime::ipc::Ipc;
 use uav_runtime::rt::{RtRequest, apply_and_log};
+use uav_runtime::run_root::{LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, install_stop_handler};
 
 use crate::exit::{CommandError, io_context};
@@ -33,7 +34,8 @@ pub struct ProcessArgs {
     /// TOML configuration (the same file for every process of a stack).
     #[arg(long, value_name = "F")]
     pub config: Option<PathBuf>,
-    /// Run id: the iceoryx2 prefix and root of this stack (1-32 of [A-Za-z0-9_-]).
+    /// Run id: the iceoryx2 prefix and root of this stack (1 to about 16 of [A-Za-z0-9_-]; the
+    /// limit follows from the length of your iceoryx2 root, and the error says it).
     #[arg(long, value_name = "ID", default_value = "manual")]
     pub run_id: String,
     #[arg(long, value_enum, default_value = "realtime")]
@@ -56,6 +58,9 @@ pub struct Started {
     pub ipc: Ipc,
     pub rt_lines: Vec<String>,
     pub t0_ns: u64,
+    /// Started by hand: a shared hold on the run id, so that no cleaner removes the run while
+    /// this process lives (a supervisor's run is held by the supervisor).
+    pub run_lock: Option<RunLock>,
 }
 
 /// Which core a process is pinned to.
@@ -74,14 +79,18 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     let config = Config::load(args.config.as_deref())?;
     install_stop_handler();
     // Started by the supervisor (which says so in the environment): die with it.
-    // Started by hand: live on.
-    if std::env::var_os(PARENT_PID_ENV).is_some()
-        && let ParentWatch::ParentGone { expected, actual } = die_with_parent(None)
-    {
+    // Started by hand: live on, holding the run id.
+    let supervised = std::env::var_os(PARENT_PID_ENV).is_some();
+    if supervised && let ParentWatch::ParentGone { expected, actual } = die_with_parent(None) {
         return Err(CommandError::Failed(format!(
             "{name}: supervisor {expected} is gone (parent is now {actual})"
         )));
     }
+    let run_lock = match (supervised, RunLock::shared(&args.run_id)) {
+        (true, _) | (false, Err(LockError::Held)) => None,
+        (false, Ok(lock)) => Some(lock),
+        (false, Err(LockError::Io(e))) => return Err(CommandError::Failed(format!("{name}: {e}"))),
+    };
     let rt = &config.realtime;
     let request = RtRequest {
         core: rt.pin_cores.then(|| core_of(&config, name)),
@@ -102,6 +111,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         ipc,
         rt_lines,
         t0_ns,
+        run_lock,
     })
 }
 

@@ -399,6 +399,15 @@ fn key_at(text: &str, at: usize) -> String {
     }
 }
 
+/// The default phase of a loop at `rate_hz`: the nominal phase, or 15 % of the period if that
+/// is shorter (the defaults at the default rates are their nominal values).
+fn phase_for_rate(nominal_us: u64, rate_hz: u32) -> u64 {
+    if rate_hz == 0 {
+        return nominal_us;
+    }
+    nominal_us.min(150_000 / u64::from(rate_hz))
+}
+
 impl Config {
     /// Parses TOML text and checks every rule.
     pub fn from_toml(text: &str) -> Result<Config, ConfigError> {
@@ -414,6 +423,14 @@ impl Config {
             )
         })?;
         let schema = toml::Value::try_from(Config::default()).expect("defaults serialise");
+        let phase_given = |section: &str| {
+            table
+                .get(section)
+                .and_then(|s| s.as_table())
+                .is_some_and(|s| s.contains_key("phase_us"))
+        };
+        let (position_phase_given, attitude_phase_given) =
+            (phase_given("position"), phase_given("attitude"));
         let given = toml::Value::Table(table);
         check_shape("", &given, &schema)?;
         let config = Config::deserialize(given).map_err(|e| {
@@ -425,6 +442,18 @@ impl Config {
             let message = spanned.map_or(e.to_string(), |e| e.message().to_string());
             ConfigError::new(key, "", message.replace('\n', " "))
         })?;
+        let mut config = config;
+        // A phase the user did not write follows the loop's rate, so that a configuration
+        // that changes only rates stays valid.
+        let defaults = Config::default();
+        if !position_phase_given {
+            config.position.phase_us =
+                phase_for_rate(defaults.position.phase_us, config.position.rate_hz);
+        }
+        if !attitude_phase_given {
+            config.attitude.phase_us =
+                phase_for_rate(defaults.attitude.phase_us, config.attitude.rate_hz);
+        }
         config.validate()?;
         Ok(config)
     }
@@ -634,10 +663,15 @@ impl Config {
             ("attitude.phase_us", a.phase_us, a.rate_hz),
         ] {
             if u128::from(phase_us) * u128::from(hz) >= 1_000_000 {
+                let rate_key = key.replace("phase_us", "rate_hz");
                 return Err(ConfigError::new(
                     key,
                     phase_us,
-                    "must be shorter than the loop's period",
+                    format!(
+                        "must be shorter than the loop's period ({} us at `{rate_key}` = {hz}); \
+                         leave it out to get 15 % of the period",
+                        1_000_000 / u64::from(hz.max(1))
+                    ),
                 ));
             }
         }
@@ -848,6 +882,38 @@ mod tests {
             assert_eq!(e.key, key, "{text}: {e}");
             assert!(!e.to_string().contains('\n'));
         }
+    }
+
+    #[test]
+    fn a_configuration_that_changes_only_rates_is_valid_and_its_phases_follow() {
+        let c = Config::from_toml(
+            "[plant]\nphysics_hz = 20000\nimu_hz = 10000\ncamera_hz = 5000\n\
+             [attitude]\nrate_hz = 10000\n[position]\nrate_hz = 5000\n",
+        )
+        .unwrap();
+        // 15 % of the 100 us and 200 us periods
+        assert_eq!(c.attitude.phase_us, 15);
+        assert_eq!(c.position.phase_us, 30);
+        // at the default rates, the nominal phases
+        let d = Config::default();
+        assert_eq!(phase_for_rate(d.position.phase_us, 50), d.position.phase_us);
+        assert_eq!(
+            phase_for_rate(d.attitude.phase_us, 1000),
+            d.attitude.phase_us
+        );
+        // and the printed configuration reads back to itself
+        assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn a_phase_written_too_long_for_its_rate_names_the_key_and_the_period() {
+        let e = err("[position]\nrate_hz = 500\nphase_us = 4000\n");
+        assert_eq!(e.key, "position.phase_us");
+        assert!(
+            e.rule
+                .contains("shorter than the loop's period (2000 us at `position.rate_hz` = 500)"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -1,10 +1,10 @@
 //! The only uav-rt code that touches iceoryx2.
 //!
-//! * A **run id** (`[A-Za-z0-9_-]{1,32}`) isolates one stack: every process of the run builds
-//!   its iceoryx2 [`Config`] with [`iox_config`], which sets the prefix `uav.<run>.` on every
-//!   file iceoryx2 creates and the root directory `/tmp/uav-iox2/<run>/`. Two runs never
-//!   meet; [`teardown`] removes everything a run left behind. (`.` cannot occur in a run id, so
-//!   the prefix of run `a` is never a prefix of run `a_b`'s.)
+//! * A **run id** isolates one stack: every process of the run builds its iceoryx2 [`Config`]
+//!   with [`iox_config`], which sets the prefix `uav.<uid>.<run>.` on every file iceoryx2
+//!   creates and the root directory `<user's base>/<run>/` ([`crate::run_root`]: one base per
+//!   Unix user, owner-only). Two runs, or two users, never meet; [`teardown`] removes everything
+//!   a run left behind.
 //! * Every topic is declared from its [`Topic`] descriptor by one function
 //!   ([`open_pubsub`]/[`open_event`]), which every process calls, so publisher and subscriber
 //!   can never disagree on type or QoS. Each topic is a publish-subscribe service and an event
@@ -46,16 +46,11 @@ use uav_msgs::{Header, Message, Qos, Topic};
 
 use crate::clock;
 
-/// Directory under which each run gets its iceoryx2 root `<base>/<run>/`. Kept short: see
-/// [`MAX_RUN_ID_LEN`].
-pub const IOX2_ROOT_BASE: &str = "/tmp/uav-iox2";
-/// Directory of shared memory objects.
-const SHM_DIR: &str = "/dev/shm";
-/// Longest run id. The run id appears twice in a listener's unix socket path,
-/// `<base>/<run>/uav.<run>.<u128 id, up to 39 digits>.event`, which must fit `sun_path`
-/// (107 bytes + NUL): 65 + 2 * run <= 107. Longer ids made listener creation fail with
-/// `ResourceCreationFailed` (measured: 25 characters with the old, longer base failed).
-pub const MAX_RUN_ID_LEN: usize = 20;
+use crate::run_root::restrict_to_owner;
+pub use crate::run_root::{
+    leftovers, max_run_id_len, run_prefix, run_root, teardown, validate_run_id,
+};
+
 /// Attempts of an open-or-create that hit a service being torn down or half-cleaned.
 const OPEN_ATTEMPTS: u32 = 20;
 const OPEN_RETRY_PAUSE: Duration = Duration::from_millis(10);
@@ -63,8 +58,15 @@ const OPEN_RETRY_PAUSE: Duration = Duration::from_millis(10);
 /// What went wrong in the IPC layer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum IpcError {
-    /// The run id is empty, too long or has characters other than `[A-Za-z0-9_-]`.
-    InvalidRunId(String),
+    /// The run id is empty, too long for the user's iceoryx2 base or has characters other than
+    /// `[A-Za-z0-9_-]`.
+    InvalidRunId {
+        run_id: String,
+        max_len: usize,
+        base: String,
+    },
+    /// The user's iceoryx2 base directory is unusable (not the user's own, not creatable).
+    Root(String),
     /// A node, service or port name is not acceptable to iceoryx2.
     InvalidName { name: String, reason: String },
     /// The iceoryx2 node could not be created (permissions, full /dev/shm, ...).
@@ -88,10 +90,16 @@ pub enum IpcError {
 impl fmt::Display for IpcError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            IpcError::InvalidRunId(r) => write!(
+            IpcError::InvalidRunId {
+                run_id,
+                max_len,
+                base,
+            } => write!(
                 f,
-                "invalid run id `{r}`: use 1 to {MAX_RUN_ID_LEN} characters of A-Z, a-z, 0-9, `-`, `_`"
+                "invalid run id `{run_id}`: use 1 to {max_len} characters of A-Z, a-z, 0-9, `-`, `_` \
+                 (the limit keeps iceoryx2's socket paths under {base} within 107 bytes)"
             ),
+            IpcError::Root(why) => write!(f, "{why}"),
             IpcError::InvalidName { name, reason } => {
                 write!(f, "invalid iceoryx2 name `{name}`: {reason}")
             }
@@ -129,35 +137,12 @@ fn init_logging() {
     ONCE.call_once(|| iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error));
 }
 
-/// Checks a run id: 1 to [`MAX_RUN_ID_LEN`] of `[A-Za-z0-9_-]`.
-pub fn validate_run_id(run_id: &str) -> Result<(), IpcError> {
-    let ok = !run_id.is_empty()
-        && run_id.len() <= MAX_RUN_ID_LEN
-        && run_id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
-    if ok {
-        Ok(())
-    } else {
-        Err(IpcError::InvalidRunId(run_id.to_string()))
-    }
-}
-
-/// The prefix of every iceoryx2 file of the run: `uav.<run>.`.
-pub fn run_prefix(run_id: &str) -> String {
-    format!("uav.{run_id}.")
-}
-
-/// The iceoryx2 root directory of the run: `/tmp/uav-iox2/<run>/`.
-pub fn run_root(run_id: &str) -> String {
-    format!("{IOX2_ROOT_BASE}/{run_id}/")
-}
-
 /// The iceoryx2 config of a run: default settings with the run's prefix and root path, and no
 /// config file (so every process of the run agrees whatever files exist on the machine).
 pub fn iox_config(run_id: &str) -> Result<Config, IpcError> {
     init_logging();
     validate_run_id(run_id)?;
+    crate::run_root::ensure_base()?;
     let mut cfg = Config::default();
     let prefix = run_prefix(run_id);
     cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| IpcError::InvalidName {
@@ -171,84 +156,6 @@ pub fn iox_config(run_id: &str) -> Result<Config, IpcError> {
     })?;
     cfg.global.set_root_path(&root_path);
     Ok(cfg)
-}
-
-/// Removes everything the run left on the machine: `/dev/shm/uav.<run>.*` and the root directory
-/// (and the base `/tmp/uav-iox2` if empty). Call it only when no process of the
-/// run is alive. Returns the number of shared memory objects removed. Best effort, never fails.
-pub fn teardown(run_id: &str) -> usize {
-    if validate_run_id(run_id).is_err() {
-        return 0;
-    }
-    let prefix = run_prefix(run_id);
-    let mut removed = 0;
-    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
-        for entry in dir.flatten() {
-            let name = entry.file_name();
-            if name.to_string_lossy().starts_with(&prefix)
-                && std::fs::remove_file(entry.path()).is_ok()
-            {
-                removed += 1;
-            }
-        }
-    }
-    let _ = std::fs::remove_dir_all(run_root(run_id));
-    // The base only if empty; another run may still use it.
-    let _ = std::fs::remove_dir(IOX2_ROOT_BASE);
-    removed
-}
-
-/// Paths a run has left: shared memory objects with its prefix and the files under its root.
-/// Empty after a clean shutdown plus [`teardown`].
-pub fn leftovers(run_id: &str) -> Vec<String> {
-    let prefix = run_prefix(run_id);
-    let mut out = Vec::new();
-    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
-        for e in dir.flatten() {
-            if e.file_name().to_string_lossy().starts_with(&prefix) {
-                out.push(e.path().display().to_string());
-            }
-        }
-    }
-    fn walk(p: &std::path::Path, out: &mut Vec<String>) {
-        out.push(p.display().to_string());
-        if let Ok(dir) = std::fs::read_dir(p) {
-            for e in dir.flatten() {
-                walk(&e.path(), out);
-            }
-        }
-    }
-    let root = run_root(run_id);
-    if std::path::Path::new(&root).exists() {
-        walk(std::path::Path::new(&root), &mut out);
-    }
-    out.sort();
-    out
-}
-
-/// Makes the run's files owner-only. iceoryx2 0.10 creates every data,
-/// connection and management segment `0600`, but the small
-/// `…global_mgmt` segment of a prefix `0666` (writable by every user) and
-/// its root directories `0750`; this closes both, so that no other Unix user
-/// can open, list or write anything of the stack. Best effort (a file owned
-/// by another user of the same run is left as it is).
-fn restrict_to_owner(run_id: &str) {
-    use std::os::unix::fs::PermissionsExt;
-    let prefix = run_prefix(run_id);
-    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
-        for e in dir.flatten() {
-            let name = e.file_name();
-            let name = name.to_string_lossy();
-            if name.starts_with(&prefix) && name.ends_with("global_mgmt") {
-                let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
-            }
-        }
-    }
-    let root = run_root(run_id);
-    for sub in ["", "nodes", "services"] {
-        let p = std::path::Path::new(&root).join(sub);
-        let _ = std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o700));
-    }
 }
 
 /// Liveness of a node of the run.
@@ -1050,30 +957,6 @@ impl<V: fmt::Debug + Copy + ZeroCopySend + 'static> StateStore<V> {
     }
 }
 
-/// Run ids that have something on this machine: a root directory under
-/// [`IOX2_ROOT_BASE`] or shared memory objects named `uav.<run>.…`.
-pub fn runs_on_machine() -> Vec<String> {
-    let mut ids = std::collections::BTreeSet::new();
-    if let Ok(dir) = std::fs::read_dir(IOX2_ROOT_BASE) {
-        for e in dir.flatten() {
-            ids.insert(e.file_name().to_string_lossy().to_string());
-        }
-    }
-    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
-        for e in dir.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            if let Some(rest) = name.strip_prefix("uav.")
-                && let Some((id, _)) = rest.split_once('.')
-            {
-                ids.insert(id.to_string());
-            }
-        }
-    }
-    ids.into_iter()
-        .filter(|id| validate_run_id(id).is_ok())
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1107,18 +990,24 @@ mod tests {
     #[test]
     fn run_ids_are_checked() {
         assert!(validate_run_id("abc-1_X").is_ok());
-        for bad in ["", "a.b", "a/b", "a b", &"x".repeat(MAX_RUN_ID_LEN + 1)] {
+        for bad in ["", "a.b", "a/b", "a b", &"x".repeat(max_run_id_len() + 1)] {
             let e = iox_config(bad).unwrap_err();
-            assert!(matches!(e, IpcError::InvalidRunId(_)), "{bad}: {e}");
+            assert!(matches!(e, IpcError::InvalidRunId { .. }), "{bad}: {e}");
         }
-        let longest = "x".repeat(MAX_RUN_ID_LEN);
+        let e = iox_config(&"x".repeat(max_run_id_len() + 1)).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains(&format!("use 1 to {} characters", max_run_id_len())),
+            "{e}"
+        );
+        let longest = "x".repeat(max_run_id_len());
         assert!(iox_config(&longest).is_ok());
     }
 
     #[test]
     fn longest_run_id_works_end_to_end() {
         let mut id = format!("t{}-", std::process::id());
-        while id.len() < MAX_RUN_ID_LEN {
+        while id.len() < max_run_id_len() {
             id.push('x');
         }
         let run = Run(id);

@@ -8,4 +8,5 @@ pub mod latency;
 pub mod periodic;
 pub mod plots;
 pub mod rt;
+pub mod run_root;
 pub mod shutdown;

@@ -18,6 +18,7 @@ use uav_msgs::{PlantSaved, PositionSaved, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::Config;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
+use uav_runtime::run_root::{self, LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested};
 
 use crate::events::Events;
@@ -87,10 +88,11 @@ fn binary(name: &str) -> Result<PathBuf, CommandError> {
     }
 }
 
-/// A run id unique on this machine: pid and time, within iceoryx2's limit.
+/// A run id unique on this machine: pid and time, 11 characters (within the run-id limit of
+/// every base [`ipc::max_run_id_len`] accepts).
 fn new_run_id() -> String {
     let t = now_ns() / 1_000_000;
-    format!("r{}x{:x}", std::process::id(), t & 0xff_ffff)
+    format!("r{:x}{:04x}", std::process::id(), t & 0xffff)
 }
 
 /// `YYYYmmdd-HHMMSS` (UTC) for the default run directory.
@@ -118,9 +120,26 @@ fn timestamp() -> String {
     )
 }
 
-/// Refuses a run id that a live stack uses; cleans what a dead one left.
-fn claim_run_id(run_id: &str) -> Result<(), CommandError> {
-    ipc::validate_run_id(run_id).map_err(|e| CommandError::Failed(e.to_string()))?;
+/// Whether iceoryx2 sees a live process in the run (or cannot tell: then it counts as alive).
+fn has_live_node(run_id: &str) -> bool {
+    ipc::list_nodes(run_id).map_or(true, |n| {
+        n.iter().any(|n| n.liveness == NodeLiveness::Alive)
+    })
+}
+
+/// Claims the run id for the run's whole life (refused while a live stack or a process started
+/// by hand uses it), then removes what dead runs of this user left, saying so in one line.
+fn claim_run_id(run_id: &str) -> Result<RunLock, CommandError> {
+    let in_use = |who: String| {
+        CommandError::Failed(format!(
+            "a stack with run id `{run_id}` is already running{who}"
+        ))
+    };
+    let lock = match RunLock::exclusive(run_id) {
+        Ok(lock) => lock,
+        Err(LockError::Held) => return Err(in_use(String::new())),
+        Err(LockError::Io(e)) => return Err(CommandError::Failed(e.to_string())),
+    };
     let nodes = ipc::list_nodes(run_id).map_err(|e| CommandError::Failed(e.to_string()))?;
     let alive: Vec<String> = nodes
         .iter()
@@ -134,14 +153,20 @@ fn claim_run_id(run_id: &str) -> Result<(), CommandError> {
         })
         .collect();
     if !alive.is_empty() {
-        return Err(CommandError::Failed(format!(
-            "a stack with run id `{run_id}` is already running: {}",
-            alive.join(", ")
-        )));
+        return Err(in_use(format!(": {}", alive.join(", "))));
     }
     let _ = ipc::cleanup_dead_nodes(run_id);
     ipc::teardown(run_id);
-    Ok(())
+    let cleaned = run_root::clean_dead_runs(None, has_live_node);
+    if !cleaned.runs.is_empty() {
+        eprintln!(
+            "uav-stack: removed what {} dead run(s) of yours left ({} shared memory objects): {}",
+            cleaned.runs.len(),
+            cleaned.shm_objects,
+            cleaned.runs.join(", ")
+        );
+    }
+    Ok(lock)
 }
 
 /// What every start of a process needs.
@@ -267,7 +292,8 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
         ));
     }
     let run_id = opts.run_id.clone().unwrap_or_else(new_run_id);
-    claim_run_id(&run_id)?;
+    // Held until the run's files are gone: no cleaner touches a live run.
+    let _claim = claim_run_id(&run_id)?;
     let dir = opts
         .out
         .clone()
@@ -582,27 +608,27 @@ fn watch(
     }
 }
 
-/// `uav-stack clean`: removes what crashed runs left (runs with no live
-/// node), or one run's. Returns what it did.
+/// `uav-stack clean`: removes what dead runs of this user left (runs whose lock is free and
+/// with no live node), or one run's. Returns what it did.
 pub fn clean(run_id: Option<&str>) -> Result<String, CommandError> {
-    let ids: Vec<String> = match run_id {
+    if let Some(id) = run_id {
+        ipc::validate_run_id(id).map_err(|e| CommandError::Failed(e.to_string()))?;
+    }
+    let candidates = match run_id {
         Some(id) => vec![id.to_string()],
-        None => ipc::runs_on_machine(),
+        None => run_root::runs_of_user(),
     };
     let mut out = String::new();
-    for id in ids {
-        let alive = ipc::list_nodes(&id)
-            .map(|n| n.iter().any(|n| n.liveness == NodeLiveness::Alive))
-            .unwrap_or(false);
-        if alive {
+    for id in candidates {
+        let cleaned = run_root::clean_dead_runs(Some(&id), has_live_node);
+        if cleaned.runs.is_empty() && run_root::runs_of_user().contains(&id) {
             out.push_str(&format!("run {id}: still running, left alone\n"));
-            continue;
+        } else if !cleaned.runs.is_empty() {
+            out.push_str(&format!(
+                "run {id}: removed ({} shared memory objects)\n",
+                cleaned.shm_objects
+            ));
         }
-        let _ = ipc::cleanup_dead_nodes(&id);
-        let removed = ipc::teardown(&id);
-        out.push_str(&format!(
-            "run {id}: removed ({removed} shared memory objects)\n"
-        ));
     }
     if out.is_empty() {
         out.push_str("nothing to clean\n");

@@ -26,6 +26,7 @@ pub(super) fn summary_json(
         .last_truth
         .ok_or_else(|| CommandError::Failed("the recorder received no truth sample".into()))?;
     let mut processes = Vec::new();
+    let mut realtime_refused: Vec<String> = Vec::new();
     for p in procs {
         let path = dir.join(format!("{}.stats.json", p.name));
         let stats: ProcessStats = std::fs::read_to_string(&path)
@@ -38,6 +39,15 @@ pub(super) fn summary_json(
                     path.display()
                 ))
             })?;
+        for line in &stats.rt {
+            // "<process>: rt: <step> refused (...)": each limit once for the whole stack.
+            let step = line.split_once("rt: ").map_or(line.as_str(), |(_, s)| s);
+            if (step.contains(" refused ") || step.contains(" limited: "))
+                && !realtime_refused.iter().any(|r| r == step)
+            {
+                realtime_refused.push(step.to_string());
+            }
+        }
         let configured = match p.name {
             "plant" => config.plant.physics_hz,
             "position" => config.position.rate_hz,
@@ -68,6 +78,7 @@ pub(super) fn summary_json(
         "thrust_max_n": rec.thrust_max_n,
         "processes": processes,
         "restarts": restarts,
+        "realtime_refused": realtime_refused,
         "kills": opts.kills,
         "faults": faults,
         "recorder": {
@@ -112,6 +123,9 @@ pub(super) fn summary_text(s: &serde_json::Value, dir: &Path) -> String {
             p["configured_rate_hz"],
             p["skipped_releases"],
         ));
+    }
+    for step in s["realtime_refused"].as_array().into_iter().flatten() {
+        out.push_str(&format!("  real-time: {}\n", step.as_str().unwrap_or("")));
     }
     let r = &s["recorder"];
     out.push_str(&format!(

@@ -1,0 +1,466 @@
+//! Where a run lives on the machine, per Unix user: the user's iceoryx2 base directory, each
+//! run's root and `/dev/shm` prefix, the lock that says a run is alive, and the cleanup of what a
+//! dead run left.
+//!
+//! * **One base per user**: `$XDG_RUNTIME_DIR/uav-iox2` when that directory is set and belongs
+//!   to the user, else `/tmp/uav-iox2-<uid>`. It is created `0700`, and a base that is not a
+//!   plain directory owned by the user is refused ([`IpcError::Root`]): a directory another user
+//!   planted could watch or break every stack of ours. The base is never removed, so it cannot
+//!   be planted between two runs.
+//! * **A run** `<id>` has the root `<base>/<id>/` and the shared memory prefix
+//!   `uav.<uid>.<id>.` (the uid too, so that two users' runs of the same id — `manual` for
+//!   processes started by hand — never collide in `/dev/shm`). `.` cannot occur in a run id, so
+//!   the prefix of run `a` is never a prefix of run `a_b`'s.
+//! * **Run ids** are 1 to [`max_run_id_len`] of `[A-Za-z0-9_-]`: the id occurs twice in a
+//!   listener's socket path `<base>/<id>/uav.<uid>.<id>.<u128 id, up to 39 digits>.event`, which
+//!   must fit `sun_path` (107 bytes and a NUL), so the limit follows from the base's length.
+//! * **Liveness**: a run is alive while its lock `<base>/<id>.lock` is held — exclusively by the
+//!   supervisor for its whole life (from claiming the id, before any process starts), shared by
+//!   each process started by hand. [`clean_dead_runs`] cleans only runs whose lock it can take.
+
+use std::fs::{self, File};
+use std::io;
+use std::os::fd::AsRawFd;
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+
+use crate::ipc::IpcError;
+
+/// Directory of shared memory objects.
+pub(crate) const SHM_DIR: &str = "/dev/shm";
+/// `sun_path` without its NUL.
+const SUN_PATH_MAX: usize = 107;
+/// The longest iceoryx2 port id in a socket name (a `u128` in decimal).
+const PORT_ID_DIGITS: usize = 39;
+/// Shortest run-id limit worth using `$XDG_RUNTIME_DIR` for; with a longer path `/tmp` is used.
+const MIN_RUN_ID_LEN: usize = 12;
+
+/// The calling user's id.
+pub fn uid() -> u32 {
+    // SAFETY: getuid has no preconditions and cannot fail.
+    unsafe { libc::getuid() }
+}
+
+/// Longest run id whose sockets under `base` fit `sun_path`:
+/// `base/ id /uav. uid . id . <39 digits>.event`.
+fn run_id_limit(base: &Path, uid: u32) -> usize {
+    let fixed = base.as_os_str().len()
+        + uid.to_string().len()
+        + "/".len() * 2
+        + "uav...".len()
+        + PORT_ID_DIGITS
+        + ".event".len();
+    SUN_PATH_MAX.saturating_sub(fixed) / 2
+}
+
+/// The calling user's iceoryx2 base directory (not checked; see [`ensure_base`]).
+pub fn base_dir() -> PathBuf {
+    let uid = uid();
+    if let Some(xdg) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from)
+        && xdg.is_absolute()
+        && fs::metadata(&xdg).is_ok_and(|m| m.is_dir() && m.uid() == uid)
+    {
+        let base = xdg.join("uav-iox2");
+        if run_id_limit(&base, uid) >= MIN_RUN_ID_LEN {
+            return base;
+        }
+    }
+    PathBuf::from(format!("/tmp/uav-iox2-{uid}"))
+}
+
+/// Longest run id on this machine for this user (see the module doc).
+pub fn max_run_id_len() -> usize {
+    run_id_limit(&base_dir(), uid())
+}
+
+/// Checks that the base is a directory of the user's, creating it `0700` if it does not exist
+/// (and closing it to `0700` if the user made it wider). Returns it.
+pub fn ensure_base() -> Result<PathBuf, IpcError> {
+    let base = base_dir();
+    let uid = uid();
+    match fs::DirBuilder::new().mode(0o700).create(&base) {
+        Ok(()) => {}
+        Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {}
+        Err(e) => {
+            return Err(IpcError::Root(format!(
+                "cannot create the iceoryx2 root {}: {e}",
+                base.display()
+            )));
+        }
+    }
+    let meta = fs::symlink_metadata(&base).map_err(|e| {
+        IpcError::Root(format!(
+            "cannot read the iceoryx2 root {}: {e}",
+            base.display()
+        ))
+    })?;
+    if !meta.file_type().is_dir() {
+        return Err(IpcError::Root(format!(
+            "the iceoryx2 root {} is not a directory (a symlink or a file): refusing to use it; remove it",
+            base.display()
+        )));
+    }
+    if meta.uid() != uid {
+        return Err(IpcError::Root(format!(
+            "the iceoryx2 root {} belongs to uid {}, not to you (uid {uid}): refusing to use it, \
+             since a directory planted by another user could watch or break your stacks; \
+             have its owner or root remove it, or set XDG_RUNTIME_DIR to a directory of yours",
+            base.display(),
+            meta.uid()
+        )));
+    }
+    if meta.mode() & 0o077 != 0 {
+        fs::set_permissions(&base, fs::Permissions::from_mode(0o700)).map_err(|e| {
+            IpcError::Root(format!("cannot make {} owner-only: {e}", base.display()))
+        })?;
+    }
+    Ok(base)
+}
+
+/// Whether the base exists and is the user's own directory (for removals: never act inside a
+/// base someone else planted).
+fn base_is_ours(base: &Path) -> bool {
+    fs::symlink_metadata(base).is_ok_and(|m| m.file_type().is_dir() && m.uid() == uid())
+}
+
+/// Checks a run id: 1 to [`max_run_id_len`] of `[A-Za-z0-9_-]`.
+pub fn validate_run_id(run_id: &str) -> Result<(), IpcError> {
+    let max_len = max_run_id_len();
+    let ok = !run_id.is_empty()
+        && run_id.len() <= max_len
+        && run_id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(IpcError::InvalidRunId {
+            run_id: run_id.to_string(),
+            max_len,
+            base: base_dir().display().to_string(),
+        })
+    }
+}
+
+/// The prefix of every iceoryx2 file of the run: `uav.<uid>.<run>.`.
+pub fn run_prefix(run_id: &str) -> String {
+    format!("uav.{}.{run_id}.", uid())
+}
+
+/// The iceoryx2 root directory of the run: `<base>/<run>/`.
+pub fn run_root(run_id: &str) -> String {
+    format!("{}/{run_id}/", base_dir().display())
+}
+
+fn lock_path(base: &Path, run_id: &str) -> PathBuf {
+    base.join(format!("{run_id}.lock"))
+}
+
+/// Shared memory objects of the run.
+fn shm_entries(run_id: &str) -> Vec<PathBuf> {
+    let prefix = run_prefix(run_id);
+    fs::read_dir(SHM_DIR)
+        .map(|dir| {
+            dir.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Removes everything the run left on the machine: `/dev/shm/uav.<uid>.<run>.*` and the run's
+/// root directory. Call it only when no process of the run is alive (hold its [`RunLock`], or
+/// be the supervisor that started them). Returns the number of shared memory objects removed.
+/// Best effort, never fails.
+pub fn teardown(run_id: &str) -> usize {
+    if validate_run_id(run_id).is_err() {
+        return 0;
+    }
+    let removed = shm_entries(run_id)
+        .iter()
+        .filter(|p| fs::remove_file(p).is_ok())
+        .count();
+    let base = base_dir();
+    if base_is_ours(&base) {
+        let _ = fs::remove_dir_all(base.join(run_id));
+    }
+    removed
+}
+
+/// Paths a run has left: shared memory objects with its prefix and the files under its root.
+/// Empty after a clean shutdown plus [`teardown`].
+pub fn leftovers(run_id: &str) -> Vec<String> {
+    let mut out: Vec<String> = shm_entries(run_id)
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    fn walk(p: &Path, out: &mut Vec<String>) {
+        out.push(p.display().to_string());
+        if let Ok(dir) = fs::read_dir(p) {
+            for e in dir.flatten() {
+                walk(&e.path(), out);
+            }
+        }
+    }
+    let root = run_root(run_id);
+    if Path::new(&root).exists() {
+        walk(Path::new(&root), &mut out);
+    }
+    out.sort();
+    out
+}
+
+/// Makes the run's files owner-only. iceoryx2 0.10 creates every data, connection and
+/// management segment `0600`, but the small `…global_mgmt` segment of a prefix `0666` (writable
+/// by every user) and its root directories `0750`; this closes both (the base is `0700` too).
+/// Best effort.
+pub(crate) fn restrict_to_owner(run_id: &str) {
+    for p in shm_entries(run_id) {
+        if p.to_string_lossy().ends_with("global_mgmt") {
+            let _ = fs::set_permissions(&p, fs::Permissions::from_mode(0o600));
+        }
+    }
+    let root = run_root(run_id);
+    for sub in ["", "nodes", "services"] {
+        let p = Path::new(&root).join(sub);
+        let _ = fs::set_permissions(&p, fs::Permissions::from_mode(0o700));
+    }
+}
+
+/// Run ids of this user that have something on this machine: a root directory or a lock in the
+/// base, or shared memory objects named `uav.<uid>.<run>.…`.
+pub fn runs_of_user() -> Vec<String> {
+    let mut ids = std::collections::BTreeSet::new();
+    let base = base_dir();
+    if base_is_ours(&base)
+        && let Ok(dir) = fs::read_dir(&base)
+    {
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            ids.insert(name.strip_suffix(".lock").unwrap_or(&name).to_string());
+        }
+    }
+    let ours = format!("uav.{}.", uid());
+    if let Ok(dir) = fs::read_dir(SHM_DIR) {
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if let Some(rest) = name.strip_prefix(&ours)
+                && let Some((id, _)) = rest.split_once('.')
+            {
+                ids.insert(id.to_string());
+            }
+        }
+    }
+    ids.into_iter()
+        .filter(|id| validate_run_id(id).is_ok())
+        .collect()
+}
+
+/// A held lock on a run id: while it lives, no cleaner touches the run.
+#[derive(Debug)]
+pub struct RunLock {
+    /// Held open for the lock's life: closing it releases the lock.
+    _held: File,
+    path: PathBuf,
+    exclusive: bool,
+}
+
+/// Why a lock could not be taken.
+#[derive(Debug)]
+pub enum LockError {
+    /// Someone holds it: the run is alive.
+    Held,
+    Io(IpcError),
+}
+
+impl RunLock {
+    fn take(run_id: &str, exclusive: bool) -> Result<RunLock, LockError> {
+        validate_run_id(run_id).map_err(LockError::Io)?;
+        let base = ensure_base().map_err(LockError::Io)?;
+        let path = lock_path(&base, run_id);
+        let io_err = |e: io::Error| {
+            LockError::Io(IpcError::Root(format!(
+                "cannot lock {}: {e}",
+                path.display()
+            )))
+        };
+        loop {
+            let file = fs::OpenOptions::new()
+                .create(true)
+                .truncate(false)
+                .write(true)
+                .open(&path)
+                .map_err(io_err)?;
+            let op = if exclusive {
+                libc::LOCK_EX
+            } else {
+                libc::LOCK_SH
+            };
+            // SAFETY: flock on an open file descriptor.
+            if unsafe { libc::flock(file.as_raw_fd(), op | libc::LOCK_NB) } != 0 {
+                let e = io::Error::last_os_error();
+                return Err(if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                    LockError::Held
+                } else {
+                    io_err(e)
+                });
+            }
+            // The holder before us may have removed the file after we opened it: then we hold
+            // a lock nobody else can see; open the path again.
+            let same = match (file.metadata(), fs::metadata(&path)) {
+                (Ok(a), Ok(b)) => a.ino() == b.ino() && a.dev() == b.dev(),
+                _ => false,
+            };
+            if same {
+                return Ok(RunLock {
+                    _held: file,
+                    path,
+                    exclusive,
+                });
+            }
+        }
+    }
+
+    /// The supervisor's claim on a run id, for the run's whole life; [`LockError::Held`] while
+    /// another supervisor or a process started by hand uses the id.
+    pub fn exclusive(run_id: &str) -> Result<RunLock, LockError> {
+        Self::take(run_id, true)
+    }
+
+    /// A process started by hand: shares the id with the other processes of its run and keeps
+    /// cleaners away. [`LockError::Held`] if a supervisor owns the run (then its lock covers us).
+    pub fn shared(run_id: &str) -> Result<RunLock, LockError> {
+        Self::take(run_id, false)
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        // The exclusive holder is the last user: remove the file before the lock goes (a
+        // waiter that opened it meanwhile sees the inode change and opens the path again).
+        if self.exclusive {
+            let _ = fs::remove_file(&self.path);
+        }
+    }
+}
+
+/// What [`clean_dead_runs`] removed.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Cleaned {
+    pub runs: Vec<String>,
+    pub shm_objects: usize,
+}
+
+/// Cleans every run of this user that is dead: its lock is free, and `alive` (iceoryx2's node
+/// list, for processes of older versions that held no lock) says no process of it lives. Runs
+/// that are alive, including one that has claimed its id but not yet started its processes,
+/// are never touched. `only` restricts it to one id.
+pub fn clean_dead_runs(only: Option<&str>, alive: impl Fn(&str) -> bool) -> Cleaned {
+    let ids = match only {
+        Some(id) => vec![id.to_string()],
+        None => runs_of_user(),
+    };
+    let mut cleaned = Cleaned::default();
+    for id in ids {
+        let Ok(lock) = RunLock::exclusive(&id) else {
+            continue;
+        };
+        if alive(&id) {
+            // Not ours to remove: let go of the lock and leave its file.
+            let mut lock = lock;
+            lock.exclusive = false;
+            drop(lock);
+            continue;
+        }
+        let had_something = !leftovers(&id).is_empty();
+        cleaned.shm_objects += teardown(&id);
+        if had_something {
+            cleaned.runs.push(id);
+        }
+        drop(lock);
+    }
+    cleaned
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_run_id_limit_keeps_every_socket_path_inside_sun_path() {
+        let base = Path::new("/tmp/uav-iox2-1000");
+        let n = run_id_limit(base, 1000);
+        let id = "x".repeat(n);
+        let socket = format!(
+            "{}/{id}/uav.1000.{id}.{}.event",
+            base.display(),
+            "9".repeat(PORT_ID_DIGITS)
+        );
+        assert!(socket.len() <= SUN_PATH_MAX, "{}", socket.len());
+        let longer = "x".repeat(n + 1);
+        let socket = format!(
+            "{}/{longer}/uav.1000.{longer}.{}.event",
+            base.display(),
+            "9".repeat(PORT_ID_DIGITS)
+        );
+        assert!(socket.len() > SUN_PATH_MAX - 1);
+        assert_eq!(n, 16);
+        assert!(max_run_id_len() >= MIN_RUN_ID_LEN);
+    }
+
+    #[test]
+    fn the_base_is_the_users_own_directory() {
+        let base = ensure_base().unwrap();
+        let meta = fs::symlink_metadata(&base).unwrap();
+        assert!(meta.is_dir());
+        assert_eq!(meta.uid(), uid());
+        assert_eq!(meta.mode() & 0o077, 0);
+        assert!(run_prefix("abc").starts_with(&format!("uav.{}.", uid())));
+        assert!(run_root("abc").starts_with(&*base.to_string_lossy()));
+    }
+
+    #[test]
+    fn a_run_lock_is_exclusive_and_shared_locks_coexist() {
+        let id = format!("lk{}", std::process::id());
+        let a = RunLock::exclusive(&id).unwrap();
+        assert!(matches!(RunLock::exclusive(&id), Err(LockError::Held)));
+        assert!(matches!(RunLock::shared(&id), Err(LockError::Held)));
+        drop(a);
+        assert!(
+            !lock_path(&base_dir(), &id).exists(),
+            "removed by its holder"
+        );
+        let s1 = RunLock::shared(&id).unwrap();
+        let s2 = RunLock::shared(&id).unwrap();
+        assert!(matches!(RunLock::exclusive(&id), Err(LockError::Held)));
+        drop((s1, s2));
+        let b = RunLock::exclusive(&id).unwrap();
+        drop(b);
+    }
+
+    #[test]
+    fn a_locked_run_is_never_cleaned_and_a_dead_one_is() {
+        let live = format!("lv{}", std::process::id());
+        let dead = format!("dd{}", std::process::id());
+        let marker = |id: &str| PathBuf::from(SHM_DIR).join(format!("{}marker", run_prefix(id)));
+        fs::write(marker(&live), b"").unwrap();
+        fs::write(marker(&dead), b"").unwrap();
+        let hold = RunLock::exclusive(&live).unwrap();
+        // (one id at a time: other tests' runs of this user hold no lock)
+        let cleaned = clean_dead_runs(Some(&dead), |_| false);
+        assert_eq!(cleaned.runs, vec![dead.clone()]);
+        assert_eq!(cleaned.shm_objects, 1);
+        assert!(runs_of_user().contains(&live));
+        let cleaned = clean_dead_runs(Some(&live), |_| false);
+        assert!(cleaned.runs.is_empty(), "{cleaned:?}");
+        assert!(!marker(&dead).exists());
+        assert!(marker(&live).exists(), "a held run is left alone");
+        // a run with a live iceoryx2 node is left alone even with its lock free
+        drop(hold);
+        let cleaned = clean_dead_runs(Some(&live), |id| id == live);
+        assert!(cleaned.runs.is_empty());
+        assert!(marker(&live).exists());
+        let _ = fs::remove_file(marker(&live));
+    }
+}
