@@ -38,7 +38,7 @@ pub fn bin_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// A fresh directory and a run id (within iceoryx2's 20 characters) for one test.
+/// A fresh directory and a run id (within the user's run-id limit) for one test.
 pub struct Run {
     pub dir: PathBuf,
     pub id: String,
@@ -47,7 +47,10 @@ pub struct Run {
 impl Run {
     pub fn new(tag: &str) -> Run {
         let id = format!("t{}{}", std::process::id() % 100_000, tag);
-        assert!(id.len() <= 20, "run id {id} too long");
+        assert!(
+            id.len() <= uav_runtime::ipc::max_run_id_len(),
+            "run id {id} too long"
+        );
         let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
             .join("stack")
             .join(&id);

@@ -40,11 +40,12 @@ pub(super) fn summary_json(
                 ))
             })?;
         for line in &stats.rt {
-            // "<process>: rt: <step> refused (...)": each limit once for the whole stack.
+            // "<process>: rt: <step> refused (...)": each step once for the whole stack (the
+            // first process's line; mlockall's figures differ a little between processes).
             let step = line.split_once("rt: ").map_or(line.as_str(), |(_, s)| s);
-            if (step.contains(" refused ") || step.contains(" limited: "))
-                && !realtime_refused.iter().any(|r| r == step)
-            {
+            let kind = step.split(" refused ").next().unwrap_or(step);
+            let kind = kind.split(" limited: ").next().unwrap_or(kind);
+            if kind != step && !realtime_refused.iter().any(|r| r.starts_with(kind)) {
                 realtime_refused.push(step.to_string());
             }
         }
