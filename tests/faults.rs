@@ -566,7 +566,7 @@ fn a_second_stack_with_the_same_run_id_is_refused() {
 fn another_unix_user_cannot_open_the_stacks_shared_memory_needs_root() {
     // SAFETY: getuid has no preconditions.
     if unsafe { libc::getuid() } != 0 {
-        println!(
+        eprintln!(
             "SKIPPED another_unix_user_cannot_open_the_stacks_shared_memory_needs_root: needs root to create a second user"
         );
         return;

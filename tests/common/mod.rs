@@ -67,7 +67,7 @@ pub fn run_ok(cmd: &mut Command) -> Output {
     out
 }
 
-/// A fresh directory and a run id (within iceoryx2's 20 characters) for one test.
+/// A fresh directory and a run id (within the user's run-id limit) for one test.
 pub struct Run {
     pub dir: PathBuf,
     pub id: String,
@@ -76,7 +76,10 @@ pub struct Run {
 impl Run {
     pub fn new(tag: &str) -> Run {
         let id = format!("t{}{}", std::process::id() % 100_000, tag);
-        assert!(id.len() <= 20, "run id {id} too long");
+        assert!(
+            id.len() <= uav_runtime::ipc::max_run_id_len(),
+            "run id {id} too long"
+        );
         let dir = tmp_dir().join("stack").join(&id);
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();

@@ -92,6 +92,7 @@ pub(super) fn summary_json(
         .last_truth
         .ok_or_else(|| CommandError::Failed("the recorder received no truth sample".into()))?;
     let mut processes = Vec::new();
+    let mut realtime_refused: Vec<String> = Vec::new();
     for p in procs {
         let path = dir.join(format!("{}.stats.json", p.name));
         let stats: ProcessStats = std::fs::read_to_string(&path)
@@ -104,6 +105,16 @@ pub(super) fn summary_json(
                     path.display()
                 ))
             })?;
+        for line in &stats.rt {
+            // "<process>: rt: <step> refused (...)": each step once for the whole stack (the
+            // first process's line; mlockall's figures differ a little between processes).
+            let step = line.split_once("rt: ").map_or(line.as_str(), |(_, s)| s);
+            let kind = step.split(" refused ").next().unwrap_or(step);
+            let kind = kind.split(" limited: ").next().unwrap_or(kind);
+            if kind != step && !realtime_refused.iter().any(|r| r.starts_with(kind)) {
+                realtime_refused.push(step.to_string());
+            }
+        }
         let configured = match p.name {
             "plant" => config.plant.physics_hz,
             "position" => config.position.rate_hz,
@@ -135,6 +146,7 @@ pub(super) fn summary_json(
         "thrust_max_n": rec.thrust_max_n,
         "processes": processes,
         "restarts": restarts,
+        "realtime_refused": realtime_refused,
         "kills": opts.kills,
         "faults": faults,
         "recorder": {
@@ -179,6 +191,9 @@ pub(super) fn summary_text(s: &serde_json::Value, dir: &Path) -> String {
             p["configured_rate_hz"],
             p["skipped_releases"],
         ));
+    }
+    for step in s["realtime_refused"].as_array().into_iter().flatten() {
+        out.push_str(&format!("  real-time: {}\n", step.as_str().unwrap_or("")));
     }
     let r = &s["recorder"];
     out.push_str(&format!(
