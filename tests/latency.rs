@@ -201,20 +201,22 @@ fn hgrm_files_parse_in_four_columns_agree_with_the_v2_logs_and_merging_is_exact(
 fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
     let _lock = realtime_lock();
     let run = Run::new("over");
-    // Every 500th attitude cycle busy-waits 2.5 ms: its response is over the
+    // Every 250th attitude cycle busy-waits 2.5 ms: its response is over the
     // 1 ms deadline, and the release 1 ms after it has wholly passed when the
     // loop gets back (skipped; the one at 2 ms runs late).
     let s = fly(
         &run,
-        "[testing]\noverrun_loop = \"attitude\"\noverrun_us = 2500\noverrun_every = 500\n",
+        "[testing]\noverrun_loop = \"attitude\"\noverrun_us = 2500\noverrun_every = 250\n",
         "4",
     );
     let report = read_json(&run.out("attitude.latency.json"));
     let lp = &report["loops"][0];
-    // The overrun comes before a publish: every 500th published cycle.
+    // The overrun comes before a publish: every 250th published cycle. How
+    // many cycles published is the host's (about 4000 here); at least 4
+    // overruns (1000 cycles) make the counts below mean something.
     let published = lp["published"].as_u64().unwrap();
-    let overruns = published / 500;
-    assert!(overruns >= 6, "{published} published cycles");
+    let overruns = published / 250;
+    assert!(overruns >= 4, "{published} published cycles");
     let (misses, skipped) = (
         lp["misses"].as_u64().unwrap(),
         lp["skipped"].as_u64().unwrap(),
@@ -228,6 +230,19 @@ fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
         "misses {misses} for {overruns} overruns: each is a late response and a skipped release"
     );
     assert!(lp["longest_miss_run"].as_u64().unwrap() >= 2);
+    // Every release due either ran or was skipped.
+    let r = &s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "attitude")
+        .unwrap()["releases"];
+    assert_eq!(
+        r["ran"].as_u64().unwrap() + r["skipped"].as_u64().unwrap(),
+        r["due"].as_u64().unwrap(),
+        "{r}"
+    );
+    assert_eq!(r["skipped"].as_u64(), Some(skipped), "{r}");
     // Corrected for coordinated omission: the back-filled responses reach past two periods.
     assert!(
         s["latency"]["attitude"]["response"]["max_ns"]

@@ -37,11 +37,12 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
     let mut imu_pub = producer.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
     let mut sp_pub = producer.publisher::<SetpointTopic>(Wakeup::Silent).unwrap();
     let mut act_sub = producer.subscriber::<ActuatorTopic>().unwrap();
-    let mut imu = Input::new(consumer.subscriber::<ImuTopic>().unwrap(), Some(5_000_000));
-    let mut setpoint = Input::new(
-        consumer.subscriber::<SetpointTopic>().unwrap(),
-        Some(60_000_000),
-    );
+    // The age checks run as in uav-attitude, but with 10 s timeouts instead of
+    // 5 ms and 60 ms: the test is about allocation, and a host that preempts
+    // this thread between a send and its check must not make a sample stale.
+    let timeout_ns = Some(10_000_000_000);
+    let mut imu = Input::new(consumer.subscriber::<ImuTopic>().unwrap(), timeout_ns);
+    let mut setpoint = Input::new(consumer.subscriber::<SetpointTopic>().unwrap(), timeout_ns);
     let mut out = consumer.publisher::<ActuatorTopic>(Wakeup::Silent).unwrap();
     let ctl = AttitudeController::new(config.attitude_gains(), &config.vehicle());
     let limits = Limits::for_vehicle(&config.vehicle());
