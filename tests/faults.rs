@@ -335,15 +335,26 @@ fn a_kill_from_outside_is_handled_like_ours() {
 fn a_chaos_run_with_a_fixed_seed_survives_every_kill() {
     let _lock = realtime_lock();
     let run = Run::new("chaos");
+    // Seed 3977: six kills, each process twice, at least 2.1 s apart. A
+    // kill's restart must be back before the next kill (the fault's window
+    // ends there): it takes about 0.1 s, and seed 7's 1.2 s gap left a slow
+    // host less room than the restart bounds above allow.
     let s = fly_with(
         &run,
-        &["--duration", "18", "--chaos", "6", "--seed", "7"],
+        &["--duration", "18", "--chaos", "6", "--seed", "3977"],
         "[supervisor]\nmax_restarts = 10\n",
         90,
     );
     let faults = s["faults"].as_array().unwrap();
     assert_eq!(faults.len(), 6);
     assert_eq!(s["restarts"], 6);
+    for process in ["position", "attitude", "plant"] {
+        assert_eq!(
+            faults.iter().filter(|f| f["process"] == process).count(),
+            2,
+            "{process}: {faults:?}"
+        );
+    }
     for f in faults {
         assert!(
             f["detect_ms"].is_number() && f["restart_ms"].is_number() && f["back_ms"].is_number(),
@@ -365,13 +376,15 @@ fn too_many_restarts_stop_the_run_with_a_clear_error() {
         "strict.toml",
         "[supervisor]\nmax_restarts = 1\nrestart_window_s = 30.0\n",
     );
+    // The second kill needs the restarted process: 3 s after the first is
+    // more than the restart bounds above.
     let mut cmd = run.run_cmd(&[
         "--duration",
         "8",
         "--kill",
         "attitude@2",
         "--kill",
-        "attitude@4",
+        "attitude@5",
         "--config",
     ]);
     cmd.arg(&cfg);
