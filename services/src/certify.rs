@@ -311,6 +311,7 @@ fn sim_final_error(setup: &SimSetup, eps: f64, duration_s: f64) -> f64 {
     s.attitude.eps = eps;
     Simulation::new(s)
         .run(duration_s)
+        .rows
         .last()
         .map_or(f64::NAN, |r| r.state.pos_m.norm())
 }

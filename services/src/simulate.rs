@@ -13,7 +13,7 @@ use crate::flight_log::{COLUMNS, Row, format_row};
 /// Runs the configured closed loop for `duration_s`.
 pub fn simulate(config: &Config, duration_s: f64) -> (Simulation, Vec<SimRow>) {
     let mut sim = Simulation::new(config.sim_setup());
-    let rows = sim.run(duration_s);
+    let rows = sim.run(duration_s).rows;
     (sim, rows)
 }
 

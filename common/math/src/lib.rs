@@ -15,6 +15,7 @@ pub mod analysis;
 pub mod attitude;
 pub mod desired_attitude;
 pub mod desired_rate;
+pub mod envelope;
 pub mod linear;
 pub mod lyapunov;
 pub mod params;

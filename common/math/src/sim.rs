@@ -2,6 +2,9 @@
 //! configurable rates. Every rate divides the physics rate, so every event
 //! falls on a physics tick; at tick `k` (time `k / physics_hz`), in order:
 //!
+//! 0. the state is checked against the sane envelope ([`crate::envelope`]):
+//!    [`Simulation::run`] stops at the first state outside, before it is
+//!    sensed or logged;
 //! 1. the IMU samples `(R, omega)` and the camera samples `xi` (on their ticks);
 //! 2. the position loop runs on the latest camera sample (on its ticks);
 //! 3. the attitude loop runs on the latest IMU sample and setpoint;
@@ -15,6 +18,7 @@
 use nalgebra::{Matrix4, Vector3};
 
 use crate::attitude::AttitudeController;
+use crate::envelope::{self, Divergence};
 use crate::params::{AttitudeGains, PositionGains, Vehicle};
 use crate::plant::{ActuatorCommand, Plant, RigidBodyState};
 use crate::position::{AttitudeSetpoint, PositionController, VirtualState};
@@ -69,6 +73,14 @@ pub struct SimRow {
     pub command: ActuatorCommand,
 }
 
+/// What [`Simulation::run`] flew: the log rows up to the end or up to the
+/// first state outside the sane envelope, and that divergence if any.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Flight {
+    pub rows: Vec<SimRow>,
+    pub diverged: Option<Divergence>,
+}
+
 /// The closed loop, advanced one physics tick at a time.
 pub struct Simulation {
     setup: SimSetup,
@@ -117,7 +129,18 @@ impl Simulation {
         &self.state
     }
 
-    /// Runs tick `k` (steps 1-5 above); returns the log row on log ticks.
+    /// The tick that [`Simulation::step`] runs next.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// Step 0 above: the current state against the sane envelope, at the
+    /// time of the current tick.
+    pub fn check(&self) -> Result<(), Divergence> {
+        envelope::check(&self.state, self.setup.rates.tick_time_s(self.tick))
+    }
+
+    /// Runs tick `k` (steps 1-5 above, without the check); returns the log row on log ticks.
     pub fn step(&mut self) -> Option<SimRow> {
         let rates = self.setup.rates;
         let k = self.tick;
@@ -158,17 +181,27 @@ impl Simulation {
         row
     }
 
-    /// Runs until `duration_s` (inclusive of the row at that time) and
-    /// returns every log row.
-    pub fn run(&mut self, duration_s: f64) -> Vec<SimRow> {
+    /// Runs until `duration_s` (inclusive of the row at that time), or
+    /// until the first state outside the sane envelope, and returns every
+    /// log row taken before.
+    pub fn run(&mut self, duration_s: f64) -> Flight {
         let last_tick = (duration_s * f64::from(self.setup.rates.physics_hz)).round() as u64;
         let mut rows = Vec::new();
         while self.tick <= last_tick {
+            if let Err(d) = self.check() {
+                return Flight {
+                    rows,
+                    diverged: Some(d),
+                };
+            }
             if let Some(row) = self.step() {
                 rows.push(row);
             }
         }
-        rows
+        Flight {
+            rows,
+            diverged: None,
+        }
     }
 }
 

@@ -234,7 +234,7 @@ fn reference_trajectory() -> Vec<(f64, Vector3<f64>)> {
 #[test]
 fn every_rate_at_10_khz_stays_within_1_mm_of_the_continuous_reference() {
     let reference = reference_trajectory();
-    let rows = Simulation::new(setup(0.1, all_at(10_000))).run(20.0);
+    let rows = Simulation::new(setup(0.1, all_at(10_000))).run(20.0).rows;
     let mut worst: f64 = 0.0;
     for (t, pos) in &reference {
         let row = rows
@@ -248,7 +248,7 @@ fn every_rate_at_10_khz_stays_within_1_mm_of_the_continuous_reference() {
 
 #[test]
 fn at_the_default_rates_the_vehicle_converges_within_1_cm_in_20_s() {
-    let rows = Simulation::new(setup(0.1, default_rates())).run(20.0);
+    let rows = Simulation::new(setup(0.1, default_rates())).run(20.0).rows;
     let err = rows.last().unwrap().state.pos_m.norm();
     assert!(err < 0.01, "final error {err} m");
 }
@@ -262,7 +262,7 @@ fn r_stays_orthonormal_to_1e_12_over_60_s() {
     };
     let mut s = setup(0.1, default_rates());
     s.initial = init;
-    let rows = Simulation::new(s).run(60.0);
+    let rows = Simulation::new(s).run(60.0).rows;
     let worst = rows
         .iter()
         .map(|r| orthonormality_error(&r.state.r))
@@ -286,7 +286,7 @@ fn lyapunov_function_decreases_along_the_trajectory_for_small_eps() {
         log_hz: 200,
     };
     let mut sim = Simulation::new(setup(0.02, rates));
-    let rows = sim.run(10.0);
+    let rows = sim.run(10.0).rows;
     let summary = uav_math::sim::summarize(&rows, &sim, &section6().p4);
     assert_eq!(summary.v_increases, 0, "{summary:?}");
     assert!(summary.v_final < 1e-3 * summary.v_initial, "{summary:?}");
@@ -294,10 +294,53 @@ fn lyapunov_function_decreases_along_the_trajectory_for_small_eps() {
 
 #[test]
 fn two_runs_of_one_configuration_are_identical_to_the_last_bit() {
-    let a = Simulation::new(setup(0.1, default_rates())).run(5.0);
-    let b = Simulation::new(setup(0.1, default_rates())).run(5.0);
+    let a = Simulation::new(setup(0.1, default_rates())).run(5.0).rows;
+    let b = Simulation::new(setup(0.1, default_rates())).run(5.0).rows;
     assert_eq!(a.len(), b.len());
     for (x, y) in a.iter().zip(&b) {
         assert_eq!(format!("{x:?}"), format!("{y:?}"));
     }
+}
+
+#[test]
+fn a_flight_that_converges_never_leaves_the_envelope() {
+    let flight = Simulation::new(setup(0.1, default_rates())).run(20.0);
+    assert_eq!(flight.diverged, None);
+    assert_eq!(flight.rows.len(), 20 * 200 + 1);
+}
+
+#[test]
+fn a_diverging_flight_stops_at_its_first_state_outside_the_envelope() {
+    // Three times the continuous stability boundary of case 1 (1.70).
+    let s = setup(5.0, default_rates());
+    let flight = Simulation::new(s).run(60.0);
+    let d = flight.diverged.expect("eps = 5 diverges");
+    // The same flight without the check, tick by tick: every row before the
+    // divergence is the same, and the state at its time is the first outside.
+    let mut unchecked = Simulation::new(s);
+    let mut rows = Vec::new();
+    let first_outside = loop {
+        let t_s = s.rates.tick_time_s(unchecked.tick());
+        if let Err(e) = uav_math::envelope::check(unchecked.state(), t_s) {
+            break e;
+        }
+        if let Some(r) = unchecked.step() {
+            rows.push(r);
+        }
+    };
+    assert_eq!(d, first_outside);
+    assert_eq!(format!("{:?}", flight.rows), format!("{rows:?}"));
+    assert!(d.t_s > 0.0 && d.t_s < 60.0, "{d}");
+}
+
+#[test]
+fn a_start_outside_the_envelope_stops_at_t_0_with_no_row() {
+    let mut s = setup(0.1, default_rates());
+    s.initial.pos_m = Vector3::new(1e308, 0.0, 0.0);
+    let flight = Simulation::new(s).run(20.0);
+    assert!(flight.rows.is_empty());
+    let d = flight.diverged.expect("1e308 m is outside");
+    assert_eq!(d.t_s, 0.0);
+    assert_eq!(d.quantity, uav_math::envelope::Quantity::Position);
+    assert_eq!(d.value, 1e308);
 }
