@@ -1,15 +1,41 @@
 //! Errors that end a command, with the exit status they map to. Printed
 //! once, in `main`.
+//!
+//! The exit statuses, one table for every command (README "Exit statuses"):
+//! [`status::FLEW`] 0 flew to the end (faults survived included),
+//! [`status::FAILED`] 1 failed (a process gave up, I/O),
+//! [`status::CONFIG`] 2 configuration error, [`status::DIVERGED`] 3
+//! diverged (non-finite or out of the sane envelope),
+//! [`status::CRASHED`] 4 crashed (the ground; reserved, not produced yet).
 
 use std::fmt;
 
+use uav_math::envelope::Divergence;
 use uav_runtime::config::ConfigError;
+
+/// The exit statuses.
+pub mod status {
+    /// The command did its work; a flight flew to the end.
+    pub const FLEW: i32 = 0;
+    /// A process gave up, an I/O error, a bad flag.
+    pub const FAILED: i32 = 1;
+    /// The configuration breaks a rule; nothing ran.
+    pub const CONFIG: i32 = 2;
+    /// The flight left the sane envelope (`uav_math::envelope`).
+    pub const DIVERGED: i32 = 3;
+    /// The vehicle hit the ground. Reserved: no command produces it yet.
+    pub const CRASHED: i32 = 4;
+}
 
 /// Why a command failed.
 #[derive(Debug)]
 pub enum CommandError {
     /// The configuration breaks a rule: exit status 2, nothing ran.
     Config(ConfigError),
+    /// The flight left the sane envelope: exit status 3. `report` is what
+    /// the command still wrote (files, the run's summary), printed to
+    /// stdout before the one-line message.
+    Diverged { at: Divergence, report: String },
     /// Anything else: exit status 1.
     Failed(String),
 }
@@ -17,8 +43,17 @@ pub enum CommandError {
 impl CommandError {
     pub fn exit_code(&self) -> i32 {
         match self {
-            CommandError::Config(_) => 2,
-            CommandError::Failed(_) => 1,
+            CommandError::Config(_) => status::CONFIG,
+            CommandError::Diverged { .. } => status::DIVERGED,
+            CommandError::Failed(_) => status::FAILED,
+        }
+    }
+
+    /// What to print to stdout before the message, if anything.
+    pub fn report(&self) -> &str {
+        match self {
+            CommandError::Diverged { report, .. } => report,
+            _ => "",
         }
     }
 }
@@ -27,6 +62,7 @@ impl fmt::Display for CommandError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             CommandError::Config(e) => write!(f, "{e}"),
+            CommandError::Diverged { at, .. } => write!(f, "{at}"),
             CommandError::Failed(msg) => write!(f, "{msg}"),
         }
     }

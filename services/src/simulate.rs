@@ -4,17 +4,18 @@ use std::io::Write;
 use std::path::Path;
 
 use nalgebra::Vector3;
-use uav_math::sim::{FlightSummary, SimRow, Simulation, summarize};
+use uav_math::sim::{Flight, FlightSummary, SimRow, Simulation, summarize};
 use uav_runtime::config::Config;
 
 use crate::exit::{CommandError, io_context};
 use crate::flight_log::{COLUMNS, Row, format_row};
 
-/// Runs the configured closed loop for `duration_s`.
-pub fn simulate(config: &Config, duration_s: f64) -> (Simulation, Vec<SimRow>) {
+/// Runs the configured closed loop for `duration_s`, or until it leaves
+/// the sane envelope.
+pub fn simulate(config: &Config, duration_s: f64) -> (Simulation, Flight) {
     let mut sim = Simulation::new(config.sim_setup());
-    let rows = sim.run(duration_s).rows;
-    (sim, rows)
+    let flight = sim.run(duration_s);
+    (sim, flight)
 }
 
 /// Writes the rows as the flight-log CSV.
@@ -81,24 +82,37 @@ pub fn summary_text(config: &Config, s: &FlightSummary, rows: usize) -> String {
     )
 }
 
-/// The whole command.
+/// Writes the CSV if asked to; returns the line that says so.
+fn write_out(out: Option<&Path>, rows: &[SimRow], eps: f64) -> Result<String, CommandError> {
+    let Some(path) = out else {
+        return Ok(String::new());
+    };
+    write_csv(path, rows, eps)?;
+    Ok(format!(
+        "  wrote {} ({} rows)\n",
+        path.display(),
+        rows.len()
+    ))
+}
+
+/// The whole command. A flight that leaves the sane envelope stops there:
+/// the rows before it are still written, and the command fails with
+/// [`CommandError::Diverged`] (exit status 3).
 pub fn run(config: &Config, duration_s: f64, out: Option<&Path>) -> Result<String, CommandError> {
     if !(duration_s.is_finite() && duration_s > 0.0) {
         return Err(CommandError::Failed(format!(
             "--duration {duration_s}: must be a number of seconds > 0"
         )));
     }
-    let (sim, rows) = simulate(config, duration_s);
-    let analysis = crate::analyze::analyse(config)?;
-    let summary = summarize(&rows, &sim, &analysis.section6.p4);
-    let mut text = summary_text(config, &summary, rows.len());
-    if let Some(path) = out {
-        write_csv(path, &rows, config.attitude.eps)?;
-        text.push_str(&format!(
-            "  wrote {} ({} rows)\n",
-            path.display(),
-            rows.len()
-        ));
+    let (sim, flight) = simulate(config, duration_s);
+    let rows = &flight.rows;
+    if let Some(at) = flight.diverged {
+        let report = write_out(out, rows, config.attitude.eps)?;
+        return Err(CommandError::Diverged { at, report });
     }
+    let analysis = crate::analyze::analyse(config)?;
+    let summary = summarize(rows, &sim, &analysis.section6.p4);
+    let mut text = summary_text(config, &summary, rows.len());
+    text.push_str(&write_out(out, rows, config.attitude.eps)?);
     Ok(text)
 }

@@ -96,8 +96,8 @@ impl fmt::Display for Divergence {
         if self.value.is_finite() {
             write!(
                 f,
-                "{:.1e}{space}{unit} beyond {}{space}{unit}",
-                self.value,
+                "{}{space}{unit} beyond {}{space}{unit}",
+                beside(self.value, self.limit),
                 self.limit,
                 unit = q.unit()
             )
@@ -105,6 +105,15 @@ impl fmt::Display for Divergence {
             write!(f, "{}{space}{}: not finite", self.value, q.unit())
         }
     }
+}
+
+/// `value` in scientific notation with as few digits as tell it from
+/// `limit` (at least two: `1.2e2`, `1.00003e2` beside 100).
+fn beside(value: f64, limit: f64) -> String {
+    (1..=16)
+        .map(|p| (format!("{value:.p$e}"), format!("{limit:.p$e}")))
+        .find(|(v, l)| v != l)
+        .map_or_else(|| format!("{value:e}"), |(v, _)| v)
 }
 
 /// `|v|` without overflow for huge entries (`1e308` stays `1e308`); NaN if
@@ -224,6 +233,15 @@ mod tests {
         );
         let d = diverged(|s| s.pos_m = Vector3::new(3e3, 4e3, 0.0), 1.0);
         assert_eq!(d.value, 5e3);
+    }
+
+    #[test]
+    fn a_value_just_past_its_limit_is_shown_with_the_digits_that_tell_them_apart() {
+        let d = diverged(|s| s.vel_m_s = Vector3::new(100.003, 0.0, 0.0), 15.414);
+        assert_eq!(
+            d.to_string(),
+            "diverged at t = 15.414 s: speed 1.00003e2 m/s beyond 100 m/s"
+        );
     }
 
     #[test]

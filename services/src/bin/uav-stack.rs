@@ -149,6 +149,7 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(e) => {
+            print!("{}", e.report());
             eprintln!("uav-stack: {e}");
             ExitCode::from(e.exit_code() as u8)
         }
