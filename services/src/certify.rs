@@ -19,7 +19,10 @@
 //!   single-process simulation at the configured rates (no delay, as the
 //!   simulation has none); `eps` converges if, over the sweep duration,
 //!   the peak position error of the last quarter is below that of the
-//!   third quarter (the error envelope decays) and nothing blew up.
+//!   third quarter (the error envelope decays) and the flight never left
+//!   the sane envelope (`uav_math::envelope`: a diverged point does not
+//!   converge). A lockstep run of the stack that exits with status 3
+//!   (diverged) is a point that does not converge, not an error.
 //!
 //! Delays: `--run DIR` reads `DIR/summary.json`: the attitude delay is
 //! `latency.plant.end_to_end_imu.p99_9_ns` (IMU sample to command applied),
@@ -38,7 +41,7 @@ use uav_math::sampled::{LinearState, Loop, SampledModel, Timing, Window, WindowS
 use uav_math::sim::{SimSetup, Simulation};
 use uav_runtime::config::Config;
 
-use crate::exit::{CommandError, io_context};
+use crate::exit::{CommandError, io_context, status};
 
 /// Flags of `uav-stack certify`.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -86,10 +89,15 @@ pub struct Delay {
 #[derive(Debug, Clone)]
 pub struct StackPoint {
     pub eps: f64,
+    /// NaN if the run diverged.
     pub final_position_error_m: f64,
+    /// The run's one line if it diverged (exit status 3).
+    pub diverged: Option<String>,
     pub converging: bool,
-    /// The single-process simulation's final error for the same run.
+    /// The single-process simulation's final error for the same run (NaN
+    /// if it diverged), and its divergence.
     pub sim_final_position_error_m: f64,
+    pub sim_diverged: Option<String>,
     pub in_sampled_window: bool,
 }
 
@@ -130,10 +138,10 @@ pub fn converges(setup: &SimSetup, eps: f64, duration_s: f64) -> bool {
     let (mut third, mut last) = (0.0f64, 0.0f64);
     for k in 0..ticks {
         sim.step();
-        let e = sim.state().pos_m.norm();
-        if !e.is_finite() || e > 1e3 {
+        if sim.check().is_err() {
             return false;
         }
+        let e = sim.state().pos_m.norm();
         if 4 * k >= 3 * ticks {
             last = last.max(e);
         } else if 2 * k >= ticks {
@@ -262,9 +270,18 @@ fn delays(config: &Config, args: &CertifyArgs) -> Result<(Delay, Delay), Command
     Ok((att, pos))
 }
 
-/// Runs the real stack in lockstep for `duration_s` at `eps`; returns its
-/// final position error (NaN if it diverged to non-numbers).
-fn lockstep_final_error(config: &Config, eps: f64, duration_s: f64) -> Result<f64, CommandError> {
+/// How a lockstep run of the stack ended.
+#[derive(Debug, Clone, PartialEq)]
+enum Lockstep {
+    Flew {
+        final_position_error_m: f64,
+    },
+    /// Exit status 3, with the run's one line.
+    Diverged(String),
+}
+
+/// Runs the real stack in lockstep for `duration_s` at `eps`.
+fn lockstep_run(config: &Config, eps: f64, duration_s: f64) -> Result<Lockstep, CommandError> {
     let me = std::env::current_exe().map_err(io_context("cannot locate uav-stack"))?;
     let dir = std::env::temp_dir().join(format!(
         "uav-certify-{}-{}",
@@ -289,31 +306,47 @@ fn lockstep_final_error(config: &Config, eps: f64, duration_s: f64) -> Result<f6
         .args(["--timeout", "300"])
         .output()
         .map_err(io_context(format!("cannot start {}", me.display())))?;
-    let result = if out.status.success() {
-        let path = out_dir.join("summary.json");
-        std::fs::read_to_string(&path)
-            .ok()
-            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-            .map(|s| s["final_position_error_m"].as_f64().unwrap_or(f64::NAN))
-            .ok_or_else(|| CommandError::Failed(format!("{}: unreadable", path.display())))
-    } else {
-        Err(CommandError::Failed(format!(
-            "lockstep run at eps {eps} failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        )))
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let result = match out.status.code() {
+        Some(status::FLEW) => {
+            let path = out_dir.join("summary.json");
+            std::fs::read_to_string(&path)
+                .ok()
+                .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+                .map(|s| Lockstep::Flew {
+                    final_position_error_m: s["final_position_error_m"]
+                        .as_f64()
+                        .unwrap_or(f64::NAN),
+                })
+                .ok_or_else(|| CommandError::Failed(format!("{}: unreadable", path.display())))
+        }
+        Some(status::DIVERGED) => {
+            let line = stderr.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("");
+            let line = line.strip_prefix("uav-stack: ").unwrap_or(line);
+            Ok(Lockstep::Diverged(line.to_string()))
+        }
+        _ => Err(CommandError::Failed(format!(
+            "lockstep run at eps {eps} failed ({}): {}",
+            out.status,
+            stderr.trim()
+        ))),
     };
     let _ = std::fs::remove_dir_all(&dir);
     result
 }
 
-fn sim_final_error(setup: &SimSetup, eps: f64, duration_s: f64) -> f64 {
+/// The simulation's final position error at `eps`, or its divergence.
+fn sim_final_error(setup: &SimSetup, eps: f64, duration_s: f64) -> Result<f64, String> {
     let mut s = *setup;
     s.attitude.eps = eps;
-    Simulation::new(s)
-        .run(duration_s)
-        .rows
-        .last()
-        .map_or(f64::NAN, |r| r.state.pos_m.norm())
+    let flight = Simulation::new(s).run(duration_s);
+    match flight.diverged {
+        Some(d) => Err(d.to_string()),
+        None => Ok(flight
+            .rows
+            .last()
+            .map_or(f64::NAN, |r| r.state.pos_m.norm())),
+    }
 }
 
 pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, CommandError> {
@@ -387,12 +420,20 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
         }
         let e0 = init.pos_m.norm();
         for p in points {
-            let fe = lockstep_final_error(config, p, args.stack_duration)?;
+            let (fe, diverged) = match lockstep_run(config, p, args.stack_duration)? {
+                Lockstep::Flew {
+                    final_position_error_m,
+                } => (final_position_error_m, None),
+                Lockstep::Diverged(line) => (f64::NAN, Some(line)),
+            };
+            let sim = sim_final_error(&setup, p, args.stack_duration);
             stack.push(StackPoint {
                 eps: p,
                 final_position_error_m: fe,
                 converging: fe.is_finite() && fe < 0.5 * e0.max(STALE_BOUND_M),
-                sim_final_position_error_m: sim_final_error(&setup, p, args.stack_duration),
+                diverged,
+                sim_final_position_error_m: *sim.as_ref().unwrap_or(&f64::NAN),
+                sim_diverged: sim.err(),
                 in_sampled_window: sampled_window_no_delay.is_some_and(|w| w.contains(p)),
             });
         }
@@ -541,7 +582,9 @@ pub fn to_json(c: &Certificate) -> Value {
             "eps": p.eps,
             "duration_s": c.stack_duration_s,
             "final_position_error_m": p.final_position_error_m,
+            "diverged": p.diverged,
             "sim_final_position_error_m": p.sim_final_position_error_m,
+            "sim_diverged": p.sim_diverged,
             "converging": p.converging,
             "in_sampled_window_no_delay": p.in_sampled_window,
         })).collect::<Vec<_>>(),
@@ -642,9 +685,13 @@ pub fn to_text(c: &Certificate) -> String {
                 c.stack_duration_s, p.eps
             ),
             format!(
-                "final error {:.3e} m (sim {:.3e} m): {}{}",
-                p.final_position_error_m,
-                p.sim_final_position_error_m,
+                "{} (sim {}): {}{}",
+                p.diverged
+                    .clone()
+                    .unwrap_or_else(|| format!("final error {:.3e} m", p.final_position_error_m)),
+                p.sim_diverged
+                    .clone()
+                    .unwrap_or_else(|| format!("{:.3e} m", p.sim_final_position_error_m)),
                 if p.converging {
                     "converging"
                 } else {

@@ -2,6 +2,8 @@
 //! failsafes, rejections, resumptions. Non-blocking; the recorder writes
 //! them to `events.csv`.
 
+use uav_math::envelope::{Divergence, Quantity};
+use uav_math::sim::Rates;
 use uav_msgs::{Event, EventTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, IpcError, Publisher, Wakeup};
@@ -55,11 +57,91 @@ impl Events {
         }
     }
 
+    /// Reports that the state of physics tick `tick` left the sane envelope.
+    pub fn diverged(&mut self, d: &Divergence, tick: u64) -> Result<(), IpcError> {
+        self.emit(event::DIVERGED, subject_of(d.quantity), d.value, tick)
+    }
+
     /// Reports `n` rejected samples of input `subject`.
     pub fn rejected(&mut self, n: u64, subject: u32, tick: u64) -> Result<(), IpcError> {
         if n > 0 {
             self.emit(event::REJECTED, subject, n as f64, tick)?;
         }
         Ok(())
+    }
+}
+
+/// The event subject of a quantity of the state.
+fn subject_of(q: Quantity) -> u32 {
+    match q {
+        Quantity::Position => event::STATE_POSITION,
+        Quantity::Speed => event::STATE_SPEED,
+        Quantity::Rotation => event::STATE_ROTATION,
+        Quantity::BodyRate => event::STATE_BODY_RATE,
+    }
+}
+
+/// The divergence a [`event::DIVERGED`] event reports (its time from its
+/// tick, as the plant computed it), or `None` for any other event.
+pub fn divergence(e: &Event, rates: &Rates) -> Option<Divergence> {
+    if e.kind != event::DIVERGED {
+        return None;
+    }
+    let quantity = [
+        Quantity::Position,
+        Quantity::Speed,
+        Quantity::Rotation,
+        Quantity::BodyRate,
+    ]
+    .into_iter()
+    .find(|q| subject_of(*q) == e.subject)?;
+    Some(Divergence::new(
+        rates.tick_time_s(e.header.tick),
+        quantity,
+        e.value,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_divergence_survives_the_trip_through_an_event() {
+        let rates = Rates {
+            physics_hz: 4000,
+            imu_hz: 1000,
+            camera_hz: 50,
+            position_hz: 50,
+            attitude_hz: 1000,
+            log_hz: 200,
+        };
+        for (q, value) in [
+            (Quantity::Position, 1e308),
+            (Quantity::Speed, 100.5),
+            (Quantity::Rotation, f64::NAN),
+            (Quantity::BodyRate, f64::INFINITY),
+        ] {
+            let tick = 12_859;
+            let d = Divergence::new(rates.tick_time_s(tick), q, value);
+            let e = Event {
+                header: uav_msgs::Header {
+                    tick,
+                    ..uav_msgs::Header::default()
+                },
+                kind: event::DIVERGED,
+                subject: subject_of(q),
+                value,
+                ..Event::default()
+            };
+            let back = divergence(&e, &rates).expect("a divergence");
+            assert_eq!(back.to_string(), d.to_string());
+            assert_eq!(back.quantity, q);
+        }
+        let other = Event {
+            kind: event::REJECTED,
+            ..Event::default()
+        };
+        assert_eq!(divergence(&other, &rates), None);
     }
 }

@@ -32,15 +32,24 @@ pub mod status {
 pub enum CommandError {
     /// The configuration breaks a rule: exit status 2, nothing ran.
     Config(ConfigError),
-    /// The flight left the sane envelope: exit status 3. `report` is what
+    /// The flight left the sane envelope: exit status 3. `message` is the
+    /// [`Divergence`]'s line (time, quantity, value, limit); `report` what
     /// the command still wrote (files, the run's summary), printed to
-    /// stdout before the one-line message.
-    Diverged { at: Divergence, report: String },
+    /// stdout before the message.
+    Diverged { message: String, report: String },
     /// Anything else: exit status 1.
     Failed(String),
 }
 
 impl CommandError {
+    /// The flight diverged at `at`; `report` is what was still written.
+    pub fn diverged(at: &Divergence, report: String) -> Self {
+        CommandError::Diverged {
+            message: at.to_string(),
+            report,
+        }
+    }
+
     pub fn exit_code(&self) -> i32 {
         match self {
             CommandError::Config(_) => status::CONFIG,
@@ -62,7 +71,7 @@ impl fmt::Display for CommandError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             CommandError::Config(e) => write!(f, "{e}"),
-            CommandError::Diverged { at, .. } => write!(f, "{at}"),
+            CommandError::Diverged { message, .. } => write!(f, "{message}"),
             CommandError::Failed(msg) => write!(f, "{msg}"),
         }
     }

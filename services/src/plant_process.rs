@@ -8,8 +8,17 @@
 //! is applied and reported. The state is saved every step, and a restarted
 //! plant resumes from it at the current tick (the downtime is a gap in the
 //! log, reported as an event).
+//!
+//! Every physics step first checks the state against the sane envelope
+//! (`uav_math::envelope`, a few comparisons): the first state outside is
+//! neither sensed nor logged; the plant reports a `diverged` event, writes
+//! its statistics and timing as on a normal end, and exits with status 3.
+//! In lockstep the commands are applied unvalidated, as `sim` applies them
+//! (that is what makes the two equal to the last bit): a non-finite command
+//! shows as a non-finite state one step later, and stops the flight there.
 
 use nalgebra::Vector3;
+use uav_math::envelope::{self, Divergence};
 use uav_math::plant::{ActuatorCommand, Plant, RigidBodyState};
 use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
@@ -234,7 +243,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     let mut periodic = Periodic::joining(period_ns, s.t0_ns, cfg.realtime.spin_us * 1000, now_ns());
     let mut tick: u64 = 0;
     let mut first = true;
-    while !stop_requested() && last_tick.is_none_or(|last| tick <= last) {
+    // The state of `tick` against the envelope, at that tick's time.
+    let within = |state: &RigidBodyState, tick: u64| {
+        envelope::check(state, rates.tick_time_s(tick)).map_err(|d| (d, tick))
+    };
+    let mut diverged: Option<(Divergence, u64)> = None;
+    'flight: while !stop_requested() && last_tick.is_none_or(|last| tick <= last) {
         let sample_ns = if realtime {
             let release = periodic.wait();
             stats.cycle(release.start_ns);
@@ -256,6 +270,10 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             // Physics keeps up with the clock through skipped releases,
             // and the flight log keeps every truth row.
             while tick < release.index {
+                if let Err(d) = within(&state, tick) {
+                    diverged = Some(d);
+                    break 'flight;
+                }
                 if tick.is_multiple_of(truth_div) {
                     let at_ns = s.t0_ns + tick * period_ns;
                     truth_pub
@@ -278,6 +296,10 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             timer.on_release(now, now, 0);
             now
         };
+        if let Err(d) = within(&state, tick) {
+            diverged = Some(d);
+            break;
+        }
         if tick.is_multiple_of(imu_div) {
             imu_pub
                 .send(wire::imu(&state, tick, sample_ns))
@@ -323,9 +345,17 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         overrun.maybe();
         timer.on_publish(now_ns());
     }
+    if let Some((d, tick)) = &diverged {
+        // Best effort: the exit status says it too.
+        let _ = events.diverged(d, *tick);
+    }
     stats
         .rejected
         .insert("actuator".into(), actuator.input.rejected);
     write_timing(args.out.as_deref(), "plant", &timer, started_ns)?;
-    stats.finish(args.out.as_deref())
+    stats.finish(args.out.as_deref())?;
+    match diverged {
+        Some((at, _)) => Err(CommandError::diverged(&at, String::new())),
+        None => Ok(()),
+    }
 }

@@ -108,7 +108,7 @@ pub fn run(config: &Config, duration_s: f64, out: Option<&Path>) -> Result<Strin
     let rows = &flight.rows;
     if let Some(at) = flight.diverged {
         let report = write_out(out, rows, config.attitude.eps)?;
-        return Err(CommandError::Diverged { at, report });
+        return Err(CommandError::diverged(&at, report));
     }
     let analysis = crate::analyze::analyse(config)?;
     let summary = summarize(rows, &sim, &analysis.section6.p4);

@@ -159,6 +159,10 @@ pub mod event {
     pub const DEAD_NODE_CLEANED: u32 = 11;
     pub const RESTARTED: u32 = 12;
     pub const FALLBACK_APPLIED: u32 = 13;
+    /// The plant's state left the sane envelope; the subject is the
+    /// quantity ([`STATE_POSITION`] ...), the value its magnitude or the
+    /// non-finite entry, the tick that of the state.
+    pub const DIVERGED: u32 = 14;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -169,6 +173,12 @@ pub mod event {
     pub const INPUT_CAMERA: u32 = 12;
     pub const INPUT_SETPOINT: u32 = 13;
     pub const INPUT_ACTUATOR: u32 = 14;
+
+    /// The quantities of the state a [`DIVERGED`] event is about.
+    pub const STATE_POSITION: u32 = 21;
+    pub const STATE_SPEED: u32 = 22;
+    pub const STATE_ROTATION: u32 = 23;
+    pub const STATE_BODY_RATE: u32 = 24;
 
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -185,6 +195,7 @@ pub mod event {
             DEAD_NODE_CLEANED => "dead_node_cleaned",
             RESTARTED => "restarted",
             FALLBACK_APPLIED => "fallback_applied",
+            DIVERGED => "diverged",
             _ => "unknown",
         }
     }
@@ -200,6 +211,10 @@ pub mod event {
             INPUT_CAMERA => "camera",
             INPUT_SETPOINT => "setpoint",
             INPUT_ACTUATOR => "actuator",
+            STATE_POSITION => "state_position",
+            STATE_SPEED => "state_speed",
+            STATE_ROTATION => "state_rotation",
+            STATE_BODY_RATE => "state_body_rate",
             _ => "-",
         }
     }

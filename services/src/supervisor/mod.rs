@@ -3,6 +3,11 @@
 //! time origin), records the flight, stops them after the duration, and
 //! writes the run directory: the configuration, the flight log CSVs, each
 //! process's log and statistics, and `summary.json`.
+//!
+//! A plant that exits with status 3 reports a flight that left the sane
+//! envelope: the run is over (no restart), the others are stopped, the run
+//! directory is written as far as it can be (`summary.json` says where the
+//! flight diverged) and the command exits 3 with the plant's one line.
 
 pub mod faults;
 mod summary;
@@ -13,15 +18,15 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use serde_json::json;
+use serde_json::{Value, json};
 use uav_msgs::{PlantSaved, PositionSaved, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::config::Config;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested};
 
-use crate::events::Events;
-use crate::exit::{CommandError, io_context};
+use crate::events::{self, Events};
+use crate::exit::{CommandError, io_context, status};
 use crate::process::Mode;
 use crate::recorder::{Recorder, RecorderStats, position_error_m};
 use crate::{plant_process, position_process};
@@ -278,16 +283,19 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
         .map_err(io_context("cannot write config.toml"))?;
     install_stop_handler();
 
-    let result = fly(&config, opts, &run_id, &dir);
+    let mut result = fly(&config, opts, &run_id, &dir);
     // Whatever happened, leave nothing of the run behind.
     let _ = ipc::cleanup_dead_nodes(&run_id);
     ipc::teardown(&run_id);
     let left = ipc::leftovers(&run_id);
-    let mut text = result?;
     if !left.is_empty() {
-        text.push_str(&format!("warning: left behind: {}\n", left.join(", ")));
+        let warning = format!("warning: left behind: {}\n", left.join(", "));
+        match &mut result {
+            Ok(text) | Err(CommandError::Diverged { report: text, .. }) => text.push_str(&warning),
+            Err(_) => {}
+        }
     }
-    Ok(text)
+    result
 }
 
 /// The supervisor's own iceoryx2 node: its event publisher, and the two
@@ -370,11 +378,43 @@ impl Keeper {
     }
 }
 
+/// How a flight that was not stopped by a failure ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ending {
+    /// The plant flew the whole duration.
+    Flew,
+    /// The plant exited with status 3: its state left the sane envelope.
+    Diverged,
+}
+
 /// What the monitoring loop ended with.
 struct Flight {
-    outcome: Result<(), CommandError>,
+    outcome: Result<Ending, CommandError>,
     wall_s: f64,
     restarts: usize,
+}
+
+/// Where a diverged flight left the envelope: the plant's one line, and
+/// the `diverged` block of `summary.json`. From the plant's `diverged`
+/// event; if that was lost, from the last line of the plant's log (the
+/// same line).
+fn divergence_of(rec: &RecorderStats, rates: &uav_math::sim::Rates, dir: &Path) -> (String, Value) {
+    match rec.events.iter().find_map(|e| events::divergence(e, rates)) {
+        Some(d) => (
+            d.to_string(),
+            json!({
+                "t_s": d.t_s,
+                "quantity": d.quantity.name(),
+                "value": d.value,
+                "limit": d.limit,
+                "message": d.to_string(),
+            }),
+        ),
+        None => {
+            let line = last_log_line(dir, "plant");
+            (line.clone(), json!({ "message": line }))
+        }
+    }
 }
 
 fn fly(
@@ -417,7 +457,39 @@ fn fly(
     stop_all(&mut procs);
     drop(keeper);
     let recorded = recorder.finish().map_err(CommandError::Failed)?;
-    flight.outcome?;
+    let report = |diverged: &Value| {
+        write_report(
+            config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, diverged,
+        )
+    };
+    match flight.outcome {
+        Err(e) => Err(e),
+        Ok(Ending::Flew) => report(&Value::Null),
+        Ok(Ending::Diverged) => {
+            let (message, block) = divergence_of(&recorded, &rates, dir);
+            // What can be written is written; what cannot is said.
+            let report =
+                report(&block).unwrap_or_else(|e| format!("  summary.json not written: {e}\n"));
+            Err(CommandError::Diverged { message, report })
+        }
+    }
+}
+
+/// The run's report after the flight: faults, `summary.json` (with
+/// `diverged`: null or where the flight diverged), latency, plots; returns
+/// the terminal text.
+#[allow(clippy::too_many_arguments)]
+fn write_report(
+    config: &Config,
+    opts: &RunOptions,
+    run_id: &str,
+    dir: &Path,
+    procs: &[Proc],
+    recorded: &RecorderStats,
+    flight: &Flight,
+    t0_ns: u64,
+    diverged: &Value,
+) -> Result<String, CommandError> {
     let truth = faults::read_truth(&dir.join("truth.csv")).map_err(CommandError::Failed)?;
     let faults = faults::analyse(
         &recorded.events,
@@ -430,12 +502,13 @@ fn fly(
         opts,
         run_id,
         dir,
-        &procs,
-        &recorded,
+        procs,
+        recorded,
         flight.wall_s,
         flight.restarts,
         &faults,
     )?;
+    summary["diverged"] = diverged.clone();
     // Latency: every process's histograms merged into latency.md and the
     // summary; then the plots.
     let latency = uav_runtime::latency::merge_run(dir).map_err(io_context(format!(
@@ -501,7 +574,7 @@ fn watch(
             }
         }
         let mut failed = None;
-        let mut plant_done = false;
+        let (mut plant_done, mut plant_diverged) = (false, false);
         for p in procs.iter_mut() {
             if p.exited.is_none()
                 && let Ok(Some(st)) = p.child.try_wait()
@@ -509,6 +582,11 @@ fn watch(
                 p.exited = Some(st);
                 if st.success() && p.name == "plant" {
                     plant_done = true;
+                    continue;
+                }
+                if st.code() == Some(status::DIVERGED) && p.name == "plant" {
+                    // The flight is over, not the plant: no restart.
+                    plant_diverged = true;
                     continue;
                 }
                 keeper.emit(
@@ -558,11 +636,14 @@ fn watch(
                 }
             }
         }
+        if plant_diverged {
+            break Ok(Ending::Diverged);
+        }
         if let Some(why) = failed {
             break Err(CommandError::Failed(why));
         }
         if plant_done {
-            break Ok(());
+            break Ok(Ending::Flew);
         }
         if live && prev_at.elapsed() >= Duration::from_millis(500) {
             let now = recorder.stats();

@@ -102,6 +102,9 @@ pub(super) fn summary_text(s: &serde_json::Value, dir: &Path) -> String {
         s["thrust_min_n"].as_f64().unwrap_or(f64::NAN),
         s["thrust_max_n"].as_f64().unwrap_or(f64::NAN),
     );
+    if let Some(m) = s["diverged"]["message"].as_str() {
+        out.push_str(&format!("  flight ended: {m}\n"));
+    }
     for p in s["processes"].as_array().into_iter().flatten() {
         out.push_str(&format!(
             "  {:<9} pid {:<7} {:>7} cycles at {:>8.2} Hz (configured {} Hz), {} skipped releases\n",
