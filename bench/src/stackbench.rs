@@ -149,20 +149,55 @@ pub fn fifo_allowed(priority: i32) -> (bool, String) {
     }
 }
 
-/// Why a `uav-stack run` failed, in one line (its last non-empty stderr
-/// line), or `None` if it succeeded.
-pub fn run_error(out: &std::io::Result<std::process::Output>) -> Option<String> {
-    match out {
-        Err(e) => Some(format!("cannot run uav-stack: {e}")),
-        Ok(o) if !o.status.success() => Some(format!(
-            "uav-stack {}: {}",
-            o.status,
-            String::from_utf8_lossy(&o.stderr)
-                .lines()
-                .rfind(|l| !l.trim().is_empty())
-                .unwrap_or("")
-        )),
-        Ok(_) => None,
+/// `uav-stack`'s exit status for a flight that left the sane envelope
+/// (README "Exit statuses": 0 flew, 1 failed, 2 configuration, 3 diverged).
+pub const STATUS_DIVERGED: i32 = 3;
+
+/// How a `uav-stack run` ended, read from its exit status.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RunEnd {
+    /// Status 0: flew to the end.
+    Flew,
+    /// Status 3: the flight diverged. A result, not a failure: its line
+    /// (`diverged at t = ...`), and the run directory is written.
+    Diverged(String),
+    /// Anything else: why, in one line.
+    Failed(String),
+}
+
+impl RunEnd {
+    /// The failure, if the run failed.
+    pub fn error(&self) -> Option<String> {
+        match self {
+            RunEnd::Failed(e) => Some(e.clone()),
+            _ => None,
+        }
+    }
+
+    /// The divergence line, if the flight diverged.
+    pub fn diverged(&self) -> Option<String> {
+        match self {
+            RunEnd::Diverged(l) => Some(l.clone()),
+            _ => None,
+        }
+    }
+}
+
+/// How a `uav-stack run` ended (the message is its last non-empty stderr
+/// line).
+pub fn run_end(out: &std::io::Result<std::process::Output>) -> RunEnd {
+    let o = match out {
+        Err(e) => return RunEnd::Failed(format!("cannot run uav-stack: {e}")),
+        Ok(o) => o,
+    };
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let line = stderr.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("");
+    match o.status.code() {
+        Some(0) => RunEnd::Flew,
+        Some(STATUS_DIVERGED) => {
+            RunEnd::Diverged(line.strip_prefix("uav-stack: ").unwrap_or(line).to_string())
+        }
+        _ => RunEnd::Failed(format!("uav-stack {}: {line}", o.status)),
     }
 }
 
@@ -442,6 +477,26 @@ mod tests {
         assert_eq!(percentiles(&v), Some([50.0, 90.0, 99.0, 100.0]));
         assert_eq!(percentiles(&[]), None);
         assert_eq!(percentiles(&[3.0]), Some([3.0; 4]));
+    }
+
+    #[test]
+    fn status_3_is_a_diverged_flight_not_a_failure() {
+        use std::os::unix::process::ExitStatusExt;
+        let out = |code: i32, stderr: &str| {
+            Ok(std::process::Output {
+                status: std::process::ExitStatus::from_raw(code << 8),
+                stdout: Vec::new(),
+                stderr: stderr.as_bytes().to_vec(),
+            })
+        };
+        assert_eq!(run_end(&out(0, "")), RunEnd::Flew);
+        let line = "diverged at t = 3.215 s: speed 1.2e2 m/s beyond 100 m/s";
+        let d = run_end(&out(3, &format!("uav-stack: {line}\n")));
+        assert_eq!(d, RunEnd::Diverged(line.into()));
+        assert_eq!(d.error(), None);
+        let f = run_end(&out(1, "uav-stack: uav-plant stopped\n"));
+        assert!(f.error().unwrap().contains("uav-plant stopped"), "{f:?}");
+        assert_eq!(f.diverged(), None);
     }
 
     #[test]

@@ -90,6 +90,9 @@ struct Run {
     scheduled: u32,
     completed: bool,
     error: Option<String>,
+    /// The run's line if its flight diverged (exit status 3): a result, the
+    /// summary is written.
+    diverged: Option<String>,
     summary: Value,
     faults: Vec<Fault>,
     wall_s: f64,
@@ -155,8 +158,9 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
         .stderr(Stdio::piped())
         .output();
     let wall_s = started.elapsed().as_secs_f64();
-    let mut error = sb::run_error(&out);
-    let completed = error.is_none();
+    let end = sb::run_end(&out);
+    let (mut error, diverged) = (end.error(), end.diverged());
+    let completed = end == sb::RunEnd::Flew;
     let summary = sb::read_summary(&run_dir).unwrap_or_else(|e| {
         error.get_or_insert(e);
         Value::Null
@@ -172,7 +176,7 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
             error_at_kill_m: f["kill_at_s"].as_f64().and_then(|t| error_at(&errors, t)),
         })
         .collect();
-    if let Some(e) = &error {
+    if let Some(e) = error.as_ref().or(diverged.as_ref()) {
         eprintln!("  {e}");
     }
     eprintln!(
@@ -188,6 +192,7 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
         scheduled: k,
         completed,
         error,
+        diverged,
         summary,
         faults,
         wall_s,
@@ -241,6 +246,7 @@ fn main() {
     let faults: Vec<&Fault> = runs.iter().flat_map(|r| &r.faults).collect();
     let scheduled: u32 = runs.iter().map(|r| r.scheduled).sum();
     let completed = runs.iter().filter(|r| r.completed).count();
+    let diverged = runs.iter().filter(|r| r.diverged.is_some()).count();
     let fifo_text = if a.fifo == 0 {
         "not requested (SCHED_OTHER)".to_string()
     } else {
@@ -288,7 +294,8 @@ fn main() {
     ));
 
     md.push_str(&format!(
-        "## Survival\n\nRuns completed (exit status 0, summary written): **{completed} of {}**. \
+        "## Survival\n\nRuns completed (exit status 0, summary written): **{completed} of {}**; \
+         diverged (exit status 3: the flight left the sane envelope): {diverged}. \
          Kills scheduled {scheduled}, sent and measured {}.\n\n\
          | killed | kills | detected | failsafe | exit seen | restarted | back | recovered | in \
          band at kill | recovered of those |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
@@ -385,9 +392,10 @@ fn main() {
             r.summary["restarts"]
                 .as_u64()
                 .map_or("n/a".into(), |v| v.to_string()),
-            match &r.error {
-                None => "yes".to_string(),
-                Some(e) => format!("**no**: {e}"),
+            match (&r.error, &r.diverged) {
+                (Some(e), _) => format!("**no**: {e}"),
+                (None, Some(d)) => format!("**diverged**: {d}"),
+                (None, None) => "yes".to_string(),
             },
             r.wall_s
         ));
@@ -408,10 +416,11 @@ fn main() {
         "loadavg_after": load_after,
         "sched_fifo": fifo_text,
         "runs_completed": completed,
+        "runs_diverged": diverged,
         "runs": runs.iter().map(|r| json!({
             "index": r.index, "seed": r.seed, "duration_s": r.duration_s,
             "kills": r.scheduled, "measured": r.faults.len(), "completed": r.completed,
-            "error": r.error, "restarts": r.summary["restarts"], "wall_s": r.wall_s,
+            "error": r.error, "diverged": r.diverged, "restarts": r.summary["restarts"], "wall_s": r.wall_s,
             "faults": r.faults.iter().map(|f| {
                 let mut v = f.raw.clone();
                 if let Some(o) = v.as_object_mut() {

@@ -257,6 +257,8 @@ struct StackRun {
     trigger: &'static str,
     dir: PathBuf,
     error: Option<String>,
+    /// The run's line if its flight diverged (exit status 3): a result.
+    diverged: Option<String>,
     summary: Value,
     latency: Option<Value>,
     /// Every process's SCHED_FIFO line said applied (`None`: not requested).
@@ -297,7 +299,8 @@ fn run_stack(
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .output();
-    let mut error = sb::run_error(&out);
+    let end = sb::run_end(&out);
+    let (mut error, diverged) = (end.error(), end.diverged());
     let summary = match sb::read_summary(&dir) {
         Ok(s) => s,
         Err(e) => {
@@ -336,13 +339,14 @@ fn run_stack(
             uav_runtime::latency::merge(w)
         })
         .filter(|h| !h.is_empty());
-    if let Some(e) = &error {
+    if let Some(e) = error.as_ref().or(diverged.as_ref()) {
         eprintln!("  {e}");
     }
     StackRun {
         trigger,
         dir,
         error,
+        diverged,
         summary,
         latency,
         fifo_applied,
@@ -386,6 +390,7 @@ impl StackRun {
             "trigger": self.trigger,
             "run_dir": self.dir,
             "error": self.error,
+            "diverged": self.diverged,
             "sched_fifo_applied": self.fifo_applied,
             "rt_refused": self.refused,
             "processes": procs,
@@ -672,6 +677,14 @@ fn main() {
             if let Some(e) = &r.error {
                 md.push_str(&format!(
                     "| {} {} {} | **failed** | | | {e} | | | | |\n",
+                    b.load.name(),
+                    b.policy(),
+                    r.trigger
+                ));
+            }
+            if let Some(d) = &r.diverged {
+                md.push_str(&format!(
+                    "| {} {} {} | **diverged** | | | {d} | | | | |\n",
                     b.load.name(),
                     b.policy(),
                     r.trigger
