@@ -145,22 +145,27 @@ fn a_configuration_outside_the_window_is_refused_and_does_not_converge_in_lockst
         .expect("a lockstep point at the configured eps");
     assert_eq!(at_eps["converging"], false, "{at_eps:#}");
     assert!(std::fs::read_to_string(&plot).unwrap().contains("<svg"));
-    // And the configuration itself, flown by the real stack in lockstep.
+    // And the configuration itself, flown by the real stack in lockstep:
+    // it diverges (exit status 3), with the line certify reported.
     let dir = scratch("outside-run");
     let _ = std::fs::remove_dir_all(&dir);
-    run_ok(
-        uav_stack()
-            .args(["run", "--mode", "lockstep", "--duration", "5", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&dir),
-    );
-    let s: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    let e = s["final_position_error_m"].as_f64().unwrap_or(f64::NAN);
-    assert!(
-        e.is_nan() || e >= 1.5,
-        "final position error {e}: it converged"
+    let out = uav_stack()
+        .args(["run", "--mode", "lockstep", "--duration", "5", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(3), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    let line = err.lines().rfind(|l| !l.trim().is_empty()).unwrap();
+    assert_eq!(
+        Some(line),
+        at_eps["diverged"]
+            .as_str()
+            .map(|d| format!("uav-stack: {d}"))
+            .as_deref(),
+        "{at_eps:#}"
     );
 }
 
