@@ -19,7 +19,8 @@ pub mod status {
     pub const FLEW: i32 = 0;
     /// A process gave up, an I/O error, a bad flag.
     pub const FAILED: i32 = 1;
-    /// The configuration breaks a rule; nothing ran.
+    /// The configuration breaks a rule; nothing ran. (clap exits with it
+    /// too for a command line it cannot parse.)
     pub const CONFIG: i32 = 2;
     /// The flight left the sane envelope (`uav_math::envelope`).
     pub const DIVERGED: i32 = 3;
