@@ -506,6 +506,10 @@ fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest(
     }
     sup.kill().unwrap(); // SIGKILL
     let _ = sup.wait();
+    // Hold the dead run's id at once, so that no other test's `uav-stack run` (each cleans
+    // what dead runs of this user left) removes its files before we look at them.
+    let hold =
+        uav_runtime::run_root::RunLock::shared(&run.id).expect("the dead run's lock is free");
     // PDEATHSIG kills the children at once; without it the plant would fly
     // on for the rest of its 60 s and the controllers until stopped. 10 s is
     // a bound for a slow host, not a figure.
@@ -531,6 +535,7 @@ fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest(
     }
     // Something is left (nobody cleaned); `uav-stack clean` removes it.
     assert!(!uav_runtime::ipc::leftovers(&run.id).is_empty());
+    drop(hold);
     let out = run_bounded(
         uav_stack().args(["clean", "--run-id", &run.id]),
         Duration::from_secs(30),

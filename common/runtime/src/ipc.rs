@@ -518,7 +518,7 @@ impl Ipc {
         })
     }
 
-    /// A consumer's subscriber on topic `T`: queue of `T::QOS.consumer_buffer_size` (4 on
+    /// A consumer's subscriber on topic `T`: queue of `T::QOS.consumer_buffer_size` (128 on
     /// control topics, drained every cycle: latest value wins).
     pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<T>, IpcError> {
         self.subscriber_with_buffer(T::QOS.consumer_buffer_size)
@@ -1190,6 +1190,7 @@ mod tests {
         assert!(!l.drain().unwrap());
         assert_eq!(s.latest().unwrap().map(|m| m.omega_rad_s[0]), Some(2.0));
         // woken from another thread while blocked
+        drop(p); // free the publisher slot (max 2) for the thread, before it starts
         let run_id = run.0.clone();
         let h = std::thread::spawn(move || {
             let c = Ipc::new(&run_id, "position").unwrap();
@@ -1197,7 +1198,6 @@ mod tests {
             std::thread::sleep(Duration::from_millis(50));
             p.as_mut().unwrap().send(imu(3.0)).unwrap();
         });
-        drop(p); // free the publisher slot (max 2) for the thread
         assert!(l.wait(Duration::from_secs(5)).unwrap());
         h.join().unwrap();
     }
