@@ -464,19 +464,6 @@ fn malformed_samples_are_rejected_counted_and_harmless() {
     run.assert_nothing_left();
 }
 
-fn alive(pid: i32) -> bool {
-    // A zombie is dead: it runs nothing and holds no lock.
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => !stat
-            .rsplit(')')
-            .next()
-            .unwrap_or("")
-            .trim_start()
-            .starts_with('Z'),
-        Err(_) => false,
-    }
-}
-
 #[test]
 fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest() {
     let _lock = realtime_lock();

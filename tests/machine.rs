@@ -386,18 +386,6 @@ fn a_planted_foreign_owned_iceoryx2_root_is_refused_with_a_clear_error_needs_roo
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-fn alive(pid: i32) -> bool {
-    // A zombie is dead: it runs nothing and holds no lock.
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
-        !stat
-            .rsplit(')')
-            .next()
-            .unwrap_or("")
-            .trim_start()
-            .starts_with('Z')
-    })
-}
-
 #[test]
 fn after_a_sigkilled_supervisor_the_next_run_removes_its_leftovers_and_leaves_live_runs_alone() {
     let _one = serial();
@@ -411,15 +399,8 @@ fn after_a_sigkilled_supervisor_the_next_run_removes_its_leftovers_and_leaves_li
     std::fs::write(&marker, b"").unwrap();
     // A stack whose supervisor is SIGKILLed: its children die with it, its files stay.
     let dead = Run::new("dead");
-    let mut sup = spawn_quiet(&mut dead.run_cmd(&[
-        "--mode",
-        "lockstep",
-        "--duration",
-        "600",
-        "--timeout",
-        "60",
-    ]));
-    let pids = wait_for_stack(&dead.id);
+    let mut sup = start_background_stack(&dead);
+    let pids = stack_pids(&dead.id);
     sup.kill().unwrap();
     let _ = sup.wait();
     let t0 = Instant::now();

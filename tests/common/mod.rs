@@ -356,3 +356,15 @@ pub fn start_background_stack(run: &Run) -> std::process::Child {
     wait_for_stack(&run.id);
     child
 }
+
+/// Whether a process is alive; a zombie is dead (it runs nothing and holds no lock).
+pub fn alive(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        !stat
+            .rsplit(')')
+            .next()
+            .unwrap_or("")
+            .trim_start()
+            .starts_with('Z')
+    })
+}
