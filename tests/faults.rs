@@ -62,7 +62,7 @@ fn field(f: &serde_json::Value, key: &str) -> f64 {
 /// The bound on detecting the death of `process`: the timeout of the
 /// consumer that watches its output, plus that consumer's period, plus the
 /// host's slack (see the top of the file).
-fn detect_bound_ms(config: &uav_runtime::config::Config, process: &str) -> f64 {
+fn detect_bound_ms(config: &uav_config::Config, process: &str) -> f64 {
     let period_ms = |hz: u32| 1e3 / f64::from(hz);
     let (timeout_ms, consumer_hz) = match process {
         // The attitude loop sees the setpoints go stale.
@@ -77,13 +77,13 @@ fn detect_bound_ms(config: &uav_runtime::config::Config, process: &str) -> f64 {
 }
 
 /// The bounds on a restart and on the consumer seeing fresh data again.
-fn restart_bounds_ms(config: &uav_runtime::config::Config) -> (f64, f64) {
+fn restart_bounds_ms(config: &uav_config::Config) -> (f64, f64) {
     let restart = config.supervisor.restart_backoff_ms + RESTART_SLACK_MS;
     (restart, restart + START_SLACK_MS)
 }
 
 /// Checks one fault report against the bounds above.
-fn assert_fault_handled(f: &serde_json::Value, config: &uav_runtime::config::Config) {
+fn assert_fault_handled(f: &serde_json::Value, config: &uav_config::Config) {
     let what = f["process"].as_str().unwrap();
     let detect = field(f, "detect_ms");
     let bound = detect_bound_ms(config, what);

@@ -8,7 +8,7 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use uav_runtime::latency::{from_interval_log, merge, parse_hgrm, read_run_histograms};
+use uav_report::latency::{from_interval_log, merge, parse_hgrm, read_run_histograms};
 
 fn fly(run: &Run, config: &str, seconds: &str) -> serde_json::Value {
     let cfg = run.config("latency.toml", config);

@@ -12,10 +12,10 @@
 use std::sync::atomic::Ordering;
 
 use nalgebra::Vector3;
+use uav_config::Config;
 use uav_math::attitude::AttitudeController;
 use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Header, Imu, ImuTopic, SetpointTopic};
 use uav_runtime::clock::now_ns;
-use uav_runtime::config::Config;
 use uav_runtime::ipc::{Ipc, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_services::input::{Freshness, Input};

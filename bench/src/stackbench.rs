@@ -233,8 +233,8 @@ pub fn run_latency(dir: &Path, summary: &Value) -> Option<Value> {
     if let Some(l) = summary.get("latency").filter(|l| l.is_object()) {
         return Some(l.clone());
     }
-    let rows = uav_runtime::latency::read_run(dir).ok()?;
-    (!rows.is_empty()).then(|| uav_runtime::latency::latency_json(&rows))
+    let rows = uav_report::latency::read_run(dir).ok()?;
+    (!rows.is_empty()).then(|| uav_report::latency::latency_json(&rows))
 }
 
 /// `latency.<process>.<metric>`, also found as `<loop>.<metric>` for a process with several

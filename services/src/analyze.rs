@@ -3,11 +3,11 @@
 //! quantities it shares).
 
 use serde_json::{Value, json};
+use uav_config::Config;
 use uav_math::analysis::Section6;
 use uav_math::attitude::AttitudeController;
 use uav_math::lyapunov::lyapunov;
 use uav_math::position::{PositionController, VirtualState};
-use uav_runtime::config::Config;
 
 use crate::exit::CommandError;
 

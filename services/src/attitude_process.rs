@@ -7,12 +7,12 @@
 //! (plant dead) stops the publishing (the plant then falls back itself).
 
 use nalgebra::Vector3;
+use uav_config::Trigger;
 use uav_math::attitude::AttitudeController;
 use uav_math::position::AttitudeSetpoint as MathSetpoint;
 use uav_math::so3::exp;
 use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Imu, ImuTopic, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::config::Trigger;
 use uav_runtime::ipc::{IpcError, Publisher, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;

@@ -36,10 +36,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::{Value, json};
+use uav_config::Config;
 use uav_math::analysis::Section6;
 use uav_math::sampled::{LinearState, Loop, SampledModel, Timing, Window, WindowSearch};
 use uav_math::sim::{SimSetup, Simulation};
-use uav_runtime::config::Config;
 
 use crate::exit::{CommandError, io_context, status};
 
@@ -752,7 +752,7 @@ pub fn plot(c: &Certificate, path: &Path) -> Result<(), CommandError> {
         .map_err(fail)
     } else {
         draw_chart(
-            uav_runtime::plots::LabelledBitmap::new(path, size).into_drawing_area(),
+            uav_report::plots::LabelledBitmap::new(path, size).into_drawing_area(),
             c,
             &marks,
             lo,

@@ -10,8 +10,8 @@
 
 use std::fmt;
 
+use uav_config::ConfigError;
 use uav_math::envelope::Divergence;
-use uav_runtime::config::ConfigError;
 
 /// The exit statuses.
 pub mod status {

@@ -18,11 +18,11 @@
 //! shows as a non-finite state one step later, and stops the flight there.
 
 use nalgebra::Vector3;
+use uav_config::Trigger;
 use uav_math::envelope::{self, Divergence};
 use uav_math::plant::{ActuatorCommand, Plant, RigidBodyState};
 use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::config::Trigger;
 use uav_runtime::ipc::{IpcError, StateStore, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;

@@ -7,11 +7,11 @@
 //! (bumpless), otherwise it starts as Proposition 1 does.
 
 use nalgebra::Vector3;
+use uav_config::{Config, Trigger};
 use uav_math::position::{PositionController, VirtualState};
 use uav_math::sim::Rates;
 use uav_msgs::{Camera, CameraTopic, PositionSaved, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::config::{Config, Trigger};
 use uav_runtime::ipc::{IpcError, Publisher, StateStore, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;

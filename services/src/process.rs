@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
+use uav_config::Config;
 use uav_runtime::clock::now_ns;
-use uav_runtime::config::Config;
 use uav_runtime::ipc::Ipc;
 use uav_runtime::rt::{RtRequest, apply_and_log};
 use uav_runtime::run_root::{LockError, RunLock};
@@ -245,7 +245,7 @@ pub fn write_timing(
 ) -> Result<(), CommandError> {
     let Some(dir) = out else { return Ok(()) };
     let elapsed = Duration::from_nanos(now_ns().saturating_sub(started_ns));
-    uav_runtime::latency::write_process_report(dir, name, &[timer], elapsed)
+    uav_report::latency::write_process_report(dir, name, &[timer], elapsed)
         .map(|_| ())
         .map_err(io_context(format!(
             "{name}: cannot write its latency report"

@@ -4,8 +4,8 @@ use std::io::Write;
 use std::path::Path;
 
 use nalgebra::Vector3;
+use uav_config::Config;
 use uav_math::sim::{Flight, FlightSummary, SimRow, Simulation, summarize};
-use uav_runtime::config::Config;
 
 use crate::exit::{CommandError, io_context};
 use crate::flight_log::{COLUMNS, Row, format_row};

@@ -117,10 +117,9 @@ impl Run {
     }
 
     /// The configuration the run flew (`config.toml` of its directory).
-    pub fn effective_config(&self) -> uav_runtime::config::Config {
+    pub fn effective_config(&self) -> uav_config::Config {
         let path = self.out("config.toml");
-        uav_runtime::config::Config::load(Some(&path))
-            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        uav_config::Config::load(Some(&path)).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
     }
 
     /// Nothing of this run left in /dev/shm or its iceoryx2 root.

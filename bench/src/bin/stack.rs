@@ -328,7 +328,7 @@ fn run_stack(
             .count();
         applied >= PROCESSES.len()
     });
-    let wakeup_all = uav_runtime::latency::read_run_histograms(&dir)
+    let wakeup_all = uav_report::latency::read_run_histograms(&dir)
         .ok()
         .map(|hs| {
             let w: Vec<&Histogram<u64>> = hs
@@ -336,7 +336,7 @@ fn run_stack(
                 .filter(|(_, _, m, _)| m == "wakeup_lateness")
                 .map(|(_, _, _, h)| h)
                 .collect();
-            uav_runtime::latency::merge(w)
+            uav_report::latency::merge(w)
         })
         .filter(|h| !h.is_empty());
     if let Some(e) = error.as_ref().or(diverged.as_ref()) {
@@ -774,7 +774,7 @@ fn main() {
         let title = format!("wake-up lateness, {}", b.label());
         let mut ok = true;
         for ext in ["png", "svg"] {
-            if let Err(e) = uav_runtime::plots::percentile_plot(
+            if let Err(e) = uav_report::plots::percentile_plot(
                 &out.join(format!("{stem}.{ext}")),
                 &title,
                 &curves,

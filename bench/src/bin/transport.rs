@@ -32,9 +32,10 @@ use std::time::Duration;
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
 use uav_msgs::{Actuator, ActuatorTopic, Imu, ImuTopic};
+use uav_report::latency::Percentiles;
 use uav_runtime::clock::{now_ns, sleep_until_ns};
 use uav_runtime::ipc::{self, Ipc, Wakeup};
-use uav_runtime::latency::{self, Percentiles};
+use uav_runtime::latency;
 use uav_runtime::rt::{self, RtRequest};
 
 const KINDS: [&str; 5] = ["iox-poll", "iox-event", "unix-dgram", "udp", "pipe"];
@@ -824,7 +825,7 @@ fn main() {
                     "default idle"
                 }
             );
-            uav_runtime::plots::percentile_plot(
+            uav_report::plots::percentile_plot(
                 &out.join(format!("percentiles.{cond}.{ext}")),
                 &title,
                 &curves,

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use uav_runtime::config::Config;
+use uav_config::Config;
 use uav_services::exit::CommandError;
 use uav_services::process::Mode;
 use uav_services::supervisor::RunOptions;

@@ -19,9 +19,9 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
+use uav_config::Config;
 use uav_msgs::{PlantSaved, PositionSaved, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::config::Config;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::run_root::{self, LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested};
@@ -537,12 +537,12 @@ fn write_report(
     summary["diverged"] = diverged.clone();
     // Latency: every process's histograms merged into latency.md and the
     // summary; then the plots.
-    let latency = uav_runtime::latency::merge_run(dir).map_err(io_context(format!(
+    let latency = uav_report::latency::merge_run(dir).map_err(io_context(format!(
         "cannot merge the latency reports in {}",
         dir.display()
     )))?;
     summary["latency"] = latency;
-    let plots = uav_runtime::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
+    let plots = uav_report::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
     summary["plots"] = json!(
         plots
             .iter()

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 use serde_json::json;
-use uav_runtime::config::{Config, Trigger};
+use uav_config::{Config, Trigger};
 
 use super::{Proc, RunOptions, faults};
 use crate::exit::CommandError;
@@ -52,7 +52,7 @@ fn releases(
     let Some(origin) = origin_ns else {
         return Ok(serde_json::Value::Null);
     };
-    let path = uav_runtime::latency::process_json_path(dir, name);
+    let path = uav_report::latency::process_json_path(dir, name);
     let report: LatencyReport = std::fs::read_to_string(&path)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())

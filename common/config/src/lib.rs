@@ -644,7 +644,7 @@ impl Config {
                 "must be >= 1 when supervisor.restart is on",
             ));
         }
-        let cores = crate::rt::online_cores();
+        let cores = uav_runtime::rt::online_cores();
         for (key, c) in [
             ("cores.plant", self.cores.plant),
             ("cores.position", self.cores.position),

@@ -523,13 +523,13 @@ mod tests {
     #[test]
     fn percentile_plots_are_written_as_png_and_svg() {
         let d = tmp("pct");
-        let mut a = latency::new_histogram();
-        let mut b = latency::new_histogram();
+        let mut a = uav_runtime::latency::new_histogram();
+        let mut b = uav_runtime::latency::new_histogram();
         for i in 1..5000u64 {
             a.record(200 + i % 300).unwrap();
             b.record(30_000 + (i * i) % 90_000).unwrap();
         }
-        let empty = latency::new_histogram();
+        let empty = uav_runtime::latency::new_histogram();
         let curves = vec![
             ("iceoryx2".to_string(), &a),
             ("udp".to_string(), &b),
@@ -551,7 +551,8 @@ mod tests {
     #[test]
     fn a_run_directory_gets_latency_and_flight_plots() {
         let d = tmp("run");
-        let mut t = latency::LoopTimer::new("attitude", 1_000_000, None, &["imu"], &[]);
+        let mut t =
+            uav_runtime::latency::LoopTimer::new("attitude", 1_000_000, None, &["imu"], &[]);
         for k in 0..200u64 {
             let r = 1_000_000 * k;
             t.on_release(r, r + 3_000 + k, 0);

@@ -1,0 +1,712 @@
+//! The latency files of a run: each process's histograms as HdrHistogram V2 interval logs and
+//! `.hgrm` percentile files with its `<process>.latency.json`, and the merge of a run directory
+//! into `latency.md` and the `latency` block of `summary.json`. The histograms themselves are
+//! recorded in the loops by `uav_runtime::latency`.
+//!
+//! # Files
+//!
+//! [`write_process_report`] writes, for each loop and metric, `<dir>/<process>.<loop>.<metric>.hlog`
+//! (an HdrHistogram interval log with one interval for the whole run, V2 deflate-compressed,
+//! base64) and `.hgrm` (the four-column percentile distribution `Value Percentile TotalCount
+//! 1/(1-Percentile)` that HdrHistogram's plotter reads, values in microseconds), and
+//! `<dir>/<process>.latency.json`. [`merge_run`] turns a run directory into `latency.md` and the
+//! `latency` block of `summary.json`.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::io;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use base64::Engine as _;
+use hdrhistogram::Histogram;
+use hdrhistogram::serialization::interval_log::{
+    IntervalLogHistogram, IntervalLogIterator, IntervalLogWriterBuilder, LogEntry, Tag,
+};
+use hdrhistogram::serialization::{Deserializer, V2DeflateSerializer};
+use serde_json::{Value, json};
+
+use uav_runtime::latency::{HIST_SIGFIG, LoopTimer, new_histogram};
+
+/// `.hgrm` values are divided by this (ns to µs), as HdrHistogram's "value unit ratio".
+pub const HGRM_UNIT_RATIO: f64 = 1000.0;
+/// Percentile ticks per half distance in `.hgrm` files (HdrHistogram's default).
+pub const HGRM_TICKS_PER_HALF: u32 = 5;
+
+// Serialisation
+
+/// Percentiles of a histogram as stored in the JSON summaries (ns).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Percentiles {
+    pub n: u64,
+    pub p50_ns: u64,
+    pub p90_ns: u64,
+    pub p99_ns: u64,
+    pub p99_9_ns: u64,
+    pub p99_99_ns: u64,
+    pub max_ns: u64,
+}
+
+impl Percentiles {
+    pub fn of(h: &Histogram<u64>) -> Percentiles {
+        let q = |x| {
+            if h.is_empty() {
+                0
+            } else {
+                h.value_at_quantile(x)
+            }
+        };
+        Percentiles {
+            n: h.len(),
+            p50_ns: q(0.5),
+            p90_ns: q(0.9),
+            p99_ns: q(0.99),
+            p99_9_ns: q(0.999),
+            p99_99_ns: q(0.9999),
+            max_ns: if h.is_empty() { 0 } else { h.max() },
+        }
+    }
+
+    fn to_json(self) -> serde_json::Map<String, Value> {
+        let mut m = serde_json::Map::new();
+        m.insert("n".into(), json!(self.n));
+        m.insert("p50_ns".into(), json!(self.p50_ns));
+        m.insert("p90_ns".into(), json!(self.p90_ns));
+        m.insert("p99_ns".into(), json!(self.p99_ns));
+        m.insert("p99_9_ns".into(), json!(self.p99_9_ns));
+        m.insert("p99_99_ns".into(), json!(self.p99_99_ns));
+        m.insert("max_ns".into(), json!(self.max_ns));
+        m
+    }
+}
+
+fn invalid(msg: impl Into<String>) -> io::Error {
+    io::Error::new(io::ErrorKind::InvalidData, msg.into())
+}
+
+/// An HdrHistogram interval log holding `h` as one interval of `duration` starting at 0 (after
+/// the BaseTime), tagged `tag` (no spaces, commas or colons), V2 deflate-compressed, base64.
+pub fn to_interval_log(h: &Histogram<u64>, tag: &str, duration: Duration) -> io::Result<String> {
+    let mut buf = Vec::new();
+    let mut ser = V2DeflateSerializer::new();
+    {
+        let mut w = IntervalLogWriterBuilder::new()
+            .add_comment(&format!("uav-rt {tag}: values in ns"))
+            .with_base_time(std::time::UNIX_EPOCH)
+            .with_max_value_divisor(HGRM_UNIT_RATIO)
+            .begin_log_with(&mut buf, &mut ser)?;
+        let t = Tag::new(tag).ok_or_else(|| invalid(format!("bad tag `{tag}`")))?;
+        w.write_histogram(h, Duration::ZERO, duration, Some(t))
+            .map_err(|e| invalid(format!("{e:?}")))?;
+    }
+    String::from_utf8(buf).map_err(|e| invalid(e.to_string()))
+}
+
+fn decode(ih: &IntervalLogHistogram<'_>) -> io::Result<Histogram<u64>> {
+    let bytes = base64::engine::general_purpose::STANDARD
+        .decode(ih.encoded_histogram())
+        .map_err(|e| invalid(format!("base64: {e}")))?;
+    Deserializer::new()
+        .deserialize(&mut io::Cursor::new(bytes))
+        .map_err(|e| invalid(format!("histogram: {e:?}")))
+}
+
+/// Reads an interval log back: the sum (exact `add`) of all its intervals.
+pub fn from_interval_log(text: &str) -> io::Result<Histogram<u64>> {
+    let mut sum = new_histogram();
+    let mut any = false;
+    for entry in IntervalLogIterator::new(text.as_bytes()) {
+        match entry.map_err(|e| invalid(format!("interval log: {e:?}")))? {
+            LogEntry::Interval(ih) => {
+                sum.add(decode(&ih)?)
+                    .map_err(|e| invalid(format!("add: {e:?}")))?;
+                any = true;
+            }
+            LogEntry::StartTime(_) | LogEntry::BaseTime(_) => {}
+        }
+    }
+    if any {
+        Ok(sum)
+    } else {
+        Err(invalid("interval log has no histogram"))
+    }
+}
+
+/// HdrHistogram's sub-bucket count for [`HIST_SIGFIG`]: the next power of two of `2 * 10^sigfig`.
+fn sub_bucket_count() -> u32 {
+    (2.0 * 10f64.powi(HIST_SIGFIG as i32)).log2().ceil().exp2() as u32
+}
+
+/// The `.hgrm` percentile distribution of `h` (HdrHistogram's `outputPercentileDistribution`
+/// with 5 ticks per half distance and values in µs).
+pub fn to_hgrm(h: &Histogram<u64>) -> String {
+    let r = HGRM_UNIT_RATIO;
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "{:>12} {:>14} {:>10} {:>14}\n\n",
+        "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
+    );
+    let mut total = 0u64;
+    if !h.is_empty() {
+        for v in h.iter_quantiles(HGRM_TICKS_PER_HALF) {
+            total += v.count_since_last_iteration();
+            let value = v.value_iterated_to() as f64 / r;
+            let q = v.quantile_iterated_to();
+            if q < 1.0 {
+                let _ = writeln!(
+                    s,
+                    "{value:12.3} {q:2.12} {total:10} {:14.2}",
+                    1.0 / (1.0 - q)
+                );
+            } else {
+                let _ = writeln!(s, "{value:12.3} {q:2.12} {total:10}");
+            }
+        }
+    }
+    let (mean, sd, max) = if h.is_empty() {
+        (0.0, 0.0, 0.0)
+    } else {
+        (h.mean() / r, h.stdev() / r, h.max() as f64 / r)
+    };
+    let _ = writeln!(s, "#[Mean    = {mean:12.3}, StdDeviation   = {sd:12.3}]");
+    let _ = writeln!(
+        s,
+        "#[Max     = {max:12.3}, Total count    = {:12}]",
+        h.len()
+    );
+    let _ = writeln!(
+        s,
+        "#[Buckets = {:12}, SubBuckets     = {:12}]",
+        h.buckets(),
+        sub_bucket_count()
+    );
+    s
+}
+
+/// One row of a `.hgrm` file.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HgrmRow {
+    /// µs.
+    pub value: f64,
+    /// Quantile, 0..=1.
+    pub percentile: f64,
+    pub total_count: u64,
+    /// `1/(1-Percentile)`; `None` on the last row (percentile 1).
+    pub inverse: Option<f64>,
+}
+
+/// A parsed `.hgrm` file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hgrm {
+    pub rows: Vec<HgrmRow>,
+    pub mean: f64,
+    pub std_deviation: f64,
+    pub max: f64,
+    pub total_count: u64,
+    pub buckets: u64,
+    pub sub_buckets: u64,
+}
+
+fn footer_fields(line: &str) -> Vec<(String, String)> {
+    line.trim_start_matches("#[")
+        .trim_end_matches(']')
+        .split(',')
+        .filter_map(|kv| {
+            let (k, v) = kv.split_once('=')?;
+            Some((k.trim().to_string(), v.trim().to_string()))
+        })
+        .collect()
+}
+
+/// Parses a `.hgrm` file: the header line, rows of four columns (three on the last row), and
+/// the three footer lines. Strict: any other line is an error.
+pub fn parse_hgrm(text: &str) -> io::Result<Hgrm> {
+    let mut out = Hgrm {
+        rows: Vec::new(),
+        mean: f64::NAN,
+        std_deviation: f64::NAN,
+        max: f64::NAN,
+        total_count: 0,
+        buckets: 0,
+        sub_buckets: 0,
+    };
+    let mut header = false;
+    let mut footers = 0;
+    for (i, line) in text.lines().enumerate() {
+        let t = line.trim();
+        let bad = |what: &str| invalid(format!("hgrm line {}: {what}: `{line}`", i + 1));
+        if t.is_empty() {
+            continue;
+        }
+        if t.starts_with("#[") {
+            for (k, v) in footer_fields(t) {
+                let f = || v.parse::<f64>().map_err(|_| bad("number"));
+                let n = || v.parse::<u64>().map_err(|_| bad("count"));
+                match k.as_str() {
+                    "Mean" => out.mean = f()?,
+                    "StdDeviation" => out.std_deviation = f()?,
+                    "Max" => out.max = f()?,
+                    "Total count" => out.total_count = n()?,
+                    "Buckets" => out.buckets = n()?,
+                    "SubBuckets" => out.sub_buckets = n()?,
+                    _ => return Err(bad("unknown footer field")),
+                }
+            }
+            footers += 1;
+            continue;
+        }
+        let cols: Vec<&str> = t.split_whitespace().collect();
+        if cols == ["Value", "Percentile", "TotalCount", "1/(1-Percentile)"] {
+            header = true;
+            continue;
+        }
+        if !header || footers > 0 || !(cols.len() == 3 || cols.len() == 4) {
+            return Err(bad("not a four-column row"));
+        }
+        let num = |s: &str| s.parse::<f64>().map_err(|_| bad("number"));
+        out.rows.push(HgrmRow {
+            value: num(cols[0])?,
+            percentile: num(cols[1])?,
+            total_count: cols[2].parse().map_err(|_| bad("count"))?,
+            inverse: if cols.len() == 4 {
+                Some(num(cols[3])?)
+            } else {
+                None
+            },
+        });
+    }
+    if !header || footers != 3 {
+        return Err(invalid("hgrm: missing header or footer"));
+    }
+    Ok(out)
+}
+
+/// Exact merge of histograms (HdrHistogram `add`): the same metric from several processes.
+pub fn merge<'a>(hists: impl IntoIterator<Item = &'a Histogram<u64>>) -> Histogram<u64> {
+    let mut sum = new_histogram();
+    for h in hists {
+        sum.add(h).expect("histograms of the same bounds add");
+    }
+    sum
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reports
+
+/// File stem of one metric: `<process>.<loop>.<metric>`.
+pub fn metric_stem(process: &str, loop_name: &str, metric: &str) -> String {
+    format!("{process}.{loop_name}.{metric}")
+}
+
+/// Path of a process's JSON summary: `<dir>/<process>.latency.json`.
+pub fn process_json_path(dir: &Path, process: &str) -> PathBuf {
+    dir.join(format!("{process}.latency.json"))
+}
+
+/// Writes the timing report of process `process`: for every loop and metric
+/// `<dir>/<process>.<loop>.<metric>.hlog` and `.hgrm`, and `<dir>/<process>.latency.json`:
+///
+/// ```text
+/// { "process": .., "loops": [ { "loop": .., "period_ns", "deadline_ns", "cycles",
+///   "published", "skipped", "first_release_ns", "last_release_ns", "misses",
+///   "longest_miss_run", "duration_ns",
+///   "metrics": { "<metric>": { "n", "p50_ns", "p90_ns", "p99_ns", "p99_9_ns", "p99_99_ns",
+///   "max_ns", "misses", "longest_miss_run", "skipped", "hlog", "hgrm" } } } ] }
+/// ```
+///
+/// `duration` is the time the loops ran (the interval's length in the logs). Returns the JSON.
+pub fn write_process_report(
+    dir: &Path,
+    process: &str,
+    loops: &[&LoopTimer],
+    duration: Duration,
+) -> io::Result<Value> {
+    std::fs::create_dir_all(dir)?;
+    let mut jloops = Vec::new();
+    for lt in loops {
+        let mut metrics = serde_json::Map::new();
+        for m in lt.metrics() {
+            let stem = metric_stem(process, lt.name(), &m.name);
+            let hlog = format!("{stem}.hlog");
+            let hgrm = format!("{stem}.hgrm");
+            std::fs::write(dir.join(&hlog), to_interval_log(&m.hist, &stem, duration)?)?;
+            std::fs::write(dir.join(&hgrm), to_hgrm(&m.hist))?;
+            let mut j = Percentiles::of(&m.hist).to_json();
+            j.insert("misses".into(), json!(lt.misses()));
+            j.insert("longest_miss_run".into(), json!(lt.longest_miss_run()));
+            j.insert("skipped".into(), json!(lt.skipped()));
+            j.insert("hlog".into(), json!(hlog));
+            j.insert("hgrm".into(), json!(hgrm));
+            metrics.insert(m.name.clone(), Value::Object(j));
+        }
+        jloops.push(json!({
+            "loop": lt.name(),
+            "period_ns": lt.period_ns(),
+            "deadline_ns": lt.deadline_ns(),
+            "cycles": lt.cycles(),
+            "published": lt.published(),
+            "skipped": lt.skipped(),
+            "first_release_ns": lt.first_release_ns(),
+            "last_release_ns": lt.last_release_ns(),
+            "misses": lt.misses(),
+            "longest_miss_run": lt.longest_miss_run(),
+            "duration_ns": duration.as_nanos() as u64,
+            "metrics": Value::Object(metrics),
+        }));
+    }
+    let out = json!({ "process": process, "loops": jloops });
+    std::fs::write(
+        process_json_path(dir, process),
+        serde_json::to_string_pretty(&out).map_err(|e| invalid(e.to_string()))? + "\n",
+    )?;
+    Ok(out)
+}
+
+/// One row of the merged report.
+#[derive(Debug, Clone)]
+pub struct LatencyRow {
+    pub process: String,
+    pub loop_name: String,
+    pub metric: String,
+    pub p: Percentiles,
+    pub misses: u64,
+    pub longest_miss_run: u64,
+}
+
+/// The process name of merged rows.
+pub const ALL_PROCESSES: &str = "all";
+
+/// `(process, loop, metric, histogram)`.
+pub type NamedHistogram = (String, String, String, Histogram<u64>);
+
+/// Every histogram of a run directory: `(process, loop, metric, histogram)` read from the
+/// `.hlog` files that the `<process>.latency.json` reports list, in process name order.
+pub fn read_run_histograms(dir: &Path) -> io::Result<Vec<NamedHistogram>> {
+    Ok(read_reports(dir)?
+        .into_iter()
+        .map(|r| (r.process, r.loop_name, r.metric, r.hist))
+        .collect())
+}
+
+struct ReportEntry {
+    process: String,
+    loop_name: String,
+    metric: String,
+    hist: Histogram<u64>,
+    misses: u64,
+    longest_miss_run: u64,
+}
+
+fn read_reports(dir: &Path) -> io::Result<Vec<ReportEntry>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.ends_with(".latency.json"))
+        })
+        .collect();
+    files.sort();
+    let mut out = Vec::new();
+    for f in files {
+        let text = std::fs::read_to_string(&f)?;
+        let v: Value =
+            serde_json::from_str(&text).map_err(|e| invalid(format!("{}: {e}", f.display())))?;
+        let process = v["process"]
+            .as_str()
+            .ok_or_else(|| invalid(format!("{}: no process", f.display())))?
+            .to_string();
+        for l in v["loops"].as_array().into_iter().flatten() {
+            let loop_name = l["loop"].as_str().unwrap_or("").to_string();
+            let misses = l["misses"].as_u64().unwrap_or(0);
+            let run = l["longest_miss_run"].as_u64().unwrap_or(0);
+            for (metric, m) in l["metrics"].as_object().into_iter().flatten() {
+                let hlog = m["hlog"]
+                    .as_str()
+                    .ok_or_else(|| invalid(format!("{}: {metric}: no hlog", f.display())))?;
+                let hist = from_interval_log(&std::fs::read_to_string(dir.join(hlog))?)?;
+                out.push(ReportEntry {
+                    process: process.clone(),
+                    loop_name: loop_name.clone(),
+                    metric: metric.clone(),
+                    hist,
+                    misses,
+                    longest_miss_run: run,
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Reads every `<process>.latency.json` of a run directory (and their `.hlog` files), in process
+/// name order. For a metric that two or more processes have (wake-up lateness, execution,
+/// response, ...) it adds a row of process [`ALL_PROCESSES`] with the exact merge (`add`) of their
+/// histograms (misses summed, longest run the largest).
+pub fn read_run(dir: &Path) -> io::Result<Vec<LatencyRow>> {
+    let mut rows = Vec::new();
+    let mut by_metric: BTreeMap<String, (Vec<Histogram<u64>>, u64, u64)> = BTreeMap::new();
+    for e in read_reports(dir)? {
+        rows.push(LatencyRow {
+            process: e.process,
+            loop_name: e.loop_name,
+            metric: e.metric.clone(),
+            p: Percentiles::of(&e.hist),
+            misses: e.misses,
+            longest_miss_run: e.longest_miss_run,
+        });
+        let m = by_metric.entry(e.metric).or_default();
+        m.0.push(e.hist);
+        m.1 += e.misses;
+        m.2 = m.2.max(e.longest_miss_run);
+    }
+    for (metric, (hists, misses, run)) in by_metric {
+        if hists.len() >= 2 {
+            rows.push(LatencyRow {
+                process: ALL_PROCESSES.to_string(),
+                loop_name: "*".to_string(),
+                metric,
+                p: Percentiles::of(&merge(&hists)),
+                misses,
+                longest_miss_run: run,
+            });
+        }
+    }
+    Ok(rows)
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1000.0)
+}
+
+/// The markdown table of `rows` (values in µs).
+pub fn latency_markdown(rows: &[LatencyRow]) -> String {
+    let mut s = String::from(
+        "# Latency\n\nValues in µs. Misses count responses over the loop's deadline and releases \
+         skipped after an overrun (longest run of consecutive misses in brackets). Rows `all` \
+         merge the same metric of every process exactly.\n\n\
+         | process | loop | metric | n | p50 | p90 | p99 | p99.9 | p99.99 | max | misses |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({}) |",
+            r.process,
+            r.loop_name,
+            r.metric,
+            r.p.n,
+            us(r.p.p50_ns),
+            us(r.p.p90_ns),
+            us(r.p.p99_ns),
+            us(r.p.p99_9_ns),
+            us(r.p.p99_99_ns),
+            us(r.p.max_ns),
+            r.misses,
+            r.longest_miss_run
+        );
+    }
+    s
+}
+
+/// The `latency` block of `summary.json`: `{<process>: {<metric>: {n, p50_ns, p90_ns, p99_ns,
+/// p99_9_ns, p99_99_ns, max_ns, misses, longest_miss_run}}}`. A process with several loops has
+/// its metrics keyed `<loop>.<metric>` (the stack's processes have one loop each).
+pub fn latency_json(rows: &[LatencyRow]) -> Value {
+    let mut loops_of: BTreeMap<&str, std::collections::BTreeSet<&str>> = BTreeMap::new();
+    for r in rows {
+        loops_of.entry(&r.process).or_default().insert(&r.loop_name);
+    }
+    let mut out = serde_json::Map::new();
+    for r in rows {
+        let key = if loops_of[r.process.as_str()].len() > 1 {
+            format!("{}.{}", r.loop_name, r.metric)
+        } else {
+            r.metric.clone()
+        };
+        let mut m = r.p.to_json();
+        m.insert("misses".into(), json!(r.misses));
+        m.insert("longest_miss_run".into(), json!(r.longest_miss_run));
+        out.entry(r.process.clone())
+            .or_insert_with(|| Value::Object(Default::default()))
+            .as_object_mut()
+            .expect("object")
+            .insert(key, Value::Object(m));
+    }
+    Value::Object(out)
+}
+
+/// Merges the per-process reports of run directory `dir` into `<dir>/latency.md` and returns
+/// the `latency` block for `summary.json` (see [`latency_json`]).
+pub fn merge_run(dir: &Path) -> io::Result<Value> {
+    let rows = read_run(dir)?;
+    std::fs::write(dir.join("latency.md"), latency_markdown(&rows))?;
+    Ok(latency_json(&rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample_histogram(seed: u64, n: u64) -> Histogram<u64> {
+        let mut h = new_histogram();
+        let mut x = seed;
+        for _ in 0..n {
+            // xorshift: a long-tailed spread from 1 µs to ~10 ms
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let v = 1_000 + (x % 1000) * (x % 1000) * (x % 10 + 1);
+            uav_runtime::latency::record_clamped(&mut h, v);
+        }
+        h
+    }
+
+    const MS: u64 = 1_000_000;
+
+    /// Runs a 1 kHz loop on a synthetic clock: each cycle takes `exec(k)` ns from its release.
+    fn run(timer: &mut LoopTimer, cycles: u64, exec: impl Fn(u64) -> u64) {
+        let mut p = uav_runtime::periodic::Periodic::new(MS, 10 * MS, 0);
+        let mut now = 10 * MS;
+        for k in 0..cycles {
+            let (_, release, skipped) = p.advance(now);
+            let start = now.max(release) + 2_000;
+            timer.on_release(release, start, skipped);
+            let publish = start + exec(k);
+            timer.on_publish(publish);
+            if timer.inputs() > 0 {
+                timer.record_input_age(0, publish - release + 500_000);
+            }
+            now = publish;
+        }
+    }
+
+    #[test]
+    fn hgrm_parses_in_four_columns_and_agrees_with_the_v2_log() {
+        let h = sample_histogram(7, 20_000);
+        let log = to_interval_log(&h, "plant.physics.response", Duration::from_secs(20)).unwrap();
+        assert!(log.contains("#[BaseTime:"));
+        let back = from_interval_log(&log).unwrap();
+        assert_eq!(back, h);
+        let text = to_hgrm(&h);
+        assert!(text.starts_with("       Value     Percentile TotalCount 1/(1-Percentile)\n\n"));
+        // the log's histogram prints the same distribution
+        assert_eq!(to_hgrm(&back), text);
+        let g = parse_hgrm(&text).unwrap();
+        assert!(g.rows.len() > 20);
+        let last = g.rows.last().unwrap();
+        assert_eq!(last.percentile, 1.0);
+        assert_eq!(last.inverse, None);
+        assert!(
+            g.rows[..g.rows.len() - 1]
+                .iter()
+                .all(|r| r.inverse.is_some())
+        );
+        assert_eq!(last.total_count, h.len());
+        assert_eq!(g.total_count, h.len());
+        assert_eq!((g.buckets, g.sub_buckets), (h.buckets() as u64, 2048));
+        assert!((g.max - h.max() as f64 / 1000.0).abs() < 1e-3);
+        assert!((g.mean - h.mean() / 1000.0).abs() < 1e-3);
+        for r in &g.rows {
+            // every row is the log's value at that percentile, in µs
+            let v = back.value_at_quantile(r.percentile);
+            assert!(
+                (r.value - v as f64 / 1000.0).abs() <= back.equivalent_range(v) as f64 / 1000.0,
+                "{r:?} vs {v}"
+            );
+            assert_eq!(
+                r.total_count,
+                back.count_between(0, back.highest_equivalent(v))
+            );
+        }
+        assert!(parse_hgrm("garbage\n").is_err());
+    }
+
+    #[test]
+    fn merging_histograms_of_several_processes_is_exact() {
+        let parts: Vec<_> = (1..=3).map(|s| sample_histogram(s, 5_000 * s)).collect();
+        let merged = merge(&parts);
+        assert_eq!(merged.len(), parts.iter().map(|h| h.len()).sum::<u64>());
+        // bucket by bucket equal to recording everything into one histogram
+        let mut all = new_histogram();
+        for s in 1..=3 {
+            all.add(sample_histogram(s, 5_000 * s)).unwrap();
+        }
+        assert_eq!(merged, all);
+        for v in merged.iter_recorded() {
+            let c: u64 = parts
+                .iter()
+                .map(|h| h.count_at(v.value_iterated_to()))
+                .sum();
+            assert_eq!(v.count_at_value(), c);
+        }
+    }
+
+    #[test]
+    fn a_run_directory_merges_into_latency_md_and_the_summary_block() {
+        let dir = std::env::temp_dir().join(format!("uav-latency-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut att = LoopTimer::new("attitude", MS, None, &["imu", "setpoint"], &[]);
+        run(&mut att, 500, |k| if k == 100 { 2_500_000 } else { 50_000 });
+        let mut pos = LoopTimer::new("position", 20 * MS, None, &["camera"], &[]);
+        run(&mut pos, 50, |_| 30_000);
+        let mut plant = LoopTimer::new("plant", MS, None, &[], &["end_to_end_imu"]);
+        run(&mut plant, 300, |_| 10_000);
+        plant.record(0, 123_000);
+        let d = Duration::from_secs(1);
+        write_process_report(&dir, "attitude", &[&att], d).unwrap();
+        write_process_report(&dir, "position", &[&pos], d).unwrap();
+        write_process_report(&dir, "plant", &[&plant], d).unwrap();
+        for f in [
+            "attitude.attitude.response.hlog",
+            "attitude.attitude.input_age_imu.hgrm",
+            "plant.plant.end_to_end_imu.hgrm",
+            "plant.latency.json",
+        ] {
+            assert!(dir.join(f).is_file(), "{f}");
+        }
+        let v = merge_run(&dir).unwrap();
+        let r = &v["attitude"]["response"];
+        assert_eq!(r["n"], json!(500 + att.skipped()));
+        assert_eq!(r["misses"], json!(att.misses()));
+        assert!(att.misses() >= 2);
+        assert_eq!(r["longest_miss_run"], json!(att.longest_miss_run()));
+        assert_eq!(v["plant"]["end_to_end_imu"]["n"], json!(1));
+        assert_eq!(
+            v["all"]["wakeup_lateness"]["n"],
+            json!(att.metric("wakeup_lateness").unwrap().len() + 50 + 300)
+        );
+        for k in [
+            "n",
+            "p50_ns",
+            "p90_ns",
+            "p99_ns",
+            "p99_9_ns",
+            "p99_99_ns",
+            "max_ns",
+            "misses",
+            "longest_miss_run",
+        ] {
+            assert!(v["position"]["execution"][k].is_u64(), "{k}");
+        }
+        let md = std::fs::read_to_string(dir.join("latency.md")).unwrap();
+        let row = format!(
+            "| attitude | attitude | response | {} |",
+            500 + att.skipped()
+        );
+        assert!(md.contains(&row), "{md}");
+        // hgrm files of the run parse and agree with their logs
+        let h = from_interval_log(
+            &std::fs::read_to_string(dir.join("position.position.execution.hlog")).unwrap(),
+        )
+        .unwrap();
+        let g = parse_hgrm(
+            &std::fs::read_to_string(dir.join("position.position.execution.hgrm")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(g.total_count, h.len());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
