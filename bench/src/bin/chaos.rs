@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::Instant;
 
+use clap::Parser;
 use serde_json::{Value, json};
 use uav_bench::stackbench::{self as sb, num};
 
@@ -32,53 +33,58 @@ const MAX_RESTARTS: u32 = 100_000;
 /// The recovery band of `recover_s` (the supervisor's).
 const BAND_M: f64 = 0.05;
 
-#[derive(Debug, Clone)]
+/// Chaos soak: hundreds of random SIGKILLs through `uav-stack run --chaos`, survival and
+/// recovery percentiles.
+///
+/// The kills are spread over several runs of `uav-stack run --mode realtime --chaos K --seed S`
+/// (run i gets seed S + i), each 4 + K * gap s long: the supervisor places its K kills at random
+/// between 2 s after the start and 2 s before the end, at least 0.5 s apart, so the mean time
+/// between kills is about the gap. The runs use the stack's default configuration except
+/// `[supervisor] max_restarts` (raised so the restart policy never ends the soak) and, with
+/// `--fifo`, `[realtime] fifo_priority`. Needs the stack's binaries next to this one
+/// (`cargo build --release` first).
+///
+/// Writes <out>/chaos/report.md and report.json; each run's directory stays under
+/// <out>/chaos/runs/.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "chaos", args_override_self = true)]
 struct Args {
+    /// SIGKILLs over the whole soak (at least 1).
+    #[arg(long, value_name = "N", default_value_t = 200,
+          value_parser = clap::value_parser!(u32).range(1..))]
     kills: u32,
+    /// Seed of the first run's kill schedule; run i uses seed S + i.
+    #[arg(long, value_name = "S", default_value_t = 1)]
     seed: u64,
+    /// SIGKILLs per run of `uav-stack run` (at least 1); the last run takes what is left.
+    #[arg(long, value_name = "K", default_value_t = 20,
+          value_parser = clap::value_parser!(u32).range(1..))]
     per_run: u32,
+    /// Mean time between two kills of a run, in seconds (at least 0.51: the supervisor keeps
+    /// kills 0.5 s apart).
+    #[arg(long, value_name = "G", default_value_t = 1.5, value_parser = gap_s)]
     gap_s: f64,
+    /// SCHED_FIFO priority of the stack's loops, written as `[realtime] fifo_priority`
+    /// (1..=99); 0 leaves the stack's default configuration.
+    #[arg(long, value_name = "PRIO", default_value_t = 0,
+          value_parser = clap::value_parser!(i32).range(0..=99))]
     fifo: i32,
+    /// Results directory: the report goes to DIR/chaos.
+    #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
 }
 
-fn usage() -> ! {
-    eprintln!(
-        "usage: chaos [--kills N] [--seed S] [--per-run K] [--gap-s G] [--fifo PRIO] [--out DIR]"
-    );
-    std::process::exit(2)
-}
-
-fn parse_args() -> Args {
-    let mut a = Args {
-        kills: 200,
-        seed: 1,
-        per_run: 20,
-        gap_s: 1.5,
-        fifo: 0,
-        out: PathBuf::from("results"),
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(k) = it.next() {
-        let mut v = || it.next().unwrap_or_else(|| usage());
-        match k.as_str() {
-            "--kills" => a.kills = v().parse().unwrap_or_else(|_| usage()),
-            "--seed" => a.seed = v().parse().unwrap_or_else(|_| usage()),
-            "--per-run" => a.per_run = v().parse().unwrap_or_else(|_| usage()),
-            "--gap-s" => a.gap_s = v().parse().unwrap_or_else(|_| usage()),
-            "--fifo" => a.fifo = v().parse().unwrap_or_else(|_| usage()),
-            "--out" => a.out = PathBuf::from(v()),
-            _ => usage(),
-        }
+/// `--gap-s`: a finite number of seconds, at least the supervisor's kill spacing plus 10 ms.
+fn gap_s(v: &str) -> Result<f64, String> {
+    let g: f64 = v.parse().map_err(|e| format!("{e}"))?;
+    if g.is_finite() && g >= SPACING_S + 0.01 {
+        Ok(g)
+    } else {
+        Err(format!(
+            "seconds between kills must be finite and at least {} (kills are at least {SPACING_S} s apart)",
+            SPACING_S + 0.01
+        ))
     }
-    if a.kills == 0
-        || a.per_run == 0
-        || !(a.gap_s.is_finite() && a.gap_s >= SPACING_S + 0.01)
-        || !(0..=99).contains(&a.fifo)
-    {
-        usage()
-    }
-    a
 }
 
 /// One run of the soak.
@@ -211,7 +217,7 @@ const METRICS: [(&str, &str, usize); 8] = [
 ];
 
 fn main() {
-    let a = parse_args();
+    let a = Args::parse();
     let stack = match sb::find_stack() {
         Ok(s) => s,
         Err(e) => {
@@ -433,4 +439,23 @@ fn main() {
         "percentiles": jpct,
     });
     uav_bench::write_report(&out, &md, &report);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_well_formed() {
+        Args::command().debug_assert();
+    }
+
+    #[test]
+    fn defaults_are_the_documented_ones() {
+        let a = Args::try_parse_from(["chaos"]).unwrap();
+        assert_eq!((a.kills, a.seed, a.per_run, a.fifo), (200, 1, 20, 0));
+        assert_eq!(a.gap_s, 1.5);
+        assert_eq!(a.out, PathBuf::from("results"));
+    }
 }

@@ -23,6 +23,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use clap::Parser;
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
 use uav_bench::stackbench::{self as sb, Cyclic, CyclicStats, field, metric, process, us};
@@ -30,56 +31,98 @@ use uav_bench::stackbench::{self as sb, Cyclic, CyclicStats, field, metric, proc
 const PROCESSES: [&str; 3] = ["plant", "position", "attitude"];
 const TRIGGERS: [&str; 2] = ["timer", "event"];
 
+/// The real stack under load, beside `cyclictest` in the same conditions.
+///
+/// Conditions: {idle, one core loaded, both cores loaded} x {SCHED_OTHER, SCHED_FIFO where
+/// allowed (root or `ulimit -r`)} x {timer, event trigger}. Under each load and policy it first
+/// runs `cyclictest` (two threads pinned to cores 0 and 1, 1 kHz, `-h 10000`), then `uav-stack
+/// run --mode realtime` for `--seconds` with the timer trigger and again with the event trigger.
+/// cyclictest normally holds `/dev/cpu_dma_latency` at 0 (idle vCPUs poll); the stack does not,
+/// so with `--cyclictest both` it also runs `cyclictest --laptop` (idle vCPUs halt, as they do
+/// under the stack). Needs the stack's binaries next to this one (`cargo build
+/// --release` first).
+///
+/// Load comes from `stress-ng --cpu N --taskset C` if it is installed, else from a built-in
+/// busy loop pinned to the core. Nothing is installed; what is missing is said in the output and
+/// the report.
+///
+/// Writes <out>/stack/report.md, report.json, wakeup.<load>-<policy>.png|svg and keeps each
+/// run's directory under <out>/stack/runs/.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "stack", args_override_self = true)]
+struct Cli {
+    /// Length of each `uav-stack run` and each cyclictest run, in seconds (at least 1).
+    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = seconds)]
+    seconds: f64,
+    /// Results directory: the report goes to DIR/stack.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    out: PathBuf,
+    /// SCHED_FIFO priority of the FIFO conditions, for the stack's loops and cyclictest
+    /// (1..=99); those conditions run only if root or `ulimit -r` allows it.
+    #[arg(long, value_name = "PRIO", default_value_t = 50,
+          value_parser = clap::value_parser!(i32).range(1..=99))]
+    fifo: i32,
+    /// The core the one-core load runs on (the both-cores load takes cores 0 and 1).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    load_core: usize,
+    /// Which cyclictest baselines to run under each load and policy.
+    #[arg(long, value_enum, default_value_t = CyclictestRuns::Both)]
+    cyclictest: CyclictestRuns,
+    /// Internal: be the built-in load on core N (a busy loop until killed).
+    #[arg(long, value_name = "N", hide = true)]
+    hog: Option<usize>,
+}
+
+/// The cyclictest runs of each condition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum CyclictestRuns {
+    /// As it runs by default, then with `--laptop`.
+    Both,
+    /// As it runs by default: holding `/dev/cpu_dma_latency` at 0.
+    Default,
+    /// With `--laptop`: not holding it, as under the stack.
+    Laptop,
+    /// No cyclictest baseline.
+    Off,
+}
+
+/// `--seconds`: finite, at least 1.
+fn seconds(v: &str) -> Result<f64, String> {
+    let s: f64 = v.parse().map_err(|e| format!("{e}"))?;
+    if s.is_finite() && s >= 1.0 {
+        Ok(s)
+    } else {
+        Err("seconds must be finite and at least 1".into())
+    }
+}
+
+/// The validated options of a benchmark run.
 #[derive(Debug, Clone)]
 struct Args {
     seconds: f64,
     out: PathBuf,
     fifo: i32,
     load_core: usize,
+    /// The cyclictest runs of each condition: `false` as it runs by default, `true` with
+    /// `--laptop`.
     cyclictest: Vec<bool>,
 }
 
-fn usage() -> ! {
-    eprintln!(
-        "usage: stack [--seconds S] [--out DIR] [--fifo PRIO] [--load-core N] \
-         [--cyclictest both|default|laptop|off]"
-    );
-    std::process::exit(2)
-}
-
-fn parse_args() -> Args {
-    let mut a = Args {
-        seconds: 10.0,
-        out: PathBuf::from("results"),
-        fifo: 50,
-        load_core: 0,
-        cyclictest: vec![false, true],
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(k) = it.next() {
-        let mut v = || it.next().unwrap_or_else(|| usage());
-        match k.as_str() {
-            "--seconds" => a.seconds = v().parse().unwrap_or_else(|_| usage()),
-            "--out" => a.out = PathBuf::from(v()),
-            "--fifo" => a.fifo = v().parse().unwrap_or_else(|_| usage()),
-            "--load-core" => a.load_core = v().parse().unwrap_or_else(|_| usage()),
-            "--cyclictest" => {
-                a.cyclictest = match v().as_str() {
-                    "both" => vec![false, true],
-                    "default" => vec![false],
-                    "laptop" => vec![true],
-                    "off" => vec![],
-                    _ => usage(),
-                }
-            }
-            "--hog" => hog(v().parse().unwrap_or_else(|_| usage())),
-            _ => usage(),
+impl From<Cli> for Args {
+    fn from(c: Cli) -> Args {
+        Args {
+            seconds: c.seconds,
+            out: c.out,
+            fifo: c.fifo,
+            load_core: c.load_core,
+            cyclictest: match c.cyclictest {
+                CyclictestRuns::Both => vec![false, true],
+                CyclictestRuns::Default => vec![false],
+                CyclictestRuns::Laptop => vec![true],
+                CyclictestRuns::Off => vec![],
+            },
         }
     }
-    if !(a.seconds >= 1.0 && a.seconds.is_finite() && (1..=99).contains(&a.fifo)) {
-        usage()
-    }
-    a
 }
 
 /// The built-in CPU hog: pinned to `core`, dies with its parent, spins until killed.
@@ -466,7 +509,11 @@ impl Block {
 }
 
 fn main() {
-    let a = parse_args();
+    let cli = Cli::parse();
+    if let Some(core) = cli.hog {
+        hog(core);
+    }
+    let a = Args::from(cli);
     let stack = match sb::find_stack() {
         Ok(s) => s,
         Err(e) => {
@@ -812,4 +859,31 @@ fn main() {
         })).collect::<Vec<_>>(),
     });
     uav_bench::write_report(&out, &md, &report);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_well_formed() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn defaults_are_the_documented_ones() {
+        let c = Cli::try_parse_from(["stack"]).unwrap();
+        assert!(c.hog.is_none());
+        let a = Args::from(c);
+        assert_eq!((a.seconds, a.fifo, a.load_core), (10.0, 50, 0));
+        assert_eq!(a.out, PathBuf::from("results"));
+        assert_eq!(a.cyclictest, vec![false, true]);
+    }
+
+    #[test]
+    fn the_built_in_load_is_started_as_hog_core() {
+        let c = Cli::try_parse_from(["stack", "--hog", "1"]).unwrap();
+        assert_eq!(c.hog, Some(1));
+    }
 }

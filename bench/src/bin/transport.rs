@@ -23,12 +23,14 @@
 //!
 //! Writes `<results>/transport/report.md`, `report.json` and `percentiles.<condition>.png|svg`.
 
+use std::ffi::OsString;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+use clap::Parser;
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
 use uav_msgs::{Actuator, ActuatorTopic, Imu, ImuTopic};
@@ -41,11 +43,77 @@ const KINDS: [&str; 5] = ["iox-poll", "iox-event", "unix-dgram", "udp", "pipe"];
 /// A reply not seen within this time is counted lost.
 const REPLY_TIMEOUT: Duration = Duration::from_millis(200);
 
+/// One-way latency of our own messages over five transports, same harness, same pinning.
+///
+/// Two processes, as in the stack: this one pinned to core 0 and a child pinned to core 1.
+/// Every interval the parent sends an `Imu` (128 bytes, core 0 to core 1, as plant to attitude
+/// loop); the child answers at once with an `Actuator` (80 bytes, core 1 to core 0). Both ends
+/// stamp CLOCK_MONOTONIC, so both directions are measured one way directly; rtt/2 is reported
+/// beside as a cross-check.
+///
+/// Transports: iceoryx2 through `uav_runtime::ipc` busy-polled (sleep until half an interval
+/// before the message is due, then spin) and with event wake-up; a Unix datagram socket, UDP
+/// on loopback and a pair of FIFOs (pipes), each with blocking reads. With `--dma both` every
+/// transport runs twice: once as the machine is, once with /dev/cpu_dma_latency held at 0.
+///
+/// Writes <results>/transport/report.md, report.json and percentiles.<condition>.png|svg.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "transport", args_override_self = true)]
+struct Cli {
+    /// Pings measured per transport and condition, after the warm-up (at least 1).
+    #[arg(long, value_name = "N", default_value_t = 20_000,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    samples: u64,
+    /// Pings sent before the measured ones and not counted.
+    #[arg(long, value_name = "N", default_value_t = 1_000)]
+    warmup: u64,
+    /// Time between two pings, in microseconds (at least 1).
+    #[arg(long, value_name = "U", default_value_t = 500,
+          value_parser = clap::value_parser!(u64).range(1..=u64::MAX / 1000))]
+    interval_us: u64,
+    /// With /dev/cpu_dma_latency held at 0, without, or both (each transport runs once per
+    /// condition).
+    #[arg(long, value_enum, default_value_t = DmaConditions::Both)]
+    dma: DmaConditions,
+    /// SCHED_FIFO priority of both processes (default: SCHED_OTHER); needs root or an rtprio
+    /// limit, the report says whether it was applied.
+    #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(i32).range(0..))]
+    fifo: Option<i32>,
+    /// Results directory: the report goes to DIR/transport.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    results: PathBuf,
+    /// Internal: be the child end of transport KIND.
+    #[arg(long, value_name = "KIND", hide = true)]
+    child: Option<String>,
+    /// Internal: the child's directory for sockets and FIFOs.
+    #[arg(long, value_name = "DIR", hide = true)]
+    dir: Option<PathBuf>,
+    /// Internal: the child's iceoryx2 run id.
+    #[arg(long, value_name = "ID", hide = true)]
+    run: Option<String>,
+    /// Internal: the parent's UDP port.
+    #[arg(long, value_name = "PORT", hide = true, default_value_t = 0)]
+    port: u16,
+}
+
+/// The `/dev/cpu_dma_latency` conditions of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum DmaConditions {
+    /// As the machine is, then held at 0.
+    Both,
+    /// As the machine is (not held).
+    Off,
+    /// Held at 0: idle CPUs poll instead of halting, as under cyclictest.
+    On,
+}
+
+/// The validated options of a run (the parent's or the child's).
 #[derive(Debug, Clone)]
 struct Args {
     samples: u64,
     warmup: u64,
     interval_ns: u64,
+    /// The conditions in order: `false` not holding `/dev/cpu_dma_latency`, `true` holding it.
     dma: Vec<bool>,
     fifo: Option<i32>,
     results: PathBuf,
@@ -55,56 +123,25 @@ struct Args {
     port: u16,
 }
 
-fn usage() -> ! {
-    eprintln!(
-        "usage: transport [--samples N] [--warmup N] [--interval-us U] [--dma both|off|on] \
-         [--fifo PRIO] [--results DIR]"
-    );
-    std::process::exit(2)
-}
-
-fn parse_args() -> Args {
-    let mut a = Args {
-        samples: 20_000,
-        warmup: 1_000,
-        interval_ns: 500_000,
-        dma: vec![false, true],
-        fifo: None,
-        results: PathBuf::from("results"),
-        child: None,
-        dir: PathBuf::new(),
-        run: String::new(),
-        port: 0,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(k) = it.next() {
-        let mut v = || it.next().unwrap_or_else(|| usage());
-        let num = |s: String| s.parse::<u64>().unwrap_or_else(|_| usage());
-        match k.as_str() {
-            "--samples" => a.samples = num(v()),
-            "--warmup" => a.warmup = num(v()),
-            "--interval-us" => a.interval_ns = num(v()) * 1000,
-            "--dma" => {
-                a.dma = match v().as_str() {
-                    "both" => vec![false, true],
-                    "off" => vec![false],
-                    "on" => vec![true],
-                    _ => usage(),
-                }
-            }
-            "--fifo" => a.fifo = Some(num(v()) as i32),
-            "--results" => a.results = PathBuf::from(v()),
-            "--child" => a.child = Some(v()),
-            "--dir" => a.dir = PathBuf::from(v()),
-            "--run" => a.run = v(),
-            "--port" => a.port = num(v()) as u16,
-            _ => usage(),
+impl From<Cli> for Args {
+    fn from(c: Cli) -> Args {
+        Args {
+            samples: c.samples,
+            warmup: c.warmup,
+            interval_ns: c.interval_us * 1000,
+            dma: match c.dma {
+                DmaConditions::Both => vec![false, true],
+                DmaConditions::Off => vec![false],
+                DmaConditions::On => vec![true],
+            },
+            fifo: c.fifo,
+            results: c.results,
+            child: c.child,
+            dir: c.dir.unwrap_or_default(),
+            run: c.run.unwrap_or_default(),
+            port: c.port,
         }
     }
-    if a.samples == 0 || a.interval_ns == 0 {
-        usage()
-    }
-    a
 }
 
 fn bytes_of<T: Copy>(v: &T) -> &[u8] {
@@ -432,17 +469,29 @@ struct Measured {
     child_fifo: bool,
 }
 
-fn spawn_child(a: &Args, kind: &str, run: &str, port: u16) -> Child {
-    let mut c = Command::new(std::env::current_exe().expect("exe"));
-    c.args(["--child", kind, "--run", run, "--port", &port.to_string()])
-        .args(["--interval-us", &(a.interval_ns / 1000).to_string()])
-        .arg("--dir")
-        .arg(&a.dir)
-        .stdout(Stdio::piped());
+/// The command line of the child end of `kind` (parsed by [`Cli`] like any other).
+fn child_args(a: &Args, kind: &str, run: &str, port: u16) -> Vec<OsString> {
+    let mut v: Vec<OsString> = ["--child", kind, "--run", run, "--port", &port.to_string()]
+        .iter()
+        .map(OsString::from)
+        .collect();
+    v.extend([
+        "--interval-us".into(),
+        (a.interval_ns / 1000).to_string().into(),
+    ]);
+    v.extend(["--dir".into(), a.dir.clone().into_os_string()]);
     if let Some(p) = a.fifo {
-        c.args(["--fifo", &p.to_string()]);
+        v.extend(["--fifo".into(), p.to_string().into()]);
     }
-    c.spawn().expect("spawn child")
+    v
+}
+
+fn spawn_child(a: &Args, kind: &str, run: &str, port: u16) -> Child {
+    Command::new(std::env::current_exe().expect("exe"))
+        .args(child_args(a, kind, run, port))
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn child")
 }
 
 fn read_ready(child: &mut Child) -> (String, bool) {
@@ -650,7 +699,7 @@ fn pjson(p: &Percentiles) -> Value {
 }
 
 fn main() {
-    let mut a = parse_args();
+    let mut a = Args::from(Cli::parse());
     if let Some(kind) = a.child.clone() {
         child_main(&a, &kind);
         return;
@@ -850,4 +899,48 @@ fn main() {
         "rows": jrows,
     });
     uav_bench::write_report(&out, &md, &report);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_well_formed() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn the_child_parses_the_command_line_its_parent_gives_it() {
+        let parent = Args::from(
+            Cli::try_parse_from(["transport", "--interval-us", "250", "--fifo", "40"]).unwrap(),
+        );
+        let parent = Args {
+            dir: PathBuf::from("/tmp/uav-transport-1"),
+            ..parent
+        };
+        let argv = child_args(&parent, "udp", "tr1-udp", 40_000);
+        let child = Args::from(
+            Cli::try_parse_from(std::iter::once("transport".into()).chain(argv)).unwrap(),
+        );
+        assert_eq!(child.child.as_deref(), Some("udp"));
+        assert_eq!(child.run, "tr1-udp");
+        assert_eq!(child.port, 40_000);
+        assert_eq!(child.interval_ns, 250_000);
+        assert_eq!(child.dir, parent.dir);
+        assert_eq!(child.fifo, Some(40));
+    }
+
+    #[test]
+    fn defaults_are_the_documented_ones() {
+        let a = Args::from(Cli::try_parse_from(["transport"]).unwrap());
+        assert_eq!(
+            (a.samples, a.warmup, a.interval_ns),
+            (20_000, 1_000, 500_000)
+        );
+        assert_eq!(a.dma, vec![false, true]);
+        assert_eq!((a.fifo, a.results), (None, PathBuf::from("results")));
+        assert!(a.child.is_none());
+    }
 }
