@@ -1,0 +1,145 @@
+//! The bench binaries' command lines: `--help` names every flag, a bad value is a usage error.
+//!
+//! Nothing here runs a benchmark: every command either prints its help or is refused while its
+//! arguments are parsed. Each run is bounded, so a binary that wrongly accepted its arguments
+//! (and started measuring) fails the test in seconds instead of loading the machine.
+
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const BOUND: Duration = Duration::from_secs(20);
+
+/// Runs `bin args`, killing it after [`BOUND`].
+fn run(bin: &str, args: &[&str]) -> Output {
+    let mut child = Command::new(bin)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{bin}: {e}"));
+    let end = Instant::now() + BOUND;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{bin} {args:?} still running after {BOUND:?}: it did not refuse its arguments");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// `--help` exits 0 and names every flag (and, with `--help` rather than `-h`, the long
+/// description).
+fn help_names(bin: &str, flags: &[&str], about: &str) {
+    let out = run(bin, &["--help"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{bin} --help: {text}");
+    for flag in flags {
+        assert!(text.contains(flag), "{bin} --help lacks {flag}:\n{text}");
+    }
+    assert!(
+        text.contains(about),
+        "{bin} --help lacks `{about}`:\n{text}"
+    );
+}
+
+/// `args` is refused with status 2 (a usage error) and a line naming `flag`.
+fn refused(bin: &str, args: &[&str], flag: &str) {
+    let out = run(bin, args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{bin} {args:?}: {err}");
+    assert!(
+        err.contains("error:") && err.contains(flag),
+        "{bin} {args:?} does not name {flag}: {err}"
+    );
+}
+
+const STACK: &str = env!("CARGO_BIN_EXE_stack");
+const CHAOS: &str = env!("CARGO_BIN_EXE_chaos");
+const TRANSPORT: &str = env!("CARGO_BIN_EXE_transport");
+
+#[test]
+fn stack_help_names_every_flag() {
+    help_names(
+        STACK,
+        &[
+            "--seconds <S>",
+            "--out <DIR>",
+            "--fifo <PRIO>",
+            "--load-core <N>",
+            "--cyclictest",
+            "- both:",
+            "- default:",
+            "- laptop:",
+            "- off:",
+        ],
+        "beside `cyclictest`",
+    );
+}
+
+#[test]
+fn stack_refuses_bad_values_naming_the_flag() {
+    refused(STACK, &["--seconds", "0.5"], "--seconds");
+    refused(STACK, &["--seconds", "inf"], "--seconds");
+    refused(STACK, &["--fifo", "0"], "--fifo");
+    refused(STACK, &["--fifo", "100"], "--fifo");
+    refused(STACK, &["--load-core", "x"], "--load-core");
+    refused(STACK, &["--cyclictest", "sometimes"], "--cyclictest");
+    refused(STACK, &["--bogus"], "--bogus");
+}
+
+#[test]
+fn chaos_help_names_every_flag() {
+    help_names(
+        CHAOS,
+        &[
+            "--kills <N>",
+            "--seed <S>",
+            "--per-run <K>",
+            "--gap-s <G>",
+            "--fifo <PRIO>",
+            "--out <DIR>",
+        ],
+        "random SIGKILLs",
+    );
+}
+
+#[test]
+fn chaos_refuses_bad_values_naming_the_flag() {
+    refused(CHAOS, &["--kills", "0"], "--kills");
+    refused(CHAOS, &["--per-run", "0"], "--per-run");
+    refused(CHAOS, &["--gap-s", "0.5"], "--gap-s");
+    refused(CHAOS, &["--gap-s", "NaN"], "--gap-s");
+    refused(CHAOS, &["--fifo", "100"], "--fifo");
+    refused(CHAOS, &["--seed=-1"], "--seed");
+}
+
+#[test]
+fn transport_help_names_every_flag() {
+    help_names(
+        TRANSPORT,
+        &[
+            "--samples <N>",
+            "--warmup <N>",
+            "--interval-us <U>",
+            "--dma",
+            "- both:",
+            "- off:",
+            "- on:",
+            "--fifo <PRIO>",
+            "--results <DIR>",
+        ],
+        "One-way latency",
+    );
+}
+
+#[test]
+fn transport_refuses_bad_values_naming_the_flag() {
+    refused(TRANSPORT, &["--samples", "0"], "--samples");
+    refused(TRANSPORT, &["--interval-us", "0"], "--interval-us");
+    refused(TRANSPORT, &["--dma", "maybe"], "--dma");
+    refused(TRANSPORT, &["--warmup", "many"], "--warmup");
+    refused(TRANSPORT, &["--fifo"], "--fifo");
+}
