@@ -7,9 +7,38 @@
 
 use std::time::Duration;
 
+use clap::{Parser, ValueEnum};
 use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Header, SetpointTopic};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, Wakeup};
+
+/// Test fixture: publishes malformed samples (NaN, infinity, out of range, a non-rotation) on a
+/// control topic of a running stack, as a second publisher, then exits.
+#[derive(Parser)]
+#[command(name = "uav-fixture-inject")]
+struct Cli {
+    /// Run id of the running stack.
+    #[arg(long, value_name = "ID")]
+    run_id: String,
+    /// The topic to publish on.
+    #[arg(long, value_enum)]
+    topic: Target,
+    /// Malformed samples to send.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    count: u32,
+    /// Time between two samples, in milliseconds.
+    #[arg(long, value_name = "P", default_value_t = 10)]
+    period_ms: u64,
+}
+
+/// The control topics the fixture can publish on.
+#[derive(Clone, Copy, ValueEnum)]
+enum Target {
+    /// The position loop's attitude set point, read by the attitude loop.
+    Setpoint,
+    /// The attitude loop's thrust and torque, read by the plant.
+    Actuator,
+}
 
 fn header() -> Header {
     // A fresh sample time, so that only the content is wrong.
@@ -54,20 +83,12 @@ fn bad_actuator(i: u32) -> Actuator {
 }
 
 fn main() -> std::process::ExitCode {
-    let args: Vec<String> = std::env::args().collect();
-    let arg = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-            .unwrap_or_default()
-    };
-    let count: u32 = arg("--count").parse().unwrap_or(10);
-    let period = Duration::from_millis(arg("--period-ms").parse().unwrap_or(10));
+    let cli = Cli::parse();
+    let (count, period) = (cli.count, Duration::from_millis(cli.period_ms));
     let run = || -> Result<(), String> {
-        let ipc = Ipc::new(&arg("--run-id"), "injector").map_err(|e| e.to_string())?;
-        match arg("--topic").as_str() {
-            "setpoint" => {
+        let ipc = Ipc::new(&cli.run_id, "injector").map_err(|e| e.to_string())?;
+        match cli.topic {
+            Target::Setpoint => {
                 let mut p = ipc
                     .publisher::<SetpointTopic>(Wakeup::Silent)
                     .map_err(|e| e.to_string())?;
@@ -76,7 +97,7 @@ fn main() -> std::process::ExitCode {
                     std::thread::sleep(period);
                 }
             }
-            "actuator" => {
+            Target::Actuator => {
                 let mut p = ipc
                     .publisher::<ActuatorTopic>(Wakeup::Silent)
                     .map_err(|e| e.to_string())?;
@@ -85,7 +106,6 @@ fn main() -> std::process::ExitCode {
                     std::thread::sleep(period);
                 }
             }
-            other => return Err(format!("--topic {other}: setpoint or actuator")),
         }
         Ok(())
     };

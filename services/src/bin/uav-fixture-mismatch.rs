@@ -4,8 +4,31 @@
 //! layout under the same type name (`--variant layout`) or with another QoS
 //! (`--variant qos`), prints the error and exits with status 1.
 
+use clap::{Parser, ValueEnum};
 use uav_msgs::{CONTROL_QOS, Header, Qos, Topic, ZeroCopySend};
 use uav_runtime::ipc::{Ipc, Wakeup};
+
+/// Test fixture: opens a running stack's `imu` service as a process that disagrees with it, and
+/// exits with status 1 and the error if it is refused (0 if it is not).
+#[derive(Parser)]
+#[command(name = "uav-fixture-mismatch")]
+struct Cli {
+    /// Run id of the running stack.
+    #[arg(long, value_name = "ID")]
+    run_id: String,
+    /// What disagrees.
+    #[arg(long, value_enum)]
+    variant: Variant,
+}
+
+/// The ways the fixture disagrees with the stack.
+#[derive(Clone, Copy, ValueEnum)]
+enum Variant {
+    /// Subscribes with another `Imu` layout under the same type name.
+    Layout,
+    /// Publishes with another QoS (history size 8).
+    Qos,
+}
 
 /// `Imu` as another build might have it: one field more.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
@@ -45,25 +68,17 @@ impl Topic for OtherQos {
 }
 
 fn main() -> std::process::ExitCode {
-    let args: Vec<String> = std::env::args().collect();
-    let arg = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-            .unwrap_or_default()
-    };
-    let (run_id, variant) = (arg("--run-id"), arg("--variant"));
-    let ipc = match Ipc::new(&run_id, "mismatch") {
+    let cli = Cli::parse();
+    let ipc = match Ipc::new(&cli.run_id, "mismatch") {
         Ok(ipc) => ipc,
         Err(e) => {
             eprintln!("uav-fixture-mismatch: {e}");
             return std::process::ExitCode::from(1);
         }
     };
-    let result = match variant.as_str() {
-        "layout" => ipc.subscriber::<OtherLayout>().map(|_| ()),
-        _ => ipc.publisher::<OtherQos>(Wakeup::Silent).map(|_| ()),
+    let result = match cli.variant {
+        Variant::Layout => ipc.subscriber::<OtherLayout>().map(|_| ()),
+        Variant::Qos => ipc.publisher::<OtherQos>(Wakeup::Silent).map(|_| ()),
     };
     match result {
         Ok(()) => {
