@@ -18,8 +18,8 @@ use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Header, Imu, ImuTopic,
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, Wakeup};
 use uav_runtime::latency::LoopTimer;
-use uav_services::input::{Freshness, Input};
-use uav_services::validate::{self, Limits};
+use uav_services::loops::freshness::{Freshness, Input};
+use uav_services::loops::validate::{self, Limits};
 
 #[path = "support/counting_alloc.rs"]
 mod counting_alloc;

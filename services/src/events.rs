@@ -8,7 +8,7 @@ use uav_msgs::{Event, EventTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, IpcError, Publisher, Wakeup};
 
-use crate::input::Transition;
+use crate::loops::freshness::Transition;
 
 pub struct Events {
     source: u32,

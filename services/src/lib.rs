@@ -1,20 +1,20 @@
-//! The uav-rt processes. Each binary's `main` is thin: it parses its
-//! arguments and calls one function here, which wires `uav-runtime` to
-//! `uav-math`.
+//! The uav-rt processes. Each binary's `main` is thin: it parses its arguments and calls one
+//! function here.
+//!
+//! Where a change goes:
+//! * [`loops`]: the three control processes — each one's inputs, law, failsafe and outputs
+//!   (a new failsafe, a new input check) — and what they share;
+//! * [`stack`]: the supervisor (`uav-stack run`, `clean`), the recorder and the flight-log
+//!   CSVs, fault injection and its analysis, `summary.json` (a new column in the flight log, a
+//!   new metric in the summary);
+//! * [`tools`]: the offline commands `analyze`, `sim`, `certify`;
+//! * [`events`]: the diagnostics every process reports; [`error`]: errors that end a command
+//!   and their exit statuses.
+//!
+//! A new topic is a type in `uav-msgs`; a new configuration key is in `uav-config`.
 
-pub mod analyze;
-pub mod attitude_process;
-pub mod certify;
+pub mod error;
 pub mod events;
-pub mod exit;
-pub mod flight_log;
-pub mod input;
-pub mod plant_process;
-pub mod position_process;
-pub mod process;
-pub mod recorder;
-pub mod simulate;
-pub mod supervisor;
-pub mod validate;
-pub mod wait;
-pub mod wire;
+pub mod loops;
+pub mod stack;
+pub mod tools;

@@ -1,7 +1,7 @@
-//! `uav-plant`: one process of the stack; see `uav_services::plant_process`.
+//! `uav-plant`: one process of the stack; see `uav_services::loops::plant`.
 
 use clap::Parser;
-use uav_services::process::{ProcessArgs, main_with};
+use uav_services::loops::process::{ProcessArgs, main_with};
 
 #[derive(Parser)]
 #[command(
@@ -16,5 +16,5 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    main_with(|| uav_services::plant_process::run(&cli.args))
+    main_with(|| uav_services::loops::plant::run(&cli.args))
 }

@@ -5,9 +5,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use uav_config::Config;
-use uav_services::exit::CommandError;
-use uav_services::process::Mode;
-use uav_services::supervisor::RunOptions;
+use uav_services::error::CommandError;
+use uav_services::loops::process::Mode;
+use uav_services::stack::supervisor::RunOptions;
 
 #[derive(Parser)]
 #[command(
@@ -34,7 +34,7 @@ enum Command {
     /// A timing-aware stability certificate: eps*, the continuous and the
     /// sampled-data boundaries at the configured rates and latencies, delay
     /// margins, the stale-setpoint hold, an empirical sweep and a verdict.
-    Certify(uav_services::certify::CertifyArgs),
+    Certify(uav_services::tools::certify::CertifyArgs),
     /// The closed loop in one process, deterministic, at the configured rates.
     Sim {
         /// TOML configuration; every key has a default.
@@ -98,21 +98,21 @@ fn run(cli: Cli) -> Result<String, CommandError> {
     match cli.command {
         Command::Analyze { config, json } => {
             let config = Config::load(config.as_deref())?;
-            let a = uav_services::analyze::analyse(&config)?;
+            let a = uav_services::tools::analyze::analyse(&config)?;
             Ok(if json {
-                format!("{:#}\n", uav_services::analyze::to_json(&a))
+                format!("{:#}\n", uav_services::tools::analyze::to_json(&a))
             } else {
-                uav_services::analyze::to_text(&a, config.attitude.l)
+                uav_services::tools::analyze::to_text(&a, config.attitude.l)
             })
         }
-        Command::Certify(args) => uav_services::certify::run(&args),
+        Command::Certify(args) => uav_services::tools::certify::run(&args),
         Command::Sim {
             config,
             duration,
             out,
         } => {
             let config = Config::load(config.as_deref())?;
-            uav_services::simulate::run(&config, duration, out.as_deref())
+            uav_services::tools::simulate::run(&config, duration, out.as_deref())
         }
         Command::Run {
             config,
@@ -125,9 +125,10 @@ fn run(cli: Cli) -> Result<String, CommandError> {
             chaos,
             seed,
         } => {
-            let kills = uav_services::supervisor::faults::schedule(&kill, chaos, seed, duration)
-                .map_err(CommandError::Failed)?;
-            uav_services::supervisor::run(&RunOptions {
+            let kills =
+                uav_services::stack::supervisor::faults::schedule(&kill, chaos, seed, duration)
+                    .map_err(CommandError::Failed)?;
+            uav_services::stack::supervisor::run(&RunOptions {
                 config,
                 mode,
                 duration_s: duration,
@@ -137,7 +138,7 @@ fn run(cli: Cli) -> Result<String, CommandError> {
                 kills,
             })
         }
-        Command::Clean { run_id } => uav_services::supervisor::clean(run_id.as_deref()),
+        Command::Clean { run_id } => uav_services::stack::supervisor::clean(run_id.as_deref()),
         Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
     }
 }

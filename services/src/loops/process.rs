@@ -15,7 +15,7 @@ use uav_runtime::rt::{RtRequest, apply_and_log};
 use uav_runtime::run_root::{LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, install_stop_handler};
 
-use crate::exit::{CommandError, io_context};
+use crate::error::{CommandError, io_context};
 
 /// How the stack advances (DESIGN section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]

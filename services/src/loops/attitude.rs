@@ -18,15 +18,15 @@ use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
+use crate::error::CommandError;
 use crate::events::Events;
-use crate::exit::CommandError;
-use crate::input::{Freshness, Input};
-use crate::process::{
+use crate::loops::freshness::{Freshness, Input};
+use crate::loops::lockstep_wait::wait_for;
+use crate::loops::messages;
+use crate::loops::process::{
     Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
 };
-use crate::validate::{self, Limits};
-use crate::wait::wait_for;
-use crate::wire;
+use crate::loops::validate::{self, Limits};
 
 /// The torque for one IMU sample and setpoint, published.
 fn publish(
@@ -38,11 +38,11 @@ fn publish(
 ) -> Result<uav_msgs::Header, IpcError> {
     let torque = ctl.torque_nm(
         &sp.rd,
-        &wire::imu_rotation(imu),
+        &messages::imu_rotation(imu),
         &Vector3::from(imu.omega_rad_s),
     );
     out.send(Actuator {
-        header: wire::header(imu.header.tick, imu.header.sample_ns),
+        header: messages::header(imu.header.tick, imu.header.sample_ns),
         thrust_n: sp.thrust_n,
         torque_nm: torque.into(),
         setpoint_sample_ns: behind.sample_ns,
@@ -101,7 +101,7 @@ impl SetpointGuard {
                 self.yaw_rad = yaw_of(&sp.rd);
                 let left =
                     std::mem::take(&mut self.in_failsafe).then_some((event::FAILSAFE_LEFT, 0.0));
-                (wire::setpoint(&sp), sp.header, left)
+                (messages::setpoint(&sp), sp.header, left)
             }
             Freshness::Stale { last, age_ns } => {
                 let entered =
@@ -187,8 +187,8 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
             }
             if let Some(sp) = setpoint.last() {
                 overrun.maybe();
-                let sent =
-                    publish(&ctl, &m, &wire::setpoint(sp), &sp.header, &mut out).map_err(&err)?;
+                let sent = publish(&ctl, &m, &messages::setpoint(sp), &sp.header, &mut out)
+                    .map_err(&err)?;
                 record(&mut timer, &sent, &m, Some(&sp.header));
                 stats.published += 1;
             }

@@ -6,7 +6,7 @@ use uav_msgs::Topic;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, Subscriber};
 use uav_runtime::shutdown::stop_requested;
 
-use crate::process::WAIT_SLICE;
+use crate::loops::process::WAIT_SLICE;
 
 /// A publisher whose late subscribers can be handed the last sample.
 pub trait Reconnect {

@@ -17,15 +17,15 @@ use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
+use crate::error::CommandError;
 use crate::events::Events;
-use crate::exit::CommandError;
-use crate::input::{Freshness, Input};
-use crate::process::{
+use crate::loops::freshness::{Freshness, Input};
+use crate::loops::lockstep_wait::wait_for;
+use crate::loops::messages;
+use crate::loops::process::{
     Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
 };
-use crate::validate;
-use crate::wait::wait_for;
-use crate::wire;
+use crate::loops::validate;
 
 /// Name of the position loop's state store.
 pub const STATE_STORE: &str = "position-state";
@@ -74,9 +74,9 @@ impl PositionLoop {
             .get_or_insert_with(|| PositionController::new(gains, vehicle, pos));
         let sp = ctl.update(pos, dt);
         let v = *ctl.state();
-        let h = wire::header(cam.header.tick, cam.header.sample_ns);
+        let h = messages::header(cam.header.tick, cam.header.sample_ns);
         self.overrun.maybe();
-        let sent = out.send(wire::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
+        let sent = out.send(messages::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
         self.timer.on_publish(sent.publish_ns);
         self.timer
             .record_input_age(0, sent.publish_ns.saturating_sub(cam.header.sample_ns));

@@ -41,7 +41,7 @@ use uav_math::analysis::Section6;
 use uav_math::sampled::{LinearState, Loop, SampledModel, Timing, Window, WindowSearch};
 use uav_math::sim::{SimSetup, Simulation};
 
-use crate::exit::{CommandError, io_context, status};
+use crate::error::{CommandError, io_context, status};
 
 /// Flags of `uav-stack certify`.
 #[derive(clap::Args, Debug, Clone, Default)]

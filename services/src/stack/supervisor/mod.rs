@@ -26,11 +26,11 @@ use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::run_root::{self, LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested};
 
+use crate::error::{CommandError, io_context, status};
 use crate::events::{self, Events};
-use crate::exit::{CommandError, io_context, status};
-use crate::process::Mode;
-use crate::recorder::{Recorder, RecorderStats, position_error_m};
-use crate::{plant_process, position_process};
+use crate::loops::process::Mode;
+use crate::loops::{plant, position};
+use crate::stack::recorder::{Recorder, RecorderStats, position_error_m};
 
 /// Options of `uav-stack run`.
 #[derive(Debug, Clone)]
@@ -347,20 +347,12 @@ impl Keeper {
         };
         if realtime {
             k.position_store = Some(
-                StateStore::open_or_create(
-                    &k.ipc,
-                    position_process::STATE_STORE,
-                    PositionSaved::default(),
-                )
-                .map_err(err)?,
+                StateStore::open_or_create(&k.ipc, position::STATE_STORE, PositionSaved::default())
+                    .map_err(err)?,
             );
             k.plant_store = Some(
-                StateStore::open_or_create(
-                    &k.ipc,
-                    plant_process::STATE_STORE,
-                    PlantSaved::default(),
-                )
-                .map_err(err)?,
+                StateStore::open_or_create(&k.ipc, plant::STATE_STORE, PlantSaved::default())
+                    .map_err(err)?,
             );
         }
         Ok(k)
@@ -377,7 +369,7 @@ impl Keeper {
                     drop(old);
                     self.position_store = Some(StateStore::open_or_create(
                         &self.ipc,
-                        position_process::STATE_STORE,
+                        position::STATE_STORE,
                         v,
                     )?);
                 }
@@ -388,7 +380,7 @@ impl Keeper {
                     drop(old);
                     self.plant_store = Some(StateStore::open_or_create(
                         &self.ipc,
-                        plant_process::STATE_STORE,
+                        plant::STATE_STORE,
                         v,
                     )?);
                 }

@@ -20,7 +20,7 @@ use uav_msgs::{
 };
 use uav_runtime::ipc::{Ipc, Subscriber};
 
-use crate::flight_log::{self, TRUTH_COLUMNS};
+use crate::stack::flight_log::{self, TRUTH_COLUMNS};
 
 /// What the recorder has seen so far (shared with the live status line).
 #[derive(Debug, Clone, Default)]

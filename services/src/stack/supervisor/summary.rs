@@ -7,9 +7,9 @@ use serde_json::json;
 use uav_config::{Config, Trigger};
 
 use super::{Proc, RunOptions, faults};
-use crate::exit::CommandError;
-use crate::process::ProcessStats;
-use crate::recorder::{RecorderStats, position_error_m};
+use crate::error::CommandError;
+use crate::loops::process::ProcessStats;
+use crate::stack::recorder::{RecorderStats, position_error_m};
 
 /// What the release accounting reads of a loop in `<process>.latency.json`.
 #[derive(Debug, Deserialize)]
@@ -30,7 +30,7 @@ struct LatencyReport {
 /// loop's phase), or `None` when the loop is not released by a timer (an
 /// event trigger, or lockstep).
 fn grid_origin_ns(config: &Config, opts: &RunOptions, name: &str, t0_ns: u64) -> Option<u64> {
-    if opts.mode != crate::process::Mode::Realtime {
+    if opts.mode != crate::loops::process::Mode::Realtime {
         return None;
     }
     let (trigger, phase_us) = match name {

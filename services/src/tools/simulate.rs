@@ -7,8 +7,8 @@ use nalgebra::Vector3;
 use uav_config::Config;
 use uav_math::sim::{Flight, FlightSummary, SimRow, Simulation, summarize};
 
-use crate::exit::{CommandError, io_context};
-use crate::flight_log::{COLUMNS, Row, format_row};
+use crate::error::{CommandError, io_context};
+use crate::stack::flight_log::{COLUMNS, Row, format_row};
 
 /// Runs the configured closed loop for `duration_s`, or until it leaves
 /// the sane envelope.
@@ -110,7 +110,7 @@ pub fn run(config: &Config, duration_s: f64, out: Option<&Path>) -> Result<Strin
         let report = write_out(out, rows, config.attitude.eps)?;
         return Err(CommandError::diverged(&at, report));
     }
-    let analysis = crate::analyze::analyse(config)?;
+    let analysis = crate::tools::analyze::analyse(config)?;
     let summary = summarize(rows, &sim, &analysis.section6.p4);
     let mut text = summary_text(config, &summary, rows.len());
     text.push_str(&write_out(out, rows, config.attitude.eps)?);

@@ -28,15 +28,15 @@ use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 use uav_runtime::shutdown::stop_requested;
 
+use crate::error::CommandError;
 use crate::events::Events;
-use crate::exit::CommandError;
-use crate::input::{Freshness, Input};
-use crate::process::{
+use crate::loops::freshness::{Freshness, Input};
+use crate::loops::lockstep_wait::wait_for;
+use crate::loops::messages;
+use crate::loops::process::{
     Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
 };
-use crate::validate::{self, Limits};
-use crate::wait::wait_for;
-use crate::wire;
+use crate::loops::validate::{self, Limits};
 
 /// Name of the plant's state store.
 pub const STATE_STORE: &str = "plant-state";
@@ -98,7 +98,7 @@ impl CommandHold {
     ) -> Option<bool> {
         let too_old = match f {
             Freshness::Fresh(a) => {
-                *cmd = wire::command(&a);
+                *cmd = messages::command(&a);
                 return self.in_fallback.then(|| {
                     self.in_fallback = false;
                     false
@@ -106,7 +106,7 @@ impl CommandHold {
             }
             Freshness::Stale { last, age_ns } => {
                 if !self.in_fallback {
-                    *cmd = wire::command(&last);
+                    *cmd = messages::command(&last);
                 }
                 age_ns > timeout_ns + self.hold_ns
             }
@@ -277,7 +277,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                 if tick.is_multiple_of(truth_div) {
                     let at_ns = s.t0_ns + tick * period_ns;
                     truth_pub
-                        .send(wire::truth(
+                        .send(messages::truth(
                             &state,
                             &cmd,
                             rates.tick_time_s(tick),
@@ -302,12 +302,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         }
         if tick.is_multiple_of(imu_div) {
             imu_pub
-                .send(wire::imu(&state, tick, sample_ns))
+                .send(messages::imu(&state, tick, sample_ns))
                 .map_err(&err)?;
         }
         if tick.is_multiple_of(cam_div) {
             cam_pub
-                .send(wire::camera(&state, tick, sample_ns))
+                .send(messages::camera(&state, tick, sample_ns))
                 .map_err(&err)?;
         }
         match &act_listener {
@@ -324,7 +324,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
                     &[&imu_pub, &cam_pub],
                 );
                 match answer.map_err(&err)? {
-                    Some(a) => cmd = wire::command(&a),
+                    Some(a) => cmd = messages::command(&a),
                     None => break, // stopped while waiting
                 }
             }
@@ -333,7 +333,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         if tick.is_multiple_of(truth_div) {
             let t_s = rates.tick_time_s(tick);
             truth_pub
-                .send(wire::truth(&state, &cmd, t_s, tick, sample_ns))
+                .send(messages::truth(&state, &cmd, t_s, tick, sample_ns))
                 .map_err(&err)?;
             stats.published += 1;
         }

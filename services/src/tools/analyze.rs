@@ -9,7 +9,7 @@ use uav_math::attitude::AttitudeController;
 use uav_math::lyapunov::lyapunov;
 use uav_math::position::{PositionController, VirtualState};
 
-use crate::exit::CommandError;
+use crate::error::CommandError;
 
 /// Section 6 plus `V(0)` of the configured initial state.
 pub struct Analysis {

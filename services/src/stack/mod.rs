@@ -1,0 +1,7 @@
+//! The multi-process stack around the loops: the supervisor that starts, watches, kills and
+//! restarts them ([`supervisor`]), the recorder of the flight log ([`recorder`],
+//! [`flight_log`]).
+
+pub mod flight_log;
+pub mod recorder;
+pub mod supervisor;

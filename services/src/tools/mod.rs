@@ -1,0 +1,6 @@
+//! The offline commands: the section-6 analysis ([`analyze`]), the single-process simulation
+//! ([`simulate`]) and the timing-aware stability certificate ([`certify`]).
+
+pub mod analyze;
+pub mod certify;
+pub mod simulate;
