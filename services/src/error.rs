@@ -59,6 +59,14 @@ impl CommandError {
         }
     }
 
+    /// The error as process `name` reports it (a failure's line starts with the process).
+    pub fn in_process(self, name: &str) -> Self {
+        match self {
+            CommandError::Failed(msg) => CommandError::Failed(format!("{name}: {msg}")),
+            other => other,
+        }
+    }
+
     /// What to print to stdout before the message, if anything.
     pub fn report(&self) -> &str {
         match self {
@@ -81,6 +89,12 @@ impl fmt::Display for CommandError {
 impl From<ConfigError> for CommandError {
     fn from(e: ConfigError) -> Self {
         CommandError::Config(e)
+    }
+}
+
+impl From<uav_runtime::ipc::IpcError> for CommandError {
+    fn from(e: uav_runtime::ipc::IpcError) -> Self {
+        CommandError::Failed(e.to_string())
     }
 }
 

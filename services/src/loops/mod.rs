@@ -1,10 +1,11 @@
 //! The three control processes — plant, position loop, attitude loop — each in one file that
 //! says what it reads, what it computes and what it does when an input is stale, and what they
-//! share: start-up and statistics ([`process`]), an input's freshness ([`freshness`]), sample
+//! share: the loop itself ([`driver`]), start-up and statistics ([`process`]), an input's freshness ([`freshness`]), sample
 //! checks ([`validate`]), the lockstep handoff ([`lockstep_wait`]) and the conversions between
 //! wire messages and math types ([`messages`]).
 
 pub mod attitude;
+pub mod driver;
 pub mod freshness;
 pub mod lockstep_wait;
 pub mod messages;

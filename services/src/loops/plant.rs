@@ -19,23 +19,22 @@
 
 use nalgebra::Vector3;
 use uav_config::Trigger;
-use uav_math::envelope::{self, Divergence};
+use uav_math::envelope;
 use uav_math::plant::{ActuatorCommand, Plant, RigidBodyState};
-use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
+use uav_math::sim::Rates;
+use uav_msgs::{Actuator, ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::ipc::{IpcError, StateStore, Wakeup};
+use uav_runtime::ipc::{IpcError, Listener, Publisher, StateStore, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
-use uav_runtime::shutdown::stop_requested;
 
 use crate::error::CommandError;
 use crate::events::Events;
+use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
-use crate::loops::process::{
-    Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
-};
+use crate::loops::process::{Mode, Overrun, ProcessArgs, ProcessStats, ms_to_ns, start};
 use crate::loops::validate::{self, Limits};
 
 /// Name of the plant's state store.
@@ -136,27 +135,26 @@ impl ActuatorIn {
     fn update(
         &mut self,
         cmd: &mut ActuatorCommand,
-        timer: &mut LoopTimer,
-        events: &mut Events,
+        io: &mut Io,
         tick: u64,
     ) -> Result<(), IpcError> {
         let limits = self.limits;
-        let rejected = self.input.poll(|a| validate::actuator(a, &limits))?;
-        events.rejected(rejected, event::INPUT_ACTUATOR, tick)?;
+        let valid = |a: &Actuator| validate::actuator(a, &limits);
+        let fresh = io.poll(&mut self.input, valid, event::INPUT_ACTUATOR, tick)?;
         let now = now_ns();
-        let (fresh, change) = self.input.check(now);
         if let Freshness::Fresh(a) = fresh
             && a.header.publish_ns != self.last_cmd_ns
         {
             // A new command applied: how old its samples are now.
             self.last_cmd_ns = a.header.publish_ns;
+            let timer = io.timer();
             timer.record_input_age(0, now.saturating_sub(a.header.publish_ns));
             timer.record(0, now.saturating_sub(a.header.sample_ns));
             if a.setpoint_sample_ns > 0 {
                 timer.record(1, now.saturating_sub(a.setpoint_sample_ns));
             }
         }
-        events.transition(change, event::INPUT_ACTUATOR, tick)?;
+        let events = &mut io.events;
         match self.hold.apply(fresh, cmd, now, self.timeout_ns) {
             Some(true) => events.emit(event::FALLBACK_APPLIED, event::INPUT_ACTUATOR, 0.0, tick),
             Some(false) => events.emit(event::FAILSAFE_LEFT, event::INPUT_ACTUATOR, 0.0, tick),
@@ -165,57 +163,190 @@ impl ActuatorIn {
     }
 }
 
+/// The physics, what it publishes, and where it saves its state.
+struct PlantLoop {
+    plant: Plant,
+    rates: Rates,
+    dt_s: f64,
+    period_ns: u64,
+    t0_ns: u64,
+    state: RigidBodyState,
+    cmd: ActuatorCommand,
+    /// The physics tick of `state`.
+    tick: u64,
+    /// The last tick of the flight (`--duration`), if any.
+    last_tick: Option<u64>,
+    /// Physics ticks per IMU, camera, truth and attitude tick.
+    imu_div: u64,
+    camera_div: u64,
+    truth_div: u64,
+    attitude_div: u64,
+    imu_pub: Publisher<ImuTopic>,
+    camera_pub: Publisher<CameraTopic>,
+    truth_pub: Publisher<TruthTopic>,
+    actuator: ActuatorIn,
+    store: Option<StateStore<PlantSaved>>,
+    /// The saved state this plant resumed from, until its first release.
+    resume: Option<PlantSaved>,
+    first: bool,
+    /// Lockstep: the actuator's wake-ups.
+    lockstep: Option<Listener<ActuatorTopic>>,
+}
+
+impl PlantLoop {
+    /// The state of this tick against the sane envelope; outside, the `diverged` event.
+    fn within(&self, io: &mut Io) -> Result<(), CommandError> {
+        envelope::check(&self.state, self.rates.tick_time_s(self.tick)).map_err(|d| {
+            // Best effort: the exit status says it too.
+            let _ = io.events.diverged(&d, self.tick);
+            CommandError::diverged(&d, String::new())
+        })
+    }
+
+    /// The sensors of this tick, on their ticks.
+    fn sense(&mut self, sample_ns: u64) -> Result<(), IpcError> {
+        if self.tick.is_multiple_of(self.imu_div) {
+            self.imu_pub
+                .send(messages::imu(&self.state, self.tick, sample_ns))?;
+        }
+        if self.tick.is_multiple_of(self.camera_div) {
+            self.camera_pub
+                .send(messages::camera(&self.state, self.tick, sample_ns))?;
+        }
+        Ok(())
+    }
+
+    /// The truth row of this tick (on its ticks), the saved state, one physics step. Returns
+    /// the truth rows published.
+    fn log_and_step(&mut self, sample_ns: u64) -> Result<u64, IpcError> {
+        let mut rows = 0;
+        if self.tick.is_multiple_of(self.truth_div) {
+            let t_s = self.rates.tick_time_s(self.tick);
+            self.truth_pub.send(messages::truth(
+                &self.state,
+                &self.cmd,
+                t_s,
+                self.tick,
+                sample_ns,
+            ))?;
+            rows = 1;
+        }
+        if let Some(st) = &mut self.store {
+            st.write(saved(self.tick, &self.state, &self.cmd))?;
+        }
+        self.state = self.plant.step(&self.state, &self.cmd, self.dt_s);
+        self.tick += 1;
+        Ok(rows)
+    }
+
+    /// Physics keeps up with the clock through skipped releases, and the flight log keeps
+    /// every truth row (at the time each tick was due).
+    fn catch_up(&mut self, io: &mut Io, release_index: u64) -> Result<(), CommandError> {
+        while self.tick < release_index {
+            self.within(io)?;
+            if self.tick.is_multiple_of(self.truth_div) {
+                let at_ns = self.t0_ns + self.tick * self.period_ns;
+                let t_s = self.rates.tick_time_s(self.tick);
+                self.truth_pub.send(messages::truth(
+                    &self.state,
+                    &self.cmd,
+                    t_s,
+                    self.tick,
+                    at_ns,
+                ))?;
+            }
+            self.state = self.plant.step(&self.state, &self.cmd, self.dt_s);
+            self.tick += 1;
+        }
+        Ok(())
+    }
+
+    /// Whether the flight goes on after this tick.
+    fn more(&self) -> bool {
+        self.last_tick.is_none_or(|last| self.tick <= last)
+    }
+}
+
+impl Process for PlantLoop {
+    fn cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        let release = io.release.expect("the plant runs on its timer");
+        if std::mem::take(&mut self.first) {
+            // A restarted plant resumes its saved state at the current tick; the downtime is a
+            // gap in the log.
+            self.tick = release.index;
+            if let Some(p) = self.resume.take() {
+                let gap_ms = self.rates.ticks_to_s(self.tick.saturating_sub(p.tick)) * 1e3;
+                let source = event::SOURCE_PLANT;
+                io.events
+                    .emit(event::RESUMED_FROM_SAVED, source, gap_ms, self.tick)?;
+            }
+        }
+        self.catch_up(io, release.index)?;
+        self.within(io)?;
+        self.sense(release.release_ns)?;
+        self.actuator.update(&mut self.cmd, io, self.tick)?;
+        let rows = self.log_and_step(release.release_ns)?;
+        io.overrun();
+        io.cycle_done(now_ns(), rows);
+        Ok(self.more())
+    }
+
+    fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        let now = now_ns();
+        io.step_started();
+        io.released_by(now);
+        self.within(io)?;
+        self.sense(now)?;
+        if self.tick.is_multiple_of(self.attitude_div) {
+            // The command computed from this tick's samples.
+            let listener = self.lockstep.as_ref().expect("lockstep listens");
+            let tick = self.tick;
+            let answer = wait_for(
+                self.actuator.input.subscriber(),
+                listener,
+                |a| a.header.tick == tick,
+                &[&self.imu_pub, &self.camera_pub],
+            )?;
+            match answer {
+                Some(a) => self.cmd = messages::command(&a),
+                None => return Ok(false), // stopped while waiting
+            }
+        }
+        let rows = self.log_and_step(now)?;
+        io.overrun();
+        io.cycle_done(now_ns(), rows);
+        Ok(self.more())
+    }
+
+    fn rejected(&self) -> Vec<(&'static str, u64)> {
+        vec![("actuator", self.actuator.input.rejected)]
+    }
+}
+
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
+    set_up_and_run(args).map_err(|e| e.in_process("plant"))
+}
+
+fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let s = start("plant", args)?;
-    let err = ipc_err("plant");
     let cfg = &s.config;
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let mut imu_pub = s
-        .ipc
-        .publisher::<ImuTopic>(wakeup(args.mode, cfg.attitude.trigger))
-        .map_err(&err)?;
-    let mut cam_pub = s
-        .ipc
-        .publisher::<CameraTopic>(wakeup(args.mode, cfg.position.trigger))
-        .map_err(&err)?;
-    let mut truth_pub = s
-        .ipc
-        .publisher::<TruthTopic>(Wakeup::Silent)
-        .map_err(&err)?;
-    let mut events = Events::new(&s.ipc, event::SOURCE_PLANT).map_err(&err)?;
+    let events = Events::new(&s.ipc, event::SOURCE_PLANT)?;
     let timeout_ns = ms_to_ns(cfg.plant.actuator_timeout_ms);
-    let act_listener = (!realtime)
-        .then(|| s.ipc.listener::<ActuatorTopic>())
-        .transpose()
-        .map_err(&err)?;
-    let mut store = realtime
+    let store = realtime
         .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PlantSaved::default()))
-        .transpose()
-        .map_err(&err)?;
-    let plant = Plant::new(cfg.vehicle());
-    let dt_s = rates.ticks_to_s(1);
+        .transpose()?;
     let period_ns = 1_000_000_000 / u64::from(rates.physics_hz);
-    let last_tick = args
-        .duration
-        .map(|d| (d * f64::from(rates.physics_hz)).round() as u64);
-    let div = |hz| rates.divisor(hz);
-    let (imu_div, cam_div, truth_div, att_div) = (
-        div(rates.imu_hz),
-        div(rates.camera_hz),
-        div(rates.log_hz),
-        div(rates.attitude_hz),
-    );
     let hover = ActuatorCommand {
         thrust_n: cfg.vehicle().hover_thrust_n(),
         ..ActuatorCommand::default()
     };
-    let input = Input::new(
-        s.ipc.subscriber::<ActuatorTopic>().map_err(&err)?,
-        realtime.then_some(timeout_ns),
-    );
-    let mut actuator = ActuatorIn {
-        input,
+    let actuator = ActuatorIn {
+        input: Input::new(
+            s.ipc.subscriber::<ActuatorTopic>()?,
+            realtime.then_some(timeout_ns),
+        ),
         hold: CommandHold {
             fallback: hover,
             hold_ns: ms_to_ns(cfg.plant.actuator_hold_ms),
@@ -227,135 +358,59 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
         timeout_ns,
         last_cmd_ns: 0,
     };
-    // Before the first command arrives, real time holds hover thrust; in
-    // lockstep the first command is always waited for.
-    let (mut state, mut cmd) = (cfg.initial_state(), hover);
+    // Before the first command arrives, real time holds hover thrust; in lockstep the first
+    // command is always waited for.
     let resume = store.as_ref().map(|st| st.read()).filter(|p| p.valid == 1);
-    if let Some(p) = &resume {
-        (state, cmd) = restored(p);
-    }
-    let mut stats = ProcessStats::new(&s);
+    let (state, cmd) = resume
+        .as_ref()
+        .map_or((cfg.initial_state(), hover), restored);
+    let div = |hz| rates.divisor(hz);
+    let mut plant = PlantLoop {
+        plant: Plant::new(cfg.vehicle()),
+        rates,
+        dt_s: rates.ticks_to_s(1),
+        period_ns,
+        t0_ns: s.t0_ns,
+        state,
+        cmd,
+        tick: 0,
+        last_tick: args
+            .duration
+            .map(|d| (d * f64::from(rates.physics_hz)).round() as u64),
+        imu_div: div(rates.imu_hz),
+        camera_div: div(rates.camera_hz),
+        truth_div: div(rates.log_hz),
+        attitude_div: div(rates.attitude_hz),
+        imu_pub: s
+            .ipc
+            .publisher::<ImuTopic>(wakeup(args.mode, cfg.attitude.trigger))?,
+        camera_pub: s
+            .ipc
+            .publisher::<CameraTopic>(wakeup(args.mode, cfg.position.trigger))?,
+        truth_pub: s.ipc.publisher::<TruthTopic>(Wakeup::Silent)?,
+        actuator,
+        store,
+        resume,
+        first: true,
+        lockstep: (!realtime)
+            .then(|| s.ipc.listener::<ActuatorTopic>())
+            .transpose()?,
+    };
+    let schedule = if realtime {
+        let spin_ns = cfg.realtime.spin_us * 1000;
+        Schedule::Timer(Periodic::joining(period_ns, s.t0_ns, spin_ns, now_ns()))
+    } else {
+        Schedule::Lockstep
+    };
     let deadline = Some(cfg.deadline_ns("plant"));
     let extras = ["end_to_end_imu", "end_to_end_camera"];
-    let mut timer = LoopTimer::new("plant", period_ns, deadline, &["actuator"], &extras);
-    let mut overrun = Overrun::new(cfg, "plant");
-    let started_ns = now_ns();
-    let mut periodic = Periodic::joining(period_ns, s.t0_ns, cfg.realtime.spin_us * 1000, now_ns());
-    let mut tick: u64 = 0;
-    let mut first = true;
-    // The state of `tick` against the envelope, at that tick's time.
-    let within = |state: &RigidBodyState, tick: u64| {
-        envelope::check(state, rates.tick_time_s(tick)).map_err(|d| (d, tick))
-    };
-    let mut diverged: Option<(Divergence, u64)> = None;
-    'flight: while !stop_requested() && last_tick.is_none_or(|last| tick <= last) {
-        let sample_ns = if realtime {
-            let release = periodic.wait();
-            stats.cycle(release.start_ns);
-            timer.on_release(release.release_ns, release.start_ns, release.skipped);
-            if first {
-                // A restarted plant resumes its saved state at the current
-                // tick; the downtime is a gap in the log.
-                tick = release.index;
-                if let Some(p) = &resume {
-                    let gap_ms = rates.ticks_to_s(tick.saturating_sub(p.tick)) * 1e3;
-                    events
-                        .emit(event::RESUMED_FROM_SAVED, event::SOURCE_PLANT, gap_ms, tick)
-                        .map_err(&err)?;
-                }
-                first = false;
-            } else {
-                stats.skipped_releases += release.skipped;
-            }
-            // Physics keeps up with the clock through skipped releases,
-            // and the flight log keeps every truth row.
-            while tick < release.index {
-                if let Err(d) = within(&state, tick) {
-                    diverged = Some(d);
-                    break 'flight;
-                }
-                if tick.is_multiple_of(truth_div) {
-                    let at_ns = s.t0_ns + tick * period_ns;
-                    truth_pub
-                        .send(messages::truth(
-                            &state,
-                            &cmd,
-                            rates.tick_time_s(tick),
-                            tick,
-                            at_ns,
-                        ))
-                        .map_err(&err)?;
-                }
-                state = plant.step(&state, &cmd, dt_s);
-                tick += 1;
-            }
-            release.release_ns
-        } else {
-            let now = now_ns();
-            stats.cycle(now);
-            timer.on_release(now, now, 0);
-            now
-        };
-        if let Err(d) = within(&state, tick) {
-            diverged = Some(d);
-            break;
-        }
-        if tick.is_multiple_of(imu_div) {
-            imu_pub
-                .send(messages::imu(&state, tick, sample_ns))
-                .map_err(&err)?;
-        }
-        if tick.is_multiple_of(cam_div) {
-            cam_pub
-                .send(messages::camera(&state, tick, sample_ns))
-                .map_err(&err)?;
-        }
-        match &act_listener {
-            None => actuator
-                .update(&mut cmd, &mut timer, &mut events, tick)
-                .map_err(&err)?,
-            Some(listener) if tick.is_multiple_of(att_div) => {
-                // Lockstep: the command computed from this tick's samples.
-                let sub = actuator.input.subscriber();
-                let answer = wait_for(
-                    sub,
-                    listener,
-                    |a| a.header.tick == tick,
-                    &[&imu_pub, &cam_pub],
-                );
-                match answer.map_err(&err)? {
-                    Some(a) => cmd = messages::command(&a),
-                    None => break, // stopped while waiting
-                }
-            }
-            Some(_) => {}
-        }
-        if tick.is_multiple_of(truth_div) {
-            let t_s = rates.tick_time_s(tick);
-            truth_pub
-                .send(messages::truth(&state, &cmd, t_s, tick, sample_ns))
-                .map_err(&err)?;
-            stats.published += 1;
-        }
-        if let Some(st) = &mut store {
-            st.write(saved(tick, &state, &cmd)).map_err(&err)?;
-        }
-        state = plant.step(&state, &cmd, dt_s);
-        tick += 1;
-        overrun.maybe();
-        timer.on_publish(now_ns());
+    Driver {
+        schedule,
+        timer: LoopTimer::new("plant", period_ns, deadline, &["actuator"], &extras),
+        stats: ProcessStats::new(&s),
+        overrun: Overrun::new(cfg, "plant"),
+        events,
+        out: args.out.clone(),
     }
-    if let Some((d, tick)) = &diverged {
-        // Best effort: the exit status says it too.
-        let _ = events.diverged(d, *tick);
-    }
-    stats
-        .rejected
-        .insert("actuator".into(), actuator.input.rejected);
-    write_timing(args.out.as_deref(), "plant", &timer, started_ns)?;
-    stats.finish(args.out.as_deref())?;
-    match diverged {
-        Some((at, _)) => Err(CommandError::diverged(&at, String::new())),
-        None => Ok(()),
-    }
+    .run(&mut plant)
 }

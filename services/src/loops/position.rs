@@ -6,25 +6,25 @@
 //! cycle; a restarted position loop resumes from them if they are fresh
 //! (bumpless), otherwise it starts as Proposition 1 does.
 
+use std::time::Duration;
+
 use nalgebra::Vector3;
 use uav_config::{Config, Trigger};
 use uav_math::position::{PositionController, VirtualState};
 use uav_math::sim::Rates;
 use uav_msgs::{Camera, CameraTopic, PositionSaved, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::ipc::{IpcError, Publisher, StateStore, Wakeup};
+use uav_runtime::ipc::{IpcError, Listener, Publisher, StateStore, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
-use uav_runtime::shutdown::stop_requested;
 
 use crate::error::CommandError;
 use crate::events::Events;
+use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
-use crate::loops::process::{
-    Mode, Overrun, ProcessArgs, ProcessStats, ipc_err, ms_to_ns, start, write_timing,
-};
+use crate::loops::process::{Mode, Overrun, ProcessArgs, ProcessStats, ms_to_ns, start};
 use crate::loops::validate;
 
 /// Name of the position loop's state store.
@@ -37,8 +37,14 @@ struct PositionLoop {
     controller: Option<PositionController>,
     last_tick: Option<u64>,
     store: Option<StateStore<PositionSaved>>,
-    timer: LoopTimer,
-    overrun: Overrun,
+    camera: Input<CameraTopic>,
+    out: Publisher<SetpointTopic>,
+    /// Woken by the camera's event: compute once per new sample on a position tick.
+    event_trigger: bool,
+    /// Camera ticks per position tick.
+    div: u64,
+    /// Lockstep: the camera's wake-ups.
+    lockstep: Option<Listener<CameraTopic>>,
 }
 
 impl PositionLoop {
@@ -61,9 +67,9 @@ impl PositionLoop {
         Some(age_ms)
     }
 
-    /// One cycle on camera sample `cam`: `dt` from the sample ticks (0 for
-    /// the first, which starts the virtual states as Proposition 1 does).
-    fn cycle(&mut self, cam: &Camera, out: &mut Publisher<SetpointTopic>) -> Result<(), IpcError> {
+    /// The law on camera sample `cam`, published: `dt` from the sample ticks (0 for the
+    /// first, which starts the virtual states as Proposition 1 does).
+    fn compute(&mut self, io: &mut Io, cam: &Camera) -> Result<(), IpcError> {
         let pos = Vector3::from(cam.pos_m);
         let dt = self.last_tick.map_or(0.0, |last| {
             self.rates.ticks_to_s(cam.header.tick.saturating_sub(last))
@@ -75,11 +81,11 @@ impl PositionLoop {
         let sp = ctl.update(pos, dt);
         let v = *ctl.state();
         let h = messages::header(cam.header.tick, cam.header.sample_ns);
-        self.overrun.maybe();
-        let sent = out.send(messages::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
-        self.timer.on_publish(sent.publish_ns);
-        self.timer
-            .record_input_age(0, sent.publish_ns.saturating_sub(cam.header.sample_ns));
+        io.overrun();
+        let sent = self
+            .out
+            .send(messages::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
+        io.published(&sent, &[(0, cam.header.sample_ns)]);
         self.last_tick = Some(cam.header.tick);
         if let Some(store) = &mut self.store {
             store.write(PositionSaved {
@@ -95,122 +101,110 @@ impl PositionLoop {
     }
 }
 
+impl Process for PositionLoop {
+    fn cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        let tick = self.last_tick.unwrap_or(0);
+        let fresh = io.poll(
+            &mut self.camera,
+            validate::camera,
+            event::INPUT_CAMERA,
+            tick,
+        )?;
+        let Freshness::Fresh(cam) = fresh else {
+            return Ok(true); // no position measurement: publish nothing, wait
+        };
+        // The timer runs every release; an event, once per new sample on a position tick.
+        let due = !self.event_trigger
+            || (Some(cam.header.tick) != self.last_tick
+                && cam.header.tick.is_multiple_of(self.div));
+        if due {
+            io.released_by(cam.header.publish_ns);
+            self.compute(io, &cam)?;
+        }
+        Ok(true)
+    }
+
+    fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        // Every camera sample that falls on a position tick.
+        let listener = self.lockstep.as_ref().expect("lockstep listens");
+        let (div, last) = (self.div, self.last_tick);
+        let fresh = |c: &Camera| c.header.tick.is_multiple_of(div) && Some(c.header.tick) != last;
+        let Some(cam) = wait_for(self.camera.subscriber(), listener, fresh, &[&self.out])? else {
+            return Ok(false);
+        };
+        io.step_started();
+        io.released_by(cam.header.publish_ns);
+        self.compute(io, &cam)?;
+        Ok(true)
+    }
+
+    fn rejected(&self) -> Vec<(&'static str, u64)> {
+        vec![("camera", self.camera.rejected)]
+    }
+}
+
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
+    set_up_and_run(args).map_err(|e| e.in_process("position"))
+}
+
+fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let s = start("position", args)?;
-    let err = ipc_err("position");
     let cfg = s.config.clone();
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION).map_err(&err)?;
+    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?;
     let timeout = realtime.then(|| ms_to_ns(cfg.position.camera_timeout_ms));
-    let mut camera = Input::new(s.ipc.subscriber::<CameraTopic>().map_err(&err)?, timeout);
-    let event_driven = !realtime || cfg.position.trigger == Trigger::Event;
-    let listener = event_driven
-        .then(|| s.ipc.listener::<CameraTopic>())
-        .transpose()
-        .map_err(&err)?;
+    let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
+    let schedule = match (realtime, cfg.position.trigger) {
+        (false, _) => Schedule::Lockstep,
+        (true, Trigger::Timer) => Schedule::Timer(Periodic::joining(
+            period_ns,
+            s.t0_ns + cfg.position.phase_us * 1000,
+            cfg.realtime.spin_us * 1000,
+            now_ns(),
+        )),
+        // A timeout still checks the camera's age (a dead plant).
+        (true, Trigger::Event) => Schedule::Event {
+            wake: Box::new(s.ipc.listener::<CameraTopic>()?),
+            timeout: Duration::from_nanos(timeout.unwrap_or(period_ns)),
+        },
+    };
     let wakeup = if realtime {
         Wakeup::Silent
     } else {
         Wakeup::Notify
     };
-    let mut out = s.ipc.publisher::<SetpointTopic>(wakeup).map_err(&err)?;
     let store = realtime
         .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PositionSaved::default()))
-        .transpose()
-        .map_err(&err)?;
-    let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
-    let deadline = Some(cfg.deadline_ns("position"));
-    let mut lp = PositionLoop {
+        .transpose()?;
+    let mut position = PositionLoop {
         config: cfg.clone(),
         rates,
         controller: None,
         last_tick: None,
         store,
-        timer: LoopTimer::new("position", period_ns, deadline, &["camera"], &[]),
-        overrun: Overrun::new(&cfg, "position"),
+        camera: Input::new(s.ipc.subscriber::<CameraTopic>()?, timeout),
+        out: s.ipc.publisher::<SetpointTopic>(wakeup)?,
+        event_trigger: realtime && cfg.position.trigger == Trigger::Event,
+        div: rates.divisor(rates.position_hz),
+        lockstep: (!realtime)
+            .then(|| s.ipc.listener::<CameraTopic>())
+            .transpose()?,
     };
-    let started_ns = now_ns();
-    let mut stats = ProcessStats::new(&s);
-    let resumed = lp.resume(now_ns());
+    let resumed = position.resume(now_ns());
     let (kind, value) = resumed.map_or((event::FRESH_START, 0.0), |age| {
         (event::RESUMED_FROM_SAVED, age)
     });
-    events
-        .emit(
-            kind,
-            event::SOURCE_POSITION,
-            value,
-            lp.last_tick.unwrap_or(0),
-        )
-        .map_err(&err)?;
-    let div = rates.divisor(rates.position_hz);
-    if !realtime {
-        // Lockstep: every camera sample that falls on a position tick.
-        let listener = listener.expect("lockstep listens");
-        while !stop_requested() {
-            let last = lp.last_tick;
-            let fresh =
-                |c: &Camera| c.header.tick.is_multiple_of(div) && Some(c.header.tick) != last;
-            let Some(cam) =
-                wait_for(camera.subscriber(), &listener, fresh, &[&out]).map_err(&err)?
-            else {
-                break;
-            };
-            stats.cycle(now_ns());
-            lp.timer.on_release(cam.header.publish_ns, now_ns(), 0);
-            lp.cycle(&cam, &mut out).map_err(&err)?;
-            stats.published += 1;
-        }
-        write_timing(args.out.as_deref(), "position", &lp.timer, started_ns)?;
-        return stats.finish(args.out.as_deref());
+    let tick = position.last_tick.unwrap_or(0);
+    events.emit(kind, event::SOURCE_POSITION, value, tick)?;
+    let deadline = Some(cfg.deadline_ns("position"));
+    Driver {
+        schedule,
+        timer: LoopTimer::new("position", period_ns, deadline, &["camera"], &[]),
+        stats: ProcessStats::new(&s),
+        overrun: Overrun::new(&cfg, "position"),
+        events,
+        out: args.out.clone(),
     }
-    let first = s.t0_ns + cfg.position.phase_us * 1000;
-    let mut periodic = Periodic::joining(period_ns, first, cfg.realtime.spin_us * 1000, now_ns());
-    let wait_ns = timeout.unwrap_or(period_ns);
-    while !stop_requested() {
-        // Released by the timer, or woken by the camera's event.
-        match &listener {
-            None => {
-                let release = periodic.wait();
-                stats.cycle(release.start_ns);
-                stats.skipped_releases += release.skipped;
-                lp.timer
-                    .on_release(release.release_ns, release.start_ns, release.skipped);
-            }
-            Some(l) => {
-                // A timeout still checks the camera's age (a dead plant).
-                if l.wait(std::time::Duration::from_nanos(wait_ns))
-                    .map_err(&err)?
-                {
-                    stats.cycle(now_ns());
-                }
-            }
-        }
-        let rejected = camera.poll(validate::camera).map_err(&err)?;
-        let tick = lp.last_tick.unwrap_or(0);
-        events
-            .rejected(rejected, event::INPUT_CAMERA, tick)
-            .map_err(&err)?;
-        let (fresh, change) = camera.check(now_ns());
-        events
-            .transition(change, event::INPUT_CAMERA, tick)
-            .map_err(&err)?;
-        if let Freshness::Fresh(cam) = fresh {
-            // The timer runs every release; an event, once per new sample on a position tick.
-            let due = listener.is_none()
-                || (Some(cam.header.tick) != lp.last_tick && cam.header.tick.is_multiple_of(div));
-            if due {
-                if listener.is_some() {
-                    // Event trigger: released by the camera sample's publication.
-                    lp.timer.on_release(cam.header.publish_ns, now_ns(), 0);
-                }
-                lp.cycle(&cam, &mut out).map_err(&err)?;
-                stats.published += 1;
-            }
-        }
-    }
-    stats.rejected.insert("camera".into(), camera.rejected);
-    write_timing(args.out.as_deref(), "position", &lp.timer, started_ns)?;
-    stats.finish(args.out.as_deref())
+    .run(&mut position)
 }

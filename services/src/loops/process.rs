@@ -83,13 +83,13 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     let supervised = std::env::var_os(PARENT_PID_ENV).is_some();
     if supervised && let ParentWatch::ParentGone { expected, actual } = die_with_parent(None) {
         return Err(CommandError::Failed(format!(
-            "{name}: supervisor {expected} is gone (parent is now {actual})"
+            "supervisor {expected} is gone (parent is now {actual})"
         )));
     }
     let run_lock = match (supervised, RunLock::shared(&args.run_id)) {
         (true, _) | (false, Err(LockError::Held)) => None,
         (false, Ok(lock)) => Some(lock),
-        (false, Err(LockError::Io(e))) => return Err(CommandError::Failed(format!("{name}: {e}"))),
+        (false, Err(LockError::Io(e))) => return Err(e.into()),
     };
     let rt = &config.realtime;
     let request = RtRequest {
@@ -102,8 +102,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         .iter()
         .map(|o| format!("{name}: {o}"))
         .collect();
-    let ipc =
-        Ipc::new(&args.run_id, name).map_err(|e| CommandError::Failed(format!("{name}: {e}")))?;
+    let ipc = Ipc::new(&args.run_id, name)?;
     let t0_ns = args.t0_ns.unwrap_or_else(|| now_ns() + 500_000_000);
     Ok(Started {
         name,
@@ -113,11 +112,6 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         t0_ns,
         run_lock,
     })
-}
-
-/// An IPC failure of process `name` as a command error.
-pub fn ipc_err(name: &str) -> impl Fn(uav_runtime::ipc::IpcError) -> CommandError + '_ {
-    move |e| CommandError::Failed(format!("{name}: {e}"))
 }
 
 /// How long a lockstep wait blocks before it looks at the stop flag again.
