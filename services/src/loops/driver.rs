@@ -199,3 +199,242 @@ impl Driver {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The driver with a fake process on real iceoryx2 ports: the order of each cycle, a stale
+    //! input reaching the failsafe, and lockstep waiting for its inputs.
+
+    use std::cell::RefCell;
+    use std::rc::Rc;
+
+    use uav_config::Config;
+    use uav_msgs::{Actuator, ActuatorTopic, Imu, ImuTopic, event};
+    use uav_runtime::ipc::{Ipc, Publisher, Wakeup, teardown};
+
+    use super::*;
+    use crate::loops::lockstep_wait::wait_for;
+
+    /// A run of its own, torn down even when the test fails.
+    struct Run(String);
+    impl Run {
+        fn new(tag: &str) -> Run {
+            let id = format!("d{}{tag}", std::process::id() % 100_000);
+            teardown(&id);
+            Run(id)
+        }
+    }
+    impl Drop for Run {
+        fn drop(&mut self) {
+            teardown(&self.0);
+        }
+    }
+
+    type Log = Rc<RefCell<Vec<String>>>;
+
+    /// Reads the IMU, answers with an actuator command: the law on a fresh sample, the
+    /// failsafe on a stale one; stops after `cycles`.
+    struct Fake {
+        imu: Input<ImuTopic>,
+        out: Publisher<ActuatorTopic>,
+        log: Log,
+        cycles: u64,
+        lockstep: Option<Listener<ImuTopic>>,
+    }
+
+    impl Fake {
+        fn say(&self, what: impl Into<String>) {
+            self.log.borrow_mut().push(what.into());
+        }
+
+        fn answer(&mut self, io: &mut Io, m: &Imu, what: &str) -> Result<(), CommandError> {
+            self.say(format!("{what} {}", m.header.tick));
+            let sent = self.out.send(Actuator {
+                header: m.header,
+                ..Default::default()
+            })?;
+            self.say("publish");
+            io.published(&sent, &[(0, m.header.sample_ns)]);
+            Ok(())
+        }
+    }
+
+    impl Process for Fake {
+        fn cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+            self.say("cycle");
+            let log = self.log.clone();
+            let valid = |m: &Imu| {
+                log.borrow_mut().push("validate".into());
+                m.omega_rad_s.iter().all(|w| w.is_finite())
+            };
+            match io.poll(&mut self.imu, valid, event::INPUT_IMU, 0)? {
+                Freshness::Fresh(m) => self.answer(io, &m, "law")?,
+                Freshness::Stale { last, .. } => self.answer(io, &last, "failsafe")?,
+                Freshness::Missing => self.say("missing"),
+            }
+            self.cycles -= 1;
+            Ok(self.cycles > 0)
+        }
+
+        fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+            let listener = self.lockstep.as_ref().unwrap();
+            let Some(m) = wait_for(self.imu.subscriber(), listener, |_| true, &[])? else {
+                return Ok(false);
+            };
+            io.step_started();
+            io.released_by(m.header.publish_ns);
+            self.say(format!("got {}", m.header.tick));
+            self.answer(io, &m, "law")?;
+            self.cycles -= 1;
+            Ok(self.cycles > 0)
+        }
+
+        fn rejected(&self) -> Vec<(&'static str, u64)> {
+            vec![("imu", self.imu.rejected)]
+        }
+    }
+
+    fn imu(tick: u64, sample_ns: u64, omega: f64) -> Imu {
+        Imu {
+            header: uav_msgs::Header {
+                tick,
+                sample_ns,
+                ..Default::default()
+            },
+            omega_rad_s: [omega, 0.0, 0.0],
+            ..Default::default()
+        }
+    }
+
+    fn driver(ipc: &Ipc, schedule: Schedule, out: &std::path::Path) -> Driver {
+        Driver {
+            schedule,
+            timer: LoopTimer::new("fake", 1_000_000, None, &["imu"], &[]),
+            stats: ProcessStats {
+                name: "fake".into(),
+                ..Default::default()
+            },
+            overrun: Overrun::new(&Config::default(), "fake"),
+            events: Events::new(ipc, event::SOURCE_ATTITUDE).unwrap(),
+            out: Some(out.to_path_buf()),
+        }
+    }
+
+    fn stats(dir: &std::path::Path) -> serde_json::Value {
+        let text = std::fs::read_to_string(dir.join("fake.stats.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    }
+
+    fn scratch(tag: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("uav-driver-{}-{tag}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn each_cycle_polls_validates_computes_publishes_then_is_timed_and_a_stale_input_reaches_the_failsafe()
+     {
+        let run = Run::new("ord");
+        let ipc = Ipc::new(&run.0, "fake").unwrap();
+        let mut producer = ipc.publisher::<ImuTopic>(Wakeup::Silent).unwrap();
+        let log: Log = Rc::default();
+        let mut fake = Fake {
+            imu: Input::new(ipc.subscriber::<ImuTopic>().unwrap(), Some(5_000_000)),
+            out: ipc.publisher::<ActuatorTopic>(Wakeup::Silent).unwrap(),
+            log: log.clone(),
+            cycles: 1,
+            lockstep: None,
+        };
+        let dir = scratch("ord");
+        let periodic = || Schedule::Timer(Periodic::new(1_000_000, now_ns() + 1_000_000, 0));
+        // A fresh sample and a malformed one: validated each, the law on the valid one.
+        producer.send(imu(7, now_ns(), 1.0)).unwrap();
+        producer.send(imu(8, now_ns(), f64::NAN)).unwrap();
+        driver(&ipc, periodic(), &dir).run(&mut fake).unwrap();
+        assert_eq!(
+            *log.borrow(),
+            ["cycle", "validate", "validate", "law 7", "publish"]
+        );
+        let s = stats(&dir);
+        assert_eq!(s["cycles"], 1);
+        assert_eq!(s["published"], 1);
+        assert_eq!(s["rejected"]["imu"], 1);
+        // timed: the cycle's execution and input age, and a response for it and for every
+        // release the host made it skip (back-filled)
+        let lat = std::fs::read_to_string(dir.join("fake.latency.json")).unwrap();
+        let lat: serde_json::Value = serde_json::from_str(&lat).unwrap();
+        let (m, skipped) = (&lat["loops"][0]["metrics"], &lat["loops"][0]["skipped"]);
+        assert_eq!(m["execution"]["n"], 1, "{lat}");
+        assert_eq!(m["input_age_imu"]["n"], 1, "{lat}");
+        assert_eq!(
+            m["response"]["n"].as_u64(),
+            skipped.as_u64().map(|k| k + 1),
+            "{lat}"
+        );
+        // A sample 1 s old against a 5 ms timeout: the failsafe, and the change is reported.
+        log.borrow_mut().clear();
+        fake.cycles = 1;
+        producer
+            .send(imu(9, now_ns() - 1_000_000_000, 1.0))
+            .unwrap();
+        driver(&ipc, periodic(), &dir).run(&mut fake).unwrap();
+        assert_eq!(
+            *log.borrow(),
+            ["cycle", "validate", "failsafe 9", "publish"]
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn lockstep_waits_for_each_input_before_it_computes() {
+        let run = Run::new("ls");
+        let ipc = Ipc::new(&run.0, "fake").unwrap();
+        let log: Log = Rc::default();
+        let mut fake = Fake {
+            imu: Input::new(ipc.subscriber::<ImuTopic>().unwrap(), None),
+            out: ipc.publisher::<ActuatorTopic>(Wakeup::Silent).unwrap(),
+            log: log.clone(),
+            cycles: 3,
+            lockstep: Some(ipc.listener::<ImuTopic>().unwrap()),
+        };
+        // The producer sends ticks 0, 1, 2, each after the answer to the one before.
+        let id = run.0.clone();
+        let producer = std::thread::spawn(move || {
+            let ipc = Ipc::new(&id, "producer").unwrap();
+            let mut p = ipc.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
+            let mut answers = ipc.subscriber::<ActuatorTopic>().unwrap();
+            let mut sent_at = Vec::new();
+            for tick in 0..3 {
+                std::thread::sleep(Duration::from_millis(30));
+                sent_at.push(now_ns());
+                p.send(imu(tick, now_ns(), 0.0)).unwrap();
+                let t0 = std::time::Instant::now();
+                while answers.latest().unwrap().is_none() {
+                    assert!(
+                        t0.elapsed() < Duration::from_secs(20),
+                        "no answer to {tick}"
+                    );
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            }
+            sent_at
+        });
+        let dir = scratch("ls");
+        driver(&ipc, Schedule::Lockstep, &dir)
+            .run(&mut fake)
+            .unwrap();
+        producer.join().unwrap();
+        assert_eq!(
+            *log.borrow(),
+            [
+                "got 0", "law 0", "publish", "got 1", "law 1", "publish", "got 2", "law 2",
+                "publish"
+            ]
+        );
+        let s = stats(&dir);
+        assert_eq!(s["cycles"], 3);
+        assert_eq!(s["published"], 3);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
