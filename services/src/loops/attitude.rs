@@ -16,7 +16,6 @@ use uav_math::so3::exp;
 use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Imu, ImuTopic, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, Wakeup};
-use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
@@ -25,7 +24,7 @@ use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
-use crate::loops::process::{Mode, Overrun, ProcessArgs, ProcessStats, ms_to_ns, start};
+use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::validate::{self, Limits};
 
 /// The torque for one IMU sample and setpoint, published.
@@ -230,20 +229,16 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         Wakeup::Notify
     };
     let period_ns = 1_000_000_000 / u64::from(rates.attitude_hz);
-    let schedule = match (realtime, cfg.attitude.trigger) {
-        (false, _) => Schedule::Lockstep,
-        (true, Trigger::Timer) => Schedule::Timer(Periodic::joining(
-            period_ns,
-            s.t0_ns + cfg.attitude.phase_us * 1000,
-            cfg.realtime.spin_us * 1000,
-            now_ns(),
-        )),
+    let first_release_ns = s.t0_ns + cfg.attitude.phase_us * 1000;
+    let spin_ns = cfg.realtime.spin_us * 1000;
+    let schedule = Schedule::controller(
+        args.mode,
+        cfg.attitude.trigger,
+        || Periodic::joining(period_ns, first_release_ns, spin_ns, now_ns()),
+        || Ok(Box::new(s.ipc.listener::<ImuTopic>()?)),
         // A timeout still checks the ages (a dead plant).
-        (true, Trigger::Event) => Schedule::Event {
-            wake: Box::new(s.ipc.listener::<ImuTopic>()?),
-            timeout: Duration::from_nanos(5 * period_ns),
-        },
-    };
+        Duration::from_nanos(5 * period_ns),
+    )?;
     let lockstep = if realtime {
         None
     } else {
@@ -275,14 +270,15 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         last_imu_tick: None,
         lockstep,
     };
-    let deadline = Some(cfg.deadline_ns("attitude"));
-    Driver {
+    let inputs = ["imu", "setpoint"];
+    Driver::new(
+        &s,
         schedule,
-        timer: LoopTimer::new("attitude", period_ns, deadline, &["imu", "setpoint"], &[]),
-        stats: ProcessStats::new(&s),
-        overrun: Overrun::new(cfg, "attitude"),
         events,
-        out: args.out.clone(),
-    }
+        period_ns,
+        &inputs,
+        &[],
+        args.out.clone(),
+    )
     .run(&mut attitude)
 }

@@ -17,6 +17,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use uav_config::Trigger;
 use uav_msgs::{Header, Topic};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener};
@@ -27,7 +28,7 @@ use uav_runtime::shutdown::stop_requested;
 use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::freshness::{Freshness, Input};
-use crate::loops::process::{Overrun, ProcessStats, write_timing};
+use crate::loops::process::{Mode, Overrun, ProcessStats, Started, write_timing};
 
 /// Wake-ups of an event-triggered loop (a topic's [`Listener`], or a fake in tests).
 pub trait Wake {
@@ -53,6 +54,27 @@ pub enum Schedule {
     },
     /// Lockstep: [`Process::step`] blocks for its inputs.
     Lockstep,
+}
+
+impl Schedule {
+    /// A controller's schedule: lockstep, or in real time its own timer (`first_release_ns +
+    /// k * period_ns`, joined now) or the producer's event (`wake`, with `timeout`).
+    pub fn controller(
+        mode: Mode,
+        trigger: Trigger,
+        periodic: impl FnOnce() -> Periodic,
+        wake: impl FnOnce() -> Result<Box<dyn Wake>, IpcError>,
+        timeout: Duration,
+    ) -> Result<Schedule, IpcError> {
+        Ok(match (mode, trigger) {
+            (Mode::Lockstep, _) => Schedule::Lockstep,
+            (Mode::Realtime, Trigger::Timer) => Schedule::Timer(periodic()),
+            (Mode::Realtime, Trigger::Event) => Schedule::Event {
+                wake: wake()?,
+                timeout,
+            },
+        })
+    }
 }
 
 /// What a process supplies to the driver.
@@ -149,6 +171,29 @@ pub struct Driver {
 }
 
 impl Driver {
+    /// The driver of the loop of started process `s`, at `period_ns`, timing the inputs and
+    /// extra metrics named; its deadline and overrun from the configuration, its files in
+    /// `out`.
+    pub fn new(
+        s: &Started,
+        schedule: Schedule,
+        events: Events,
+        period_ns: u64,
+        inputs: &[&str],
+        extras: &[&str],
+        out: Option<PathBuf>,
+    ) -> Driver {
+        let deadline = Some(s.config.deadline_ns(s.name));
+        Driver {
+            schedule,
+            timer: LoopTimer::new(s.name, period_ns, deadline, inputs, extras),
+            stats: ProcessStats::new(s),
+            overrun: Overrun::new(&s.config, s.name),
+            events,
+            out,
+        }
+    }
+
     /// Runs `process` until a stop is requested or it ends; then writes the statistics and
     /// the latency files, whatever ended the loop, and returns how it ended.
     pub fn run(mut self, process: &mut impl Process) -> Result<(), CommandError> {

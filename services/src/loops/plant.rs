@@ -25,7 +25,6 @@ use uav_math::sim::Rates;
 use uav_msgs::{Actuator, ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, StateStore, Wakeup};
-use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
@@ -34,7 +33,7 @@ use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
-use crate::loops::process::{Mode, Overrun, ProcessArgs, ProcessStats, ms_to_ns, start};
+use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::validate::{self, Limits};
 
 /// Name of the plant's state store.
@@ -402,15 +401,15 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     } else {
         Schedule::Lockstep
     };
-    let deadline = Some(cfg.deadline_ns("plant"));
     let extras = ["end_to_end_imu", "end_to_end_camera"];
-    Driver {
+    Driver::new(
+        &s,
         schedule,
-        timer: LoopTimer::new("plant", period_ns, deadline, &["actuator"], &extras),
-        stats: ProcessStats::new(&s),
-        overrun: Overrun::new(cfg, "plant"),
         events,
-        out: args.out.clone(),
-    }
+        period_ns,
+        &["actuator"],
+        &extras,
+        args.out.clone(),
+    )
     .run(&mut plant)
 }

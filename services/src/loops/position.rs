@@ -15,7 +15,6 @@ use uav_math::sim::Rates;
 use uav_msgs::{Camera, CameraTopic, PositionSaved, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, StateStore, Wakeup};
-use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
@@ -24,7 +23,7 @@ use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
-use crate::loops::process::{Mode, Overrun, ProcessArgs, ProcessStats, ms_to_ns, start};
+use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::validate;
 
 /// Name of the position loop's state store.
@@ -155,20 +154,16 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?;
     let timeout = realtime.then(|| ms_to_ns(cfg.position.camera_timeout_ms));
     let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
-    let schedule = match (realtime, cfg.position.trigger) {
-        (false, _) => Schedule::Lockstep,
-        (true, Trigger::Timer) => Schedule::Timer(Periodic::joining(
-            period_ns,
-            s.t0_ns + cfg.position.phase_us * 1000,
-            cfg.realtime.spin_us * 1000,
-            now_ns(),
-        )),
+    let first_release_ns = s.t0_ns + cfg.position.phase_us * 1000;
+    let spin_ns = cfg.realtime.spin_us * 1000;
+    let schedule = Schedule::controller(
+        args.mode,
+        cfg.position.trigger,
+        || Periodic::joining(period_ns, first_release_ns, spin_ns, now_ns()),
+        || Ok(Box::new(s.ipc.listener::<CameraTopic>()?)),
         // A timeout still checks the camera's age (a dead plant).
-        (true, Trigger::Event) => Schedule::Event {
-            wake: Box::new(s.ipc.listener::<CameraTopic>()?),
-            timeout: Duration::from_nanos(timeout.unwrap_or(period_ns)),
-        },
-    };
+        Duration::from_nanos(timeout.unwrap_or(period_ns)),
+    )?;
     let wakeup = if realtime {
         Wakeup::Silent
     } else {
@@ -197,14 +192,14 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     });
     let tick = position.last_tick.unwrap_or(0);
     events.emit(kind, event::SOURCE_POSITION, value, tick)?;
-    let deadline = Some(cfg.deadline_ns("position"));
-    Driver {
+    Driver::new(
+        &s,
         schedule,
-        timer: LoopTimer::new("position", period_ns, deadline, &["camera"], &[]),
-        stats: ProcessStats::new(&s),
-        overrun: Overrun::new(&cfg, "position"),
         events,
-        out: args.out.clone(),
-    }
+        period_ns,
+        &["camera"],
+        &[],
+        args.out.clone(),
+    )
     .run(&mut position)
 }
