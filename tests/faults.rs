@@ -339,10 +339,13 @@ fn a_chaos_run_with_a_fixed_seed_survives_every_kill() {
     // kill's restart must be back before the next kill (the fault's window
     // ends there): it takes about 0.1 s, and seed 7's 1.2 s gap left a slow
     // host less room than the restart bounds above allow.
+    // A restart faster than the consumer's timeout (the position loop back within the
+    // setpoint's 60 ms) is never seen stale, so nothing would be "detected": the 200 ms
+    // backoff makes every outage outlast every timeout, whatever the host's timing.
     let s = fly_with(
         &run,
         &["--duration", "18", "--chaos", "6", "--seed", "3977"],
-        "[supervisor]\nmax_restarts = 10\n",
+        "[supervisor]\nmax_restarts = 10\nrestart_backoff_ms = 200.0\n",
         90,
     );
     let faults = s["faults"].as_array().unwrap();
