@@ -29,16 +29,19 @@ pub mod status {
 }
 
 /// Why a command failed.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum CommandError {
     /// The configuration breaks a rule: exit status 2, nothing ran.
-    Config(ConfigError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     /// The flight left the sane envelope: exit status 3. `message` is the
     /// [`Divergence`]'s line (time, quantity, value, limit); `report` what
     /// the command still wrote (files, the run's summary), printed to
     /// stdout before the message.
+    #[error("{message}")]
     Diverged { message: String, report: String },
     /// Anything else: exit status 1.
+    #[error("{0}")]
     Failed(String),
 }
 
@@ -73,22 +76,6 @@ impl CommandError {
             CommandError::Diverged { report, .. } => report,
             _ => "",
         }
-    }
-}
-
-impl fmt::Display for CommandError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            CommandError::Config(e) => write!(f, "{e}"),
-            CommandError::Diverged { message, .. } => write!(f, "{message}"),
-            CommandError::Failed(msg) => write!(f, "{msg}"),
-        }
-    }
-}
-
-impl From<ConfigError> for CommandError {
-    fn from(e: ConfigError) -> Self {
-        CommandError::Config(e)
     }
 }
 

@@ -127,7 +127,7 @@ fn run(cli: Cli) -> Result<String, CommandError> {
         } => {
             let kills =
                 uav_services::stack::supervisor::faults::schedule(&kill, chaos, seed, duration)
-                    .map_err(CommandError::Failed)?;
+                    .map_err(|e| CommandError::Failed(e.to_string()))?;
             uav_services::stack::supervisor::run(&RunOptions {
                 config,
                 mode,

@@ -385,7 +385,8 @@ mod tests {
         let mut producer = ipc.publisher::<ImuTopic>(Wakeup::Silent).unwrap();
         let log: Log = Rc::default();
         let mut fake = Fake {
-            imu: Input::new(ipc.subscriber::<ImuTopic>().unwrap(), Some(5_000_000)),
+            // 10 s: fresh whatever the host does between send and cycle
+            imu: Input::new(ipc.subscriber::<ImuTopic>().unwrap(), Some(10_000_000_000)),
             out: ipc.publisher::<ActuatorTopic>(Wakeup::Silent).unwrap(),
             log: log.clone(),
             cycles: 1,

@@ -51,78 +51,49 @@ const OPEN_ATTEMPTS: u32 = 20;
 const OPEN_RETRY_PAUSE: Duration = Duration::from_millis(10);
 
 /// What went wrong in the IPC layer.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum IpcError {
     /// The run id is empty, too long for the user's iceoryx2 base or has characters other than
     /// `[A-Za-z0-9_-]`.
+    #[error(
+        "invalid run id `{run_id}`: use 1 to {max_len} characters of A-Z, a-z, 0-9, `-`, `_` \
+         (the limit keeps iceoryx2's socket paths under {base} within 107 bytes)"
+    )]
     InvalidRunId {
         run_id: String,
         max_len: usize,
         base: String,
     },
     /// The user's iceoryx2 base directory is unusable (not the user's own, not creatable).
+    #[error("{0}")]
     Root(String),
     /// A node, service or port name is not acceptable to iceoryx2.
+    #[error("invalid iceoryx2 name `{name}`: {reason}")]
     InvalidName { name: String, reason: String },
     /// The iceoryx2 node could not be created (permissions, full /dev/shm, ...).
+    #[error("cannot create iceoryx2 node `{node}`: {detail}")]
     Node { node: String, detail: String },
     /// The service exists in this run but with another message type, layout or QoS.
+    #[error("service `{service}` of this run exists with another message layout or QoS: {detail}")]
     Incompatible { service: String, detail: String },
     /// The service could not be opened or created for another reason (permissions, corrupted
     /// after retries, too many nodes, ...).
+    #[error("cannot open or create service `{service}`: {detail}")]
     ServiceUnavailable { service: String, detail: String },
     /// A port (publisher, subscriber, notifier, listener, reader, writer) could not be created,
     /// typically because the service's maximum number of that port is reached.
+    #[error("cannot create a port on service `{service}`: {detail}")]
     Port { service: String, detail: String },
     /// Publishing or notifying failed.
+    #[error("cannot send on service `{service}`: {detail}")]
     Send { service: String, detail: String },
     /// Receiving or waiting failed.
+    #[error("cannot receive on service `{service}`: {detail}")]
     Receive { service: String, detail: String },
     /// Listing or cleaning the run's nodes failed.
+    #[error("cannot list or clean the run's nodes: {0}")]
     Nodes(String),
 }
-
-impl fmt::Display for IpcError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            IpcError::InvalidRunId {
-                run_id,
-                max_len,
-                base,
-            } => write!(
-                f,
-                "invalid run id `{run_id}`: use 1 to {max_len} characters of A-Z, a-z, 0-9, `-`, `_` \
-                 (the limit keeps iceoryx2's socket paths under {base} within 107 bytes)"
-            ),
-            IpcError::Root(why) => write!(f, "{why}"),
-            IpcError::InvalidName { name, reason } => {
-                write!(f, "invalid iceoryx2 name `{name}`: {reason}")
-            }
-            IpcError::Node { node, detail } => {
-                write!(f, "cannot create iceoryx2 node `{node}`: {detail}")
-            }
-            IpcError::Incompatible { service, detail } => write!(
-                f,
-                "service `{service}` of this run exists with another message layout or QoS: {detail}"
-            ),
-            IpcError::ServiceUnavailable { service, detail } => {
-                write!(f, "cannot open or create service `{service}`: {detail}")
-            }
-            IpcError::Port { service, detail } => {
-                write!(f, "cannot create a port on service `{service}`: {detail}")
-            }
-            IpcError::Send { service, detail } => {
-                write!(f, "cannot send on service `{service}`: {detail}")
-            }
-            IpcError::Receive { service, detail } => {
-                write!(f, "cannot receive on service `{service}`: {detail}")
-            }
-            IpcError::Nodes(d) => write!(f, "cannot list or clean the run's nodes: {d}"),
-        }
-    }
-}
-
-impl std::error::Error for IpcError {}
 
 fn init_logging() {
     static ONCE: Once = Once::new();

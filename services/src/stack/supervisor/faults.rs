@@ -15,22 +15,29 @@ pub struct Kill {
     pub at_s: f64,
 }
 
+/// A fault schedule that cannot be flown: a `--kill` that is not `NAME@SECONDS`, a kill
+/// after the end of the flight, more `--chaos` kills than fit.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct ScheduleError(String);
+
 /// Parses `NAME@TIME` (`plant@8`, `position@2.5`).
-pub fn parse_kill(text: &str) -> Result<Kill, String> {
+pub fn parse_kill(text: &str) -> Result<Kill, ScheduleError> {
+    let refuse = |rule: String| ScheduleError(format!("--kill {text}: {rule}"));
     let (name, at) = text
         .split_once('@')
-        .ok_or_else(|| format!("--kill {text}: expected NAME@SECONDS, e.g. position@8"))?;
+        .ok_or_else(|| refuse("expected NAME@SECONDS, e.g. position@8".into()))?;
     if !PROCESSES.contains(&name) {
-        return Err(format!(
-            "--kill {text}: NAME must be one of {}",
+        return Err(refuse(format!(
+            "NAME must be one of {}",
             PROCESSES.join(", ")
-        ));
+        )));
     }
     let at_s: f64 = at
         .parse()
         .ok()
         .filter(|t: &f64| t.is_finite() && *t >= 0.0)
-        .ok_or_else(|| format!("--kill {text}: SECONDS must be a number >= 0"))?;
+        .ok_or_else(|| refuse("SECONDS must be a number >= 0".into()))?;
     Ok(Kill {
         process: name.to_string(),
         at_s,
@@ -62,12 +69,12 @@ pub fn chaos(
     start_s: f64,
     end_s: f64,
     spacing_s: f64,
-) -> Result<Vec<Kill>, String> {
+) -> Result<Vec<Kill>, ScheduleError> {
     let span = end_s - start_s - spacing_s * f64::from(n);
     if n == 0 || span < 0.0 {
-        return Err(format!(
+        return Err(ScheduleError(format!(
             "--chaos {n}: {n} kills at least {spacing_s} s apart do not fit between {start_s} s and {end_s} s; use a longer --duration"
-        ));
+        )));
     }
     let mut rng = SplitMix(seed);
     let mut offsets: Vec<f64> = (0..n).map(|_| rng.uniform() * span).collect();
@@ -93,7 +100,7 @@ pub fn schedule(
     chaos_n: Option<u32>,
     seed: u64,
     duration_s: f64,
-) -> Result<Vec<Kill>, String> {
+) -> Result<Vec<Kill>, ScheduleError> {
     let mut kills = kill_args
         .iter()
         .map(|k| parse_kill(k))
@@ -102,10 +109,10 @@ pub fn schedule(
         kills.extend(chaos(n, seed, 2.0, duration_s - 2.0, CHAOS_SPACING_S)?);
     }
     if let Some(k) = kills.iter().find(|k| k.at_s > duration_s) {
-        return Err(format!(
+        return Err(ScheduleError(format!(
             "--kill {}@{}: after the end of the flight ({duration_s} s)",
             k.process, k.at_s
-        ));
+        )));
     }
     kills.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     Ok(kills)
@@ -299,10 +306,21 @@ mod tests {
         assert!(
             parse_kill("motor@1")
                 .unwrap_err()
+                .to_string()
                 .contains("NAME must be one of")
         );
-        assert!(parse_kill("plant").unwrap_err().contains("NAME@SECONDS"));
-        assert!(parse_kill("plant@-1").unwrap_err().contains(">= 0"));
+        assert!(
+            parse_kill("plant")
+                .unwrap_err()
+                .to_string()
+                .contains("NAME@SECONDS")
+        );
+        assert!(
+            parse_kill("plant@-1")
+                .unwrap_err()
+                .to_string()
+                .contains(">= 0")
+        );
     }
 
     #[test]
