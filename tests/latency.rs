@@ -28,7 +28,7 @@ fn a_short_run_writes_histograms_report_plots_and_the_latency_block_and_the_coun
     let _lock = realtime_lock();
     let run = Run::new("lat");
     let s = fly(&run, "", "4");
-    // The latency block: every process, the metrics of DESIGN section 4.
+    // The latency block: every process, the metrics of README "Latency and deadlines".
     let lat = &s["latency"];
     for (process, metrics) in [
         (

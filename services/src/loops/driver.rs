@@ -418,11 +418,11 @@ mod tests {
             skipped.as_u64().map(|k| k + 1),
             "{lat}"
         );
-        // A sample 1 s old against a 5 ms timeout: the failsafe, and the change is reported.
+        // A sample 100 s old against the 10 s timeout: the failsafe.
         log.borrow_mut().clear();
         fake.cycles = 1;
         producer
-            .send(imu(9, now_ns() - 1_000_000_000, 1.0))
+            .send(imu(9, now_ns().saturating_sub(100_000_000_000), 1.0))
             .unwrap();
         driver(&ipc, periodic(), &dir).run(&mut fake).unwrap();
         assert_eq!(

@@ -17,7 +17,7 @@ use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, instal
 
 use crate::error::{CommandError, io_context};
 
-/// How the stack advances (DESIGN section 2).
+/// How the stack advances (README "The multi-process stack").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
