@@ -1,11 +1,12 @@
 //! Pieces shared by the `stack` and `chaos` benchmarks: finding and running `uav-stack`, the
-//! machine's conditions, defensive reads of `summary.json`, `cyclictest`'s histogram output and
+//! machine's conditions, typed reads of `summary.json` (`uav_report::run_files`), `cyclictest`'s histogram output and
 //! percentiles of plain samples.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::{Value, json};
+use uav_report::run_files::{self, LatencyBlock, MetricSummary, Summary};
 
 /// The stack's binaries, expected next to the running benchmark (`target/release`).
 pub const STACK_BINARIES: [&str; 4] = ["uav-stack", "uav-plant", "uav-position", "uav-attitude"];
@@ -220,46 +221,36 @@ pub fn stack_run(
     c
 }
 
-/// Reads `<dir>/summary.json`.
-pub fn read_summary(dir: &Path) -> Result<Value, String> {
-    let p = dir.join("summary.json");
-    let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))
+/// Reads `<dir>/summary.json` (the error names the file and what is wrong).
+pub fn read_summary(dir: &Path) -> Result<Summary, String> {
+    run_files::read_summary(dir).map_err(|e| e.to_string())
 }
 
-/// The `latency` block of a run: from `summary.json` if it has one, else merged from the run's
-/// `<process>.latency.json` reports if there are any, else `None`.
-pub fn run_latency(dir: &Path, summary: &Value) -> Option<Value> {
-    if let Some(l) = summary.get("latency").filter(|l| l.is_object()) {
-        return Some(l.clone());
+/// The `latency` block of a run: from `summary.json` if the run left one, else merged from the
+/// run's `<process>.latency.json` reports if there are any, else `None`.
+pub fn run_latency(dir: &Path, summary: Option<&Summary>) -> Option<LatencyBlock> {
+    if let Some(s) = summary {
+        return Some(s.latency.clone());
     }
     let rows = uav_report::latency::read_run(dir).ok()?;
     (!rows.is_empty()).then(|| uav_report::latency::latency_json(&rows))
 }
 
-/// `latency.<process>.<metric>`, also found as `<loop>.<metric>` for a process with several
-/// loops (the first such key).
-pub fn metric<'a>(latency: Option<&'a Value>, process: &str, metric: &str) -> Option<&'a Value> {
-    let p = latency?.get(process)?.as_object()?;
-    p.get(metric).or_else(|| {
-        p.iter()
-            .find(|(k, _)| k.rsplit_once('.').is_some_and(|(_, m)| m == metric))
-            .map(|(_, v)| v)
-    })
+/// `latency.<process>.<metric>` (see [`LatencyBlock::metric`]).
+pub fn metric<'a>(
+    latency: Option<&'a LatencyBlock>,
+    process: &str,
+    metric: &str,
+) -> Option<&'a MetricSummary> {
+    latency?.metric(process, metric)
 }
 
-/// `field` of a metric as a number.
-pub fn field(m: Option<&Value>, field: &str) -> Option<u64> {
-    m?.get(field)?.as_u64()
-}
-
-/// A process entry of `summary.json`'s `processes`.
-pub fn process<'a>(summary: &'a Value, name: &str) -> Option<&'a Value> {
-    summary["processes"]
-        .as_array()?
-        .iter()
-        .find(|p| p["name"] == name)
-}
+/// A figure of a metric, in ns: one of [`P50`], [`P99`], [`P99_9`], [`MAX`].
+pub type Figure = fn(&MetricSummary) -> u64;
+pub const P50: Figure = |m| m.p.p50_ns;
+pub const P99: Figure = |m| m.p.p99_ns;
+pub const P99_9: Figure = |m| m.p.p99_9_ns;
+pub const MAX: Figure = |m| m.p.max_ns;
 
 /// µs from ns with a precision fitting its size; `n/a` for `None`.
 pub fn us(ns: Option<u64>) -> String {
@@ -500,21 +491,30 @@ mod tests {
     }
 
     #[test]
-    fn latency_metrics_are_read_defensively() {
-        let l = json!({"plant": {"wakeup_lateness": {"p50_ns": 5}, "physics.execution": {"p50_ns": 7}}});
-        assert_eq!(
-            field(metric(Some(&l), "plant", "wakeup_lateness"), "p50_ns"),
-            Some(5)
-        );
-        assert_eq!(
-            field(metric(Some(&l), "plant", "execution"), "p50_ns"),
-            Some(7)
-        );
-        assert_eq!(
-            field(metric(Some(&l), "attitude", "execution"), "p50_ns"),
-            None
-        );
-        assert_eq!(field(metric(None, "plant", "execution"), "p50_ns"), None);
+    fn latency_metrics_are_found_by_metric_or_loop_and_metric() {
+        let figures = |p50_ns| MetricSummary {
+            p: uav_report::latency::Percentiles {
+                n: 1,
+                p50_ns,
+                p90_ns: 0,
+                p99_ns: 0,
+                p99_9_ns: 0,
+                p99_99_ns: 0,
+                max_ns: 0,
+            },
+            misses: 0,
+            longest_miss_run: 0,
+        };
+        let mut plant = std::collections::BTreeMap::new();
+        plant.insert("wakeup_lateness".to_string(), figures(5));
+        plant.insert("physics.execution".to_string(), figures(7));
+        let mut l = LatencyBlock::default();
+        l.0.insert("plant".into(), plant);
+        let p50 = |m: Option<&MetricSummary>| m.map(P50);
+        assert_eq!(p50(metric(Some(&l), "plant", "wakeup_lateness")), Some(5));
+        assert_eq!(p50(metric(Some(&l), "plant", "execution")), Some(7));
+        assert_eq!(p50(metric(Some(&l), "attitude", "execution")), None);
+        assert_eq!(p50(metric(None, "plant", "execution")), None);
         assert_eq!(us(None), "n/a");
         assert_eq!(us(Some(22_500)), "22.5");
     }

@@ -23,6 +23,7 @@ use std::time::Instant;
 use clap::Parser;
 use serde_json::{Value, json};
 use uav_bench::stackbench::{self as sb, num};
+use uav_report::run_files::{self, FaultReport, Summary};
 
 const PROCESSES: [&str; 3] = ["plant", "position", "attitude"];
 /// The supervisor's smallest time between two chaos kills, and its margins.
@@ -99,7 +100,8 @@ struct Run {
     /// The run's line if its flight diverged (exit status 3): a result, the
     /// summary is written.
     diverged: Option<String>,
-    summary: Value,
+    /// `None` when the run left no readable `summary.json` (`error` says why).
+    summary: Option<Summary>,
     faults: Vec<Fault>,
     wall_s: f64,
 }
@@ -109,38 +111,27 @@ struct Run {
 #[derive(Debug, Clone)]
 struct Fault {
     process: String,
-    raw: Value,
+    raw: FaultReport,
     error_at_kill_m: Option<f64>,
 }
 
-impl Fault {
-    fn get(&self, k: &str) -> Option<f64> {
-        self.raw.get(k)?.as_f64()
-    }
-    fn has(&self, k: &str) -> bool {
-        self.get(k).is_some()
-    }
+/// A number of a fault, `None` when the supervisor could not measure it (or it is not finite).
+type Measure = fn(&FaultReport) -> Option<f64>;
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
 }
 
-/// `(t, |position|)` rows of a run's `truth.csv` (the set point is the origin).
+/// `(t, |position|)` rows of a run's `truth.csv` (the set point is the origin); none if the
+/// file cannot be read.
 fn read_errors(path: &Path) -> Vec<(f64, f64)> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Vec::new();
-    };
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |n: &str| header.iter().position(|c| *c == n);
-    let (Some(t), Some(x), Some(y), Some(z)) = (col("t"), col("x"), col("y"), col("z")) else {
-        return Vec::new();
-    };
-    lines
-        .filter_map(|l| {
-            let v: Vec<&str> = l.split(',').collect();
-            let f = |i: usize| v.get(i).and_then(|s| s.parse::<f64>().ok());
-            let (t, x, y, z) = (f(t)?, f(x)?, f(y)?, f(z)?);
-            Some((t, (x * x + y * y + z * z).sqrt()))
+    run_files::read_truth(path)
+        .map(|rows| {
+            rows.iter()
+                .map(|p| (p.t_s, p.pos_m.iter().map(|x| x * x).sum::<f64>().sqrt()))
+                .collect()
         })
-        .collect()
+        .unwrap_or_default()
 }
 
 fn error_at(rows: &[(f64, f64)], t: f64) -> Option<f64> {
@@ -167,19 +158,19 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
     let end = sb::run_end(&out);
     let (mut error, diverged) = (end.error(), end.diverged());
     let completed = end == sb::RunEnd::Flew;
-    let summary = sb::read_summary(&run_dir).unwrap_or_else(|e| {
-        error.get_or_insert(e);
-        Value::Null
-    });
+    let summary = sb::read_summary(&run_dir)
+        .map_err(|e| {
+            error.get_or_insert(e);
+        })
+        .ok();
     let errors = read_errors(&run_dir.join("truth.csv"));
-    let faults: Vec<Fault> = summary["faults"]
-        .as_array()
-        .into_iter()
-        .flatten()
+    let faults: Vec<Fault> = summary
+        .iter()
+        .flat_map(|s| &s.faults)
         .map(|f| Fault {
-            process: f["process"].as_str().unwrap_or("?").to_string(),
+            process: f.process.clone(),
             raw: f.clone(),
-            error_at_kill_m: f["kill_at_s"].as_f64().and_then(|t| error_at(&errors, t)),
+            error_at_kill_m: finite(f.kill_at_s).and_then(|t| error_at(&errors, t)),
         })
         .collect();
     if let Some(e) = error.as_ref().or(diverged.as_ref()) {
@@ -188,7 +179,7 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
     eprintln!(
         "  {} kills measured, {} restarts, {:.1} s wall",
         faults.len(),
-        summary["restarts"].as_u64().unwrap_or(0),
+        summary.as_ref().map_or(0, |s| s.restarts),
         wall_s
     );
     Run {
@@ -205,15 +196,52 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
     }
 }
 
-const METRICS: [(&str, &str, usize); 8] = [
-    ("detect_ms", "kill → consumer sees the input stale (ms)", 1),
-    ("exit_seen_ms", "kill → supervisor sees the exit (ms)", 1),
-    ("restart_ms", "kill → restarted process spawned (ms)", 1),
-    ("back_ms", "kill → consumer sees fresh data again (ms)", 1),
-    ("recover_s", "kill → back within 5 cm for good (s)", 2),
-    ("max_tilt_deg", "largest tilt until the next kill (deg)", 2),
-    ("altitude_loss_m", "largest altitude loss (m)", 4),
-    ("max_position_error_m", "largest position error (m)", 3),
+const METRICS: [(&str, &str, usize, Measure); 8] = [
+    (
+        "detect_ms",
+        "kill → consumer sees the input stale (ms)",
+        1,
+        |f| f.detect_ms,
+    ),
+    (
+        "exit_seen_ms",
+        "kill → supervisor sees the exit (ms)",
+        1,
+        |f| f.exit_seen_ms,
+    ),
+    (
+        "restart_ms",
+        "kill → restarted process spawned (ms)",
+        1,
+        |f| f.restart_ms,
+    ),
+    (
+        "back_ms",
+        "kill → consumer sees fresh data again (ms)",
+        1,
+        |f| f.back_ms,
+    ),
+    (
+        "recover_s",
+        "kill → back within 5 cm for good (s)",
+        2,
+        |f| f.recover_s,
+    ),
+    (
+        "max_tilt_deg",
+        "largest tilt until the next kill (deg)",
+        2,
+        |f| finite(f.max_tilt_deg),
+    ),
+    ("altitude_loss_m", "largest altitude loss (m)", 4, |f| {
+        finite(f.altitude_loss_m)
+    }),
+    (
+        "max_position_error_m",
+        "largest position error (m)",
+        3,
+        |f| finite(f.max_position_error_m),
+    ),
 ];
 
 fn main() {
@@ -318,14 +346,14 @@ fn main() {
         let in_band = |f: &Fault| f.error_at_kill_m.is_some_and(|e| e < BAND_M);
         let c = [
             fs.len(),
-            count(&|f| f.has("detect_ms")),
-            count(&|f| f.raw["failsafe"] == true),
-            count(&|f| f.has("exit_seen_ms")),
-            count(&|f| f.has("restart_ms")),
-            count(&|f| f.has("back_ms")),
-            count(&|f| f.has("recover_s")),
+            count(&|f| f.raw.detect_ms.is_some()),
+            count(&|f| f.raw.failsafe),
+            count(&|f| f.raw.exit_seen_ms.is_some()),
+            count(&|f| f.raw.restart_ms.is_some()),
+            count(&|f| f.raw.back_ms.is_some()),
+            count(&|f| f.raw.recover_s.is_some()),
             count(&in_band),
-            count(&|f| in_band(f) && f.has("recover_s")),
+            count(&|f| in_band(f) && f.raw.recover_s.is_some()),
         ];
         md.push_str(&format!(
             "| {p} | {} |\n",
@@ -350,13 +378,13 @@ fn main() {
          | measure | killed | n | p50 | p90 | p99 | max |\n|---|---|---:|---:|---:|---:|---:|\n",
     );
     let mut jpct = serde_json::Map::new();
-    for (key, what, digits) in METRICS {
+    for (key, what, digits, measure) in METRICS {
         let mut jm = serde_json::Map::new();
         for p in PROCESSES.iter().copied().chain(["all"]) {
             let v: Vec<f64> = faults
                 .iter()
                 .filter(|f| p == "all" || f.process == p)
-                .filter_map(|f| f.get(key))
+                .filter_map(|f| measure(&f.raw))
                 .collect();
             let q = sb::percentiles(&v);
             let cell = |i: usize| num(q.map(|q| q[i]), digits);
@@ -395,9 +423,9 @@ fn main() {
             r.duration_s,
             r.scheduled,
             r.faults.len(),
-            r.summary["restarts"]
-                .as_u64()
-                .map_or("n/a".into(), |v| v.to_string()),
+            r.summary
+                .as_ref()
+                .map_or("n/a".into(), |s| s.restarts.to_string()),
             match (&r.error, &r.diverged) {
                 (Some(e), _) => format!("**no**: {e}"),
                 (None, Some(d)) => format!("**diverged**: {d}"),
@@ -426,9 +454,9 @@ fn main() {
         "runs": runs.iter().map(|r| json!({
             "index": r.index, "seed": r.seed, "duration_s": r.duration_s,
             "kills": r.scheduled, "measured": r.faults.len(), "completed": r.completed,
-            "error": r.error, "diverged": r.diverged, "restarts": r.summary["restarts"], "wall_s": r.wall_s,
+            "error": r.error, "diverged": r.diverged, "restarts": r.summary.as_ref().map(|s| s.restarts), "wall_s": r.wall_s,
             "faults": r.faults.iter().map(|f| {
-                let mut v = f.raw.clone();
+                let mut v = serde_json::to_value(&f.raw).expect("a fault serialises");
                 if let Some(o) = v.as_object_mut() {
                     o.insert("error_at_kill_m".into(), json!(f.error_at_kill_m));
                 }

@@ -26,7 +26,10 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
-use uav_bench::stackbench::{self as sb, Cyclic, CyclicStats, field, metric, process, us};
+use uav_bench::stackbench::{
+    self as sb, Cyclic, CyclicStats, Figure, MAX, P50, P99, P99_9, metric, us,
+};
+use uav_report::run_files::{LatencyBlock, MetricSummary, Summary};
 
 const PROCESSES: [&str; 3] = ["plant", "position", "attitude"];
 const TRIGGERS: [&str; 2] = ["timer", "event"];
@@ -302,8 +305,9 @@ struct StackRun {
     error: Option<String>,
     /// The run's line if its flight diverged (exit status 3): a result.
     diverged: Option<String>,
-    summary: Value,
-    latency: Option<Value>,
+    /// `None` when the run left no readable `summary.json` (`error` says why).
+    summary: Option<Summary>,
+    latency: Option<LatencyBlock>,
     /// Every process's SCHED_FIFO line said applied (`None`: not requested).
     fifo_applied: Option<bool>,
     refused: Vec<String>,
@@ -345,19 +349,17 @@ fn run_stack(
     let end = sb::run_end(&out);
     let (mut error, diverged) = (end.error(), end.diverged());
     let summary = match sb::read_summary(&dir) {
-        Ok(s) => s,
+        Ok(s) => Some(s),
         Err(e) => {
             error.get_or_insert(e);
-            Value::Null
+            None
         }
     };
-    let latency = sb::run_latency(&dir, &summary);
-    let rt: Vec<String> = summary["processes"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .flat_map(|p| p["rt"].as_array().into_iter().flatten())
-        .filter_map(|l| l.as_str().map(str::to_string))
+    let latency = sb::run_latency(&dir, summary.as_ref());
+    let rt: Vec<String> = summary
+        .iter()
+        .flat_map(|s| &s.processes)
+        .flat_map(|p| p.rt.iter().cloned())
         .collect();
     let refused: Vec<String> = rt
         .iter()
@@ -399,33 +401,37 @@ fn run_stack(
 }
 
 impl StackRun {
-    fn m(&self, proc_: &str, name: &str) -> Option<&Value> {
+    fn m(&self, proc_: &str, name: &str) -> Option<&MetricSummary> {
         metric(self.latency.as_ref(), proc_, name)
+    }
+
+    fn process(&self, name: &str) -> Option<&uav_report::run_files::ProcessSummary> {
+        self.summary.as_ref()?.process(name)
     }
 
     /// Misses over releases of one loop: misses / (cycles + skipped releases).
     fn miss_ratio(&self, proc_: &str) -> Option<(u64, u64)> {
-        let p = process(&self.summary, proc_)?;
-        let releases = p["cycles"].as_u64()? + p["skipped_releases"].as_u64().unwrap_or(0);
+        let p = self.process(proc_)?;
+        let releases = p.cycles + p.skipped_releases;
         let misses = ["response", "wakeup_lateness", "execution"]
             .iter()
-            .find_map(|m| field(self.m(proc_, m), "misses"))?;
+            .find_map(|m| self.m(proc_, m).map(|m| m.misses))?;
         Some((misses, releases))
     }
 
     fn json(&self) -> Value {
         let mut procs = serde_json::Map::new();
         for p in PROCESSES {
-            let s = process(&self.summary, p);
+            let s = self.process(p);
             procs.insert(
                 p.into(),
                 json!({
-                    "cycles": s.and_then(|s| s["cycles"].as_u64()),
-                    "skipped_releases": s.and_then(|s| s["skipped_releases"].as_u64()),
-                    "rate_hz": s.and_then(|s| s["rate_hz"].as_f64()),
+                    "cycles": s.map(|s| s.cycles),
+                    "skipped_releases": s.map(|s| s.skipped_releases),
+                    "rate_hz": s.map(|s| s.rate_hz),
                     "miss_ratio": self.miss_ratio(p).map(|(m, r)| m as f64 / r.max(1) as f64),
                     "misses": self.miss_ratio(p).map(|(m, _)| m),
-                    "rt": s.map(|s| s["rt"].clone()),
+                    "rt": s.map(|s| &s.rt),
                 }),
             );
         }
@@ -438,9 +444,9 @@ impl StackRun {
             "rt_refused": self.refused,
             "processes": procs,
             "latency": self.latency,
-            "max_tilt_deg": self.summary["max_tilt_deg"],
-            "final_position_error_m": self.summary["final_position_error_m"],
-            "wall_s": self.summary["wall_s"],
+            "max_tilt_deg": self.summary.as_ref().map(|s| s.max_tilt_deg),
+            "final_position_error_m": self.summary.as_ref().map(|s| s.final_position_error_m),
+            "wall_s": self.summary.as_ref().map(|s| s.wall_s),
         })
     }
 }
@@ -465,9 +471,10 @@ fn ct_cells(c: Option<&CtRun>) -> String {
     }
 }
 
-fn pct_cells(m: Option<&Value>, keys: &[&str]) -> String {
-    keys.iter()
-        .map(|k| us(field(m, k)))
+fn pct_cells(m: Option<&MetricSummary>, figures: &[Figure]) -> String {
+    figures
+        .iter()
+        .map(|f| us(m.map(f)))
         .collect::<Vec<_>>()
         .join(" / ")
 }
@@ -692,21 +699,12 @@ fn main() {
                 r.trigger,
                 ct_cells(b.ct(false)),
                 ct_cells(b.ct(true)),
-                pct_cells(
-                    r.m("all", "wakeup_lateness"),
-                    &["p50_ns", "p99_ns", "p99_9_ns", "max_ns"]
-                ),
+                pct_cells(r.m("all", "wakeup_lateness"), &[P50, P99, P99_9, MAX]),
                 ratio_text(r.miss_ratio("plant")),
                 ratio_text(r.miss_ratio("position")),
                 ratio_text(r.miss_ratio("attitude")),
-                pct_cells(
-                    r.m("plant", "end_to_end_imu"),
-                    &["p50_ns", "p99_ns", "max_ns"]
-                ),
-                pct_cells(
-                    r.m("plant", "end_to_end_camera"),
-                    &["p50_ns", "p99_ns", "max_ns"]
-                ),
+                pct_cells(r.m("plant", "end_to_end_imu"), &[P50, P99, MAX]),
+                pct_cells(r.m("plant", "end_to_end_camera"), &[P50, P99, MAX]),
             ));
         }
     }
@@ -738,14 +736,9 @@ fn main() {
                 ));
             }
             for p in PROCESSES {
-                let s = process(&r.summary, p);
+                let s = r.process(p);
                 let fifo = s
-                    .and_then(|s| s["rt"].as_array())
-                    .and_then(|l| {
-                        l.iter()
-                            .filter_map(Value::as_str)
-                            .find(|l| l.contains("SCHED_FIFO"))
-                    })
+                    .and_then(|s| s.rt.iter().find(|l| l.contains("SCHED_FIFO")))
                     .map_or("-".into(), |l| {
                         if l.ends_with("applied") {
                             "applied".to_string()
@@ -759,15 +752,13 @@ fn main() {
                     b.load.name(),
                     b.policy(),
                     r.trigger,
-                    s.and_then(|s| s["cycles"].as_u64())
-                        .map_or("n/a".into(), |v| v.to_string()),
-                    s.and_then(|s| s["skipped_releases"].as_u64())
-                        .map_or("n/a".into(), |v| v.to_string()),
-                    pct_cells(w, &["p50_ns", "p99_ns", "p99_9_ns", "max_ns"]),
-                    pct_cells(r.m(p, "execution"), &["p50_ns", "p99_ns", "max_ns"]),
-                    pct_cells(r.m(p, "response"), &["p50_ns", "p99_ns", "max_ns"]),
-                    field(w, "misses").map_or("n/a".into(), |v| v.to_string()),
-                    field(w, "longest_miss_run").map_or("n/a".into(), |v| v.to_string()),
+                    s.map_or("n/a".into(), |s| s.cycles.to_string()),
+                    s.map_or("n/a".into(), |s| s.skipped_releases.to_string()),
+                    pct_cells(w, &[P50, P99, P99_9, MAX]),
+                    pct_cells(r.m(p, "execution"), &[P50, P99, MAX]),
+                    pct_cells(r.m(p, "response"), &[P50, P99, MAX]),
+                    w.map_or("n/a".into(), |w| w.misses.to_string()),
+                    w.map_or("n/a".into(), |w| w.longest_miss_run.to_string()),
                 ));
             }
         }

@@ -24,8 +24,12 @@ use hdrhistogram::serialization::interval_log::{
     IntervalLogHistogram, IntervalLogIterator, IntervalLogWriterBuilder, LogEntry, Tag,
 };
 use hdrhistogram::serialization::{Deserializer, V2DeflateSerializer};
-use serde_json::{Value, json};
+use serde::{Deserialize, Serialize};
 
+use crate::run_files::{
+    LatencyBlock, LoopReport, MetricReport, MetricSummary, ProcessLatencyReport, read_json,
+    write_json,
+};
 use uav_runtime::latency::{HIST_SIGFIG, LoopTimer, new_histogram};
 
 /// `.hgrm` values are divided by this (ns to µs), as HdrHistogram's "value unit ratio".
@@ -36,7 +40,7 @@ pub const HGRM_TICKS_PER_HALF: u32 = 5;
 // Serialisation
 
 /// Percentiles of a histogram as stored in the JSON summaries (ns).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Percentiles {
     pub n: u64,
     pub p50_ns: u64,
@@ -65,18 +69,6 @@ impl Percentiles {
             p99_99_ns: q(0.9999),
             max_ns: if h.is_empty() { 0 } else { h.max() },
         }
-    }
-
-    fn to_json(self) -> serde_json::Map<String, Value> {
-        let mut m = serde_json::Map::new();
-        m.insert("n".into(), json!(self.n));
-        m.insert("p50_ns".into(), json!(self.p50_ns));
-        m.insert("p90_ns".into(), json!(self.p90_ns));
-        m.insert("p99_ns".into(), json!(self.p99_ns));
-        m.insert("p99_9_ns".into(), json!(self.p99_9_ns));
-        m.insert("p99_99_ns".into(), json!(self.p99_99_ns));
-        m.insert("max_ns".into(), json!(self.max_ns));
-        m
     }
 }
 
@@ -305,7 +297,8 @@ pub fn process_json_path(dir: &Path, process: &str) -> PathBuf {
 }
 
 /// Writes the timing report of process `process`: for every loop and metric
-/// `<dir>/<process>.<loop>.<metric>.hlog` and `.hgrm`, and `<dir>/<process>.latency.json`:
+/// `<dir>/<process>.<loop>.<metric>.hlog` and `.hgrm`, and `<dir>/<process>.latency.json`
+/// (a [`ProcessLatencyReport`]):
 ///
 /// ```text
 /// { "process": .., "loops": [ { "loop": .., "period_ns", "deadline_ns", "cycles",
@@ -315,52 +308,61 @@ pub fn process_json_path(dir: &Path, process: &str) -> PathBuf {
 ///   "max_ns", "misses", "longest_miss_run", "skipped", "hlog", "hgrm" } } } ] }
 /// ```
 ///
-/// `duration` is the time the loops ran (the interval's length in the logs). Returns the JSON.
+/// `duration` is the time the loops ran (the interval's length in the logs). Returns the report.
 pub fn write_process_report(
     dir: &Path,
     process: &str,
     loops: &[&LoopTimer],
     duration: Duration,
-) -> io::Result<Value> {
+) -> io::Result<ProcessLatencyReport> {
     std::fs::create_dir_all(dir)?;
-    let mut jloops = Vec::new();
+    let mut report = ProcessLatencyReport {
+        process: process.to_string(),
+        loops: Vec::new(),
+    };
     for lt in loops {
-        let mut metrics = serde_json::Map::new();
+        let mut metrics = BTreeMap::new();
         for m in lt.metrics() {
             let stem = metric_stem(process, lt.name(), &m.name);
             let hlog = format!("{stem}.hlog");
             let hgrm = format!("{stem}.hgrm");
             std::fs::write(dir.join(&hlog), to_interval_log(&m.hist, &stem, duration)?)?;
             std::fs::write(dir.join(&hgrm), to_hgrm(&m.hist))?;
-            let mut j = Percentiles::of(&m.hist).to_json();
-            j.insert("misses".into(), json!(lt.misses()));
-            j.insert("longest_miss_run".into(), json!(lt.longest_miss_run()));
-            j.insert("skipped".into(), json!(lt.skipped()));
-            j.insert("hlog".into(), json!(hlog));
-            j.insert("hgrm".into(), json!(hgrm));
-            metrics.insert(m.name.clone(), Value::Object(j));
+            let figures = MetricReport {
+                p: Percentiles::of(&m.hist),
+                misses: lt.misses(),
+                longest_miss_run: lt.longest_miss_run(),
+                skipped: lt.skipped(),
+                hlog,
+                hgrm,
+            };
+            metrics.insert(m.name.clone(), figures);
         }
-        jloops.push(json!({
-            "loop": lt.name(),
-            "period_ns": lt.period_ns(),
-            "deadline_ns": lt.deadline_ns(),
-            "cycles": lt.cycles(),
-            "published": lt.published(),
-            "skipped": lt.skipped(),
-            "first_release_ns": lt.first_release_ns(),
-            "last_release_ns": lt.last_release_ns(),
-            "misses": lt.misses(),
-            "longest_miss_run": lt.longest_miss_run(),
-            "duration_ns": duration.as_nanos() as u64,
-            "metrics": Value::Object(metrics),
-        }));
+        report.loops.push(LoopReport {
+            loop_name: lt.name().to_string(),
+            period_ns: lt.period_ns(),
+            deadline_ns: lt.deadline_ns(),
+            cycles: lt.cycles(),
+            published: lt.published(),
+            skipped: lt.skipped(),
+            first_release_ns: lt.first_release_ns(),
+            last_release_ns: lt.last_release_ns(),
+            misses: lt.misses(),
+            longest_miss_run: lt.longest_miss_run(),
+            duration_ns: duration.as_nanos() as u64,
+            metrics,
+        });
     }
-    let out = json!({ "process": process, "loops": jloops });
-    std::fs::write(
-        process_json_path(dir, process),
-        serde_json::to_string_pretty(&out).map_err(|e| invalid(e.to_string()))? + "\n",
-    )?;
-    Ok(out)
+    write_json(&process_json_path(dir, process), &report)?;
+    Ok(report)
+}
+
+/// Reads `<dir>/<process>.latency.json`.
+pub fn read_process_report(
+    dir: &Path,
+    process: &str,
+) -> Result<ProcessLatencyReport, crate::run_files::RunFileError> {
+    read_json(&process_json_path(dir, process))
 }
 
 /// One row of the merged report.
@@ -411,29 +413,17 @@ fn read_reports(dir: &Path) -> io::Result<Vec<ReportEntry>> {
     files.sort();
     let mut out = Vec::new();
     for f in files {
-        let text = std::fs::read_to_string(&f)?;
-        let v: Value =
-            serde_json::from_str(&text).map_err(|e| invalid(format!("{}: {e}", f.display())))?;
-        let process = v["process"]
-            .as_str()
-            .ok_or_else(|| invalid(format!("{}: no process", f.display())))?
-            .to_string();
-        for l in v["loops"].as_array().into_iter().flatten() {
-            let loop_name = l["loop"].as_str().unwrap_or("").to_string();
-            let misses = l["misses"].as_u64().unwrap_or(0);
-            let run = l["longest_miss_run"].as_u64().unwrap_or(0);
-            for (metric, m) in l["metrics"].as_object().into_iter().flatten() {
-                let hlog = m["hlog"]
-                    .as_str()
-                    .ok_or_else(|| invalid(format!("{}: {metric}: no hlog", f.display())))?;
-                let hist = from_interval_log(&std::fs::read_to_string(dir.join(hlog))?)?;
+        let report: ProcessLatencyReport = read_json(&f)?;
+        for l in report.loops {
+            for (metric, m) in l.metrics {
+                let hist = from_interval_log(&std::fs::read_to_string(dir.join(&m.hlog))?)?;
                 out.push(ReportEntry {
-                    process: process.clone(),
-                    loop_name: loop_name.clone(),
-                    metric: metric.clone(),
+                    process: report.process.clone(),
+                    loop_name: l.loop_name.clone(),
+                    metric,
                     hist,
-                    misses,
-                    longest_miss_run: run,
+                    misses: l.misses,
+                    longest_miss_run: l.longest_miss_run,
                 });
             }
         }
@@ -514,33 +504,31 @@ pub fn latency_markdown(rows: &[LatencyRow]) -> String {
 /// The `latency` block of `summary.json`: `{<process>: {<metric>: {n, p50_ns, p90_ns, p99_ns,
 /// p99_9_ns, p99_99_ns, max_ns, misses, longest_miss_run}}}`. A process with several loops has
 /// its metrics keyed `<loop>.<metric>` (the stack's processes have one loop each).
-pub fn latency_json(rows: &[LatencyRow]) -> Value {
+pub fn latency_json(rows: &[LatencyRow]) -> LatencyBlock {
     let mut loops_of: BTreeMap<&str, std::collections::BTreeSet<&str>> = BTreeMap::new();
     for r in rows {
         loops_of.entry(&r.process).or_default().insert(&r.loop_name);
     }
-    let mut out = serde_json::Map::new();
+    let mut out = LatencyBlock::default();
     for r in rows {
         let key = if loops_of[r.process.as_str()].len() > 1 {
             format!("{}.{}", r.loop_name, r.metric)
         } else {
             r.metric.clone()
         };
-        let mut m = r.p.to_json();
-        m.insert("misses".into(), json!(r.misses));
-        m.insert("longest_miss_run".into(), json!(r.longest_miss_run));
-        out.entry(r.process.clone())
-            .or_insert_with(|| Value::Object(Default::default()))
-            .as_object_mut()
-            .expect("object")
-            .insert(key, Value::Object(m));
+        let m = MetricSummary {
+            p: r.p,
+            misses: r.misses,
+            longest_miss_run: r.longest_miss_run,
+        };
+        out.0.entry(r.process.clone()).or_default().insert(key, m);
     }
-    Value::Object(out)
+    out
 }
 
 /// Merges the per-process reports of run directory `dir` into `<dir>/latency.md` and returns
 /// the `latency` block for `summary.json` (see [`latency_json`]).
-pub fn merge_run(dir: &Path) -> io::Result<Value> {
+pub fn merge_run(dir: &Path) -> io::Result<LatencyBlock> {
     let rows = read_run(dir)?;
     std::fs::write(dir.join("latency.md"), latency_markdown(&rows))?;
     Ok(latency_json(&rows))
@@ -667,17 +655,19 @@ mod tests {
         ] {
             assert!(dir.join(f).is_file(), "{f}");
         }
-        let v = merge_run(&dir).unwrap();
-        let r = &v["attitude"]["response"];
-        assert_eq!(r["n"], json!(500 + att.skipped()));
-        assert_eq!(r["misses"], json!(att.misses()));
+        let block = merge_run(&dir).unwrap();
+        let r = block.metric("attitude", "response").unwrap();
+        assert_eq!(r.p.n, 500 + att.skipped());
+        assert_eq!(r.misses, att.misses());
         assert!(att.misses() >= 2);
-        assert_eq!(r["longest_miss_run"], json!(att.longest_miss_run()));
-        assert_eq!(v["plant"]["end_to_end_imu"]["n"], json!(1));
+        assert_eq!(r.longest_miss_run, att.longest_miss_run());
+        assert_eq!(block.metric("plant", "end_to_end_imu").unwrap().p.n, 1);
         assert_eq!(
-            v["all"]["wakeup_lateness"]["n"],
-            json!(att.metric("wakeup_lateness").unwrap().len() + 50 + 300)
+            block.metric("all", "wakeup_lateness").unwrap().p.n,
+            att.metric("wakeup_lateness").unwrap().len() + 50 + 300
         );
+        // as summary.json has it: flat keys, all numbers
+        let v = serde_json::to_value(&block).unwrap();
         for k in [
             "n",
             "p50_ns",
@@ -707,6 +697,14 @@ mod tests {
         )
         .unwrap();
         assert_eq!(g.total_count, h.len());
+        // the process report reads back typed, with the files it names
+        let rep = read_process_report(&dir, "position").unwrap();
+        assert_eq!(rep.process, "position");
+        assert_eq!(rep.loops[0].cycles, pos.cycles());
+        assert_eq!(
+            rep.loops[0].metrics["execution"].hlog,
+            "position.position.execution.hlog"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -28,7 +28,7 @@ use plotters_backend::{
     text_anchor::{HPos, VPos},
 };
 
-use crate::latency;
+use crate::{latency, run_files};
 
 /// Size of every plot (px).
 pub const PLOT_SIZE: (u32, u32) = (1000, 640);
@@ -345,42 +345,17 @@ pub struct Flight {
     pub thrust_n: Vec<f64>,
 }
 
-/// Reads columns `t,x,y,z,T,tilt_deg` (by header name) of a CSV flight log.
+/// Reads columns `t,x,y,z,T,tilt_deg` (by header name) of a CSV flight log
+/// ([`run_files::read_truth`]).
 pub fn read_flight(csv: &Path) -> io::Result<Flight> {
-    let text = std::fs::read_to_string(csv)?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| err(format!("{}: empty", csv.display())))?
-        .split(',')
-        .map(str::trim)
-        .collect();
-    let col = |n: &str| {
-        header
-            .iter()
-            .position(|h| *h == n)
-            .ok_or_else(|| err(format!("{}: no column `{n}`", csv.display())))
-    };
-    let idx = [
-        col("t")?,
-        col("x")?,
-        col("y")?,
-        col("z")?,
-        col("tilt_deg")?,
-        col("T")?,
-    ];
     let mut f = Flight::default();
-    for line in lines.filter(|l| !l.trim().is_empty()) {
-        let cells: Vec<&str> = line.split(',').collect();
-        let get = |i: usize| cells.get(i).and_then(|c| c.trim().parse::<f64>().ok());
-        let v: Option<Vec<f64>> = idx.iter().map(|&i| get(i)).collect();
-        let Some(v) = v else { continue };
-        f.t.push(v[0]);
-        f.x.push(v[1]);
-        f.y.push(v[2]);
-        f.z.push(v[3]);
-        f.tilt_deg.push(v[4]);
-        f.thrust_n.push(v[5]);
+    for p in run_files::read_truth(csv)? {
+        f.t.push(p.t_s);
+        f.x.push(p.pos_m[0]);
+        f.y.push(p.pos_m[1]);
+        f.z.push(p.pos_m[2]);
+        f.tilt_deg.push(p.tilt_deg);
+        f.thrust_n.push(p.thrust_n);
     }
     Ok(f)
 }

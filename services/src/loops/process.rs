@@ -9,6 +9,7 @@ use std::time::Duration;
 use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
 use uav_config::Config;
+use uav_report::run_files;
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::Ipc;
 use uav_runtime::rt::{RtRequest, apply_and_log};
@@ -123,56 +124,39 @@ pub fn ipc_err(name: &str) -> impl Fn(uav_runtime::ipc::IpcError) -> CommandErro
 /// How long a lockstep wait blocks before it looks at the stop flag again.
 pub const WAIT_SLICE: Duration = Duration::from_millis(20);
 
-/// Counts of one process's loop, written to `<out>/<name>.stats.json`.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct ProcessStats {
-    pub name: String,
-    pub pid: u32,
-    /// Loop cycles that ran (released and computed).
-    pub cycles: u64,
-    /// Releases skipped after an overrun (timer trigger).
-    pub skipped_releases: u64,
-    /// Outputs published.
-    pub published: u64,
-    /// Samples rejected (NaN, infinity, out of range), per input.
-    pub rejected: std::collections::BTreeMap<String, u64>,
-    pub first_cycle_ns: u64,
-    pub last_cycle_ns: u64,
-    /// Time of physics tick 0, the origin of the stack's release grids.
-    pub t0_ns: u64,
-    /// Measured cycle rate, `(cycles - 1) / (last - first)`.
-    pub rate_hz: f64,
-    pub rt: Vec<String>,
+/// Counts of one process's loop, written to `<out>/<name>.stats.json`: the
+/// run file [`run_files::ProcessStats`] (its fields through `Deref`), started
+/// from the process's start-up and finished with a [`CommandError`].
+#[derive(Debug, Clone, Default)]
+pub struct ProcessStats(pub run_files::ProcessStats);
+
+impl std::ops::Deref for ProcessStats {
+    type Target = run_files::ProcessStats;
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for ProcessStats {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.0
+    }
 }
 
 impl ProcessStats {
     pub fn new(started: &Started) -> Self {
-        Self {
+        Self(run_files::ProcessStats {
             name: started.name.to_string(),
             pid: std::process::id(),
             rt: started.rt_lines.clone(),
             t0_ns: started.t0_ns,
-            ..Self::default()
-        }
-    }
-
-    /// Counts one cycle that started at `now`.
-    pub fn cycle(&mut self, now: u64) {
-        if self.cycles == 0 {
-            self.first_cycle_ns = now;
-        }
-        self.last_cycle_ns = now;
-        self.cycles += 1;
+            ..Default::default()
+        })
     }
 
     /// Finishes the figures and writes them, if an output directory was given.
     pub fn finish(mut self, out: Option<&std::path::Path>) -> Result<(), CommandError> {
-        let span = self.last_cycle_ns.saturating_sub(self.first_cycle_ns);
-        self.rate_hz = if self.cycles > 1 && span > 0 {
-            (self.cycles - 1) as f64 * 1e9 / span as f64
-        } else {
-            0.0
-        };
+        self.measure_rate();
         let Some(dir) = out else {
             eprintln!(
                 "{}: {} cycles at {:.2} Hz",
@@ -180,12 +164,9 @@ impl ProcessStats {
             );
             return Ok(());
         };
-        let path = dir.join(format!("{}.stats.json", self.name));
-        let tmp = path.with_extension("json.tmp");
-        let text = serde_json::to_string_pretty(&self).expect("stats serialise");
-        std::fs::write(&tmp, text)
-            .map_err(io_context(format!("cannot write {}", tmp.display())))?;
-        std::fs::rename(&tmp, &path).map_err(io_context(format!("cannot write {}", path.display())))
+        self.0
+            .write(dir)
+            .map_err(|e| CommandError::Failed(e.to_string()))
     }
 }
 

@@ -40,6 +40,7 @@ use uav_config::Config;
 use uav_math::analysis::Section6;
 use uav_math::sampled::{LinearState, Loop, SampledModel, Timing, Window, WindowSearch};
 use uav_math::sim::{SimSetup, Simulation};
+use uav_report::run_files::{self, Summary};
 
 use crate::error::{CommandError, io_context, status};
 
@@ -206,14 +207,13 @@ fn timing_of(config: &Config) -> Timing {
 }
 
 /// The p99.9 of `latency.<process>.<metric>` in a run's summary.json.
-fn run_latency_ms(summary: &Value, process: &str, metric: &str) -> Option<f64> {
+fn run_latency_ms(summary: &Summary, process: &str, metric: &str) -> Option<f64> {
     summary
-        .get("latency")?
+        .latency
+        .0
         .get(process)?
-        .get(metric)?
-        .get("p99_9_ns")?
-        .as_f64()
-        .map(|ns| ns / 1e6)
+        .get(metric)
+        .map(|m| m.p.p99_9_ns as f64 / 1e6)
 }
 
 fn delays(config: &Config, args: &CertifyArgs) -> Result<(Delay, Delay), CommandError> {
@@ -225,11 +225,14 @@ fn delays(config: &Config, args: &CertifyArgs) -> Result<(Delay, Delay), Command
     let mut att = default(config.attitude.phase_us);
     let mut pos = default(config.position.phase_us);
     if let Some(dir) = &args.run {
-        let path = dir.join("summary.json");
-        let text = std::fs::read_to_string(&path)
-            .map_err(io_context(format!("cannot read {}", path.display())))?;
-        let summary: Value = serde_json::from_str(&text)
-            .map_err(|e| CommandError::Failed(format!("{}: not JSON: {e}", path.display())))?;
+        let path = run_files::summary_path(dir);
+        let summary = run_files::read_summary(dir).map_err(|e| {
+            CommandError::Failed(format!(
+                "{e}: certify reads `latency.plant.end_to_end_imu.p99_9_ns` and \
+                 `latency.position.input_age_camera.p99_9_ns` of a run's summary; give the \
+                 delays with --attitude-delay-ms and --position-delay-ms instead"
+            ))
+        })?;
         let get = |process: &str, metric: &str, flag: &str| {
             run_latency_ms(&summary, process, metric)
                 .map(|ms| Delay {
@@ -308,18 +311,11 @@ fn lockstep_run(config: &Config, eps: f64, duration_s: f64) -> Result<Lockstep, 
         .map_err(io_context(format!("cannot start {}", me.display())))?;
     let stderr = String::from_utf8_lossy(&out.stderr);
     let result = match out.status.code() {
-        Some(status::FLEW) => {
-            let path = out_dir.join("summary.json");
-            std::fs::read_to_string(&path)
-                .ok()
-                .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-                .map(|s| Lockstep::Flew {
-                    final_position_error_m: s["final_position_error_m"]
-                        .as_f64()
-                        .unwrap_or(f64::NAN),
-                })
-                .ok_or_else(|| CommandError::Failed(format!("{}: unreadable", path.display())))
-        }
+        Some(status::FLEW) => run_files::read_summary(&out_dir)
+            .map(|s| Lockstep::Flew {
+                final_position_error_m: s.final_position_error_m,
+            })
+            .map_err(|e| CommandError::Failed(e.to_string())),
         Some(status::DIVERGED) => {
             let line = stderr.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("");
             let line = line.strip_prefix("uav-stack: ").unwrap_or(line);

@@ -3,17 +3,10 @@
 //! restart, time until the consumer sees fresh data again, largest tilt,
 //! altitude loss and time back within 5 cm of the set point.
 
-use serde::Serialize;
 use uav_msgs::{Event, event};
+pub use uav_report::run_files::{FaultReport, Kill, TruthPoint, read_truth};
 
 use super::PROCESSES;
-
-/// One SIGKILL to send: `at_s` after the stack's time origin.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Kill {
-    pub process: String,
-    pub at_s: f64,
-}
 
 /// Parses `NAME@TIME` (`plant@8`, `position@2.5`).
 pub fn parse_kill(text: &str) -> Result<Kill, String> {
@@ -109,73 +102,6 @@ pub fn schedule(
     }
     kills.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     Ok(kills)
-}
-
-/// The truth columns a fault measurement needs.
-#[derive(Debug, Clone, Copy)]
-pub struct TruthPoint {
-    pub t_s: f64,
-    pub pos_m: [f64; 3],
-    pub tilt_deg: f64,
-}
-
-/// Reads `t, x, y, z, tilt_deg` of a `truth.csv`.
-pub fn read_truth(path: &std::path::Path) -> Result<Vec<TruthPoint>, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|c| *c == name)
-            .ok_or_else(|| format!("{}: no column {name}", path.display()))
-    };
-    let (t, x, y, z, tilt) = (col("t")?, col("x")?, col("y")?, col("z")?, col("tilt_deg")?);
-    let mut out = Vec::new();
-    for line in lines {
-        let v: Vec<&str> = line.split(',').collect();
-        let num = |i: usize| v.get(i).and_then(|s| s.parse::<f64>().ok());
-        // A last line cut by a kill is skipped, never misread.
-        if let (Some(t), Some(x), Some(y), Some(z), Some(tilt)) =
-            (num(t), num(x), num(y), num(z), num(tilt))
-        {
-            out.push(TruthPoint {
-                t_s: t,
-                pos_m: [x, y, z],
-                tilt_deg: tilt,
-            });
-        }
-    }
-    Ok(out)
-}
-
-/// What one kill did.
-#[derive(Debug, Clone, Serialize)]
-pub struct FaultReport {
-    pub process: String,
-    /// The kill (ours), or the supervisor seeing the exit (a kill from
-    /// outside, or a crash): the times below count from here.
-    pub kill_at_s: f64,
-    /// Killed by someone else than the supervisor (`kill -9 PID`, a crash).
-    pub external: bool,
-    /// Kill to the first consumer reporting the killed process's output stale
-    /// (or entering the failsafe for it).
-    pub detect_ms: Option<f64>,
-    /// Kill to the supervisor seeing the process exit.
-    pub exit_seen_ms: Option<f64>,
-    /// Kill to the restarted process being spawned.
-    pub restart_ms: Option<f64>,
-    /// Kill to the consumer seeing fresh data from the restarted process.
-    pub back_ms: Option<f64>,
-    pub failsafe: bool,
-    pub max_tilt_deg: f64,
-    /// Largest rise of `z` (e3 down) above its value at the kill.
-    pub altitude_loss_m: f64,
-    pub max_position_error_m: f64,
-    /// Kill to the position error being within 5 cm for the rest of the
-    /// window (0 if it never left the band); `None` if it never got back.
-    pub recover_s: Option<f64>,
 }
 
 /// Which input, watched by which process, goes stale when `process` dies.

@@ -18,9 +18,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use serde_json::{Value, json};
 use uav_config::Config;
 use uav_msgs::{PlantSaved, PositionSaved, event};
+use uav_report::run_files::{self, Diverged, DivergedAt};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::run_root::{self, LockError, RunLock};
@@ -416,21 +416,33 @@ struct Flight {
 /// the `diverged` block of `summary.json`. From the plant's `diverged`
 /// event; if that was lost, from the last line of the plant's log (the
 /// same line).
-fn divergence_of(rec: &RecorderStats, rates: &uav_math::sim::Rates, dir: &Path) -> (String, Value) {
+fn divergence_of(
+    rec: &RecorderStats,
+    rates: &uav_math::sim::Rates,
+    dir: &Path,
+) -> (String, Diverged) {
     match rec.events.iter().find_map(|e| events::divergence(e, rates)) {
         Some(d) => (
             d.to_string(),
-            json!({
-                "t_s": d.t_s,
-                "quantity": d.quantity.name(),
-                "value": d.value,
-                "limit": d.limit,
-                "message": d.to_string(),
-            }),
+            Diverged {
+                message: d.to_string(),
+                at: Some(DivergedAt {
+                    t_s: d.t_s,
+                    quantity: d.quantity.name().to_string(),
+                    value: d.value,
+                    limit: d.limit,
+                }),
+            },
         ),
         None => {
             let line = last_log_line(dir, "plant");
-            (line.clone(), json!({ "message": line }))
+            (
+                line.clone(),
+                Diverged {
+                    message: line,
+                    at: None,
+                },
+            )
         }
     }
 }
@@ -475,19 +487,19 @@ fn fly(
     stop_all(&mut procs);
     drop(keeper);
     let recorded = recorder.finish().map_err(CommandError::Failed)?;
-    let report = |diverged: &Value| {
+    let report = |diverged: Option<Diverged>| {
         write_report(
             config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, diverged,
         )
     };
     match flight.outcome {
         Err(e) => Err(e),
-        Ok(Ending::Flew) => report(&Value::Null),
+        Ok(Ending::Flew) => report(None),
         Ok(Ending::Diverged) => {
             let (message, block) = divergence_of(&recorded, &rates, dir);
             // What can be written is written; what cannot is said.
-            let report =
-                report(&block).unwrap_or_else(|e| format!("  summary.json not written: {e}\n"));
+            let report = report(Some(block))
+                .unwrap_or_else(|e| format!("  summary.json not written: {e}\n"));
             Err(CommandError::Diverged { message, report })
         }
     }
@@ -506,16 +518,17 @@ fn write_report(
     recorded: &RecorderStats,
     flight: &Flight,
     t0_ns: u64,
-    diverged: &Value,
+    diverged: Option<Diverged>,
 ) -> Result<String, CommandError> {
-    let truth = faults::read_truth(&dir.join("truth.csv")).map_err(CommandError::Failed)?;
+    let truth = faults::read_truth(&dir.join("truth.csv"))
+        .map_err(|e| CommandError::Failed(e.to_string()))?;
     let faults = faults::analyse(
         &recorded.events,
         &truth,
         t0_ns,
         uav_math::sim::SETTLE_BAND_M,
     );
-    let mut summary = summary::summary_json(
+    let mut summary = summary::summary(
         config,
         opts,
         run_id,
@@ -526,26 +539,25 @@ fn write_report(
         flight.restarts,
         &faults,
     )?;
-    summary["diverged"] = diverged.clone();
+    summary.diverged = diverged;
     // Latency: every process's histograms merged into latency.md and the
     // summary; then the plots.
     let latency = uav_report::latency::merge_run(dir).map_err(io_context(format!(
         "cannot merge the latency reports in {}",
         dir.display()
     )))?;
-    summary["latency"] = latency;
+    summary.latency = latency;
     let plots = uav_report::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
-    summary["plots"] = json!(
-        plots
-            .iter()
-            .map(|p| p
-                .file_name()
+    summary.plots = plots
+        .iter()
+        .map(|p| {
+            p.file_name()
                 .map(|n| n.to_string_lossy().to_string())
-                .unwrap_or_default())
-            .collect::<Vec<_>>()
-    );
-    let path = dir.join("summary.json");
-    std::fs::write(&path, format!("{summary:#}\n"))
+                .unwrap_or_default()
+        })
+        .collect();
+    let path = run_files::summary_path(dir);
+    run_files::write_json(&path, &summary)
         .map_err(io_context(format!("cannot write {}", path.display())))?;
     Ok(summary::summary_text(&summary, dir))
 }

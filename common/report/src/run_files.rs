@@ -1,0 +1,624 @@
+//! The files of a run directory as Rust types: `summary.json`, each process's
+//! `<process>.stats.json` and `<process>.latency.json`, and the CSV flight
+//! logs (`truth.csv`, `setpoint.csv`, `actuator.csv`, `events.csv`).
+//!
+//! The supervisor and the processes write these types and every reader
+//! (certify, the benches, the plots, the tests) reads them back through
+//! [`read_summary`], [`read_json`] and [`Csv`]: a missing or renamed field is
+//! a compile error, or a read error naming the file and the field
+//! (`…/summary.json: missing field `final_position_error_m``), never a
+//! silent default.
+//!
+//! The JSON files keep the keys and nesting the README documents; JSON
+//! objects are written with their keys sorted (serde_json's map), as they
+//! always were. JSON has no NaN or infinity: serde_json writes a non-finite
+//! number as `null`, and the `f64` fields here read such a `null` back as
+//! NaN (a `null` is the writer's word for "not a number"; a missing field is
+//! still an error).
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Deserializer, Serialize};
+use uav_config::Trigger;
+
+use crate::latency::Percentiles;
+
+// ---------------------------------------------------------------------------------------------
+// Errors
+
+/// A run file that could not be read: the file, and what is wrong with it
+/// (unreadable, not JSON, a missing field or column, a bad number).
+#[derive(Debug)]
+pub struct RunFileError {
+    pub path: PathBuf,
+    pub what: String,
+}
+
+impl fmt::Display for RunFileError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.path.display(), self.what)
+    }
+}
+
+impl std::error::Error for RunFileError {}
+
+impl From<RunFileError> for std::io::Error {
+    fn from(e: RunFileError) -> Self {
+        std::io::Error::new(std::io::ErrorKind::InvalidData, e.to_string())
+    }
+}
+
+fn file_error(path: &Path, what: impl fmt::Display) -> RunFileError {
+    RunFileError {
+        path: path.to_path_buf(),
+        what: what.to_string(),
+    }
+}
+
+/// Reads a JSON run file as `T`.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, RunFileError> {
+    let text = std::fs::read_to_string(path).map_err(|e| file_error(path, e))?;
+    serde_json::from_str(&text).map_err(|e| file_error(path, e))
+}
+
+/// Writes `value` as pretty JSON (keys sorted, as `json!` did) plus a newline.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
+    let v = serde_json::to_value(value).map_err(std::io::Error::other)?;
+    std::fs::write(path, format!("{v:#}\n"))
+}
+
+/// `f64` that reads `null` (how serde_json writes NaN and infinity) as NaN.
+fn nan_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// An `Option` whose key must be there (`null` is `None`; a missing key is an error).
+fn required<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    Option::<T>::deserialize(d)
+}
+
+/// Like [`required`], for an `Option<f64>` whose non-finite values were written as `null`.
+fn opt_f64<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    Option::<f64>::deserialize(d)
+}
+
+// ---------------------------------------------------------------------------------------------
+// summary.json
+
+/// File name of the run's summary.
+pub const SUMMARY_JSON: &str = "summary.json";
+
+/// `<dir>/summary.json`.
+pub fn summary_path(dir: &Path) -> PathBuf {
+    dir.join(SUMMARY_JSON)
+}
+
+/// Reads `<dir>/summary.json`.
+pub fn read_summary(dir: &Path) -> Result<Summary, RunFileError> {
+    read_json(&summary_path(dir))
+}
+
+/// How the stack advanced (`uav-stack run --mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RunMode {
+    Realtime,
+    Lockstep,
+}
+
+/// `summary.json`: what a `uav-stack run` flew and measured.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Summary {
+    pub run_id: String,
+    pub mode: RunMode,
+    /// Simulated time of the last truth sample.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub duration_s: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub wall_s: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub speed_x_real_time: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub final_position_error_m: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub max_tilt_deg: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub thrust_min_n: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub thrust_max_n: f64,
+    /// Plant, position, attitude, in that order.
+    pub processes: Vec<ProcessSummary>,
+    /// Restarts of all processes.
+    pub restarts: u64,
+    /// Real-time steps refused or limited, each once for the whole stack.
+    pub realtime_refused: Vec<String>,
+    /// The kills that were scheduled (`--kill`, `--chaos`).
+    pub kills: Vec<Kill>,
+    /// What each kill did.
+    pub faults: Vec<FaultReport>,
+    pub recorder: RecorderCounts,
+    pub config: SummaryConfig,
+    /// `null`, or where the flight left the sane envelope.
+    #[serde(deserialize_with = "required")]
+    pub diverged: Option<Diverged>,
+    /// Every process's latency figures, see [`LatencyBlock`].
+    pub latency: LatencyBlock,
+    /// The plots' file names, in the run directory.
+    pub plots: Vec<String>,
+}
+
+impl Summary {
+    /// The entry of process `name` (`plant`, `position`, `attitude`).
+    pub fn process(&self, name: &str) -> Option<&ProcessSummary> {
+        self.processes.iter().find(|p| p.name == name)
+    }
+}
+
+/// A process's entry in `summary.json`'s `processes`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ProcessSummary {
+    pub name: String,
+    pub pid: u32,
+    pub cycles: u64,
+    /// Measured cycle rate.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub rate_hz: f64,
+    pub configured_rate_hz: u32,
+    pub skipped_releases: u64,
+    /// `null` for a loop with no release grid (event trigger, lockstep).
+    #[serde(deserialize_with = "required")]
+    pub releases: Option<Releases>,
+    pub published: u64,
+    /// Samples rejected, per input.
+    pub rejected: BTreeMap<String, u64>,
+    /// Restarts of this process.
+    pub restarts: u64,
+    /// The real-time set-up lines of the process (`applied`, `limited`, `refused`).
+    pub rt: Vec<String>,
+}
+
+/// The release accounting of a timer-released loop (its last incarnation):
+/// `ran + skipped = due`, `due = last_index - first_index + 1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Releases {
+    pub first_index: u64,
+    pub last_index: u64,
+    pub due: u64,
+    pub ran: u64,
+    pub skipped: u64,
+}
+
+/// The recorder's row and loss counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RecorderCounts {
+    pub truth_rows: u64,
+    pub setpoint_rows: u64,
+    pub actuator_rows: u64,
+    /// Samples missing between consecutive sequence numbers, per topic.
+    pub truth_lost: u64,
+    pub setpoint_lost: u64,
+    pub actuator_lost: u64,
+}
+
+/// The configuration figures `summary.json` repeats.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SummaryConfig {
+    #[serde(deserialize_with = "nan_if_null")]
+    pub eps: f64,
+    pub position_trigger: Trigger,
+    pub attitude_trigger: Trigger,
+}
+
+/// Where a flight diverged: the plant's one line, and, when the plant's
+/// `diverged` event arrived, what left the envelope when.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Diverged {
+    pub message: String,
+    /// `None` when the event was lost and the line came from the plant's log.
+    #[serde(flatten)]
+    pub at: Option<DivergedAt>,
+}
+
+/// The quantity that left the sane envelope.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DivergedAt {
+    #[serde(deserialize_with = "nan_if_null")]
+    pub t_s: f64,
+    pub quantity: String,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub value: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub limit: f64,
+}
+
+/// One SIGKILL to send: `at_s` after the stack's time origin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Kill {
+    pub process: String,
+    pub at_s: f64,
+}
+
+/// What one kill did.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct FaultReport {
+    pub process: String,
+    /// The kill (ours), or the supervisor seeing the exit (a kill from
+    /// outside, or a crash): the times below count from here.
+    pub kill_at_s: f64,
+    /// Killed by someone else than the supervisor (`kill -9 PID`, a crash).
+    pub external: bool,
+    /// Kill to the first consumer reporting the killed process's output stale
+    /// (or entering the failsafe for it).
+    #[serde(deserialize_with = "opt_f64")]
+    pub detect_ms: Option<f64>,
+    /// Kill to the supervisor seeing the process exit.
+    #[serde(deserialize_with = "opt_f64")]
+    pub exit_seen_ms: Option<f64>,
+    /// Kill to the restarted process being spawned.
+    #[serde(deserialize_with = "opt_f64")]
+    pub restart_ms: Option<f64>,
+    /// Kill to the consumer seeing fresh data from the restarted process.
+    #[serde(deserialize_with = "opt_f64")]
+    pub back_ms: Option<f64>,
+    pub failsafe: bool,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub max_tilt_deg: f64,
+    /// Largest rise of `z` (e3 down) above its value at the kill.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub altitude_loss_m: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub max_position_error_m: f64,
+    /// Kill to the position error being within 5 cm for the rest of the
+    /// window (0 if it never left the band); `None` if it never got back.
+    #[serde(deserialize_with = "opt_f64")]
+    pub recover_s: Option<f64>,
+}
+
+/// The `latency` block of `summary.json`: `{<process>: {<metric>: figures}}`,
+/// with process `all` for the exact merge of a metric over the processes. A
+/// process with several loops has its metrics keyed `<loop>.<metric>` (the
+/// stack's processes have one loop each).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct LatencyBlock(pub BTreeMap<String, BTreeMap<String, MetricSummary>>);
+
+impl LatencyBlock {
+    /// `latency.<process>.<metric>`; for a process with several loops, the
+    /// first `<loop>.<metric>`.
+    pub fn metric(&self, process: &str, metric: &str) -> Option<&MetricSummary> {
+        let p = self.0.get(process)?;
+        p.get(metric).or_else(|| {
+            p.iter()
+                .find(|(k, _)| k.rsplit_once('.').is_some_and(|(_, m)| m == metric))
+                .map(|(_, v)| v)
+        })
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+/// One metric of the `latency` block: its percentiles (ns) and misses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MetricSummary {
+    #[serde(flatten)]
+    pub p: Percentiles,
+    pub misses: u64,
+    pub longest_miss_run: u64,
+}
+
+// ---------------------------------------------------------------------------------------------
+// <process>.stats.json
+
+/// `<dir>/<process>.stats.json`.
+pub fn stats_path(dir: &Path, process: &str) -> PathBuf {
+    dir.join(format!("{process}.stats.json"))
+}
+
+/// Counts of one process's loop, written to `<out>/<name>.stats.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ProcessStats {
+    pub name: String,
+    pub pid: u32,
+    /// Loop cycles that ran (released and computed).
+    pub cycles: u64,
+    /// Releases skipped after an overrun (timer trigger).
+    pub skipped_releases: u64,
+    /// Outputs published.
+    pub published: u64,
+    /// Samples rejected (NaN, infinity, out of range), per input.
+    pub rejected: BTreeMap<String, u64>,
+    pub first_cycle_ns: u64,
+    pub last_cycle_ns: u64,
+    /// Time of physics tick 0, the origin of the stack's release grids.
+    pub t0_ns: u64,
+    /// Measured cycle rate, `(cycles - 1) / (last - first)`.
+    pub rate_hz: f64,
+    pub rt: Vec<String>,
+}
+
+impl ProcessStats {
+    /// Counts one cycle that started at `now`.
+    pub fn cycle(&mut self, now: u64) {
+        if self.cycles == 0 {
+            self.first_cycle_ns = now;
+        }
+        self.last_cycle_ns = now;
+        self.cycles += 1;
+    }
+
+    /// Sets `rate_hz` from the counts: `(cycles - 1) / (last - first)`, 0 under two cycles.
+    pub fn measure_rate(&mut self) {
+        let span = self.last_cycle_ns.saturating_sub(self.first_cycle_ns);
+        self.rate_hz = if self.cycles > 1 && span > 0 {
+            (self.cycles - 1) as f64 * 1e9 / span as f64
+        } else {
+            0.0
+        };
+    }
+
+    /// Writes `<dir>/<name>.stats.json` (through a temporary file, so that a
+    /// reader never sees half of it).
+    pub fn write(&self, dir: &Path) -> Result<(), RunFileError> {
+        let path = stats_path(dir, &self.name);
+        let tmp = path.with_extension("json.tmp");
+        let text = serde_json::to_string_pretty(self).expect("stats serialise");
+        std::fs::write(&tmp, text).map_err(|e| file_error(&tmp, format!("cannot write: {e}")))?;
+        std::fs::rename(&tmp, &path).map_err(|e| file_error(&path, format!("cannot write: {e}")))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// <process>.latency.json
+
+/// `<dir>/<process>.latency.json`: a process's timing report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProcessLatencyReport {
+    pub process: String,
+    pub loops: Vec<LoopReport>,
+}
+
+/// One loop of a [`ProcessLatencyReport`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopReport {
+    #[serde(rename = "loop")]
+    pub loop_name: String,
+    pub period_ns: u64,
+    pub deadline_ns: u64,
+    pub cycles: u64,
+    pub published: u64,
+    pub skipped: u64,
+    pub first_release_ns: u64,
+    pub last_release_ns: u64,
+    pub misses: u64,
+    pub longest_miss_run: u64,
+    /// How long the loop ran (the interval's length in the logs).
+    pub duration_ns: u64,
+    pub metrics: BTreeMap<String, MetricReport>,
+}
+
+/// One metric of a [`LoopReport`]: percentiles (ns), the loop's misses and
+/// skipped releases, and the file names of its histogram (`.hlog`, `.hgrm`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetricReport {
+    #[serde(flatten)]
+    pub p: Percentiles,
+    pub misses: u64,
+    pub longest_miss_run: u64,
+    pub skipped: u64,
+    pub hlog: String,
+    pub hgrm: String,
+}
+
+// ---------------------------------------------------------------------------------------------
+// CSV flight logs
+
+/// Columns of the combined log (`sim` CSV): the reference's columns, then
+/// the applied torque.
+pub const SIM_COLUMNS: &str = "t,x,y,z,vx,vy,vz,qx,qy,qz,wx,wy,wz,\
+r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz";
+
+/// Columns of the recorder's `truth.csv`: the state columns of [`SIM_COLUMNS`]
+/// (same names, same values in lockstep), then the sample's bookkeeping.
+pub const TRUTH_COLUMNS: &str = "t,x,y,z,vx,vy,vz,\
+r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz,tick,seq,sample_ns";
+
+/// Columns of `setpoint.csv`: `t` of the camera sample behind it.
+pub const SETPOINT_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,\
+rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz";
+
+/// Columns of `actuator.csv`: `t` of the IMU sample behind it.
+pub const ACTUATOR_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,setpoint_tick";
+
+/// Columns of `events.csv`: `t` in seconds since the stack's time origin.
+pub const EVENT_COLUMNS: &str = "t,wall_ns,tick,source,kind,subject,value";
+
+/// A CSV run file as its header and rows of cells, kept as written (so that
+/// comparisons are bit-exact); typed views by column name.
+#[derive(Debug, Clone)]
+pub struct Csv {
+    pub path: PathBuf,
+    pub columns: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    /// Reads a CSV file: the first line is the header; empty lines are skipped.
+    pub fn read(path: &Path) -> Result<Csv, RunFileError> {
+        let text = std::fs::read_to_string(path).map_err(|e| file_error(path, e))?;
+        let mut lines = text.lines();
+        let columns = lines
+            .next()
+            .ok_or_else(|| file_error(path, "empty, no header"))?
+            .split(',')
+            .map(|c| c.trim().to_string())
+            .collect();
+        let rows = lines
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| l.split(',').map(|c| c.trim().to_string()).collect())
+            .collect();
+        Ok(Csv {
+            path: path.to_path_buf(),
+            columns,
+            rows,
+        })
+    }
+
+    /// The index of column `name`.
+    pub fn col(&self, name: &str) -> Result<usize, RunFileError> {
+        self.columns
+            .iter()
+            .position(|c| c == name)
+            .ok_or_else(|| file_error(&self.path, format!("no column `{name}`")))
+    }
+
+    /// Column index by name, for every column.
+    pub fn index(&self) -> std::collections::HashMap<&str, usize> {
+        self.columns
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (c.as_str(), i))
+            .collect()
+    }
+
+    /// Column `name` parsed, every row (a cell that does not parse is an error).
+    pub fn parsed<T: std::str::FromStr>(&self, name: &str) -> Result<Vec<T>, RunFileError> {
+        let i = self.col(name)?;
+        self.rows
+            .iter()
+            .enumerate()
+            .map(|(k, r)| {
+                let cell = r.get(i).map_or("", String::as_str);
+                cell.parse().map_err(|_| {
+                    file_error(
+                        &self.path,
+                        format!("row {}, column `{name}`: not a number: `{cell}`", k + 1),
+                    )
+                })
+            })
+            .collect()
+    }
+
+    pub fn f64s(&self, name: &str) -> Result<Vec<f64>, RunFileError> {
+        self.parsed(name)
+    }
+
+    pub fn u64s(&self, name: &str) -> Result<Vec<u64>, RunFileError> {
+        self.parsed(name)
+    }
+
+    /// Columns `names` as numbers, of every row that has them all: a last
+    /// line cut by a kill is skipped, never misread.
+    pub fn complete_rows<const N: usize>(
+        &self,
+        names: [&str; N],
+    ) -> Result<Vec<[f64; N]>, RunFileError> {
+        let mut idx = [0; N];
+        for (k, n) in names.iter().enumerate() {
+            idx[k] = self.col(n)?;
+        }
+        Ok(self
+            .rows
+            .iter()
+            .filter_map(|r| {
+                let mut v = [0.0; N];
+                for (k, &i) in idx.iter().enumerate() {
+                    v[k] = r.get(i)?.parse().ok()?;
+                }
+                Some(v)
+            })
+            .collect())
+    }
+}
+
+/// What the readers of `truth.csv` use of a row: time, position, tilt, thrust.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthPoint {
+    pub t_s: f64,
+    /// Inertial frame, e3 down.
+    pub pos_m: [f64; 3],
+    pub tilt_deg: f64,
+    pub thrust_n: f64,
+}
+
+/// Reads `t, x, y, z, tilt_deg, T` of a `truth.csv` (or of `sim`'s CSV, which
+/// has the same names), skipping a last line cut by a kill.
+pub fn read_truth(path: &Path) -> Result<Vec<TruthPoint>, RunFileError> {
+    Ok(Csv::read(path)?
+        .complete_rows(["t", "x", "y", "z", "tilt_deg", "T"])?
+        .into_iter()
+        .map(|[t_s, x, y, z, tilt_deg, thrust_n]| TruthPoint {
+            t_s,
+            pos_m: [x, y, z],
+            tilt_deg,
+            thrust_n,
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("uav-run-files-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d.join(name)
+    }
+
+    #[test]
+    fn a_missing_field_is_an_error_naming_the_file_and_the_field() {
+        let p = tmp("summary.json");
+        std::fs::write(&p, r#"{"run_id": "x", "mode": "lockstep"}"#).unwrap();
+        let e = read_json::<Summary>(&p).unwrap_err().to_string();
+        assert!(e.contains("summary.json: missing field `"), "{e}");
+        let e = read_json::<Releases>(&p).unwrap_err().to_string();
+        assert!(e.contains("missing field `first_index`"), "{e}");
+    }
+
+    #[test]
+    fn null_is_a_non_finite_number_and_a_missing_option_is_still_an_error() {
+        let v: DivergedAt = serde_json::from_str(
+            r#"{"t_s": 1.5, "quantity": "speed", "value": null, "limit": 100}"#,
+        )
+        .unwrap();
+        assert!(v.value.is_nan());
+        assert_eq!(v.limit, 100.0);
+        let d: Diverged = serde_json::from_str(r#"{"message": "m"}"#).unwrap();
+        assert_eq!(d.at, None);
+        let back = serde_json::to_value(&d).unwrap();
+        assert_eq!(back, serde_json::json!({"message": "m"}));
+        #[derive(Deserialize)]
+        #[allow(dead_code)]
+        struct R {
+            #[serde(deserialize_with = "required")]
+            releases: Option<Releases>,
+        }
+        assert!(serde_json::from_str::<R>(r#"{"releases": null}"#).is_ok());
+        assert!(serde_json::from_str::<R>("{}").is_err());
+    }
+
+    #[test]
+    fn csv_columns_are_read_by_name_and_a_cut_last_line_is_skipped() {
+        let p = tmp("truth.csv");
+        std::fs::write(
+            &p,
+            "t,x,y,z,tilt_deg,T\n0,1,2,3,4,5\n1e-3,1,2,3,4,5\n2e-3,1,2\n",
+        )
+        .unwrap();
+        let c = Csv::read(&p).unwrap();
+        assert_eq!(c.col("T").unwrap(), 5);
+        let e = c.col("q").unwrap_err().to_string();
+        assert!(e.ends_with("truth.csv: no column `q`"), "{e}");
+        assert!(c.f64s("tilt_deg").is_err(), "the cut line has no tilt");
+        let t = read_truth(&p).unwrap();
+        assert_eq!(t.len(), 2);
+        assert_eq!(t[1].t_s, 1e-3);
+        assert_eq!(t[1].pos_m, [1.0, 2.0, 3.0]);
+        assert_eq!(t[1].thrust_n, 5.0);
+    }
+}
