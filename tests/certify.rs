@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{run_ok, uav_stack};
+use common::{Summary, run_files, run_ok, uav_stack};
 
 use std::path::{Path, PathBuf};
 
@@ -192,14 +192,73 @@ fn the_window_shrinks_as_delay_grows_and_as_the_attitude_rate_falls() {
     assert!(ws.0 > w0.0 && ws.1 / ws.0 < w0.1 / w0.0, "{ws:?} vs {w0:?}");
 }
 
+/// A `summary.json` of a run that measured only `(process, metric, p99.9 ns)`.
+fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
+    let mut latency = run_files::LatencyBlock::default();
+    for &(process, metric, p99_9_ns) in p99_9 {
+        let figures = run_files::MetricSummary {
+            p: uav_report::latency::Percentiles {
+                n: 1000,
+                p50_ns: p99_9_ns / 2,
+                p90_ns: p99_9_ns / 2,
+                p99_ns: p99_9_ns,
+                p99_9_ns,
+                p99_99_ns: p99_9_ns,
+                max_ns: p99_9_ns,
+            },
+            misses: 0,
+            longest_miss_run: 0,
+        };
+        latency
+            .0
+            .entry(process.to_string())
+            .or_default()
+            .insert(metric.to_string(), figures);
+    }
+    Summary {
+        run_id: "fixture".into(),
+        mode: run_files::RunMode::Realtime,
+        duration_s: 20.0,
+        wall_s: 20.0,
+        speed_x_real_time: 1.0,
+        final_position_error_m: 0.01,
+        max_tilt_deg: 8.0,
+        thrust_min_n: 9.0,
+        thrust_max_n: 11.0,
+        processes: Vec::new(),
+        restarts: 0,
+        realtime_refused: Vec::new(),
+        kills: Vec::new(),
+        faults: Vec::new(),
+        recorder: run_files::RecorderCounts {
+            truth_rows: 0,
+            setpoint_rows: 0,
+            actuator_rows: 0,
+            truth_lost: 0,
+            setpoint_lost: 0,
+            actuator_lost: 0,
+        },
+        config: run_files::SummaryConfig {
+            eps: 0.1,
+            position_trigger: uav_config::Trigger::Timer,
+            attitude_trigger: uav_config::Trigger::Timer,
+        },
+        diverged: None,
+        latency,
+        plots: Vec::new(),
+    }
+}
+
 #[test]
 fn measured_latencies_come_from_the_run_directory_or_a_clear_error() {
     let dir = scratch("run-with-latency");
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(
-        dir.join("summary.json"),
-        r#"{"latency": {"plant": {"end_to_end_imu": {"p99_9_ns": 700000}},
-                       "position": {"input_age_camera": {"p99_9_ns": 2500000}}}}"#,
+    run_files::write_json(
+        &run_files::summary_path(&dir),
+        &summary_with_latency(&[
+            ("plant", "end_to_end_imu", 700_000),
+            ("position", "input_age_camera", 2_500_000),
+        ]),
     )
     .unwrap();
     let v = certify_json(

@@ -146,24 +146,22 @@ fn eps_5_diverges_in_lockstep_where_sim_does_and_to_the_last_bit() {
     assert_same_shared_columns(&truth, &sim_csv, "lockstep truth.csv vs sim");
     // summary.json says where, and keeps its usual keys; no restart.
     let s = run.summary();
-    let d = &s["diverged"];
-    assert_eq!(d["quantity"], "speed", "{d}");
-    assert_eq!(d["limit"].as_f64(), Some(100.0));
-    assert!(d["value"].as_f64().unwrap() > 100.0, "{d}");
-    assert_eq!(
-        format!("uav-stack: {}", d["message"].as_str().unwrap()),
-        line
-    );
-    assert!((d["t_s"].as_f64().unwrap() - time_of(&line)).abs() <= 5e-4);
-    for key in [
-        "duration_s",
-        "final_position_error_m",
-        "processes",
-        "recorder",
+    let d = s.diverged.as_ref().expect("summary.json says it diverged");
+    let at = d.at.as_ref().expect("from the plant's diverged event");
+    assert_eq!(at.quantity, "speed", "{d:?}");
+    assert_eq!(at.limit, 100.0);
+    assert!(at.value > 100.0, "{d:?}");
+    assert_eq!(format!("uav-stack: {}", d.message), line);
+    assert!((at.t_s - time_of(&line)).abs() <= 5e-4);
+    // The usual keys are there (the type has them) and numbers, not null.
+    for (key, v) in [
+        ("duration_s", s.duration_s),
+        ("final_position_error_m", s.final_position_error_m),
     ] {
-        assert!(!s[key].is_null(), "{key}: {s}");
+        assert!(!v.is_nan(), "{key}: {s:?}");
     }
-    assert_eq!(s["restarts"], 0);
+    assert_eq!(s.processes.len(), 3, "{s:?}");
+    assert_eq!(s.restarts, 0);
     let events = std::fs::read_to_string(run.out("events.csv")).unwrap();
     assert!(
         events
@@ -195,7 +193,7 @@ fn a_flight_inside_the_envelope_exits_0_and_says_it_did_not_diverge() {
     let cfg = run.config("default.toml", "");
     let out = lockstep(&run, &cfg, "2");
     assert_success(&out, "lockstep");
-    assert!(run.summary()["diverged"].is_null());
+    assert!(run.summary().diverged.is_none());
     assert_success(&sim(&run, &cfg, "2"), "sim");
     run.assert_nothing_left();
 }
@@ -218,9 +216,12 @@ fn a_real_time_flight_that_leaves_the_envelope_exits_3_without_a_restart() {
     let t = time_of(&line);
     assert!(t > 0.0 && t < 10.0, "{line}");
     let s = run.summary();
-    assert_eq!(s["restarts"], 0, "{s}");
+    assert_eq!(s.restarts, 0, "{s:?}");
     assert_eq!(
-        format!("uav-stack: {}", s["diverged"]["message"].as_str().unwrap()),
+        format!(
+            "uav-stack: {}",
+            s.diverged.as_ref().expect("diverged").message
+        ),
         line
     );
     assert!(run.out("plant.stats.json").exists());

@@ -28,6 +28,7 @@ mod common;
 use std::time::Duration;
 
 use common::*;
+use uav_report::run_files::FaultReport;
 
 const FAULT_CONFIG: &str = "[supervisor]\nrestart_backoff_ms = 200.0\n";
 
@@ -43,7 +44,7 @@ const RESTART_SLACK_MS: f64 = 1800.0;
 /// configuration, real-time set-up, iceoryx2 node and ports, first release).
 const START_SLACK_MS: f64 = 1000.0;
 
-fn fly_with(run: &Run, args: &[&str], config: &str, limit_s: u64) -> serde_json::Value {
+fn fly_with(run: &Run, args: &[&str], config: &str, limit_s: u64) -> Summary {
     let cfg = run.config("faults.toml", config);
     let mut cmd = run.run_cmd(args);
     cmd.arg("--config").arg(&cfg);
@@ -53,10 +54,9 @@ fn fly_with(run: &Run, args: &[&str], config: &str, limit_s: u64) -> serde_json:
     run.summary()
 }
 
-fn field(f: &serde_json::Value, key: &str) -> f64 {
-    f[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("fault has no {key}: {f}"))
+/// A time the supervisor measured for a fault; the test fails if it could not.
+fn measured(f: &FaultReport, key: &str, v: Option<f64>) -> f64 {
+    v.unwrap_or_else(|| panic!("fault has no {key}: {f:?}"))
 }
 
 /// The bound on detecting the death of `process`: the timeout of the
@@ -83,27 +83,30 @@ fn restart_bounds_ms(config: &uav_config::Config) -> (f64, f64) {
 }
 
 /// Checks one fault report against the bounds above.
-fn assert_fault_handled(f: &serde_json::Value, config: &uav_config::Config) {
-    let what = f["process"].as_str().unwrap();
-    let detect = field(f, "detect_ms");
+fn assert_fault_handled(f: &FaultReport, config: &uav_config::Config) {
+    let what = f.process.as_str();
+    let detect = measured(f, "detect_ms", f.detect_ms);
     let bound = detect_bound_ms(config, what);
     assert!(
         detect <= bound,
-        "{what}: detected after {detect} ms > {bound}: {f}"
+        "{what}: detected after {detect} ms > {bound}: {f:?}"
     );
-    assert_eq!(f["failsafe"], true, "{what}: no failsafe: {f}");
+    assert!(f.failsafe, "{what}: no failsafe: {f:?}");
     let (restart_bound, back_bound) = restart_bounds_ms(config);
-    let (restart, back) = (field(f, "restart_ms"), field(f, "back_ms"));
+    let (restart, back) = (
+        measured(f, "restart_ms", f.restart_ms),
+        measured(f, "back_ms", f.back_ms),
+    );
     assert!(
         restart >= config.supervisor.restart_backoff_ms && restart <= restart_bound,
-        "{what}: restarted after {restart} ms, not within the backoff + {RESTART_SLACK_MS}: {f}"
+        "{what}: restarted after {restart} ms, not within the backoff + {RESTART_SLACK_MS}: {f:?}"
     );
-    assert!(back <= back_bound, "{what}: back after {back} ms: {f}");
-    assert!(field(f, "max_tilt_deg") <= 15.0, "{what}: {f}");
-    assert!(field(f, "altitude_loss_m") <= 0.10, "{what}: {f}");
+    assert!(back <= back_bound, "{what}: back after {back} ms: {f:?}");
+    assert!(f.max_tilt_deg <= 15.0, "{what}: {f:?}");
+    assert!(f.altitude_loss_m <= 0.10, "{what}: {f:?}");
     assert!(
-        f["recover_s"].is_number(),
-        "{what}: never back within 5 cm: {f}"
+        f.recover_s.is_some(),
+        "{what}: never back within 5 cm: {f:?}"
     );
 }
 
@@ -126,15 +129,15 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
         FAULT_CONFIG,
         90,
     );
-    let faults = s["faults"].as_array().unwrap();
-    assert_eq!(faults.len(), 3, "{s}");
-    assert_eq!(s["restarts"], 3);
+    let faults = &s.faults;
+    assert_eq!(faults.len(), 3, "{s:?}");
+    assert_eq!(s.restarts, 3);
     let config = run.effective_config();
     for (f, process) in faults.iter().zip(["position", "attitude", "plant"]) {
-        assert_eq!(f["process"], process, "{f}");
+        assert_eq!(f.process, process, "{f:?}");
         assert_fault_handled(f, &config);
     }
-    assert!(s["final_position_error_m"].as_f64().unwrap() < 0.05, "{s}");
+    assert!(s.final_position_error_m < 0.05, "{s:?}");
     // Every step is in the event log, in order, for each kill.
     let events = Csv::read(&run.out("events.csv"));
     let (kind, subject) = (events.col("kind"), events.col("subject"));
@@ -181,15 +184,15 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
     if let Some((a, b)) = gaps.first() {
         // From the plant's last row before its kill (it may have been stalled
         // just before) to its first row after the restart.
-        let kill_s = field(&faults[2], "kill_at_s");
+        let kill_s = faults[2].kill_at_s;
         let (_, back_bound_ms) = restart_bounds_ms(&config);
         assert!(
             *a >= kill_s - HOST_SLACK_MS * 1e-3 && *b <= kill_s + back_bound_ms * 1e-3,
             "the only gap is the plant's downtime after its kill at {kill_s} s: {a}..{b}"
         );
     }
-    assert_eq!(s["recorder"]["truth_lost"], 0);
-    assert_eq!(s["recorder"]["actuator_lost"], 0);
+    assert_eq!(s.recorder.truth_lost, 0);
+    assert_eq!(s.recorder.actuator_lost, 0);
 }
 
 #[test]
@@ -207,7 +210,7 @@ fn the_position_loop_restarts_bumpless_from_its_saved_virtual_states() {
         &config,
         60,
     );
-    let kill_at = s["faults"][0]["kill_at_s"].as_f64().unwrap();
+    let kill_at = s.faults[0].kill_at_s;
     let sp = Csv::read(&run.out("setpoint.csv"));
     let t = sp.f64s("t");
     let before = t.iter().rposition(|x| *x < kill_at).unwrap();
@@ -319,15 +322,12 @@ fn a_kill_from_outside_is_handled_like_ours() {
     assert_eq!(unsafe { libc::kill(attitude, libc::SIGKILL) }, 0);
     assert_success(&handle.join().unwrap(), "run");
     let s = run.summary();
-    assert_eq!(s["restarts"], 1, "{s}");
-    let f = &s["faults"][0];
-    assert_eq!(f["process"], "attitude");
-    assert_eq!(f["external"], true);
-    assert!(
-        f["restart_ms"].is_number() && f["back_ms"].is_number(),
-        "{f}"
-    );
-    assert!(s["final_position_error_m"].as_f64().unwrap() < 0.05);
+    assert_eq!(s.restarts, 1, "{s:?}");
+    let f = &s.faults[0];
+    assert_eq!(f.process, "attitude");
+    assert!(f.external);
+    assert!(f.restart_ms.is_some() && f.back_ms.is_some(), "{f:?}");
+    assert!(s.final_position_error_m < 0.05);
     run.assert_nothing_left();
 }
 
@@ -345,27 +345,24 @@ fn a_chaos_run_with_a_fixed_seed_survives_every_kill() {
         "[supervisor]\nmax_restarts = 10\n",
         90,
     );
-    let faults = s["faults"].as_array().unwrap();
+    let faults = &s.faults;
     assert_eq!(faults.len(), 6);
-    assert_eq!(s["restarts"], 6);
+    assert_eq!(s.restarts, 6);
     for process in ["position", "attitude", "plant"] {
         assert_eq!(
-            faults.iter().filter(|f| f["process"] == process).count(),
+            faults.iter().filter(|f| f.process == process).count(),
             2,
             "{process}: {faults:?}"
         );
     }
     for f in faults {
         assert!(
-            f["detect_ms"].is_number() && f["restart_ms"].is_number() && f["back_ms"].is_number(),
-            "{f}"
+            f.detect_ms.is_some() && f.restart_ms.is_some() && f.back_ms.is_some(),
+            "{f:?}"
         );
-        assert!(
-            field(f, "max_tilt_deg") <= 15.0 && field(f, "altitude_loss_m") <= 0.10,
-            "{f}"
-        );
+        assert!(f.max_tilt_deg <= 15.0 && f.altitude_loss_m <= 0.10, "{f:?}");
     }
-    assert!(s["final_position_error_m"].as_f64().unwrap() < 0.05, "{s}");
+    assert!(s.final_position_error_m < 0.05, "{s:?}");
 }
 
 #[test]
@@ -433,18 +430,18 @@ fn malformed_samples_are_rejected_counted_and_harmless() {
     assert_success(&b.join().unwrap(), "actuator injector");
     assert_success(&handle.join().unwrap(), "stack");
     let s = run.summary();
-    let procs = s["processes"].as_array().unwrap();
     let rejected = |name: &str, input: &str| {
-        procs.iter().find(|p| p["name"] == name).unwrap()["rejected"][input]
-            .as_u64()
-            .unwrap()
+        let p = s.process(name).unwrap();
+        *p.rejected
+            .get(input)
+            .unwrap_or_else(|| panic!("{name}: no rejected count for {input}: {p:?}"))
     };
-    assert_eq!(rejected("attitude", "setpoint"), 40, "{s}");
-    assert_eq!(rejected("plant", "actuator"), 30, "{s}");
+    assert_eq!(rejected("attitude", "setpoint"), 40, "{s:?}");
+    assert_eq!(rejected("plant", "actuator"), 30, "{s:?}");
     assert_eq!(rejected("attitude", "imu"), 0);
     // Unharmed: converged, no tilt excursion, no thrust out of its normal range.
-    assert!(s["final_position_error_m"].as_f64().unwrap() < 0.02, "{s}");
-    assert!(s["max_tilt_deg"].as_f64().unwrap() < 10.0, "{s}");
+    assert!(s.final_position_error_m < 0.02, "{s:?}");
+    assert!(s.max_tilt_deg < 10.0, "{s:?}");
     let truth = Csv::read(&run.out("truth.csv"));
     assert!(
         truth

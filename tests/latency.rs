@@ -10,7 +10,7 @@ use std::time::Duration;
 use common::*;
 use uav_report::latency::{from_interval_log, merge, parse_hgrm, read_run_histograms};
 
-fn fly(run: &Run, config: &str, seconds: &str) -> serde_json::Value {
+fn fly(run: &Run, config: &str, seconds: &str) -> Summary {
     let cfg = run.config("latency.toml", config);
     let mut cmd = run.run_cmd(&["--duration", seconds, "--config"]);
     cmd.arg(&cfg);
@@ -19,8 +19,10 @@ fn fly(run: &Run, config: &str, seconds: &str) -> serde_json::Value {
     run.summary()
 }
 
-fn read_json(path: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+/// `<process>.latency.json` of the run, typed.
+fn process_report(run: &Run, process: &str) -> run_files::ProcessLatencyReport {
+    uav_report::latency::read_process_report(&run.path("out"), process)
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 #[test]
@@ -28,8 +30,9 @@ fn a_short_run_writes_histograms_report_plots_and_the_latency_block_and_the_coun
     let _lock = realtime_lock();
     let run = Run::new("lat");
     let s = fly(&run, "", "4");
-    // The latency block: every process, the metrics of DESIGN section 4.
-    let lat = &s["latency"];
+    // The latency block: every process, the metrics the README lists (each
+    // with every figure: the type has them all).
+    let lat = &s.latency;
     for (process, metrics) in [
         (
             "plant",
@@ -63,22 +66,10 @@ fn a_short_run_writes_histograms_report_plots_and_the_latency_block_and_the_coun
         ),
     ] {
         for m in metrics {
-            for key in [
-                "n",
-                "p50_ns",
-                "p90_ns",
-                "p99_ns",
-                "p99_9_ns",
-                "p99_99_ns",
-                "max_ns",
-                "misses",
-                "longest_miss_run",
-            ] {
-                assert!(
-                    lat[process][m][key].is_number(),
-                    "latency.{process}.{m}.{key} missing: {lat}"
-                );
-            }
+            assert!(
+                lat.0.get(process).is_some_and(|p| p.contains_key(*m)),
+                "latency.{process}.{m} missing: {lat:?}"
+            );
         }
     }
     let md = std::fs::read_to_string(run.out("latency.md")).unwrap();
@@ -96,19 +87,19 @@ fn a_short_run_writes_histograms_report_plots_and_the_latency_block_and_the_coun
         assert!(meta.len() > 1000, "{plot} is empty");
     }
     // Histogram counts match the cycles each loop ran.
-    for p in s["processes"].as_array().unwrap() {
-        let name = p["name"].as_str().unwrap();
-        let report = read_json(&run.out(&format!("{name}.latency.json")));
-        let lp = &report["loops"][0];
-        let cycles = lp["cycles"].as_u64().unwrap();
-        let skipped = lp["skipped"].as_u64().unwrap();
-        let published = lp["published"].as_u64().unwrap();
-        assert_eq!(
-            cycles,
-            p["cycles"].as_u64().unwrap(),
-            "{name}: timer and loop disagree"
-        );
-        let n = |m: &str| lp["metrics"][m]["n"].as_u64().unwrap();
+    for p in &s.processes {
+        let name = p.name.as_str();
+        let report = process_report(&run, name);
+        let lp = &report.loops[0];
+        let (cycles, skipped, published) = (lp.cycles, lp.skipped, lp.published);
+        assert_eq!(cycles, p.cycles, "{name}: timer and loop disagree");
+        let n = |m: &str| {
+            lp.metrics
+                .get(m)
+                .unwrap_or_else(|| panic!("{name}: no metric {m}"))
+                .p
+                .n
+        };
         assert_eq!(
             n("wakeup_lateness"),
             cycles + skipped,
@@ -120,7 +111,7 @@ fn a_short_run_writes_histograms_report_plots_and_the_latency_block_and_the_coun
             "{name}"
         );
         assert_eq!(
-            lat[name]["wakeup_lateness"]["n"].as_u64().unwrap(),
+            lat.metric(name, "wakeup_lateness").unwrap().p.n,
             cycles + skipped
         );
     }
@@ -187,14 +178,9 @@ fn hgrm_files_parse_in_four_columns_agree_with_the_v2_logs_and_merging_is_exact(
         merged.max(),
         responses.iter().map(|h| h.max()).max().unwrap()
     );
-    assert_eq!(
-        s["latency"]["all"]["response"]["n"].as_u64().unwrap(),
-        merged.len()
-    );
-    assert_eq!(
-        s["latency"]["all"]["response"]["max_ns"].as_u64().unwrap(),
-        merged.max()
-    );
+    let all_response = s.latency.metric("all", "response").unwrap();
+    assert_eq!(all_response.p.n, merged.len());
+    assert_eq!(all_response.p.max_ns, merged.max());
 }
 
 #[test]
@@ -209,18 +195,15 @@ fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
         "[testing]\noverrun_loop = \"attitude\"\noverrun_us = 2500\noverrun_every = 250\n",
         "4",
     );
-    let report = read_json(&run.out("attitude.latency.json"));
-    let lp = &report["loops"][0];
+    let report = process_report(&run, "attitude");
+    let lp = &report.loops[0];
     // The overrun comes before a publish: every 250th published cycle. How
     // many cycles published is the host's (about 4000 here); at least 4
     // overruns (1000 cycles) make the counts below mean something.
-    let published = lp["published"].as_u64().unwrap();
+    let published = lp.published;
     let overruns = published / 250;
     assert!(overruns >= 4, "{published} published cycles");
-    let (misses, skipped) = (
-        lp["misses"].as_u64().unwrap(),
-        lp["skipped"].as_u64().unwrap(),
-    );
+    let (misses, skipped) = (lp.misses, lp.skipped);
     assert!(
         skipped >= overruns,
         "skipped {skipped} for {overruns} overruns"
@@ -229,28 +212,125 @@ fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
         misses >= 2 * overruns,
         "misses {misses} for {overruns} overruns: each is a late response and a skipped release"
     );
-    assert!(lp["longest_miss_run"].as_u64().unwrap() >= 2);
+    assert!(lp.longest_miss_run >= 2);
     // Every release due either ran or was skipped.
-    let r = &s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "attitude")
-        .unwrap()["releases"];
-    assert_eq!(
-        r["ran"].as_u64().unwrap() + r["skipped"].as_u64().unwrap(),
-        r["due"].as_u64().unwrap(),
-        "{r}"
-    );
-    assert_eq!(r["skipped"].as_u64(), Some(skipped), "{r}");
+    let r = s.process("attitude").unwrap().releases.unwrap();
+    assert_eq!(r.ran + r.skipped, r.due, "{r:?}");
+    assert_eq!(r.skipped, skipped, "{r:?}");
     // Corrected for coordinated omission: the back-filled responses reach past two periods.
-    assert!(
-        s["latency"]["attitude"]["response"]["max_ns"]
-            .as_u64()
-            .unwrap()
-            >= 2_500_000
-    );
+    assert!(s.latency.metric("attitude", "response").unwrap().p.max_ns >= 2_500_000);
     // The other loops were not asked to overrun.
-    let cfg_free = read_json(&run.out("position.latency.json"));
-    assert!(cfg_free["loops"][0]["cycles"].as_u64().unwrap() > 0);
+    let cfg_free = process_report(&run, "position");
+    assert!(cfg_free.loops[0].cycles > 0);
+}
+
+/// The keys of `summary.json` as the README's "Run directory", "Latency" and
+/// "Faults" sections document them, read as untyped JSON: a key renamed on both
+/// sides of `uav_report::run_files` (writer and readers) still fails here.
+#[test]
+fn summary_json_has_every_key_the_readme_documents() {
+    let run = Run::new("keys");
+    let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "1"]);
+    assert_success(&run_bounded(&mut cmd, Duration::from_secs(60)), "run");
+    let s = run.summary_json();
+    let has = |v: &serde_json::Value, key: &str, what: &str| {
+        assert!(
+            v.as_object().is_some_and(|o| o.contains_key(key)),
+            "{what} has no `{key}`: {v:#}"
+        );
+    };
+    for key in [
+        "run_id",
+        "mode",
+        "duration_s",
+        "wall_s",
+        "final_position_error_m",
+        "max_tilt_deg",
+        "thrust_min_n",
+        "thrust_max_n",
+        "processes",
+        "restarts",
+        "realtime_refused",
+        "kills",
+        "faults",
+        "recorder",
+        "config",
+        "diverged",
+        "latency",
+        "plots",
+    ] {
+        has(&s, key, "summary.json");
+    }
+    assert_eq!(s["mode"], "lockstep");
+    assert!(s["diverged"].is_null(), "a flight that flew: {s:#}");
+    for key in [
+        "truth_rows",
+        "setpoint_rows",
+        "actuator_rows",
+        "truth_lost",
+        "setpoint_lost",
+        "actuator_lost",
+    ] {
+        has(&s["recorder"], key, "recorder");
+    }
+    let processes = s["processes"].as_array().expect("processes is a list");
+    let names: Vec<&str> = processes
+        .iter()
+        .filter_map(|p| p["name"].as_str())
+        .collect();
+    assert_eq!(names, ["plant", "position", "attitude"]);
+    for p in processes {
+        for key in [
+            "name",
+            "pid",
+            "cycles",
+            "rate_hz",
+            "configured_rate_hz",
+            "skipped_releases",
+            "releases",
+            "published",
+            "rejected",
+            "restarts",
+            "rt",
+        ] {
+            has(p, key, "a process");
+        }
+        // lockstep has no release grid
+        assert!(p["releases"].is_null(), "{p:#}");
+    }
+    for process in ["plant", "position", "attitude", "all"] {
+        has(&s["latency"], process, "latency");
+    }
+    for (process, metric) in [
+        ("plant", "end_to_end_imu"),
+        ("plant", "end_to_end_camera"),
+        ("position", "input_age_camera"),
+        ("attitude", "response"),
+        ("all", "wakeup_lateness"),
+    ] {
+        let m = &s["latency"][process][metric];
+        for key in [
+            "n",
+            "p50_ns",
+            "p90_ns",
+            "p99_ns",
+            "p99_9_ns",
+            "p99_99_ns",
+            "max_ns",
+            "misses",
+            "longest_miss_run",
+        ] {
+            assert!(m[key].is_u64(), "latency.{process}.{metric}.{key}: {m:#}");
+        }
+    }
+    for key in ["eps", "position_trigger", "attitude_trigger"] {
+        has(&s["config"], key, "config");
+    }
+    assert!(
+        s["plots"]
+            .as_array()
+            .is_some_and(|p| p.iter().any(|f| f == "flight.png")),
+        "{:#}",
+        s["plots"]
+    );
 }

@@ -107,9 +107,8 @@ fn stderr(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stderr).to_string()
 }
 
-fn read_summary(dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).unwrap()
+fn read_summary(dir: &Path) -> Summary {
+    run_files::read_summary(dir).unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn run_id(tag: &str) -> String {
@@ -143,7 +142,7 @@ fn an_ordinary_user_flies_the_default_configuration_and_is_told_what_was_refused
     let report = String::from_utf8_lossy(&out.stdout).to_string();
     let s = read_summary(&out_dir);
     // Flew: started 1.5 m away, the simulation is 0.096 m away after 5 s.
-    let err = s["final_position_error_m"].as_f64().unwrap();
+    let err = s.final_position_error_m;
     assert!(err < 0.15, "final position error {err} m");
     // Each process's log has one line per real-time step.
     let mut logged = Vec::new();
@@ -162,7 +161,7 @@ fn an_ordinary_user_flies_the_default_configuration_and_is_told_what_was_refused
     }
     // Never MCL_FUTURE without the capability: the flight above did not crash, and the
     // mlockall line says what was locked.
-    let refused = s["realtime_refused"].as_array().unwrap();
+    let refused = &s.realtime_refused;
     let allowance = if is_root() {
         None // the user's limits, not ours: the fresh user has rtprio 0
     } else {
@@ -174,9 +173,8 @@ fn an_ordinary_user_flies_the_default_configuration_and_is_told_what_was_refused
     if fifo_expected_refused {
         let line = refused
             .iter()
-            .filter_map(|r| r.as_str())
             .find(|r| r.starts_with("SCHED_FIFO 50 refused ("))
-            .unwrap_or_else(|| panic!("SCHED_FIFO refusal not in the summary: {s}"));
+            .unwrap_or_else(|| panic!("SCHED_FIFO refusal not in the summary: {s:?}"));
         assert!(
             line.ends_with("loops run at normal priority; see README \"Real-time set-up\""),
             "{line}"
@@ -193,9 +191,7 @@ fn an_ordinary_user_flies_the_default_configuration_and_is_told_what_was_refused
         {
             let kind = step.split([' ']).take(2).collect::<Vec<_>>().join(" ");
             assert!(
-                refused
-                    .iter()
-                    .any(|r| r.as_str().unwrap().starts_with(&kind)),
+                refused.iter().any(|r| r.starts_with(&kind)),
                 "{step} is not in the summary: {refused:?}"
             );
         }

@@ -48,7 +48,7 @@ fn lockstep_run_equals_sim_from_a_30_degree_attitude_error() {
     let cfg = run.config("tilted.toml", &rotated_start_toml(30.0, [1.0, 1.0, 0.0]));
     lockstep_equals_sim(&run, Some(&cfg), "8");
     let s = run.summary();
-    assert!(s["max_tilt_deg"].as_f64().unwrap() >= 29.9, "{s}");
+    assert!(s.max_tilt_deg >= 29.9, "{s:?}");
 }
 
 #[test]
@@ -73,36 +73,27 @@ fn two_stacks_at_once_do_not_interfere() {
 }
 
 /// A process of a summary, by name.
-fn process<'a>(s: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
-    s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == name)
-        .unwrap_or_else(|| panic!("no process {name}: {s}"))
-}
-
-fn count(v: &serde_json::Value, key: &str) -> u64 {
-    v[key]
-        .as_u64()
-        .unwrap_or_else(|| panic!("no count {key}: {v}"))
+fn process<'a>(s: &'a Summary, name: &str) -> &'a run_files::ProcessSummary {
+    s.process(name)
+        .unwrap_or_else(|| panic!("no process {name}: {s:?}"))
 }
 
 /// The release accounting of a timer-released loop: every release due from
 /// its first to its last either ran or was skipped, and the loop's own cycle
 /// count is the timer's. Returns (first index, last index).
-fn assert_releases_accounted(p: &serde_json::Value) -> (u64, u64) {
-    let name = &p["name"];
-    let r = &p["releases"];
-    assert!(r.is_object(), "{name}: no release accounting: {p}");
-    let (first, last) = (count(r, "first_index"), count(r, "last_index"));
-    assert_eq!(count(r, "due"), last - first + 1, "{name}: {r}");
+fn assert_releases_accounted(p: &run_files::ProcessSummary) -> (u64, u64) {
+    let name = &p.name;
+    let r = p
+        .releases
+        .unwrap_or_else(|| panic!("{name}: no release accounting: {p:?}"));
+    let (first, last) = (r.first_index, r.last_index);
+    assert_eq!(r.due, last - first + 1, "{name}: {r:?}");
     assert_eq!(
-        count(r, "ran") + count(r, "skipped"),
-        count(r, "due"),
-        "{name}: releases that ran + skipped = releases due: {r}"
+        r.ran + r.skipped,
+        r.due,
+        "{name}: releases that ran + skipped = releases due: {r:?}"
     );
-    assert_eq!(count(r, "ran"), count(p, "cycles"), "{name}: {p}");
+    assert_eq!(r.ran, p.cycles, "{name}: {p:?}");
     (first, last)
 }
 
@@ -133,17 +124,16 @@ fn real_time_run_converges_with_three_processes_and_accounts_for_every_release()
     );
     assert_success(&out, "real-time run");
     let s = run.summary();
-    assert_eq!(s["mode"], "realtime");
-    let err = s["final_position_error_m"].as_f64().unwrap();
+    assert_eq!(s.mode, run_files::RunMode::Realtime);
+    let err = s.final_position_error_m;
     assert!(err < 0.02, "final position error {err} m");
     // Started level 1.5 m away: the law never asks for more than about 8 degrees.
-    let tilt = s["max_tilt_deg"].as_f64().unwrap();
+    let tilt = s.max_tilt_deg;
     assert!(tilt < 20.0, "tilt {tilt}");
-    let procs = s["processes"].as_array().unwrap();
-    let pids: std::collections::HashSet<u64> =
-        procs.iter().map(|p| p["pid"].as_u64().unwrap()).collect();
+    let procs = &s.processes;
+    let pids: std::collections::HashSet<u32> = procs.iter().map(|p| p.pid).collect();
     assert_eq!(pids.len(), 3, "three distinct processes: {procs:?}");
-    assert!(!pids.contains(&u64::from(std::process::id())));
+    assert!(!pids.contains(&std::process::id()));
     // The plant: released on its grid from its first release to tick
     // N = physics_hz x duration, stepping physics through every release it
     // skipped. Its first release is tick 0 when it is up before the stack's
@@ -158,7 +148,7 @@ fn real_time_run_converges_with_three_processes_and_accounts_for_every_release()
     let (first, last) = assert_releases_accounted(plant);
     assert!(
         first < n / 2,
-        "the plant joined at release {first}: {plant}"
+        "the plant joined at release {first}: {plant:?}"
     );
     assert!(last >= n, "the plant's last release {last} < tick {n}");
     // The controllers, released on their own grids until the supervisor stops
@@ -198,19 +188,17 @@ fn real_time_run_converges_with_three_processes_and_accounts_for_every_release()
     let setpoint = Csv::read(&run.out("setpoint.csv"));
     assert_contiguous(&actuator.u64s("seq"), "actuator seq");
     assert_contiguous(&setpoint.u64s("seq"), "setpoint seq");
-    let rec = &s["recorder"];
-    for topic in ["truth", "setpoint", "actuator"] {
-        assert_eq!(count(rec, &format!("{topic}_lost")), 0, "{topic}: {rec}");
+    let rec = &s.recorder;
+    for (topic, lost) in [
+        ("truth", rec.truth_lost),
+        ("setpoint", rec.setpoint_lost),
+        ("actuator", rec.actuator_lost),
+    ] {
+        assert_eq!(lost, 0, "{topic}: {rec:?}");
     }
-    assert_eq!(count(rec, "truth_rows"), ticks.len() as u64);
-    assert_eq!(
-        count(rec, "actuator_rows"),
-        count(process(&s, "attitude"), "published")
-    );
-    assert_eq!(
-        count(rec, "setpoint_rows"),
-        count(process(&s, "position"), "published")
-    );
+    assert_eq!(rec.truth_rows, ticks.len() as u64);
+    assert_eq!(rec.actuator_rows, process(&s, "attitude").published);
+    assert_eq!(rec.setpoint_rows, process(&s, "position").published);
     run.assert_nothing_left();
 }
 
@@ -227,8 +215,11 @@ fn both_triggers_fly() {
         cmd.arg(&cfg);
         assert_success(&run_bounded(&mut cmd, Duration::from_secs(60)), trigger);
         let s = run.summary();
-        assert_eq!(s["config"]["attitude_trigger"], trigger);
-        let err = s["final_position_error_m"].as_f64().unwrap();
+        assert_eq!(
+            serde_json::to_value(s.config.attitude_trigger).unwrap(),
+            trigger
+        );
+        let err = s.final_position_error_m;
         assert!(err < 0.05, "{trigger}: final error {err} m");
         // The accounting: the plant always keeps its grid; a timer-triggered
         // controller accounts for every release, an event-triggered one has
@@ -239,7 +230,7 @@ fn both_triggers_fly() {
             if trigger == "timer" {
                 assert_releases_accounted(p);
             } else {
-                assert!(p["releases"].is_null(), "{name}: {p}");
+                assert!(p.releases.is_none(), "{name}: {p:?}");
             }
         }
         if trigger == "event" {

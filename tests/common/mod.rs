@@ -1,6 +1,8 @@
 //! What the multi-process tests share: the real binaries, a run directory
 //! and run id per test, a time bound on every process, a machine-wide lock
-//! for the tests that fly in real time, and CSV helpers.
+//! for the tests that fly in real time, and the run files read typed
+//! (`uav_report::run_files`: the summary, and CSV files that panic with the
+//! reader's error).
 //!
 //! Paths default to what cargo compiled in, and each can be moved by the
 //! environment, so that the built test binaries also run elsewhere (CI runs
@@ -10,10 +12,11 @@
 //! `UAV_RT_REFERENCE_DIR` the files of `tests/reference`.
 #![allow(dead_code)]
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
+
+pub use uav_report::run_files::{self, Summary};
 
 /// `$name` as a path if it is set, else `default`.
 fn dir_from_env(name: &str, default: &str) -> PathBuf {
@@ -107,9 +110,18 @@ impl Run {
         c
     }
 
-    pub fn summary(&self) -> serde_json::Value {
-        let text = std::fs::read_to_string(self.path("out/summary.json")).expect("summary.json");
-        serde_json::from_str(&text).unwrap()
+    /// The run's `summary.json`, typed; a missing field fails the test with the file and field.
+    pub fn summary(&self) -> Summary {
+        run_files::read_summary(&self.path("out")).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// The run's `summary.json` as untyped JSON: only for checking the keys the
+    /// README documents, independently of the typed module.
+    pub fn summary_json(&self) -> serde_json::Value {
+        let path = run_files::summary_path(&self.path("out"));
+        let text =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
     }
 
     pub fn out(&self, name: &str) -> PathBuf {
@@ -195,53 +207,33 @@ pub fn realtime_lock() -> RealtimeLock {
     RealtimeLock(f)
 }
 
-/// A CSV file as a header and rows of strings (values kept as written, so
-/// that comparisons are bit-exact).
-pub struct Csv {
-    pub columns: Vec<String>,
-    pub rows: Vec<Vec<String>>,
+/// A CSV file of a run ([`run_files::Csv`]: a header and rows of strings,
+/// values kept as written so that comparisons are bit-exact), whose readers
+/// fail the test with the file and the column.
+pub struct Csv(pub run_files::Csv);
+
+impl std::ops::Deref for Csv {
+    type Target = run_files::Csv;
+    fn deref(&self) -> &run_files::Csv {
+        &self.0
+    }
 }
 
 impl Csv {
     pub fn read(path: &Path) -> Csv {
-        let text =
-            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        let mut lines = text.lines();
-        let columns = lines
-            .next()
-            .unwrap()
-            .split(',')
-            .map(str::to_string)
-            .collect();
-        let rows = lines
-            .map(|l| l.split(',').map(str::to_string).collect())
-            .collect();
-        Csv { columns, rows }
-    }
-
-    pub fn index(&self) -> HashMap<&str, usize> {
-        self.columns
-            .iter()
-            .enumerate()
-            .map(|(i, c)| (c.as_str(), i))
-            .collect()
+        Csv(run_files::Csv::read(path).unwrap_or_else(|e| panic!("{e}")))
     }
 
     pub fn col(&self, name: &str) -> usize {
-        self.columns
-            .iter()
-            .position(|c| c == name)
-            .unwrap_or_else(|| panic!("no column {name}"))
+        self.0.col(name).unwrap_or_else(|e| panic!("{e}"))
     }
 
     pub fn f64s(&self, name: &str) -> Vec<f64> {
-        let i = self.col(name);
-        self.rows.iter().map(|r| r[i].parse().unwrap()).collect()
+        self.0.f64s(name).unwrap_or_else(|e| panic!("{e}"))
     }
 
     pub fn u64s(&self, name: &str) -> Vec<u64> {
-        let i = self.col(name);
-        self.rows.iter().map(|r| r[i].parse().unwrap()).collect()
+        self.0.u64s(name).unwrap_or_else(|e| panic!("{e}"))
     }
 }
 

@@ -455,11 +455,11 @@ impl Csv {
             .next()
             .ok_or_else(|| file_error(path, "empty, no header"))?
             .split(',')
-            .map(|c| c.trim().to_string())
+            .map(str::to_string)
             .collect();
         let rows = lines
             .filter(|l| !l.trim().is_empty())
-            .map(|l| l.split(',').map(|c| c.trim().to_string()).collect())
+            .map(|l| l.split(',').map(str::to_string).collect())
             .collect();
         Ok(Csv {
             path: path.to_path_buf(),

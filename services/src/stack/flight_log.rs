@@ -9,11 +9,12 @@ use std::fmt::Write as _;
 use nalgebra::{Matrix3, Vector3};
 use uav_math::sim::Rates;
 use uav_msgs::{Actuator, AttitudeSetpoint, Event, Truth, event};
-
-/// Columns of the combined log (`sim` CSV): the reference's columns, then
-/// the applied torque.
-pub const COLUMNS: &str = "t,x,y,z,vx,vy,vz,qx,qy,qz,wx,wy,wz,\
-r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz";
+/// The columns of each file, with their readers' types, in `uav_report::run_files`: the
+/// combined log (`sim` CSV, [`COLUMNS`]), `truth.csv`, `setpoint.csv`, `actuator.csv`,
+/// `events.csv`.
+pub use uav_report::run_files::{
+    ACTUATOR_COLUMNS, EVENT_COLUMNS, SETPOINT_COLUMNS, SIM_COLUMNS as COLUMNS, TRUTH_COLUMNS,
+};
 
 /// One row's values.
 pub struct Row<'a> {
@@ -51,18 +52,6 @@ pub fn format_row(out: &mut String, row: &Row) {
     push(out, uav_math::so3::tilt_deg(row.r));
     row.torque_nm.iter().for_each(|x| push(out, *x));
 }
-
-/// Columns of the recorder's `truth.csv`: the state columns of [`COLUMNS`]
-/// (same names, same values in lockstep), then the sample's bookkeeping.
-pub const TRUTH_COLUMNS: &str = "t,x,y,z,vx,vy,vz,\
-r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz,tick,seq,sample_ns";
-
-/// Columns of `setpoint.csv`: `t` of the camera sample behind it.
-pub const SETPOINT_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,\
-rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz";
-
-/// Columns of `actuator.csv`: `t` of the IMU sample behind it.
-pub const ACTUATOR_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,setpoint_tick";
 
 fn push_all(out: &mut String, values: &[f64]) {
     values.iter().for_each(|x| push(out, *x));
@@ -118,9 +107,6 @@ pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
     push_all(out, &m.torque_nm);
     push_int(out, m.setpoint_tick);
 }
-
-/// Columns of `events.csv`: `t` in seconds since the stack's time origin.
-pub const EVENT_COLUMNS: &str = "t,wall_ns,tick,source,kind,subject,value";
 
 /// An `events.csv` row.
 pub fn format_event(out: &mut String, m: &Event, t0_ns: u64) {
