@@ -274,11 +274,12 @@ fn summary_json_has_every_key_the_readme_documents() {
         has(&s["recorder"], key, "recorder");
     }
     let processes = s["processes"].as_array().expect("processes is a list");
-    let names: Vec<&str> = processes
+    let mut names: Vec<&str> = processes
         .iter()
         .filter_map(|p| p["name"].as_str())
         .collect();
-    assert_eq!(names, ["plant", "position", "attitude"]);
+    names.sort_unstable();
+    assert_eq!(names, ["attitude", "plant", "position"]);
     for p in processes {
         for key in [
             "name",

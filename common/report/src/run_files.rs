@@ -129,7 +129,7 @@ pub struct Summary {
     pub thrust_min_n: f64,
     #[serde(deserialize_with = "nan_if_null")]
     pub thrust_max_n: f64,
-    /// Plant, position, attitude, in that order.
+    /// One entry per process, in the order the supervisor started them.
     pub processes: Vec<ProcessSummary>,
     /// Restarts of all processes.
     pub restarts: u64,
