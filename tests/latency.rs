@@ -233,6 +233,8 @@ fn summary_json_has_every_key_the_readme_documents() {
     let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "1"]);
     assert_success(&run_bounded(&mut cmd, Duration::from_secs(60)), "run");
     let s = run.summary_json();
+    // The typed module reads every key there is and writes the same file back.
+    assert_eq!(serde_json::to_value(run.summary()).unwrap(), s);
     let has = |v: &serde_json::Value, key: &str, what: &str| {
         assert!(
             v.as_object().is_some_and(|o| o.contains_key(key)),

@@ -6,7 +6,8 @@
 //!   (a new failsafe, a new input check) — and what they share;
 //! * [`stack`]: the supervisor (`uav-stack run`, `clean`), the recorder and the flight-log
 //!   CSVs, fault injection and its analysis, `summary.json` (a new column in the flight log, a
-//!   new metric in the summary);
+//!   new metric in the summary: computed here, its field and column declared in
+//!   `uav_report::run_files`, which every reader reads through);
 //! * [`tools`]: the offline commands `analyze`, `sim`, `certify`;
 //! * [`events`]: the diagnostics every process reports; [`error`]: errors that end a command
 //!   and their exit statuses.
