@@ -535,6 +535,187 @@ impl Csv {
     }
 }
 
+/// One row of a [`Csv`], its cells read by column name.
+pub struct CsvRow<'a> {
+    csv: &'a Csv,
+    index: usize,
+}
+
+impl CsvRow<'_> {
+    /// Cell `name` parsed; an error names the file, the row and the column.
+    pub fn get<T: std::str::FromStr>(&self, name: &str) -> Result<T, RunFileError> {
+        let i = self.csv.col(name)?;
+        let cell = self.csv.rows[self.index].get(i).map_or("", String::as_str);
+        cell.parse().map_err(|_| {
+            file_error(
+                &self.csv.path,
+                format!(
+                    "row {}, column `{name}`: cannot read `{cell}`",
+                    self.index + 1
+                ),
+            )
+        })
+    }
+
+    /// Cells `names` as numbers.
+    pub fn f64s<const N: usize>(&self, names: [&str; N]) -> Result<[f64; N], RunFileError> {
+        let mut v = [0.0; N];
+        for (k, n) in names.iter().enumerate() {
+            v[k] = self.get(n)?;
+        }
+        Ok(v)
+    }
+}
+
+impl Csv {
+    /// Every row read as `T` (see [`CsvRow`]); the first bad cell is the error.
+    pub fn typed<T>(
+        &self,
+        read: impl Fn(&CsvRow) -> Result<T, RunFileError>,
+    ) -> Result<Vec<T>, RunFileError> {
+        (0..self.rows.len())
+            .map(|index| read(&CsvRow { csv: self, index }))
+            .collect()
+    }
+}
+
+/// A row of `truth.csv` ([`TRUTH_COLUMNS`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthRow {
+    pub t_s: f64,
+    pub pos_m: [f64; 3],
+    pub vel_m_s: [f64; 3],
+    /// `R` row-major (`r11 .. r33`).
+    pub r: [f64; 9],
+    /// The paper's scaled rate, `eps * omega` (`ox, oy, oz`).
+    pub omega_scaled: [f64; 3],
+    pub thrust_n: f64,
+    pub tilt_deg: f64,
+    pub torque_nm: [f64; 3],
+    pub tick: u64,
+    pub seq: u64,
+    pub sample_ns: u64,
+}
+
+/// A row of `setpoint.csv` ([`SETPOINT_COLUMNS`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SetpointRow {
+    pub t_s: f64,
+    pub tick: u64,
+    pub seq: u64,
+    pub sample_ns: u64,
+    pub publish_ns: u64,
+    /// `R_d` row-major (`rd11 .. rd33`).
+    pub rd: [f64; 9],
+    pub thrust_n: f64,
+    pub q_m: [f64; 3],
+    pub w_m: [f64; 3],
+}
+
+/// A row of `actuator.csv` ([`ACTUATOR_COLUMNS`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActuatorRow {
+    pub t_s: f64,
+    pub tick: u64,
+    pub seq: u64,
+    pub sample_ns: u64,
+    pub publish_ns: u64,
+    pub thrust_n: f64,
+    pub torque_nm: [f64; 3],
+    pub setpoint_tick: u64,
+}
+
+/// A row of `events.csv` ([`EVENT_COLUMNS`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EventRow {
+    pub t_s: f64,
+    pub wall_ns: u64,
+    pub tick: u64,
+    pub source: String,
+    pub kind: String,
+    pub subject: String,
+    pub value: f64,
+}
+
+const R_COLUMNS: [&str; 9] = [
+    "r11", "r12", "r13", "r21", "r22", "r23", "r31", "r32", "r33",
+];
+const RD_COLUMNS: [&str; 9] = [
+    "rd11", "rd12", "rd13", "rd21", "rd22", "rd23", "rd31", "rd32", "rd33",
+];
+
+impl TruthRow {
+    /// Every row of a `truth.csv` (a cut last line is an error: see [`read_truth`]).
+    pub fn read_all(path: &Path) -> Result<Vec<TruthRow>, RunFileError> {
+        Csv::read(path)?.typed(|r| {
+            Ok(TruthRow {
+                t_s: r.get("t")?,
+                pos_m: r.f64s(["x", "y", "z"])?,
+                vel_m_s: r.f64s(["vx", "vy", "vz"])?,
+                r: r.f64s(R_COLUMNS)?,
+                omega_scaled: r.f64s(["ox", "oy", "oz"])?,
+                thrust_n: r.get("T")?,
+                tilt_deg: r.get("tilt_deg")?,
+                torque_nm: r.f64s(["taux", "tauy", "tauz"])?,
+                tick: r.get("tick")?,
+                seq: r.get("seq")?,
+                sample_ns: r.get("sample_ns")?,
+            })
+        })
+    }
+}
+
+impl SetpointRow {
+    pub fn read_all(path: &Path) -> Result<Vec<SetpointRow>, RunFileError> {
+        Csv::read(path)?.typed(|r| {
+            Ok(SetpointRow {
+                t_s: r.get("t")?,
+                tick: r.get("tick")?,
+                seq: r.get("seq")?,
+                sample_ns: r.get("sample_ns")?,
+                publish_ns: r.get("publish_ns")?,
+                rd: r.f64s(RD_COLUMNS)?,
+                thrust_n: r.get("T")?,
+                q_m: r.f64s(["qx", "qy", "qz"])?,
+                w_m: r.f64s(["wx", "wy", "wz"])?,
+            })
+        })
+    }
+}
+
+impl ActuatorRow {
+    pub fn read_all(path: &Path) -> Result<Vec<ActuatorRow>, RunFileError> {
+        Csv::read(path)?.typed(|r| {
+            Ok(ActuatorRow {
+                t_s: r.get("t")?,
+                tick: r.get("tick")?,
+                seq: r.get("seq")?,
+                sample_ns: r.get("sample_ns")?,
+                publish_ns: r.get("publish_ns")?,
+                thrust_n: r.get("T")?,
+                torque_nm: r.f64s(["taux", "tauy", "tauz"])?,
+                setpoint_tick: r.get("setpoint_tick")?,
+            })
+        })
+    }
+}
+
+impl EventRow {
+    pub fn read_all(path: &Path) -> Result<Vec<EventRow>, RunFileError> {
+        Csv::read(path)?.typed(|r| {
+            Ok(EventRow {
+                t_s: r.get("t")?,
+                wall_ns: r.get("wall_ns")?,
+                tick: r.get("tick")?,
+                source: r.get("source")?,
+                kind: r.get("kind")?,
+                subject: r.get("subject")?,
+                value: r.get("value")?,
+            })
+        })
+    }
+}
+
 /// What the readers of `truth.csv` use of a row: time, position, tilt, thrust.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TruthPoint {
@@ -600,6 +781,48 @@ mod tests {
         }
         assert!(serde_json::from_str::<R>(r#"{"releases": null}"#).is_ok());
         assert!(serde_json::from_str::<R>("{}").is_err());
+    }
+
+    /// A file with the columns `columns` and one row of the values 1, 2, 3, ...
+    fn one_row(name: &str, columns: &str, text_at: Option<(&str, &str)>) -> PathBuf {
+        let p = tmp(name);
+        let cells: Vec<String> = columns
+            .split(',')
+            .enumerate()
+            .map(|(i, c)| match text_at {
+                Some((col, v)) if c == col => v.to_string(),
+                _ => (i + 1).to_string(),
+            })
+            .collect();
+        std::fs::write(&p, format!("{columns}\n{}\n", cells.join(","))).unwrap();
+        p
+    }
+
+    #[test]
+    fn every_column_the_writers_declare_is_a_field_of_its_typed_row() {
+        let t = TruthRow::read_all(&one_row("t.csv", TRUTH_COLUMNS, None)).unwrap();
+        assert_eq!(TRUTH_COLUMNS.split(',').count(), 27);
+        assert_eq!(
+            (t[0].t_s, t[0].pos_m, t[0].sample_ns),
+            (1.0, [2.0, 3.0, 4.0], 27)
+        );
+        assert_eq!(t[0].r[8], 16.0);
+        let s = SetpointRow::read_all(&one_row("s.csv", SETPOINT_COLUMNS, None)).unwrap();
+        assert_eq!((s[0].publish_ns, s[0].rd[0], s[0].w_m[2]), (5, 6.0, 21.0));
+        let a = ActuatorRow::read_all(&one_row("a.csv", ACTUATOR_COLUMNS, None)).unwrap();
+        assert_eq!((a[0].thrust_n, a[0].setpoint_tick), (6.0, 10));
+        let path = one_row("e.csv", EVENT_COLUMNS, Some(("kind", "restarted")));
+        let e = EventRow::read_all(&path).unwrap();
+        assert_eq!((e[0].kind.as_str(), e[0].value), ("restarted", 7.0));
+        // a column missing or a cell of the wrong kind says which
+        let bad = one_row("b.csv", ACTUATOR_COLUMNS, Some(("tick", "1.5")));
+        let err = ActuatorRow::read_all(&bad).unwrap_err().to_string();
+        assert!(
+            err.ends_with("b.csv: row 1, column `tick`: cannot read `1.5`"),
+            "{err}"
+        );
+        let err = TruthRow::read_all(&bad).unwrap_err().to_string();
+        assert!(err.contains("no column `x`"), "{err}");
     }
 
     #[test]

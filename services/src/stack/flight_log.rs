@@ -123,3 +123,75 @@ pub fn format_event(out: &mut String, m: &Event, t0_ns: u64) {
     );
     push(out, m.value);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use uav_msgs::Header;
+    use uav_report::run_files::{ActuatorRow, TruthRow};
+
+    fn rates() -> Rates {
+        Rates {
+            physics_hz: 4000,
+            imu_hz: 1000,
+            camera_hz: 50,
+            position_hz: 50,
+            attitude_hz: 1000,
+            log_hz: 200,
+        }
+    }
+
+    fn file(name: &str, columns: &str, row: &str) -> std::path::PathBuf {
+        let p = std::env::temp_dir().join(format!("uav-flight-log-{}-{name}", std::process::id()));
+        std::fs::write(&p, format!("{columns}\n{row}\n")).unwrap();
+        p
+    }
+
+    #[test]
+    fn rows_written_here_read_back_typed_to_the_last_bit() {
+        let header = Header {
+            seq: 7,
+            publish_ns: 1_234_567_891,
+            sample_ns: 1_234_000_000,
+            tick: 4001,
+        };
+        let truth = Truth {
+            header,
+            t_s: 1.00025,
+            pos_m: [0.1, -1.0 / 3.0, 1e-300],
+            vel_m_s: [f64::MIN_POSITIVE, 2.5, -0.0],
+            r: [1.0, 0.0, 0.0, 0.0, 0.6, -0.8, 0.0, 0.8, 0.6],
+            omega_rad_s: [0.3, -0.2, 0.1],
+            thrust_n: 9.81,
+            torque_nm: [1e-7, -2e-7, 3.0],
+        };
+        let mut row = String::new();
+        format_truth(&mut row, &truth, &rates(), 0.1);
+        let back = TruthRow::read_all(&file("truth.csv", TRUTH_COLUMNS, &row)).unwrap();
+        let t = back[0];
+        assert_eq!(t.t_s, rates().tick_time_s(4001));
+        assert_eq!(t.pos_m, truth.pos_m);
+        assert_eq!(t.vel_m_s.map(f64::to_bits), truth.vel_m_s.map(f64::to_bits));
+        assert_eq!(t.r, truth.r);
+        assert_eq!(t.omega_scaled, truth.omega_rad_s.map(|w| w * 0.1));
+        assert_eq!((t.thrust_n, t.torque_nm), (truth.thrust_n, truth.torque_nm));
+        assert_eq!((t.tick, t.seq, t.sample_ns), (4001, 7, 1_234_000_000));
+        let act = Actuator {
+            header,
+            thrust_n: 10.1,
+            torque_nm: [0.01, -0.02, 1.0 / 7.0],
+            setpoint_sample_ns: 0,
+            setpoint_tick: 3920,
+        };
+        format_actuator(&mut row, &act, &rates());
+        let a = ActuatorRow::read_all(&file("actuator.csv", ACTUATOR_COLUMNS, &row)).unwrap()[0];
+        assert_eq!(
+            (a.tick, a.seq, a.sample_ns, a.publish_ns),
+            (4001, 7, 1_234_000_000, 1_234_567_891)
+        );
+        assert_eq!(
+            (a.thrust_n, a.torque_nm, a.setpoint_tick),
+            (10.1, act.torque_nm, 3920)
+        );
+    }
+}
