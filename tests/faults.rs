@@ -469,12 +469,13 @@ fn the_supervisors_death_takes_every_process_with_it_and_clean_removes_the_rest(
     let pids = wait_for_stack(&run.id);
     // Let the flight log grow to more than 200 complete rows (1 s of flight;
     // polled, since how soon is the host's business).
+    let columns = run_files::TRUTH_COLUMNS.split(',').count();
     let complete_rows = || {
         std::fs::read_to_string(run.out("truth.csv"))
             .map(|text| {
                 text.lines()
                     .skip(1)
-                    .filter(|l| l.split(',').count() == 27)
+                    .filter(|l| l.split(',').count() == columns)
                     .count()
             })
             .unwrap_or(0)

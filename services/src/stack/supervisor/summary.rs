@@ -172,8 +172,10 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
         out.push_str(&format!("  flight ended: {}\n", d.message));
     }
     for p in &s.processes {
+        // pid and cycles unpadded: the line as it has always been printed (the widths this
+        // format once had were never applied to the JSON values it printed).
         out.push_str(&format!(
-            "  {:<9} pid {:<7} {:>7} cycles at {:>8.2} Hz (configured {} Hz), {} skipped releases\n",
+            "  {:<9} pid {} {} cycles at {:>8.2} Hz (configured {} Hz), {} skipped releases\n",
             p.name, p.pid, p.cycles, p.rate_hz, p.configured_rate_hz, p.skipped_releases,
         ));
     }
