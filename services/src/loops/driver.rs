@@ -355,10 +355,10 @@ mod tests {
         Driver {
             schedule,
             timer: LoopTimer::new("fake", 1_000_000, None, &["imu"], &[]),
-            stats: ProcessStats {
+            stats: ProcessStats(uav_report::run_files::ProcessStats {
                 name: "fake".into(),
                 ..Default::default()
-            },
+            }),
             overrun: Overrun::new(&Config::default(), "fake"),
             events: Events::new(ipc, event::SOURCE_ATTITUDE).unwrap(),
             out: Some(out.to_path_buf()),
