@@ -117,11 +117,11 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
         cycle(k);
     }
     let warm_sends = sends.get();
-    COUNTING.store(true, Ordering::SeqCst);
+    COUNTING.set(true);
     for k in 200..5_200 {
         cycle(k);
     }
-    COUNTING.store(false, Ordering::SeqCst);
+    COUNTING.set(false);
     let allocations = ALLOCS.load(Ordering::SeqCst);
     let counted_sends = sends.get() - warm_sends;
     assert_eq!(applied, 5_200, "every command reached the plant's side");

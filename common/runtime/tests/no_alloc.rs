@@ -47,7 +47,7 @@ fn recording_in_a_loop_allocates_nothing_after_warm_up() {
     for k in 0..100 {
         cycle(&mut t, &mut p, &mut now, k, e2e);
     }
-    COUNTING.store(true, Ordering::SeqCst);
+    COUNTING.set(true);
     for k in 100..50_100 {
         cycle(&mut t, &mut p, &mut now, k, e2e);
     }
@@ -55,15 +55,15 @@ fn recording_in_a_loop_allocates_nothing_after_warm_up() {
     for k in 0..1_000 {
         cycle(&mut t, &mut p, &mut now, k, e2e);
     }
-    COUNTING.store(false, Ordering::SeqCst);
+    COUNTING.set(false);
     let allocs = ALLOCS.load(Ordering::SeqCst);
     assert_eq!(allocs, 0, "{allocs} allocations while recording");
     // it did record (and the counter is live: a Vec allocates)
     assert!(t.skipped() > 0 && t.misses() > 0);
     assert_eq!(t.metric("execution").unwrap().len(), 1_000);
-    COUNTING.store(true, Ordering::SeqCst);
+    COUNTING.set(true);
     let v = std::hint::black_box(vec![1u8; 16]);
-    COUNTING.store(false, Ordering::SeqCst);
+    COUNTING.set(false);
     drop(v);
     assert_eq!(ALLOCS.load(Ordering::SeqCst), 1);
 }
