@@ -12,12 +12,10 @@ use uav_report::run_files::{self, LatencyBlock, MetricSummary, Summary};
 pub const STACK_BINARIES: [&str; 4] = ["uav-stack", "uav-plant", "uav-position", "uav-attitude"];
 
 /// Path of `uav-stack` next to the current executable, or an error saying what to build.
-pub fn find_stack() -> Result<PathBuf, String> {
-    let exe = std::env::current_exe().map_err(|e| format!("current executable: {e}"))?;
-    let dir = exe
-        .parent()
-        .ok_or_else(|| "current executable has no directory".to_string())?;
-    let missing: Vec<&str> = STACK_BINARIES
+pub fn find_stack() -> Result<PathBuf, FindStackError> {
+    let exe = std::env::current_exe().map_err(|e| FindStackError::CurrentExe(e.to_string()))?;
+    let dir = exe.parent().ok_or(FindStackError::NoDirectory)?;
+    let missing: Vec<&'static str> = STACK_BINARIES
         .iter()
         .copied()
         .filter(|b| !dir.join(b).is_file())
@@ -25,13 +23,26 @@ pub fn find_stack() -> Result<PathBuf, String> {
     if missing.is_empty() {
         Ok(dir.join("uav-stack"))
     } else {
-        Err(format!(
-            "{} not found in {}: run `cargo build --release` first (the benchmark runs the real \
-             stack binaries)",
-            missing.join(", "),
-            dir.display()
-        ))
+        Err(FindStackError::Missing {
+            missing: missing.join(", "),
+            dir: dir.to_path_buf(),
+        })
     }
+}
+
+/// Why the stack's binaries were not found next to the benchmark.
+#[derive(Debug, thiserror::Error)]
+pub enum FindStackError {
+    #[error("current executable: {0}")]
+    CurrentExe(String),
+    #[error("current executable has no directory")]
+    NoDirectory,
+    #[error(
+        "{missing} not found in {}: run `cargo build --release` first (the benchmark runs the \
+         real stack binaries)",
+        dir.display()
+    )]
+    Missing { missing: String, dir: PathBuf },
 }
 
 /// Where `name` is on `PATH`, if anywhere.
@@ -222,8 +233,8 @@ pub fn stack_run(
 }
 
 /// Reads `<dir>/summary.json` (the error names the file and what is wrong).
-pub fn read_summary(dir: &Path) -> Result<Summary, String> {
-    run_files::read_summary(dir).map_err(|e| e.to_string())
+pub fn read_summary(dir: &Path) -> Result<Summary, run_files::RunFileError> {
+    run_files::read_summary(dir)
 }
 
 /// The `latency` block of a run: from `summary.json` if the run left one, else merged from the

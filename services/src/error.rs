@@ -85,6 +85,12 @@ impl From<uav_runtime::ipc::IpcError> for CommandError {
     }
 }
 
+impl From<crate::stack::recorder::RecorderError> for CommandError {
+    fn from(e: crate::stack::recorder::RecorderError) -> Self {
+        CommandError::Failed(e.to_string())
+    }
+}
+
 impl From<std::io::Error> for CommandError {
     fn from(e: std::io::Error) -> Self {
         CommandError::Failed(e.to_string())

@@ -160,7 +160,7 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
     let completed = end == sb::RunEnd::Flew;
     let summary = sb::read_summary(&run_dir)
         .map_err(|e| {
-            error.get_or_insert(e);
+            error.get_or_insert(e.to_string());
         })
         .ok();
     let errors = read_errors(&run_dir.join("truth.csv"));

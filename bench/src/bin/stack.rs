@@ -351,7 +351,7 @@ fn run_stack(
     let summary = match sb::read_summary(&dir) {
         Ok(s) => Some(s),
         Err(e) => {
-            error.get_or_insert(e);
+            error.get_or_insert(e.to_string());
             None
         }
     };

@@ -12,8 +12,7 @@ use nalgebra::Vector3;
 use uav_config::Trigger;
 use uav_math::attitude::AttitudeController;
 use uav_math::position::AttitudeSetpoint as MathSetpoint;
-use uav_math::so3::exp;
-use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Imu, ImuTopic, SetpointTopic, event};
+use uav_msgs::{Actuator, ActuatorTopic, Imu, ImuTopic, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, Wakeup};
 use uav_runtime::periodic::Periodic;
@@ -25,6 +24,7 @@ use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
+use crate::loops::setpoint_guard::SetpointGuard;
 use crate::loops::validate::{self, Limits};
 
 /// The torque for one IMU sample and setpoint, published.
@@ -52,51 +52,6 @@ fn publish(
 /// Input indices of the attitude loop's timer.
 const IMU: usize = 0;
 const SETPOINT: usize = 1;
-
-/// Yaw of a desired attitude: heading of its first axis.
-fn yaw_of(rd: &[f64; 9]) -> f64 {
-    rd[3].atan2(rd[0])
-}
-
-/// Chooses the setpoint the law uses: the fresh one, or the failsafe one
-/// (level, the last yaw, hover thrust) when it is stale or missing.
-struct SetpointGuard {
-    yaw_rad: f64,
-    hover_n: f64,
-    in_failsafe: bool,
-}
-
-impl SetpointGuard {
-    fn level_hold(&self) -> MathSetpoint {
-        MathSetpoint {
-            rd: exp(&Vector3::new(0.0, 0.0, self.yaw_rad)),
-            thrust_n: self.hover_n,
-        }
-    }
-
-    /// The setpoint, the header of the sample behind it, and the failsafe
-    /// event to report if it was just entered or left (kind, age in ms).
-    fn choose(
-        &mut self,
-        f: Freshness<AttitudeSetpoint>,
-    ) -> (MathSetpoint, uav_msgs::Header, Option<(u32, f64)>) {
-        match f {
-            Freshness::Fresh(sp) => {
-                self.yaw_rad = yaw_of(&sp.rd);
-                let left =
-                    std::mem::take(&mut self.in_failsafe).then_some((event::FAILSAFE_LEFT, 0.0));
-                (messages::setpoint(&sp), sp.header, left)
-            }
-            Freshness::Stale { last, age_ns } => {
-                let entered =
-                    (!self.in_failsafe).then_some((event::FAILSAFE_ENTERED, age_ns as f64 * 1e-6));
-                self.in_failsafe = true;
-                (self.level_hold(), last.header, entered)
-            }
-            Freshness::Missing => (self.level_hold(), uav_msgs::Header::default(), None),
-        }
-    }
-}
 
 /// The attitude loop's inputs, law, failsafe and output.
 struct AttitudeLoop {
@@ -261,11 +216,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             timeout(cfg.attitude.setpoint_timeout_ms),
         ),
         out: s.ipc.publisher::<ActuatorTopic>(wakeup)?,
-        guard: SetpointGuard {
-            yaw_rad: cfg.position.yaw_rad,
-            hover_n: cfg.vehicle().hover_thrust_n(),
-            in_failsafe: false,
-        },
+        guard: SetpointGuard::new(cfg.position.yaw_rad, cfg.vehicle().hover_thrust_n()),
         event_trigger: realtime && cfg.attitude.trigger == Trigger::Event,
         last_imu_tick: None,
         lockstep,

@@ -5,7 +5,7 @@ use nalgebra::{Matrix3, Vector3};
 use uav_math::plant::{ActuatorCommand, RigidBodyState};
 use uav_math::position::AttitudeSetpoint as MathSetpoint;
 use uav_math::so3::{from_row_major, to_row_major};
-use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Header, Imu, Truth};
+use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Header, Imu, PlantSaved, Truth};
 
 /// A header for a message computed from the sensor sample of `tick` taken at `sample_ns`;
 /// `seq` and `publish_ns` are stamped by the publisher.
@@ -83,4 +83,33 @@ pub fn command(m: &Actuator) -> ActuatorCommand {
         thrust_n: m.thrust_n,
         torque_nm: Vector3::from(m.torque_nm),
     }
+}
+
+/// The plant's state and held command, for its state store.
+pub fn saved(tick: u64, s: &RigidBodyState, cmd: &ActuatorCommand) -> PlantSaved {
+    PlantSaved {
+        valid: 1,
+        tick,
+        pos_m: s.pos_m.into(),
+        vel_m_s: s.vel_m_s.into(),
+        r: uav_math::so3::to_row_major(&s.r),
+        omega_rad_s: s.omega_rad_s.into(),
+        thrust_n: cmd.thrust_n,
+        torque_nm: cmd.torque_nm.into(),
+    }
+}
+
+pub fn restored(p: &PlantSaved) -> (RigidBodyState, ActuatorCommand) {
+    (
+        RigidBodyState {
+            pos_m: Vector3::from(p.pos_m),
+            vel_m_s: Vector3::from(p.vel_m_s),
+            r: uav_math::so3::from_row_major(&p.r),
+            omega_rad_s: Vector3::from(p.omega_rad_s),
+        },
+        ActuatorCommand {
+            thrust_n: p.thrust_n,
+            torque_nm: Vector3::from(p.torque_nm),
+        },
+    )
 }

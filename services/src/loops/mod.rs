@@ -1,9 +1,12 @@
 //! The three control processes — plant, position loop, attitude loop — each in one file that
-//! says what it reads, what it computes and what it does when an input is stale, and what they
-//! share: the loop itself ([`driver`]), start-up and statistics ([`process`]), an input's freshness ([`freshness`]), sample
-//! checks ([`validate`]), the lockstep handoff ([`lockstep_wait`]) and the conversions between
-//! wire messages and math types ([`messages`]).
+//! says what it reads, what it computes and what it does when an input is stale; their
+//! failsafes ([`actuator_hold`]: the plant's hold-then-fallback, [`setpoint_guard`]: the
+//! attitude loop's level hold); and what they share: the loop itself ([`driver`]), start-up and
+//! statistics ([`process`]), an input's freshness ([`freshness`]), sample checks
+//! ([`validate`]), the lockstep handoff ([`lockstep_wait`]) and the conversions between wire
+//! messages and math types ([`messages`]).
 
+pub mod actuator_hold;
 pub mod attitude;
 pub mod driver;
 pub mod freshness;
@@ -12,4 +15,5 @@ pub mod messages;
 pub mod plant;
 pub mod position;
 pub mod process;
+pub mod setpoint_guard;
 pub mod validate;

@@ -17,24 +17,24 @@
 //! (that is what makes the two equal to the last bit): a non-finite command
 //! shows as a non-finite state one step later, and stops the flight there.
 
-use nalgebra::Vector3;
 use uav_config::Trigger;
 use uav_math::envelope;
 use uav_math::plant::{ActuatorCommand, Plant, RigidBodyState};
 use uav_math::sim::Rates;
-use uav_msgs::{Actuator, ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
+use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, StateStore, Wakeup};
 use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
 use crate::events::Events;
+use crate::loops::actuator_hold::{ActuatorIn, CommandHold};
 use crate::loops::driver::{Driver, Io, Process, Schedule};
-use crate::loops::freshness::{Freshness, Input};
+use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
-use crate::loops::validate::{self, Limits};
+use crate::loops::validate::Limits;
 
 /// Name of the plant's state store.
 pub const STATE_STORE: &str = "plant-state";
@@ -45,120 +45,6 @@ fn wakeup(mode: Mode, consumer: Trigger) -> Wakeup {
         Wakeup::Notify
     } else {
         Wakeup::Silent
-    }
-}
-
-fn saved(tick: u64, s: &RigidBodyState, cmd: &ActuatorCommand) -> PlantSaved {
-    PlantSaved {
-        valid: 1,
-        tick,
-        pos_m: s.pos_m.into(),
-        vel_m_s: s.vel_m_s.into(),
-        r: uav_math::so3::to_row_major(&s.r),
-        omega_rad_s: s.omega_rad_s.into(),
-        thrust_n: cmd.thrust_n,
-        torque_nm: cmd.torque_nm.into(),
-    }
-}
-
-fn restored(p: &PlantSaved) -> (RigidBodyState, ActuatorCommand) {
-    (
-        RigidBodyState {
-            pos_m: Vector3::from(p.pos_m),
-            vel_m_s: Vector3::from(p.vel_m_s),
-            r: uav_math::so3::from_row_major(&p.r),
-            omega_rad_s: Vector3::from(p.omega_rad_s),
-        },
-        ActuatorCommand {
-            thrust_n: p.thrust_n,
-            torque_nm: Vector3::from(p.torque_nm),
-        },
-    )
-}
-
-/// The command to hold in real time, from the actuator input's freshness.
-struct CommandHold {
-    fallback: ActuatorCommand,
-    hold_ns: u64,
-    started_ns: u64,
-    in_fallback: bool,
-}
-
-impl CommandHold {
-    /// Returns the command to apply, and whether the fallback was just
-    /// entered (`Some(true)`) or left (`Some(false)`).
-    fn apply(
-        &mut self,
-        f: Freshness<uav_msgs::Actuator>,
-        cmd: &mut ActuatorCommand,
-        now: u64,
-        timeout_ns: u64,
-    ) -> Option<bool> {
-        let too_old = match f {
-            Freshness::Fresh(a) => {
-                *cmd = messages::command(&a);
-                return self.in_fallback.then(|| {
-                    self.in_fallback = false;
-                    false
-                });
-            }
-            Freshness::Stale { last, age_ns } => {
-                if !self.in_fallback {
-                    *cmd = messages::command(&last);
-                }
-                age_ns > timeout_ns + self.hold_ns
-            }
-            Freshness::Missing => now.saturating_sub(self.started_ns) > timeout_ns + self.hold_ns,
-        };
-        if too_old && !self.in_fallback {
-            self.in_fallback = true;
-            *cmd = self.fallback;
-            return Some(true);
-        }
-        None
-    }
-}
-
-/// The actuator input in real time: the newest valid command and its age,
-/// the hold-then-fallback, and the timing of each new command applied.
-struct ActuatorIn {
-    input: Input<ActuatorTopic>,
-    hold: CommandHold,
-    limits: Limits,
-    timeout_ns: u64,
-    last_cmd_ns: u64,
-}
-
-impl ActuatorIn {
-    /// Takes what arrived since the last cycle and updates the command to hold.
-    fn update(
-        &mut self,
-        cmd: &mut ActuatorCommand,
-        io: &mut Io,
-        tick: u64,
-    ) -> Result<(), IpcError> {
-        let limits = self.limits;
-        let valid = |a: &Actuator| validate::actuator(a, &limits);
-        let fresh = io.poll(&mut self.input, valid, event::INPUT_ACTUATOR, tick)?;
-        let now = now_ns();
-        if let Freshness::Fresh(a) = fresh
-            && a.header.publish_ns != self.last_cmd_ns
-        {
-            // A new command applied: how old its samples are now.
-            self.last_cmd_ns = a.header.publish_ns;
-            let timer = io.timer();
-            timer.record_input_age(0, now.saturating_sub(a.header.publish_ns));
-            timer.record(0, now.saturating_sub(a.header.sample_ns));
-            if a.setpoint_sample_ns > 0 {
-                timer.record(1, now.saturating_sub(a.setpoint_sample_ns));
-            }
-        }
-        let events = &mut io.events;
-        match self.hold.apply(fresh, cmd, now, self.timeout_ns) {
-            Some(true) => events.emit(event::FALLBACK_APPLIED, event::INPUT_ACTUATOR, 0.0, tick),
-            Some(false) => events.emit(event::FAILSAFE_LEFT, event::INPUT_ACTUATOR, 0.0, tick),
-            None => Ok(()),
-        }
     }
 }
 
@@ -231,7 +117,7 @@ impl PlantLoop {
             rows = 1;
         }
         if let Some(st) = &mut self.store {
-            st.write(saved(self.tick, &self.state, &self.cmd))?;
+            st.write(messages::saved(self.tick, &self.state, &self.cmd))?;
         }
         self.state = self.plant.step(&self.state, &self.cmd, self.dt_s);
         self.tick += 1;
@@ -362,7 +248,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let resume = store.as_ref().map(|st| st.read()).filter(|p| p.valid == 1);
     let (state, cmd) = resume
         .as_ref()
-        .map_or((cfg.initial_state(), hover), restored);
+        .map_or((cfg.initial_state(), hover), messages::restored);
     let div = |hz| rates.divisor(hz);
     let mut plant = PlantLoop {
         plant: Plant::new(cfg.vehicle()),

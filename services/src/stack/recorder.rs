@@ -18,7 +18,7 @@ use uav_msgs::{
     Actuator, ActuatorTopic, AttitudeSetpoint, Event, EventTopic, Message, SetpointTopic, Topic,
     Truth, TruthTopic,
 };
-use uav_runtime::ipc::{Ipc, Subscriber};
+use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
 use crate::stack::flight_log::{self, TRUTH_COLUMNS};
 
@@ -41,6 +41,35 @@ pub struct RecorderStats {
     pub events: Vec<Event>,
 }
 
+/// Why the recorder could not start or lost its files.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum RecorderError {
+    #[error("recorder: {0}")]
+    Ipc(#[from] IpcError),
+    /// A flight-log file could not be created or written (`what` is "create" or "write").
+    #[error("cannot {what} {path}: {detail}")]
+    File {
+        what: &'static str,
+        path: String,
+        detail: String,
+    },
+    #[error("cannot start the recorder thread: {0}")]
+    Thread(String),
+    #[error("the recorder did not start within 10 s")]
+    NotStarted,
+    #[error("the recorder thread panicked")]
+    Panicked,
+}
+
+fn file_error(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> RecorderError {
+    let path = path.display().to_string();
+    move |e| RecorderError::File {
+        what,
+        path,
+        detail: e.to_string(),
+    }
+}
+
 /// One CSV file and the sequence bookkeeping of its topic.
 struct Table<T: Topic> {
     sub: Subscriber<T>,
@@ -50,13 +79,12 @@ struct Table<T: Topic> {
 }
 
 impl<T: Topic> Table<T> {
-    fn open(ipc: &Ipc, dir: &Path, file: &str, columns: &str) -> Result<Self, String> {
-        let sub = ipc.recorder::<T>().map_err(|e| format!("recorder: {e}"))?;
+    fn open(ipc: &Ipc, dir: &Path, file: &str, columns: &str) -> Result<Self, RecorderError> {
+        let sub = ipc.recorder::<T>()?;
         let path = dir.join(file);
-        let f =
-            File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let f = File::create(&path).map_err(file_error("create", &path))?;
         let mut out = BufWriter::new(f);
-        writeln!(out, "{columns}").map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        writeln!(out, "{columns}").map_err(file_error("write", &path))?;
         Ok(Self {
             sub,
             out,
@@ -71,9 +99,9 @@ impl<T: Topic> Table<T> {
         &mut self,
         line: &mut String,
         mut row: impl FnMut(&T::Msg, &mut String),
-    ) -> Result<(u64, u64), String> {
+    ) -> Result<(u64, u64), RecorderError> {
         let (mut lost, mut written) = (0, 0);
-        while let Some(m) = self.sub.next().map_err(|e| format!("recorder: {e}"))? {
+        while let Some(m) = self.sub.next()? {
             let seq = m.header().seq;
             if let Some(expected) = self.next_seq {
                 // A restarted publisher starts again at 0: not a loss.
@@ -83,13 +111,10 @@ impl<T: Topic> Table<T> {
             }
             self.next_seq = Some(seq + 1);
             row(&m, line);
-            writeln!(self.out, "{line}")
-                .map_err(|e| format!("cannot write {}: {e}", self.path.display()))?;
+            writeln!(self.out, "{line}").map_err(file_error("write", &self.path))?;
             written += 1;
         }
-        self.out
-            .flush()
-            .map_err(|e| format!("cannot write {}: {e}", self.path.display()))?;
+        self.out.flush().map_err(file_error("write", &self.path))?;
         Ok((lost, written))
     }
 }
@@ -98,7 +123,7 @@ impl<T: Topic> Table<T> {
 pub struct Recorder {
     stop: Arc<AtomicBool>,
     stats: Arc<Mutex<RecorderStats>>,
-    thread: JoinHandle<Result<Vec<Event>, String>>,
+    thread: JoinHandle<Result<Vec<Event>, RecorderError>>,
 }
 
 impl Recorder {
@@ -110,14 +135,14 @@ impl Recorder {
         rates: Rates,
         eps: f64,
         t0_ns: u64,
-    ) -> Result<Recorder, String> {
+    ) -> Result<Recorder, RecorderError> {
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Mutex::new(RecorderStats {
             thrust_min_n: f64::INFINITY,
             thrust_max_n: f64::NEG_INFINITY,
             ..RecorderStats::default()
         }));
-        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), RecorderError>>();
         let (run_id, dir) = (run_id.to_string(), dir.to_path_buf());
         let (stop2, stats2) = (stop.clone(), stats.clone());
         let thread = std::thread::Builder::new()
@@ -132,7 +157,7 @@ impl Recorder {
                     ready_tx,
                 )
             })
-            .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
+            .map_err(|e| RecorderError::Thread(e.to_string()))?;
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => Ok(Recorder {
                 stop,
@@ -140,7 +165,7 @@ impl Recorder {
                 thread,
             }),
             Ok(Err(e)) => Err(e),
-            Err(_) => Err("the recorder did not start within 10 s".into()),
+            Err(_) => Err(RecorderError::NotStarted),
         }
     }
 
@@ -149,12 +174,9 @@ impl Recorder {
     }
 
     /// Drains what is left, closes the files and returns the final figures.
-    pub fn finish(self) -> Result<RecorderStats, String> {
+    pub fn finish(self) -> Result<RecorderStats, RecorderError> {
         self.stop.store(true, Ordering::SeqCst);
-        let events = self
-            .thread
-            .join()
-            .map_err(|_| "the recorder thread panicked".to_string())??;
+        let events = self.thread.join().map_err(|_| RecorderError::Panicked)??;
         let mut stats = self.stats.lock().expect("recorder stats").clone();
         stats.events = events;
         Ok(stats)
@@ -167,17 +189,17 @@ fn record(
     (rates, eps, t0_ns): (Rates, f64, u64),
     stop: &AtomicBool,
     stats: &Mutex<RecorderStats>,
-    ready: mpsc::Sender<Result<(), String>>,
-) -> Result<Vec<Event>, String> {
+    ready: mpsc::Sender<Result<(), RecorderError>>,
+) -> Result<Vec<Event>, RecorderError> {
     let opened = (|| {
-        let ipc = Ipc::new(run_id, "recorder").map_err(|e| format!("recorder: {e}"))?;
+        let ipc = Ipc::new(run_id, "recorder")?;
         let truth = Table::<TruthTopic>::open(&ipc, dir, "truth.csv", TRUTH_COLUMNS)?;
         let setpoint =
             Table::<SetpointTopic>::open(&ipc, dir, "setpoint.csv", flight_log::SETPOINT_COLUMNS)?;
         let actuator =
             Table::<ActuatorTopic>::open(&ipc, dir, "actuator.csv", flight_log::ACTUATOR_COLUMNS)?;
         let events = Table::<EventTopic>::open(&ipc, dir, "events.csv", flight_log::EVENT_COLUMNS)?;
-        Ok::<_, String>((ipc, truth, setpoint, actuator, events))
+        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events))
     })();
     let (_ipc, mut truth, mut setpoint, mut actuator, mut events) = match opened {
         Ok(t) => {

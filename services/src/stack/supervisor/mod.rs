@@ -456,8 +456,7 @@ fn fly(
     let rates = config.rates();
     let realtime = opts.mode == Mode::Realtime;
     let t0_ns = now_ns() + 300_000_000;
-    let recorder = Recorder::start(run_id, dir, rates, config.attitude.eps, t0_ns)
-        .map_err(CommandError::Failed)?;
+    let recorder = Recorder::start(run_id, dir, rates, config.attitude.eps, t0_ns)?;
     let mut keeper = Keeper::new(run_id, realtime)?;
     let launch = Launch {
         dir,
@@ -486,7 +485,7 @@ fn fly(
     let flight = watch(config, opts, &launch, &mut procs, &mut keeper, &recorder);
     stop_all(&mut procs);
     drop(keeper);
-    let recorded = recorder.finish().map_err(CommandError::Failed)?;
+    let recorded = recorder.finish()?;
     let report = |diverged: Option<Diverged>| {
         write_report(
             config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, diverged,
