@@ -554,21 +554,8 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
-    /// Runs a 1 kHz loop on a synthetic clock: each cycle takes `exec(k)` ns from its release.
     fn run(timer: &mut LoopTimer, cycles: u64, exec: impl Fn(u64) -> u64) {
-        let mut p = uav_runtime::periodic::Periodic::new(MS, 10 * MS, 0);
-        let mut now = 10 * MS;
-        for k in 0..cycles {
-            let (_, release, skipped) = p.advance(now);
-            let start = now.max(release) + 2_000;
-            timer.on_release(release, start, skipped);
-            let publish = start + exec(k);
-            timer.on_publish(publish);
-            if timer.inputs() > 0 {
-                timer.record_input_age(0, publish - release + 500_000);
-            }
-            now = publish;
-        }
+        uav_runtime::latency::run_synthetic(timer, cycles, exec);
     }
 
     #[test]
