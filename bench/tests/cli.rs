@@ -9,9 +9,19 @@ use std::time::{Duration, Instant};
 
 const BOUND: Duration = Duration::from_secs(20);
 
+/// A binary at its compile-time path, or in `$UAV_RT_BIN_DIR` (the copy the CI's second,
+/// unprivileged pass runs from).
+fn resolve(bin: &str) -> std::path::PathBuf {
+    let path = std::path::Path::new(bin);
+    match std::env::var_os("UAV_RT_BIN_DIR") {
+        Some(dir) => std::path::Path::new(&dir).join(path.file_name().expect("a file name")),
+        None => path.to_path_buf(),
+    }
+}
+
 /// Runs `bin args`, killing it after [`BOUND`].
 fn run(bin: &str, args: &[&str]) -> Output {
-    let mut child = Command::new(bin)
+    let mut child = Command::new(resolve(bin))
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
