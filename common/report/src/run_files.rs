@@ -192,7 +192,7 @@ pub struct Releases {
 }
 
 /// The recorder's row and loss counts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RecorderCounts {
     pub truth_rows: u64,
     pub setpoint_rows: u64,

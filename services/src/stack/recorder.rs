@@ -18,6 +18,7 @@ use uav_msgs::{
     Actuator, ActuatorTopic, AttitudeSetpoint, Event, EventTopic, Message, SetpointTopic, Topic,
     Truth, TruthTopic,
 };
+use uav_report::run_files::RecorderCounts;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
 use crate::stack::flight_log::{self, TRUTH_COLUMNS};
@@ -25,13 +26,8 @@ use crate::stack::flight_log::{self, TRUTH_COLUMNS};
 /// What the recorder has seen so far (shared with the live status line).
 #[derive(Debug, Clone, Default)]
 pub struct RecorderStats {
-    pub truth_rows: u64,
-    pub setpoint_rows: u64,
-    pub actuator_rows: u64,
-    /// Samples missing between consecutive sequence numbers, per topic.
-    pub truth_lost: u64,
-    pub setpoint_lost: u64,
-    pub actuator_lost: u64,
+    /// Rows written and samples lost, per topic, as `summary.json` has them.
+    pub counts: RecorderCounts,
     pub last_truth: Option<Truth>,
     pub max_tilt_deg: f64,
     pub thrust_min_n: f64,
@@ -227,20 +223,20 @@ fn record(
                     )));
             s.last_truth = Some(*m);
         })?;
-        s.truth_lost += lost;
-        s.truth_rows += n;
+        s.counts.truth_lost += lost;
+        s.counts.truth_rows += n;
         let (lost, n) = setpoint.drain(&mut line, |m: &AttitudeSetpoint, line| {
             flight_log::format_setpoint(line, m, &rates);
         })?;
-        s.setpoint_lost += lost;
-        s.setpoint_rows += n;
+        s.counts.setpoint_lost += lost;
+        s.counts.setpoint_rows += n;
         let (lost, n) = actuator.drain(&mut line, |m: &Actuator, line| {
             flight_log::format_actuator(line, m, &rates);
             s.thrust_min_n = s.thrust_min_n.min(m.thrust_n);
             s.thrust_max_n = s.thrust_max_n.max(m.thrust_n);
         })?;
-        s.actuator_lost += lost;
-        s.actuator_rows += n;
+        s.counts.actuator_lost += lost;
+        s.counts.actuator_rows += n;
         // Event sequence numbers are per publisher (several), so no gap count.
         events.drain(&mut line, |m: &Event, line| {
             flight_log::format_event(line, m, t0_ns);

@@ -274,8 +274,8 @@ fn status_line(stats: &RecorderStats, prev: &RecorderStats, dt_s: f64) -> String
         position_error_m(&t),
         tilt,
         tick_rate,
-        (stats.setpoint_rows - prev.setpoint_rows) as f64 / dt_s,
-        (stats.actuator_rows - prev.actuator_rows) as f64 / dt_s,
+        (stats.counts.setpoint_rows - prev.counts.setpoint_rows) as f64 / dt_s,
+        (stats.counts.actuator_rows - prev.counts.actuator_rows) as f64 / dt_s,
     )
 }
 

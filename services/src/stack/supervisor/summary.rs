@@ -4,7 +4,7 @@ use std::path::Path;
 
 use uav_config::{Config, Trigger};
 use uav_report::run_files::{
-    self, ProcessStats, ProcessSummary, RecorderCounts, Releases, RunMode, Summary, SummaryConfig,
+    self, ProcessStats, ProcessSummary, Releases, RunMode, Summary, SummaryConfig,
 };
 
 use super::{Proc, RunOptions, faults};
@@ -129,14 +129,7 @@ pub(super) fn summary(
         realtime_refused,
         kills: opts.kills.clone(),
         faults: faults.to_vec(),
-        recorder: RecorderCounts {
-            truth_rows: rec.truth_rows,
-            setpoint_rows: rec.setpoint_rows,
-            actuator_rows: rec.actuator_rows,
-            truth_lost: rec.truth_lost,
-            setpoint_lost: rec.setpoint_lost,
-            actuator_lost: rec.actuator_lost,
-        },
+        recorder: rec.counts,
         config: SummaryConfig {
             eps: config.attitude.eps,
             position_trigger: config.position.trigger,
