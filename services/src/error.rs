@@ -6,7 +6,8 @@
 //! [`status::FAILED`] 1 failed (a process gave up, I/O),
 //! [`status::CONFIG`] 2 configuration error, [`status::DIVERGED`] 3
 //! diverged (non-finite or out of the sane envelope),
-//! [`status::CRASHED`] 4 crashed (the ground; reserved, not produced yet).
+//! [`status::CRASHED`] 4 crashed (touched the ground faster than
+//! `ground.touchdown_speed_m_s`).
 
 use std::fmt;
 
@@ -24,7 +25,7 @@ pub mod status {
     pub const CONFIG: i32 = 2;
     /// The flight left the sane envelope (`uav_math::envelope`).
     pub const DIVERGED: i32 = 3;
-    /// The vehicle hit the ground. Reserved: no command produces it yet.
+    /// The vehicle hit the ground faster than `ground.touchdown_speed_m_s`.
     pub const CRASHED: i32 = 4;
 }
 
@@ -40,6 +41,10 @@ pub enum CommandError {
     /// stdout before the message.
     #[error("{message}")]
     Diverged { message: String, report: String },
+    /// The vehicle hit the ground too fast: exit status 4. `message` is the
+    /// crash's line (time, descent speed, limit); `report` as for `Diverged`.
+    #[error("{message}")]
+    Crashed { message: String, report: String },
     /// Anything else: exit status 1.
     #[error("{0}")]
     Failed(String),
@@ -58,6 +63,7 @@ impl CommandError {
         match self {
             CommandError::Config(_) => status::CONFIG,
             CommandError::Diverged { .. } => status::DIVERGED,
+            CommandError::Crashed { .. } => status::CRASHED,
             CommandError::Failed(_) => status::FAILED,
         }
     }
@@ -73,7 +79,7 @@ impl CommandError {
     /// What to print to stdout before the message, if anything.
     pub fn report(&self) -> &str {
         match self {
-            CommandError::Diverged { report, .. } => report,
+            CommandError::Diverged { report, .. } | CommandError::Crashed { report, .. } => report,
             _ => "",
         }
     }

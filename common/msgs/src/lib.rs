@@ -163,6 +163,13 @@ pub mod event {
     /// quantity ([`STATE_POSITION`] ...), the value its magnitude or the
     /// non-finite entry, the tick that of the state.
     pub const DIVERGED: u32 = 14;
+    /// The vehicle touched the ground faster than `ground.touchdown_speed_m_s`
+    /// (a crash; the flight ends): the value is the descent speed (m/s), the
+    /// tick that of the contact.
+    pub const CRASHED: u32 = 15;
+    /// The vehicle rests on the ground (touched it slowly enough): the value
+    /// is the descent speed at contact (m/s).
+    pub const LANDED: u32 = 16;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -196,6 +203,8 @@ pub mod event {
             RESTARTED => "restarted",
             FALLBACK_APPLIED => "fallback_applied",
             DIVERGED => "diverged",
+            CRASHED => "crashed",
+            LANDED => "landed",
             _ => "unknown",
         }
     }
