@@ -14,6 +14,9 @@ use uav_math::params::{AnalysisParams, AttitudeGains, PositionGains, Vehicle};
 use uav_math::plant::RigidBodyState;
 use uav_math::sim::{Rates, SimSetup};
 
+mod scenario;
+pub use scenario::{ActuatorsSection, GroundSection, MissionSection, SensorsSection, WindSection};
+
 /// A configuration that cannot be used: which key, what value, which rule.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConfigError {
@@ -207,6 +210,11 @@ pub struct Config {
     pub realtime: RealtimeSection,
     pub supervisor: SupervisorSection,
     pub testing: TestingSection,
+    pub mission: MissionSection,
+    pub wind: WindSection,
+    pub sensors: SensorsSection,
+    pub actuators: ActuatorsSection,
+    pub ground: GroundSection,
 }
 
 // Defaults: reference case 1 (tests/reference/case1.toml), physics 4 kHz,
@@ -333,6 +341,14 @@ fn type_name(v: &toml::Value) -> &'static str {
 fn check_shape(key: &str, given: &toml::Value, schema: &toml::Value) -> Result<(), ConfigError> {
     use toml::Value as V;
     match (given, schema) {
+        // The one list of any length: each waypoint is four numbers.
+        (V::Array(g), V::Array(s)) if s.is_empty() && key == "mission.waypoints" => {
+            let row = V::Array(vec![V::Float(0.0); 4]);
+            for (i, w) in g.iter().enumerate() {
+                check_shape(&format!("{key}[{i}]"), w, &row)?;
+            }
+            Ok(())
+        }
         (V::Table(g), V::Table(s)) => {
             for (k, v) in g {
                 let sub = if key.is_empty() {
@@ -431,6 +447,16 @@ impl Config {
         };
         let (position_phase_given, attitude_phase_given) =
             (phase_given("position"), phase_given("attitude"));
+        // A scenario section written in the file is on unless it says `enabled = false`.
+        let switched_on: Vec<&str> = scenario::SWITCHED
+            .into_iter()
+            .filter(|section| {
+                table
+                    .get(*section)
+                    .and_then(|s| s.as_table())
+                    .is_some_and(|s| !s.contains_key("enabled"))
+            })
+            .collect();
         let given = toml::Value::Table(table);
         check_shape("", &given, &schema)?;
         let config = Config::deserialize(given).map_err(|e| {
@@ -453,6 +479,14 @@ impl Config {
         if !attitude_phase_given {
             config.attitude.phase_us =
                 phase_for_rate(defaults.attitude.phase_us, config.attitude.rate_hz);
+        }
+        for section in switched_on {
+            match section {
+                "wind" => config.wind.enabled = true,
+                "sensors" => config.sensors.enabled = true,
+                "actuators" => config.actuators.enabled = true,
+                _ => config.ground.enabled = true,
+            }
         }
         config.validate()?;
         Ok(config)
@@ -689,7 +723,7 @@ impl Config {
                 "must be shorter than the attitude period",
             ));
         }
-        Ok(())
+        self.validate_scenario()
     }
 
     /// The extra rules of lockstep mode: every controller tick is a tick of
@@ -804,6 +838,7 @@ impl Config {
             attitude: self.attitude_gains(),
             rates: self.rates(),
             initial: self.initial_state(),
+            scenario: self.scenario(),
         }
     }
 }

@@ -11,18 +11,26 @@
 //! This crate is pure: no I/O, no clock, no environment. Time always comes in
 //! as an argument.
 
+pub mod actuators;
 pub mod analysis;
 pub mod attitude;
 pub mod desired_attitude;
 pub mod desired_rate;
 pub mod envelope;
+pub mod ground;
+pub mod lanes;
 pub mod linear;
 pub mod lyapunov;
+pub mod mission;
+pub mod noise;
 pub mod params;
 pub mod plant;
 pub mod position;
 pub mod sampled;
+pub mod sensors;
 pub mod sim;
 pub mod so3;
+pub mod wind;
+pub mod world;
 
 pub use nalgebra::{Matrix3, Vector3};

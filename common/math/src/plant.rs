@@ -35,6 +35,14 @@ pub struct ActuatorCommand {
     pub torque_nm: Vector3<f64>,
 }
 
+/// Moving air: the body feels `F = drag (v_air - v)` (see `crate::wind`),
+/// with the air's velocity held over a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Air {
+    pub velocity_m_s: Vector3<f64>,
+    pub drag_n_s_m: f64,
+}
+
 /// Derivative of `(xi, v, theta, omega)` in the local chart around `r0`.
 #[derive(Clone, Copy)]
 struct Rate {
@@ -82,11 +90,15 @@ impl Plant {
         theta: &Vector3<f64>,
         omega: &Vector3<f64>,
         cmd: &ActuatorCommand,
+        air: Option<&Air>,
     ) -> Rate {
         let r = r0 * exp(theta);
         let e3 = Vector3::z();
         let m = self.vehicle.mass_kg;
-        let acc = -(cmd.thrust_n / m) * (r * e3) + self.vehicle.gravity_m_s2 * e3;
+        let mut acc = -(cmd.thrust_n / m) * (r * e3) + self.vehicle.gravity_m_s2 * e3;
+        if let Some(air) = air {
+            acc += (air.velocity_m_s - vel) * (air.drag_n_s_m / m);
+        }
         let omega_dot = self.inertia_inv * (-omega.cross(&(self.inertia * omega)) + cmd.torque_nm);
         Rate {
             pos: *vel,
@@ -98,9 +110,20 @@ impl Plant {
 
     /// Advances the state by `dt_s` holding `cmd` constant (zero-order hold).
     pub fn step(&self, s: &RigidBodyState, cmd: &ActuatorCommand, dt_s: f64) -> RigidBodyState {
+        self.step_in(s, cmd, None, dt_s)
+    }
+
+    /// [`Plant::step`] in moving air (`None`: still air, no drag: the paper's model).
+    pub fn step_in(
+        &self,
+        s: &RigidBodyState,
+        cmd: &ActuatorCommand,
+        air: Option<&Air>,
+        dt_s: f64,
+    ) -> RigidBodyState {
         let r0 = s.r;
         let zero = Vector3::zeros();
-        let k1 = self.rate(&r0, &s.vel_m_s, &zero, &s.omega_rad_s, cmd);
+        let k1 = self.rate(&r0, &s.vel_m_s, &zero, &s.omega_rad_s, cmd, air);
         let stage = |k: &Rate, h: f64| {
             (
                 s.pos_m + k.pos * h,
@@ -110,11 +133,11 @@ impl Plant {
             )
         };
         let (_, v2, th2, w2) = stage(&k1, dt_s * 0.5);
-        let k2 = self.rate(&r0, &v2, &th2, &w2, cmd);
+        let k2 = self.rate(&r0, &v2, &th2, &w2, cmd, air);
         let (_, v3, th3, w3) = stage(&k2, dt_s * 0.5);
-        let k3 = self.rate(&r0, &v3, &th3, &w3, cmd);
+        let k3 = self.rate(&r0, &v3, &th3, &w3, cmd, air);
         let (_, v4, th4, w4) = stage(&k3, dt_s);
-        let k4 = self.rate(&r0, &v4, &th4, &w4, cmd);
+        let k4 = self.rate(&r0, &v4, &th4, &w4, cmd, air);
         let avg = |f: fn(&Rate) -> Vector3<f64>| {
             (f(&k1) + f(&k2) * 2.0 + f(&k3) * 2.0 + f(&k4)) * (dt_s / 6.0)
         };
@@ -173,6 +196,30 @@ mod tests {
         }
         // e3 is down: z = g t^2 / 2.
         assert!((s.pos_m.z - 0.5 * 9.81).abs() < 1e-12);
+    }
+
+    #[test]
+    fn drag_relaxes_the_velocity_to_the_wind_with_time_constant_m_over_c() {
+        // Hover thrust cancels gravity; m v' = c (v_air - v), so
+        // v(t) = v_air (1 - exp(-c t / m)): a hand computation.
+        let plant = Plant::new(vehicle());
+        let cmd = ActuatorCommand {
+            thrust_n: vehicle().hover_thrust_n(),
+            torque_nm: Vector3::zeros(),
+        };
+        let air = Air {
+            velocity_m_s: Vector3::new(4.0, -2.0, 0.0),
+            drag_n_s_m: 0.25,
+        };
+        let mut s = at_rest();
+        for _ in 0..8000 {
+            s = plant.step_in(&s, &cmd, Some(&air), 2.5e-4);
+        }
+        let expected = air.velocity_m_s * (1.0 - (-0.25 * 2.0f64).exp());
+        assert!((s.vel_m_s - expected).norm() < 1e-10, "{}", s.vel_m_s);
+        // The force at rest in that wind: c v_air = (1, -0.5, 0) N.
+        let first = plant.step_in(&at_rest(), &cmd, Some(&air), 1e-6);
+        assert!((first.vel_m_s / 1e-6 - Vector3::new(1.0, -0.5, 0.0)).norm() < 1e-6);
     }
 
     #[test]

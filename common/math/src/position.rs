@@ -7,6 +7,21 @@
 //! w' = delta = -w - (xi - q) - (xi - q + w)
 //! ```
 //!
+//! **A moving set point** (a mission, [`crate::mission`]): the law runs in
+//! the error coordinates `e = xi - xi_r(t)`, the virtual states follow `e`
+//! instead of `xi`, and the reference's acceleration is fed forward:
+//!
+//! ```text
+//! T R^d e3 = (m/kv) { kx e + k1 (e - q) + k1 (e - q + w) } + m g e3 - m xi_r''
+//! ```
+//!
+//! With the thrust vector achieved, `m e'' = -T R e3 + m g e3 - m xi_r''` is
+//! then exactly the paper's closed loop (19) in `e`, so the stability
+//! analysis holds unchanged for any smooth reference; without the
+//! feed-forward, `e` is driven by `-xi_r''` and lags the set point. No
+//! velocity feed-forward is needed: the virtual states estimate `e'`. With
+//! no mission the set point is the origin and `e = xi`: the paper's law.
+//!
 //! The position `xi` is sampled (camera) and held between samples, so
 //! between two updates the virtual dynamics are linear with a constant
 //! input. They are integrated **exactly**: per axis, with `z = (q - xi, w)`,
@@ -16,6 +31,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::desired_attitude::thrust_and_attitude;
+use crate::mission::Reference;
 use crate::params::{PositionGains, Vehicle};
 
 /// What the position loop sends to the attitude loop.
@@ -27,7 +43,8 @@ pub struct AttitudeSetpoint {
     pub thrust_n: f64,
 }
 
-/// The virtual states of (14), at the time of the last position sample.
+/// The virtual states of (14), at the time of the last position sample (with a
+/// mission, of the error `xi - xi_r`: `held_pos_m` is then the held error).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VirtualState {
     pub q_m: Vector3<f64>,
@@ -107,11 +124,30 @@ impl PositionController {
     /// previous one: the virtual states first run over `dt_s` with the
     /// previous sample held, then the law (15) gives the setpoint.
     pub fn update(&mut self, pos_m: Vector3<f64>, dt_s: f64) -> AttitudeSetpoint {
+        self.update_toward(pos_m, None, dt_s)
+    }
+
+    /// [`PositionController::update`] toward a moving set point: the law in the error
+    /// coordinates `e = pos - reference.pos` (the virtual states follow `e`), with
+    /// `feed_forward` the reference's acceleration fed forward. `None` is the origin at rest.
+    pub fn update_toward(
+        &mut self,
+        pos_m: Vector3<f64>,
+        reference: Option<(&Reference, bool)>,
+        dt_s: f64,
+    ) -> AttitudeSetpoint {
+        let error = match reference {
+            None => pos_m,
+            Some((r, _)) => pos_m - r.pos_m,
+        };
         let mut next = self.state.advanced(dt_s);
-        next.held_pos_m = pos_m;
+        next.held_pos_m = error;
         self.state = next;
-        let (thrust_n, rd) =
-            thrust_and_attitude(&self.thrust_vector(&pos_m, &next), self.gains.yaw_rad);
+        let mut thrust = self.thrust_vector(&error, &next);
+        if let Some((r, true)) = reference {
+            thrust -= r.acc_m_s2 * self.vehicle.mass_kg;
+        }
+        let (thrust_n, rd) = thrust_and_attitude(&thrust, self.gains.yaw_rad);
         AttitudeSetpoint { rd, thrust_n }
     }
 }

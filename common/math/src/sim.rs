@@ -5,12 +5,16 @@
 //! 0. the state is checked against the sane envelope ([`crate::envelope`]):
 //!    [`Simulation::run`] stops at the first state outside, before it is
 //!    sensed or logged;
-//! 1. the IMU samples `(R, omega)` and the camera samples `xi` (on their ticks);
-//! 2. the position loop runs on the latest camera sample (on its ticks);
+//! 1. the IMU samples `(R, omega)` and the camera samples `xi` (on their
+//!    ticks; with `[sensors]`, noisy, and a camera sample may be lost);
+//! 2. the position loop runs on the latest camera sample (on its ticks),
+//!    toward the mission's set point at that sample's time; on a tick whose
+//!    camera sample was lost it does not run, and its setpoint holds;
 //! 3. the attitude loop runs on the latest IMU sample and setpoint;
 //! 4. a log row is taken (on log ticks);
-//! 5. the plant advances one physics step holding the latest command
-//!    (zero-order hold of every command).
+//! 5. the world ([`crate::world`]) advances one physics step holding the
+//!    latest command (zero-order hold of every command); [`Simulation::run`]
+//!    stops at a crash into the ground.
 //!
 //! The multi-process lockstep mode follows exactly this order, which is why
 //! it reproduces this simulation to the last bit.
@@ -19,9 +23,11 @@ use nalgebra::{Matrix4, Vector3};
 
 use crate::attitude::AttitudeController;
 use crate::envelope::{self, Divergence};
+use crate::ground::{Contact, Crash};
 use crate::params::{AttitudeGains, PositionGains, Vehicle};
-use crate::plant::{ActuatorCommand, Plant, RigidBodyState};
+use crate::plant::{ActuatorCommand, RigidBodyState};
 use crate::position::{AttitudeSetpoint, PositionController, VirtualState};
+use crate::world::{Scenario, World, WorldState};
 
 /// Rates of the simulation, in Hz; each divides `physics_hz`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,13 +59,15 @@ impl Rates {
 }
 
 /// One closed-loop configuration.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct SimSetup {
     pub vehicle: Vehicle,
     pub position: PositionGains,
     pub attitude: AttitudeGains,
     pub rates: Rates,
     pub initial: RigidBodyState,
+    /// What the flight adds to the paper's (empty: the paper's flight).
+    pub scenario: Scenario,
 }
 
 /// One log row.
@@ -71,49 +79,72 @@ pub struct SimRow {
     pub virtual_state: VirtualState,
     pub setpoint: AttitudeSetpoint,
     pub command: ActuatorCommand,
+    /// The set point at this row's time (the origin without a mission).
+    pub reference_m: Vector3<f64>,
 }
 
-/// What [`Simulation::run`] flew: the log rows up to the end or up to the
-/// first state outside the sane envelope, and that divergence if any.
+impl SimRow {
+    /// Distance from the set point.
+    pub fn position_error_m(&self) -> f64 {
+        (self.state.pos_m - self.reference_m).norm()
+    }
+}
+
+/// What [`Simulation::run`] flew: the log rows up to the end, up to the
+/// first state outside the sane envelope (that divergence), or up to a crash
+/// into the ground (that crash).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Flight {
     pub rows: Vec<SimRow>,
     pub diverged: Option<Divergence>,
+    pub crashed: Option<Crash>,
 }
 
 /// The closed loop, advanced one physics tick at a time.
 pub struct Simulation {
     setup: SimSetup,
-    plant: Plant,
+    world: World,
     position: PositionController,
     attitude: AttitudeController,
-    state: RigidBodyState,
+    state: WorldState,
     tick: u64,
     imu: (nalgebra::Matrix3<f64>, Vector3<f64>),
     camera: Vector3<f64>,
+    /// The tick of the camera sample in `camera`.
+    camera_tick: u64,
     last_position_tick: Option<u64>,
     setpoint: AttitudeSetpoint,
     command: ActuatorCommand,
+    crashed: Option<Crash>,
 }
 
 impl Simulation {
     pub fn new(setup: SimSetup) -> Self {
         let s = setup.initial;
+        let world = World::new(setup.vehicle, setup.scenario.clone());
+        // Proposition 1's start, in the error coordinates (the mission starts at the origin).
+        let first_error = s.pos_m
+            - setup
+                .scenario
+                .reference(0.0)
+                .map_or(Vector3::zeros(), |r| r.pos_m);
         Self {
-            setup,
-            plant: Plant::new(setup.vehicle),
-            position: PositionController::new(setup.position, setup.vehicle, s.pos_m),
+            position: PositionController::new(setup.position, setup.vehicle, first_error),
             attitude: AttitudeController::new(setup.attitude, &setup.vehicle),
-            state: s,
+            state: world.start(s),
+            world,
+            setup,
             tick: 0,
             imu: (s.r, s.omega_rad_s),
             camera: s.pos_m,
+            camera_tick: 0,
             last_position_tick: None,
             setpoint: AttitudeSetpoint {
                 rd: s.r,
                 thrust_n: 0.0,
             },
             command: ActuatorCommand::default(),
+            crashed: None,
         }
     }
 
@@ -126,7 +157,21 @@ impl Simulation {
     }
 
     pub fn state(&self) -> &RigidBodyState {
+        &self.state.body
+    }
+
+    /// The whole world's state (turbulence, motors, ground contact).
+    pub fn world_state(&self) -> &WorldState {
         &self.state
+    }
+
+    pub fn setup(&self) -> &SimSetup {
+        &self.setup
+    }
+
+    /// The crash that ended the flight, if any.
+    pub fn crashed(&self) -> Option<Crash> {
+        self.crashed
     }
 
     /// The tick that [`Simulation::step`] runs next.
@@ -137,25 +182,37 @@ impl Simulation {
     /// Step 0 above: the current state against the sane envelope, at the
     /// time of the current tick.
     pub fn check(&self) -> Result<(), Divergence> {
-        envelope::check(&self.state, self.setup.rates.tick_time_s(self.tick))
+        envelope::check(&self.state.body, self.setup.rates.tick_time_s(self.tick))
     }
 
     /// Runs tick `k` (steps 1-5 above, without the check); returns the log row on log ticks.
+    /// After a crash ([`Simulation::crashed`]) the world no longer moves.
     pub fn step(&mut self) -> Option<SimRow> {
         let rates = self.setup.rates;
         let k = self.tick;
         let on = |hz: u32| k.is_multiple_of(rates.divisor(hz));
         if on(rates.imu_hz) {
-            self.imu = (self.state.r, self.state.omega_rad_s);
+            self.imu = self.world.imu(&self.state, k);
         }
+        let mut camera_lost = false;
         if on(rates.camera_hz) {
-            self.camera = self.state.pos_m;
+            match self.world.camera(&self.state, k) {
+                Some(pos) => (self.camera, self.camera_tick) = (pos, k),
+                None => camera_lost = true,
+            }
         }
-        if on(rates.position_hz) {
+        if on(rates.position_hz) && !camera_lost {
             let dt = self
                 .last_position_tick
                 .map_or(0.0, |last| rates.ticks_to_s(k - last));
-            self.setpoint = self.position.update(self.camera, dt);
+            let sc = &self.setup.scenario;
+            let reference = sc.reference(rates.tick_time_s(self.camera_tick));
+            let feed_forward = sc.mission.as_ref().is_some_and(|m| m.feed_forward);
+            self.setpoint = self.position.update_toward(
+                self.camera,
+                reference.as_ref().map(|r| (r, feed_forward)),
+                dt,
+            );
             self.last_position_tick = Some(k);
         }
         if on(rates.attitude_hz) {
@@ -166,17 +223,28 @@ impl Simulation {
                     .torque_nm(&self.setpoint.rd, &self.imu.0, &self.imu.1),
             };
         }
+        let t_s = rates.tick_time_s(k);
         let row = on(rates.log_hz).then(|| SimRow {
             tick: k,
-            t_s: rates.tick_time_s(k),
-            state: self.state,
+            t_s,
+            state: self.state.body,
             virtual_state: *self.position.state(),
             setpoint: self.setpoint,
             command: self.command,
+            reference_m: self
+                .setup
+                .scenario
+                .reference(t_s)
+                .map_or(Vector3::zeros(), |r| r.pos_m),
         });
-        self.state = self
-            .plant
-            .step(&self.state, &self.command, rates.ticks_to_s(1));
+        if self.crashed.is_none() {
+            let contact =
+                self.world
+                    .step(&mut self.state, &self.command, k, t_s, rates.ticks_to_s(1));
+            if let Contact::Crashed(c) = contact {
+                self.crashed = Some(c);
+            }
+        }
         self.tick += 1;
         row
     }
@@ -192,15 +260,20 @@ impl Simulation {
                 return Flight {
                     rows,
                     diverged: Some(d),
+                    crashed: None,
                 };
             }
             if let Some(row) = self.step() {
                 rows.push(row);
             }
+            if self.crashed.is_some() {
+                break;
+            }
         }
         Flight {
             rows,
             diverged: None,
+            crashed: self.crashed,
         }
     }
 }
@@ -228,12 +301,17 @@ pub const SETTLE_BAND_M: f64 = 0.05;
 
 /// Summarises log rows; `p4` is the per-axis Lyapunov matrix of section 6.
 pub fn summarize(rows: &[SimRow], sim: &Simulation, p4: &Matrix4<f64>) -> FlightSummary {
+    // With a mission, V of the error from the set point.
     let v_of = |r: &SimRow| {
+        let error = RigidBodyState {
+            pos_m: r.state.pos_m - r.reference_m,
+            ..r.state
+        };
         crate::lyapunov::lyapunov(
             p4,
             sim.position_controller(),
             sim.attitude_controller(),
-            &r.state,
+            &error,
             &r.virtual_state,
         )
     };
@@ -241,7 +319,7 @@ pub fn summarize(rows: &[SimRow], sim: &Simulation, p4: &Matrix4<f64>) -> Flight
     let last = rows.last().expect("a flight has at least one row");
     let settling_time_s = match rows
         .iter()
-        .rposition(|r| r.state.pos_m.norm() >= SETTLE_BAND_M)
+        .rposition(|r| r.position_error_m() >= SETTLE_BAND_M)
     {
         None => Some(0.0),
         Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t_s),
@@ -249,7 +327,7 @@ pub fn summarize(rows: &[SimRow], sim: &Simulation, p4: &Matrix4<f64>) -> Flight
     };
     FlightSummary {
         duration_s: last.t_s,
-        final_position_error_m: last.state.pos_m.norm(),
+        final_position_error_m: last.position_error_m(),
         settling_time_s,
         settle_band_m: SETTLE_BAND_M,
         max_tilt_deg: rows

@@ -62,6 +62,7 @@ fn setup(eps: f64, rates: Rates) -> SimSetup {
         attitude: attitude(eps),
         rates,
         initial: initial(),
+        scenario: Default::default(),
     }
 }
 
@@ -318,11 +319,11 @@ fn a_flight_that_converges_never_leaves_the_envelope() {
 fn a_diverging_flight_stops_at_its_first_state_outside_the_envelope() {
     // Three times the continuous stability boundary of case 1 (1.70).
     let s = setup(5.0, default_rates());
-    let flight = Simulation::new(s).run(60.0);
+    let flight = Simulation::new(s.clone()).run(60.0);
     let d = flight.diverged.expect("eps = 5 diverges");
     // The same flight without the check, tick by tick: every row before the
     // divergence is the same, and the state at its time is the first outside.
-    let mut unchecked = Simulation::new(s);
+    let mut unchecked = Simulation::new(s.clone());
     let mut rows = Vec::new();
     let first_outside = loop {
         let t_s = s.rates.tick_time_s(unchecked.tick());

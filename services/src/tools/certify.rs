@@ -132,10 +132,10 @@ const MAX_EXTRA_DELAY_S: (f64, f64) = (2.0, 0.5);
 
 /// `eps` converges in the nonlinear simulation (see the module docs).
 pub fn converges(setup: &SimSetup, eps: f64, duration_s: f64) -> bool {
-    let mut s = *setup;
+    let mut s = setup.clone();
     s.attitude.eps = eps;
-    let mut sim = Simulation::new(s);
     let ticks = (duration_s * f64::from(s.rates.physics_hz)) as u64;
+    let mut sim = Simulation::new(s);
     let (mut third, mut last) = (0.0f64, 0.0f64);
     for k in 0..ticks {
         sim.step();
@@ -333,7 +333,7 @@ fn lockstep_run(config: &Config, eps: f64, duration_s: f64) -> Result<Lockstep, 
 
 /// The simulation's final position error at `eps`, or its divergence.
 fn sim_final_error(setup: &SimSetup, eps: f64, duration_s: f64) -> Result<f64, String> {
-    let mut s = *setup;
+    let mut s = setup.clone();
     s.attitude.eps = eps;
     let flight = Simulation::new(s).run(duration_s);
     match flight.diverged {
