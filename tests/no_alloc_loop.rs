@@ -102,6 +102,7 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
                 torque_nm: torque.into(),
                 setpoint_sample_ns: sp.header.sample_ns,
                 setpoint_tick: sp.header.tick,
+                setpoint_failsafe: 0,
             })
             .unwrap();
         sends.set(sends.get() + 1);

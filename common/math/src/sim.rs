@@ -294,6 +294,29 @@ pub struct FlightSummary {
     pub v_final: f64,
     /// Number of log rows at which `V` rose above the previous row's value.
     pub v_increases: usize,
+    /// With a mission: the distance from the moving set point once the
+    /// set point has reached the first waypoint.
+    pub tracking: Option<Tracking>,
+}
+
+/// How closely a mission's set point was followed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracking {
+    pub max_m: f64,
+    pub rms_m: f64,
+}
+
+/// The tracking of `rows` from `from_s` on; `None` without rows there.
+pub fn tracking(rows: &[SimRow], from_s: f64) -> Option<Tracking> {
+    let errors: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.t_s >= from_s)
+        .map(SimRow::position_error_m)
+        .collect();
+    (!errors.is_empty()).then(|| Tracking {
+        max_m: errors.iter().copied().fold(0.0, f64::max),
+        rms_m: (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt(),
+    })
 }
 
 /// Band for the settling time: the set-point band used for recovery too.
@@ -345,5 +368,9 @@ pub fn summarize(rows: &[SimRow], sim: &Simulation, p4: &Matrix4<f64>) -> Flight
         v_initial: vs[0],
         v_final: *vs.last().unwrap(),
         v_increases: vs.windows(2).filter(|w| w[1] > w[0]).count(),
+        tracking: sim.setup().scenario.mission.as_ref().and_then(|m| {
+            let first = m.legs().first()?;
+            tracking(rows, first.arrive_s())
+        }),
     }
 }

@@ -84,6 +84,9 @@ pub struct Actuator {
     pub setpoint_sample_ns: u64,
     /// `tick` of the camera sample behind the setpoint used.
     pub setpoint_tick: u64,
+    /// 1: computed from the attitude loop's failsafe setpoint (level hold), not from a
+    /// position-loop setpoint; `setpoint_sample_ns` and `setpoint_tick` are then 0.
+    pub setpoint_failsafe: u64,
 }
 
 /// Full plant state for the flight log.
@@ -255,12 +258,21 @@ pub struct PlantSaved {
     pub valid: u64,
     /// The tick this state is at (before stepping it).
     pub tick: u64,
+    /// When it was saved (`CLOCK_MONOTONIC` ns).
+    pub saved_ns: u64,
     pub pos_m: [f64; 3],
     pub vel_m_s: [f64; 3],
     pub r: [f64; 9],
     pub omega_rad_s: [f64; 3],
+    /// The command held.
     pub thrust_n: f64,
     pub torque_nm: [f64; 3],
+    /// The rest of the world (`uav_math::world::WorldState`): the turbulence,
+    /// what the motors produce, and whether the vehicle rests on the ground (0 or 1).
+    pub gust_m_s: [f64; 3],
+    pub motor_thrust_n: f64,
+    pub motor_torque_nm: [f64; 3],
+    pub on_ground: u64,
 }
 
 impl_message!(Imu, Camera, AttitudeSetpoint, Actuator, Truth, Event);
@@ -422,7 +434,7 @@ mod tests {
         assert_eq!(size_of::<Imu>(), 32 + 12 * 8);
         assert_eq!(size_of::<Camera>(), 32 + 3 * 8);
         assert_eq!(size_of::<AttitudeSetpoint>(), 32 + 16 * 8);
-        assert_eq!(size_of::<Actuator>(), 32 + 6 * 8);
+        assert_eq!(size_of::<Actuator>(), 32 + 7 * 8);
         assert_eq!(size_of::<Truth>(), 32 + 23 * 8);
         assert_eq!(align_of::<Truth>(), 8);
     }

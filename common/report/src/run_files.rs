@@ -432,7 +432,10 @@ pub const SETPOINT_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,\
 rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz";
 
 /// Columns of `actuator.csv`: `t` of the IMU sample behind it.
-pub const ACTUATOR_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,setpoint_tick";
+/// `setpoint_failsafe` is 1 for a command computed from the attitude loop's failsafe setpoint
+/// (`setpoint_tick` is then 0).
+pub const ACTUATOR_COLUMNS: &str =
+    "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,setpoint_tick,setpoint_failsafe";
 
 /// Columns of `events.csv`: `t` in seconds since the stack's time origin.
 pub const EVENT_COLUMNS: &str = "t,wall_ns,tick,source,kind,subject,value";
@@ -623,6 +626,8 @@ pub struct ActuatorRow {
     pub thrust_n: f64,
     pub torque_nm: [f64; 3],
     pub setpoint_tick: u64,
+    /// Computed from the attitude loop's failsafe setpoint, not a position-loop one.
+    pub setpoint_failsafe: bool,
 }
 
 /// A row of `events.csv` ([`EVENT_COLUMNS`]).
@@ -695,6 +700,7 @@ impl ActuatorRow {
                 thrust_n: r.get("T")?,
                 torque_nm: r.f64s(["taux", "tauy", "tauz"])?,
                 setpoint_tick: r.get("setpoint_tick")?,
+                setpoint_failsafe: r.get::<u64>("setpoint_failsafe")? == 1,
             })
         })
     }

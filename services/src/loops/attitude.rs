@@ -27,14 +27,16 @@ use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::setpoint_guard::SetpointGuard;
 use crate::loops::validate::{self, Limits};
 
-/// The torque for one IMU sample and setpoint, published.
+/// The torque for one IMU sample and setpoint, published; `behind` is the header of the
+/// position-loop setpoint used, `None` for the failsafe setpoint (the command says so).
 fn publish(
     ctl: &AttitudeController,
     imu: &Imu,
     sp: &MathSetpoint,
-    behind: &uav_msgs::Header,
+    behind: Option<&uav_msgs::Header>,
     out: &mut Publisher<ActuatorTopic>,
 ) -> Result<uav_msgs::Header, IpcError> {
+    let from = behind.copied().unwrap_or_default();
     let torque = ctl.torque_nm(
         &sp.rd,
         &messages::imu_rotation(imu),
@@ -44,8 +46,9 @@ fn publish(
         header: messages::header(imu.header.tick, imu.header.sample_ns),
         thrust_n: sp.thrust_n,
         torque_nm: torque.into(),
-        setpoint_sample_ns: behind.sample_ns,
-        setpoint_tick: behind.tick,
+        setpoint_sample_ns: from.sample_ns,
+        setpoint_tick: from.tick,
+        setpoint_failsafe: u64::from(behind.is_none()),
     })
 }
 
@@ -73,11 +76,14 @@ struct Lockstep {
     setpoint: Listener<SetpointTopic>,
     attitude_div: u64,
     position_div: u64,
+    /// Which camera samples the plant loses (no setpoint comes from those ticks).
+    scenario: uav_math::world::Scenario,
 }
 
 impl AttitudeLoop {
-    /// Publishes the torque for `imu` and setpoint `sp` (computed from the sample `behind`),
-    /// and times it.
+    /// Publishes the torque for `imu` and setpoint `sp` (computed from the sample `behind`;
+    /// `None`: the failsafe setpoint, whose stale sample is neither sent nor timed), and times
+    /// it.
     fn answer(
         &mut self,
         io: &mut Io,
@@ -86,8 +92,7 @@ impl AttitudeLoop {
         behind: Option<&uav_msgs::Header>,
     ) -> Result<(), CommandError> {
         io.overrun();
-        let behind_or_none = behind.copied().unwrap_or_default();
-        let sent = publish(&self.ctl, imu, sp, &behind_or_none, &mut self.out)?;
+        let sent = publish(&self.ctl, imu, sp, behind, &mut self.out)?;
         match behind {
             Some(b) => io.published(
                 &sent,
@@ -139,7 +144,7 @@ impl Process for AttitudeLoop {
         io.step_started();
         io.released_by(m.header.publish_ns);
         self.last_imu_tick = Some(tick);
-        if tick.is_multiple_of(ls.position_div) {
+        if tick.is_multiple_of(ls.position_div) && !ls.scenario.camera_dropped(tick) {
             // The setpoint computed from this tick's camera sample.
             let answer = wait_for(
                 self.setpoint.subscriber(),
@@ -202,6 +207,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             setpoint: s.ipc.listener::<SetpointTopic>()?,
             attitude_div: rates.divisor(rates.attitude_hz),
             position_div: rates.divisor(rates.position_hz),
+            scenario: cfg.scenario(),
         })
     };
     let mut attitude = AttitudeLoop {

@@ -5,6 +5,7 @@ use nalgebra::{Matrix3, Vector3};
 use uav_math::plant::{ActuatorCommand, RigidBodyState};
 use uav_math::position::AttitudeSetpoint as MathSetpoint;
 use uav_math::so3::{from_row_major, to_row_major};
+use uav_math::world::WorldState;
 use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Header, Imu, PlantSaved, Truth};
 
 /// A header for a message computed from the sensor sample of `tick` taken at `sample_ns`;
@@ -18,18 +19,20 @@ pub fn header(tick: u64, sample_ns: u64) -> Header {
     }
 }
 
-pub fn imu(s: &RigidBodyState, tick: u64, sample_ns: u64) -> Imu {
+/// An IMU sample: the measured attitude and body rate.
+pub fn imu(measured: &(Matrix3<f64>, Vector3<f64>), tick: u64, sample_ns: u64) -> Imu {
     Imu {
         header: header(tick, sample_ns),
-        r: to_row_major(&s.r),
-        omega_rad_s: s.omega_rad_s.into(),
+        r: to_row_major(&measured.0),
+        omega_rad_s: measured.1.into(),
     }
 }
 
-pub fn camera(s: &RigidBodyState, tick: u64, sample_ns: u64) -> Camera {
+/// A camera sample: the measured position.
+pub fn camera(pos_m: &Vector3<f64>, tick: u64, sample_ns: u64) -> Camera {
     Camera {
         header: header(tick, sample_ns),
-        pos_m: s.pos_m.into(),
+        pos_m: (*pos_m).into(),
     }
 }
 
@@ -85,27 +88,41 @@ pub fn command(m: &Actuator) -> ActuatorCommand {
     }
 }
 
-/// The plant's state and held command, for its state store.
-pub fn saved(tick: u64, s: &RigidBodyState, cmd: &ActuatorCommand) -> PlantSaved {
+/// The plant's world and held command at `tick`, saved at `saved_ns`, for its state store.
+pub fn saved(tick: u64, w: &WorldState, cmd: &ActuatorCommand, saved_ns: u64) -> PlantSaved {
+    let s = &w.body;
     PlantSaved {
         valid: 1,
         tick,
+        saved_ns,
         pos_m: s.pos_m.into(),
         vel_m_s: s.vel_m_s.into(),
-        r: uav_math::so3::to_row_major(&s.r),
+        r: to_row_major(&s.r),
         omega_rad_s: s.omega_rad_s.into(),
         thrust_n: cmd.thrust_n,
         torque_nm: cmd.torque_nm.into(),
+        gust_m_s: w.gust_m_s.into(),
+        motor_thrust_n: w.motors.thrust_n,
+        motor_torque_nm: w.motors.torque_nm.into(),
+        on_ground: u64::from(w.on_ground),
     }
 }
 
-pub fn restored(p: &PlantSaved) -> (RigidBodyState, ActuatorCommand) {
+pub fn restored(p: &PlantSaved) -> (WorldState, ActuatorCommand) {
     (
-        RigidBodyState {
-            pos_m: Vector3::from(p.pos_m),
-            vel_m_s: Vector3::from(p.vel_m_s),
-            r: uav_math::so3::from_row_major(&p.r),
-            omega_rad_s: Vector3::from(p.omega_rad_s),
+        WorldState {
+            body: RigidBodyState {
+                pos_m: Vector3::from(p.pos_m),
+                vel_m_s: Vector3::from(p.vel_m_s),
+                r: from_row_major(&p.r),
+                omega_rad_s: Vector3::from(p.omega_rad_s),
+            },
+            gust_m_s: Vector3::from(p.gust_m_s),
+            motors: ActuatorCommand {
+                thrust_n: p.motor_thrust_n,
+                torque_nm: Vector3::from(p.motor_torque_nm),
+            },
+            on_ground: p.on_ground == 1,
         },
         ActuatorCommand {
             thrust_n: p.thrust_n,

@@ -3,11 +3,20 @@
 //! on their ticks. Per physics tick `k`, the order of `uav-math`'s `sim`:
 //! sensors of tick `k`, the command to hold, the truth row, one step.
 //!
+//! The physics is `uav_math::world`: the rigid body with the scenario's
+//! wind, motors and ground, and the scenario's sensors; a crash into the
+//! ground reports a `crashed` event and ends the plant with status 4.
+//!
 //! Faults (real time): a stale actuator command is held for
 //! `actuator_hold_ms`, then the safe fallback (hover thrust, zero torque)
-//! is applied and reported. The state is saved every step, and a restarted
-//! plant resumes from it at the current tick (the downtime is a gap in the
-//! log, reported as an event).
+//! is applied and reported. The world is saved after every step, and a
+//! restarted plant resumes from it **at its saved tick**: the world pauses
+//! while the plant is dead (simulated time, the mission and the gusts
+//! included), and the downtime is reported as an event. A plant's ticks keep
+//! the same phase to the release grid (a fresh plant starts tick 0, and a
+//! restarted one its saved tick, on a release congruent to it modulo every
+//! sensor's and loop's period), so the controllers' timers still read each
+//! sample when it is due.
 //!
 //! Every physics step first checks the state against the sane envelope
 //! (`uav_math::envelope`, a few comparisons): the first state outside is
@@ -19,8 +28,10 @@
 
 use uav_config::Trigger;
 use uav_math::envelope;
-use uav_math::plant::{ActuatorCommand, Plant, RigidBodyState};
+use uav_math::ground::Contact;
+use uav_math::plant::ActuatorCommand;
 use uav_math::sim::Rates;
+use uav_math::world::{World, WorldState};
 use uav_msgs::{ActuatorTopic, CameraTopic, ImuTopic, PlantSaved, TruthTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, StateStore, Wakeup};
@@ -50,15 +61,19 @@ fn wakeup(mode: Mode, consumer: Trigger) -> Wakeup {
 
 /// The physics, what it publishes, and where it saves its state.
 struct PlantLoop {
-    plant: Plant,
+    world: World,
     rates: Rates,
     dt_s: f64,
     period_ns: u64,
     t0_ns: u64,
-    state: RigidBodyState,
+    state: WorldState,
     cmd: ActuatorCommand,
     /// The physics tick of `state`.
     tick: u64,
+    /// Real time: the release index minus the tick, fixed at the first release flown.
+    offset: Option<u64>,
+    /// Physics ticks per common period of every sensor and loop.
+    align: u64,
     /// The last tick of the flight (`--duration`), if any.
     last_tick: Option<u64>,
     /// Physics ticks per IMU, camera, truth and attitude tick.
@@ -73,7 +88,6 @@ struct PlantLoop {
     store: Option<StateStore<PlantSaved>>,
     /// The saved state this plant resumed from, until its first release.
     resume: Option<PlantSaved>,
-    first: bool,
     /// Lockstep: the actuator's wake-ups.
     lockstep: Option<Listener<ActuatorTopic>>,
 }
@@ -81,34 +95,38 @@ struct PlantLoop {
 impl PlantLoop {
     /// The state of this tick against the sane envelope; outside, the `diverged` event.
     fn within(&self, io: &mut Io) -> Result<(), CommandError> {
-        envelope::check(&self.state, self.rates.tick_time_s(self.tick)).map_err(|d| {
+        envelope::check(&self.state.body, self.rates.tick_time_s(self.tick)).map_err(|d| {
             // Best effort: the exit status says it too.
             let _ = io.events.diverged(&d, self.tick);
             CommandError::diverged(&d, String::new())
         })
     }
 
-    /// The sensors of this tick, on their ticks.
+    /// The sensors of this tick, on their ticks (a lost camera sample is not sent).
     fn sense(&mut self, sample_ns: u64) -> Result<(), IpcError> {
-        if self.tick.is_multiple_of(self.imu_div) {
+        let tick = self.tick;
+        if tick.is_multiple_of(self.imu_div) {
+            let measured = self.world.imu(&self.state, tick);
             self.imu_pub
-                .send(messages::imu(&self.state, self.tick, sample_ns))?;
+                .send(messages::imu(&measured, tick, sample_ns))?;
         }
-        if self.tick.is_multiple_of(self.camera_div) {
+        if tick.is_multiple_of(self.camera_div)
+            && let Some(pos) = self.world.camera(&self.state, tick)
+        {
             self.camera_pub
-                .send(messages::camera(&self.state, self.tick, sample_ns))?;
+                .send(messages::camera(&pos, tick, sample_ns))?;
         }
         Ok(())
     }
 
-    /// The truth row of this tick (on its ticks), the saved state, one physics step. Returns
-    /// the truth rows published.
-    fn log_and_step(&mut self, sample_ns: u64) -> Result<u64, IpcError> {
+    /// The truth row of this tick (on its ticks, stamped `sample_ns`), one physics step, the
+    /// saved state. Returns the truth rows published.
+    fn log_and_step(&mut self, io: &mut Io, sample_ns: u64) -> Result<u64, CommandError> {
         let mut rows = 0;
         if self.tick.is_multiple_of(self.truth_div) {
             let t_s = self.rates.tick_time_s(self.tick);
             self.truth_pub.send(messages::truth(
-                &self.state,
+                &self.state.body,
                 &self.cmd,
                 t_s,
                 self.tick,
@@ -116,34 +134,73 @@ impl PlantLoop {
             ))?;
             rows = 1;
         }
+        self.step_world(io)?;
         if let Some(st) = &mut self.store {
-            st.write(messages::saved(self.tick, &self.state, &self.cmd))?;
+            st.write(messages::saved(self.tick, &self.state, &self.cmd, now_ns()))?;
         }
-        self.state = self.plant.step(&self.state, &self.cmd, self.dt_s);
-        self.tick += 1;
         Ok(rows)
+    }
+
+    /// One step of the world; a touchdown is reported, a crash ends the plant.
+    fn step_world(&mut self, io: &mut Io) -> Result<(), CommandError> {
+        let (tick, t_s) = (self.tick, self.rates.tick_time_s(self.tick));
+        let source = event::SOURCE_PLANT;
+        match self
+            .world
+            .step(&mut self.state, &self.cmd, tick, t_s, self.dt_s)
+        {
+            Contact::Crashed(c) => {
+                // Best effort: the exit status says it too.
+                let _ = io.events.emit(event::CRASHED, source, c.speed_m_s, tick);
+                return Err(CommandError::Crashed {
+                    message: c.to_string(),
+                    report: String::new(),
+                });
+            }
+            Contact::Landed { speed_m_s } => {
+                io.events.emit(event::LANDED, source, speed_m_s, tick)?
+            }
+            Contact::Airborne | Contact::Resting => {}
+        }
+        self.tick += 1;
+        Ok(())
     }
 
     /// Physics keeps up with the clock through skipped releases, and the flight log keeps
     /// every truth row (at the time each tick was due).
-    fn catch_up(&mut self, io: &mut Io, release_index: u64) -> Result<(), CommandError> {
-        while self.tick < release_index {
+    fn catch_up(
+        &mut self,
+        io: &mut Io,
+        offset: u64,
+        release_index: u64,
+    ) -> Result<(), CommandError> {
+        while self.tick + offset < release_index {
             self.within(io)?;
-            if self.tick.is_multiple_of(self.truth_div) {
-                let at_ns = self.t0_ns + self.tick * self.period_ns;
-                let t_s = self.rates.tick_time_s(self.tick);
-                self.truth_pub.send(messages::truth(
-                    &self.state,
-                    &self.cmd,
-                    t_s,
-                    self.tick,
-                    at_ns,
-                ))?;
-            }
-            self.state = self.plant.step(&self.state, &self.cmd, self.dt_s);
-            self.tick += 1;
+            let at_ns = self.t0_ns + (self.tick + offset) * self.period_ns;
+            self.log_and_step(io, at_ns)?;
         }
         Ok(())
+    }
+
+    /// The release offset, fixed at the first release congruent to the plant's tick modulo
+    /// `align` (`None`: wait for it). A resumed plant reports its downtime then.
+    fn join(&mut self, io: &mut Io, release_index: u64) -> Result<Option<u64>, IpcError> {
+        if let Some(o) = self.offset {
+            return Ok(Some(o));
+        }
+        if release_index % self.align != self.tick % self.align || release_index < self.tick {
+            return Ok(None);
+        }
+        let offset = release_index - self.tick;
+        self.offset = Some(offset);
+        if let Some(p) = self.resume.take() {
+            // How long the world stood still.
+            let down_ms = now_ns().saturating_sub(p.saved_ns) as f64 * 1e-6;
+            let source = event::SOURCE_PLANT;
+            io.events
+                .emit(event::RESUMED_FROM_SAVED, source, down_ms, self.tick)?;
+        }
+        Ok(Some(offset))
     }
 
     /// Whether the flight goes on after this tick.
@@ -155,22 +212,15 @@ impl PlantLoop {
 impl Process for PlantLoop {
     fn cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
         let release = io.release.expect("the plant runs on its timer");
-        if std::mem::take(&mut self.first) {
-            // A restarted plant resumes its saved state at the current tick; the downtime is a
-            // gap in the log.
-            self.tick = release.index;
-            if let Some(p) = self.resume.take() {
-                let gap_ms = self.rates.ticks_to_s(self.tick.saturating_sub(p.tick)) * 1e3;
-                let source = event::SOURCE_PLANT;
-                io.events
-                    .emit(event::RESUMED_FROM_SAVED, source, gap_ms, self.tick)?;
-            }
-        }
-        self.catch_up(io, release.index)?;
+        let Some(offset) = self.join(io, release.index)? else {
+            io.cycle_done(now_ns(), 0);
+            return Ok(true); // not yet on the plant's phase
+        };
+        self.catch_up(io, offset, release.index)?;
         self.within(io)?;
         self.sense(release.release_ns)?;
         self.actuator.update(&mut self.cmd, io, self.tick)?;
-        let rows = self.log_and_step(release.release_ns)?;
+        let rows = self.log_and_step(io, release.release_ns)?;
         io.overrun();
         io.cycle_done(now_ns(), rows);
         Ok(self.more())
@@ -197,7 +247,7 @@ impl Process for PlantLoop {
                 None => return Ok(false), // stopped while waiting
             }
         }
-        let rows = self.log_and_step(now)?;
+        let rows = self.log_and_step(io, now)?;
         io.overrun();
         io.cycle_done(now_ns(), rows);
         Ok(self.more())
@@ -206,6 +256,13 @@ impl Process for PlantLoop {
     fn rejected(&self) -> Vec<(&'static str, u64)> {
         vec![("actuator", self.actuator.input.rejected)]
     }
+}
+
+fn lcm(a: u64, b: u64) -> u64 {
+    fn gcd(a: u64, b: u64) -> u64 {
+        if b == 0 { a } else { gcd(b, a % b) }
+    }
+    a / gcd(a, b) * b
 }
 
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
@@ -246,19 +303,32 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     // Before the first command arrives, real time holds hover thrust; in lockstep the first
     // command is always waited for.
     let resume = store.as_ref().map(|st| st.read()).filter(|p| p.valid == 1);
-    let (state, cmd) = resume
-        .as_ref()
-        .map_or((cfg.initial_state(), hover), messages::restored);
+    let world = World::new(cfg.vehicle(), cfg.scenario());
+    let (state, cmd) = resume.as_ref().map_or_else(
+        || (world.start(cfg.initial_state()), hover),
+        messages::restored,
+    );
     let div = |hz| rates.divisor(hz);
+    let align = [
+        rates.imu_hz,
+        rates.camera_hz,
+        rates.log_hz,
+        rates.attitude_hz,
+        rates.position_hz,
+    ]
+    .into_iter()
+    .fold(1, |l, hz| lcm(l, div(hz)));
     let mut plant = PlantLoop {
-        plant: Plant::new(cfg.vehicle()),
+        world,
         rates,
         dt_s: rates.ticks_to_s(1),
         period_ns,
         t0_ns: s.t0_ns,
         state,
         cmd,
-        tick: 0,
+        tick: resume.as_ref().map_or(0, |p| p.tick),
+        offset: None,
+        align,
         last_tick: args
             .duration
             .map(|d| (d * f64::from(rates.physics_hz)).round() as u64),
@@ -276,7 +346,6 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         actuator,
         store,
         resume,
-        first: true,
         lockstep: (!realtime)
             .then(|| s.ipc.listener::<ActuatorTopic>())
             .transpose()?,

@@ -1,6 +1,9 @@
 //! `uav-position`: the position law (15)-(16) on the latest camera sample,
 //! publishing the attitude setpoint `(R^d, T)` and its virtual states.
 //!
+//! With a mission, the law runs toward the set point at the camera sample's
+//! time (its physics tick: the mission waits while the plant is dead).
+//!
 //! Faults (real time): a stale camera stops the publishing (the attitude
 //! loop then holds the vehicle level). The virtual states are saved every
 //! cycle; a restarted position loop resumes from them if they are fresh
@@ -12,6 +15,7 @@ use nalgebra::Vector3;
 use uav_config::{Config, Trigger};
 use uav_math::position::{PositionController, VirtualState};
 use uav_math::sim::Rates;
+use uav_math::world::Scenario;
 use uav_msgs::{Camera, CameraTopic, PositionSaved, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, StateStore, Wakeup};
@@ -33,6 +37,7 @@ pub const STATE_STORE: &str = "position-state";
 struct PositionLoop {
     config: Config,
     rates: Rates,
+    scenario: Scenario,
     controller: Option<PositionController>,
     last_tick: Option<u64>,
     store: Option<StateStore<PositionSaved>>,
@@ -74,10 +79,16 @@ impl PositionLoop {
             self.rates.ticks_to_s(cam.header.tick.saturating_sub(last))
         });
         let (gains, vehicle) = (self.config.position_gains(), self.config.vehicle());
+        let reference = self
+            .scenario
+            .reference(self.rates.tick_time_s(cam.header.tick));
+        let feed_forward = self.config.mission.feed_forward;
+        // Proposition 1's start from the first sample, in the error coordinates.
+        let first_error = reference.map_or(pos, |r| pos - r.pos_m);
         let ctl = self
             .controller
-            .get_or_insert_with(|| PositionController::new(gains, vehicle, pos));
-        let sp = ctl.update(pos, dt);
+            .get_or_insert_with(|| PositionController::new(gains, vehicle, first_error));
+        let sp = ctl.update_toward(pos, reference.as_ref().map(|r| (r, feed_forward)), dt);
         let v = *ctl.state();
         let h = messages::header(cam.header.tick, cam.header.sample_ns);
         io.overrun();
@@ -175,6 +186,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let mut position = PositionLoop {
         config: cfg.clone(),
         rates,
+        scenario: cfg.scenario(),
         controller: None,
         last_tick: None,
         store,

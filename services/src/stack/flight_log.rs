@@ -106,6 +106,7 @@ pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
     push(out, m.thrust_n);
     push_all(out, &m.torque_nm);
     push_int(out, m.setpoint_tick);
+    push_int(out, m.setpoint_failsafe);
 }
 
 /// An `events.csv` row.
@@ -182,6 +183,7 @@ mod tests {
             torque_nm: [0.01, -0.02, 1.0 / 7.0],
             setpoint_sample_ns: 0,
             setpoint_tick: 3920,
+            setpoint_failsafe: 1,
         };
         format_actuator(&mut row, &act, &rates());
         let a = ActuatorRow::read_all(&file("actuator.csv", ACTUATOR_COLUMNS, &row)).unwrap()[0];
@@ -190,8 +192,13 @@ mod tests {
             (4001, 7, 1_234_000_000, 1_234_567_891)
         );
         assert_eq!(
-            (a.thrust_n, a.torque_nm, a.setpoint_tick),
-            (10.1, act.torque_nm, 3920)
+            (
+                a.thrust_n,
+                a.torque_nm,
+                a.setpoint_tick,
+                a.setpoint_failsafe
+            ),
+            (10.1, act.torque_nm, 3920, true)
         );
     }
 }

@@ -63,7 +63,7 @@ pub fn summary_text(config: &Config, s: &FlightSummary, rows: usize) -> String {
          \x20 settling time ({} cm)   {settle}\n\
          \x20 largest tilt           {:.3} deg\n\
          \x20 thrust range           {:.4} .. {:.4} N\n\
-         \x20 Lyapunov V             {:.4e} -> {:.4e}: {v_verdict} ({} rises over {rows} samples)\n",
+         \x20 Lyapunov V             {:.4e} -> {:.4e}: {v_verdict} ({} rises over {rows} samples)\n{}",
         s.duration_s,
         r.physics_hz,
         r.imu_hz,
@@ -79,6 +79,11 @@ pub fn summary_text(config: &Config, s: &FlightSummary, rows: usize) -> String {
         s.v_initial,
         s.v_final,
         s.v_increases,
+        s.tracking.map_or(String::new(), |t| format!(
+            "  mission tracking       error from the moving set point after the first waypoint: \
+             max {:.3} m, rms {:.3} m\n",
+            t.max_m, t.rms_m
+        )),
     )
 }
 
@@ -97,7 +102,9 @@ fn write_out(out: Option<&Path>, rows: &[SimRow], eps: f64) -> Result<String, Co
 
 /// The whole command. A flight that leaves the sane envelope stops there:
 /// the rows before it are still written, and the command fails with
-/// [`CommandError::Diverged`] (exit status 3).
+/// [`CommandError::Diverged`] (exit status 3). A crash into the ground
+/// stops it too: the summary and the rows are written, and the command
+/// fails with [`CommandError::Crashed`] (exit status 4).
 pub fn run(config: &Config, duration_s: f64, out: Option<&Path>) -> Result<String, CommandError> {
     if !(duration_s.is_finite() && duration_s > 0.0) {
         return Err(CommandError::Failed(format!(
@@ -114,5 +121,11 @@ pub fn run(config: &Config, duration_s: f64, out: Option<&Path>) -> Result<Strin
     let summary = summarize(rows, &sim, &analysis.section6.p4);
     let mut text = summary_text(config, &summary, rows.len());
     text.push_str(&write_out(out, rows, config.attitude.eps)?);
-    Ok(text)
+    match flight.crashed {
+        Some(c) => Err(CommandError::Crashed {
+            message: c.to_string(),
+            report: text,
+        }),
+        None => Ok(text),
+    }
 }
