@@ -122,6 +122,12 @@ impl Simulation {
     pub fn new(setup: SimSetup) -> Self {
         let s = setup.initial;
         let world = World::new(setup.vehicle, setup.scenario.clone());
+        // Until the first position update (a lost first camera sample): level, the
+        // configured yaw, hover thrust, as the attitude loop's failsafe holds it.
+        let level_hold = AttitudeSetpoint {
+            rd: crate::so3::exp(&Vector3::new(0.0, 0.0, setup.position.yaw_rad)),
+            thrust_n: setup.vehicle.hover_thrust_n(),
+        };
         // Proposition 1's start, in the error coordinates (the mission starts at the origin).
         let first_error = s.pos_m
             - setup
@@ -139,10 +145,7 @@ impl Simulation {
             camera: s.pos_m,
             camera_tick: 0,
             last_position_tick: None,
-            setpoint: AttitudeSetpoint {
-                rd: s.r,
-                thrust_n: 0.0,
-            },
+            setpoint: level_hold,
             command: ActuatorCommand::default(),
             crashed: None,
         }
@@ -208,6 +211,13 @@ impl Simulation {
             let sc = &self.setup.scenario;
             let reference = sc.reference(rates.tick_time_s(self.camera_tick));
             let feed_forward = sc.mission.as_ref().is_some_and(|m| m.feed_forward);
+            if self.last_position_tick.is_none() {
+                // Proposition 1's start from the first sample the loop gets (a later one
+                // when the first is lost), in the error coordinates.
+                let first_error = self.camera - reference.map_or(Vector3::zeros(), |r| r.pos_m);
+                self.position =
+                    PositionController::new(self.setup.position, self.setup.vehicle, first_error);
+            }
             self.setpoint = self.position.update_toward(
                 self.camera,
                 reference.as_ref().map(|r| (r, feed_forward)),

@@ -157,8 +157,14 @@ impl Process for AttitudeLoop {
                 None => return Ok(false),
             }
         }
-        if let Some(sp) = self.setpoint.last().copied() {
-            self.answer(io, &m, &messages::setpoint(&sp), Some(&sp.header))?;
+        match self.setpoint.last().copied() {
+            Some(sp) => self.answer(io, &m, &messages::setpoint(&sp), Some(&sp.header))?,
+            None => {
+                // No setpoint yet (the first camera sample was lost): the failsafe's level
+                // hold, as `sim` flies it.
+                let (sp, _, _) = self.guard.choose(Freshness::Missing);
+                self.answer(io, &m, &sp, None)?;
+            }
         }
         Ok(true)
     }
