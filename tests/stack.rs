@@ -197,6 +197,8 @@ fn real_time_run_converges_with_three_processes_and_accounts_for_every_release()
         assert_eq!(lost, 0, "{topic}: {rec:?}");
     }
     assert_eq!(rec.truth_rows, ticks.len() as u64);
+    // The plant counts the rows it published while catching up with skipped releases too.
+    assert_eq!(rec.truth_rows, process(&s, "plant").published);
     assert_eq!(rec.actuator_rows, process(&s, "attitude").published);
     assert_eq!(rec.setpoint_rows, process(&s, "position").published);
     run.assert_nothing_left();

@@ -167,19 +167,20 @@ impl PlantLoop {
     }
 
     /// Physics keeps up with the clock through skipped releases, and the flight log keeps
-    /// every truth row (at the time each tick was due).
+    /// every truth row (at the time each tick was due). Returns the truth rows published.
     fn catch_up(
         &mut self,
         io: &mut Io,
         offset: u64,
         release_index: u64,
-    ) -> Result<(), CommandError> {
+    ) -> Result<u64, CommandError> {
+        let mut rows = 0;
         while self.tick + offset < release_index {
             self.within(io)?;
             let at_ns = self.t0_ns + (self.tick + offset) * self.period_ns;
-            self.log_and_step(io, at_ns)?;
+            rows += self.log_and_step(io, at_ns)?;
         }
-        Ok(())
+        Ok(rows)
     }
 
     /// The release offset, fixed at the first release congruent to the plant's tick modulo
@@ -216,11 +217,11 @@ impl Process for PlantLoop {
             io.cycle_done(now_ns(), 0);
             return Ok(true); // not yet on the plant's phase
         };
-        self.catch_up(io, offset, release.index)?;
+        let caught_up = self.catch_up(io, offset, release.index)?;
         self.within(io)?;
         self.sense(release.release_ns)?;
         self.actuator.update(&mut self.cmd, io, self.tick)?;
-        let rows = self.log_and_step(io, release.release_ns)?;
+        let rows = caught_up + self.log_and_step(io, release.release_ns)?;
         io.overrun();
         io.cycle_done(now_ns(), rows);
         Ok(self.more())
