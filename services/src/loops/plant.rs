@@ -175,7 +175,7 @@ impl PlantLoop {
         release_index: u64,
     ) -> Result<u64, CommandError> {
         let mut rows = 0;
-        while self.tick + offset < release_index {
+        while self.tick + offset < release_index && self.more() {
             self.within(io)?;
             let at_ns = self.t0_ns + (self.tick + offset) * self.period_ns;
             rows += self.log_and_step(io, at_ns)?;
@@ -218,6 +218,11 @@ impl Process for PlantLoop {
             return Ok(true); // not yet on the plant's phase
         };
         let caught_up = self.catch_up(io, offset, release.index)?;
+        if !self.more() {
+            // A stall spanned the end of the flight: it ended while catching up.
+            io.cycle_done(now_ns(), caught_up);
+            return Ok(false);
+        }
         self.within(io)?;
         self.sense(release.release_ns)?;
         self.actuator.update(&mut self.cmd, io, self.tick)?;
