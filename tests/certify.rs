@@ -244,6 +244,7 @@ fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
             attitude_trigger: uav_config::Trigger::Timer,
         },
         diverged: None,
+        crashed: None,
         latency,
         plots: Vec::new(),
     }

@@ -144,6 +144,9 @@ pub struct Summary {
     /// `null`, or where the flight left the sane envelope.
     #[serde(deserialize_with = "required")]
     pub diverged: Option<Diverged>,
+    /// `null`, or where and how fast the vehicle hit the ground.
+    #[serde(deserialize_with = "required")]
+    pub crashed: Option<Crashed>,
     /// Every process's latency figures, see [`LatencyBlock`].
     pub latency: LatencyBlock,
     /// The plots' file names, in the run directory.
@@ -232,6 +235,29 @@ pub struct DivergedAt {
     pub value: f64,
     #[serde(deserialize_with = "nan_if_null")]
     pub limit: f64,
+}
+
+/// Where a flight ended on the ground: the line that says so, and, when the plant's
+/// `crashed` event arrived, when and how fast.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Crashed {
+    pub message: String,
+    /// `None` when the event was lost and the line came from the plant's log.
+    #[serde(flatten)]
+    pub at: Option<CrashedAt>,
+}
+
+/// The contact of a crash, from the plant's `crashed` event.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CrashedAt {
+    /// Simulated time of the contact tick.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub t_s: f64,
+    /// The physics tick of the contact.
+    pub tick: u64,
+    /// Descent speed at contact.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub speed_m_s: f64,
 }
 
 /// One SIGKILL to send: `at_s` after the stack's time origin.

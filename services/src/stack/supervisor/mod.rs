@@ -5,9 +5,11 @@
 //! process's log and statistics, and `summary.json`.
 //!
 //! A plant that exits with status 3 reports a flight that left the sane
-//! envelope: the run is over (no restart), the others are stopped, the run
-//! directory is written as far as it can be (`summary.json` says where the
-//! flight diverged) and the command exits 3 with the plant's one line.
+//! envelope, one that exits with status 4 a vehicle that hit the ground
+//! too fast: either way the run is over (no restart), the others are
+//! stopped, the run directory is written as far as it can be
+//! (`summary.json` says where the flight diverged or crashed) and the
+//! command exits 3 or 4 with one line saying so.
 
 pub mod faults;
 mod summary;
@@ -20,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use uav_config::Config;
 use uav_msgs::{PlantSaved, PositionSaved, event};
-use uav_report::run_files::{self, Diverged, DivergedAt};
+use uav_report::run_files::{self, Crashed, CrashedAt, Diverged, DivergedAt};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::run_root::{self, LockError, RunLock};
@@ -317,7 +319,9 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
     if !left.is_empty() {
         let warning = format!("warning: left behind: {}\n", left.join(", "));
         match &mut result {
-            Ok(text) | Err(CommandError::Diverged { report: text, .. }) => text.push_str(&warning),
+            Ok(text)
+            | Err(CommandError::Diverged { report: text, .. })
+            | Err(CommandError::Crashed { report: text, .. }) => text.push_str(&warning),
             Err(_) => {}
         }
     }
@@ -403,6 +407,30 @@ enum Ending {
     Flew,
     /// The plant exited with status 3: its state left the sane envelope.
     Diverged,
+    /// The plant exited with status 4: the vehicle hit the ground too fast.
+    Crashed,
+}
+
+/// The ending a process's exit makes of the flight: the plant's success, divergence or crash
+/// end it (no restart); any other exit (`None`) is a death for the restart policy.
+fn ending_of(name: &str, st: ExitStatus) -> Option<Ending> {
+    if name != "plant" {
+        return None;
+    }
+    match st.code() {
+        Some(status::FLEW) => Some(Ending::Flew),
+        Some(status::DIVERGED) => Some(Ending::Diverged),
+        Some(status::CRASHED) => Some(Ending::Crashed),
+        _ => None,
+    }
+}
+
+/// How `summary.json` says the flight ended: `diverged` and `crashed` (both `null` for a
+/// flight that flew).
+#[derive(Debug, Clone, Default)]
+struct Ended {
+    diverged: Option<Diverged>,
+    crashed: Option<Crashed>,
 }
 
 /// What the monitoring loop ended with.
@@ -439,6 +467,46 @@ fn divergence_of(
             (
                 line.clone(),
                 Diverged {
+                    message: line,
+                    at: None,
+                },
+            )
+        }
+    }
+}
+
+/// Where and how fast a crashed flight hit the ground: its one line, and the
+/// `crashed` block of `summary.json`. From the plant's `crashed` event; if
+/// that was lost, from the last line of the plant's log.
+fn crash_of(rec: &RecorderStats, rates: &uav_math::sim::Rates, dir: &Path) -> (String, Crashed) {
+    let event = rec
+        .events
+        .iter()
+        .find(|e| e.kind == event::CRASHED && e.source == event::SOURCE_PLANT);
+    match event {
+        Some(e) => {
+            let at = CrashedAt {
+                t_s: rates.tick_time_s(e.header.tick),
+                tick: e.header.tick,
+                speed_m_s: e.value,
+            };
+            let message = format!(
+                "crashed at t = {:.3} s: hit the ground at {:.2} m/s",
+                at.t_s, at.speed_m_s
+            );
+            (
+                message.clone(),
+                Crashed {
+                    message,
+                    at: Some(at),
+                },
+            )
+        }
+        None => {
+            let line = last_log_line(dir, "plant");
+            (
+                line.clone(),
+                Crashed {
                     message: line,
                     at: None,
                 },
@@ -486,27 +554,40 @@ fn fly(
     stop_all(&mut procs);
     drop(keeper);
     let recorded = recorder.finish()?;
-    let report = |diverged: Option<Diverged>| {
+    let report = |ended: Ended| {
         write_report(
-            config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, diverged,
+            config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, ended,
         )
+    };
+    // What can be written is written; what cannot is said.
+    let or_said = |r: Result<String, CommandError>| {
+        r.unwrap_or_else(|e| format!("  summary.json not written: {e}\n"))
     };
     match flight.outcome {
         Err(e) => Err(e),
-        Ok(Ending::Flew) => report(None),
+        Ok(Ending::Flew) => report(Ended::default()),
         Ok(Ending::Diverged) => {
             let (message, block) = divergence_of(&recorded, &rates, dir);
-            // What can be written is written; what cannot is said.
-            let report = report(Some(block))
-                .unwrap_or_else(|e| format!("  summary.json not written: {e}\n"));
+            let report = or_said(report(Ended {
+                diverged: Some(block),
+                crashed: None,
+            }));
             Err(CommandError::Diverged { message, report })
+        }
+        Ok(Ending::Crashed) => {
+            let (message, block) = crash_of(&recorded, &rates, dir);
+            let report = or_said(report(Ended {
+                diverged: None,
+                crashed: Some(block),
+            }));
+            Err(CommandError::Crashed { message, report })
         }
     }
 }
 
 /// The run's report after the flight: faults, `summary.json` (with
-/// `diverged`: null or where the flight diverged), latency, plots; returns
-/// the terminal text.
+/// `diverged` and `crashed`: null or where the flight ended), latency,
+/// plots; returns the terminal text.
 #[allow(clippy::too_many_arguments)]
 fn write_report(
     config: &Config,
@@ -517,7 +598,7 @@ fn write_report(
     recorded: &RecorderStats,
     flight: &Flight,
     t0_ns: u64,
-    diverged: Option<Diverged>,
+    ended: Ended,
 ) -> Result<String, CommandError> {
     let truth = faults::read_truth(&dir.join("truth.csv"))
         .map_err(|e| CommandError::Failed(e.to_string()))?;
@@ -538,7 +619,8 @@ fn write_report(
         flight.restarts,
         &faults,
     )?;
-    summary.diverged = diverged;
+    summary.diverged = ended.diverged;
+    summary.crashed = ended.crashed;
     // Latency: every process's histograms merged into latency.md and the
     // summary; then the plots.
     let latency = uav_report::latency::merge_run(dir).map_err(io_context(format!(
@@ -603,19 +685,15 @@ fn watch(
             }
         }
         let mut failed = None;
-        let (mut plant_done, mut plant_diverged) = (false, false);
+        let mut ended = None;
         for p in procs.iter_mut() {
             if p.exited.is_none()
                 && let Ok(Some(st)) = p.child.try_wait()
             {
                 p.exited = Some(st);
-                if st.success() && p.name == "plant" {
-                    plant_done = true;
-                    continue;
-                }
-                if st.code() == Some(status::DIVERGED) && p.name == "plant" {
-                    // The flight is over, not the plant: no restart.
-                    plant_diverged = true;
+                if let Some(e) = ending_of(p.name, st) {
+                    // The flight is over (flown, diverged, crashed), not the plant: no restart.
+                    ended = Some(e);
                     continue;
                 }
                 keeper.emit(
@@ -665,14 +743,15 @@ fn watch(
                 }
             }
         }
-        if plant_diverged {
-            break Ok(Ending::Diverged);
+        // A divergence or crash is the flight's end even if another process failed meanwhile.
+        if let Some(e @ (Ending::Diverged | Ending::Crashed)) = ended {
+            break Ok(e);
         }
         if let Some(why) = failed {
             break Err(CommandError::Failed(why));
         }
-        if plant_done {
-            break Ok(Ending::Flew);
+        if let Some(e) = ended {
+            break Ok(e);
         }
         if live && prev_at.elapsed() >= Duration::from_millis(500) {
             let now = recorder.stats();
@@ -718,4 +797,107 @@ pub fn clean(run_id: Option<&str>) -> Result<String, CommandError> {
         out.push_str("nothing to clean\n");
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::process::ExitStatusExt;
+
+    use super::*;
+
+    fn exited(code: i32) -> ExitStatus {
+        ExitStatus::from_raw(code << 8)
+    }
+
+    #[test]
+    fn the_plants_crash_ends_the_flight_like_its_divergence_and_no_other_exit_does() {
+        assert_eq!(ending_of("plant", exited(0)), Some(Ending::Flew));
+        assert_eq!(ending_of("plant", exited(3)), Some(Ending::Diverged));
+        assert_eq!(ending_of("plant", exited(4)), Some(Ending::Crashed));
+        // A failure or a SIGKILL is a death the restart policy handles.
+        assert_eq!(ending_of("plant", exited(1)), None);
+        assert_eq!(
+            ending_of("plant", ExitStatus::from_raw(libc::SIGKILL)),
+            None
+        );
+        for name in ["position", "attitude"] {
+            for code in [0, 3, 4] {
+                assert_eq!(ending_of(name, exited(code)), None, "{name} {code}");
+            }
+        }
+    }
+
+    fn recorded(events: Vec<uav_msgs::Event>) -> RecorderStats {
+        RecorderStats {
+            counts: Default::default(),
+            last_truth: None,
+            max_tilt_deg: 0.0,
+            thrust_min_n: 0.0,
+            thrust_max_n: 0.0,
+            events,
+        }
+    }
+
+    #[test]
+    fn a_crash_is_where_and_how_fast_the_plants_event_says_else_its_last_line() {
+        let rates = Config::default().rates();
+        let crash = uav_msgs::Event {
+            header: uav_msgs::Header {
+                tick: 49_380,
+                ..Default::default()
+            },
+            kind: event::CRASHED,
+            source: event::SOURCE_PLANT,
+            value: 3.25,
+            ..Default::default()
+        };
+        // A landing is not a crash.
+        let landed = uav_msgs::Event {
+            kind: event::LANDED,
+            value: 0.4,
+            ..crash
+        };
+        let dir = std::env::temp_dir().join(format!("uav-crash-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (message, block) = crash_of(&recorded(vec![landed, crash]), &rates, &dir);
+        let at = block.at.expect("from the event");
+        assert_eq!(at.tick, 49_380);
+        assert_eq!(at.t_s, rates.tick_time_s(49_380));
+        assert_eq!(at.speed_m_s, 3.25);
+        assert_eq!(
+            message,
+            "crashed at t = 12.345 s: hit the ground at 3.25 m/s"
+        );
+        assert_eq!(block.message, message);
+        // The event lost: the plant's last line, and no numbers.
+        std::fs::write(
+            dir.join("plant.log"),
+            "started\nplant: crashed (its own words)\n\n",
+        )
+        .unwrap();
+        let (message, block) = crash_of(&recorded(vec![landed]), &rates, &dir);
+        assert_eq!(message, "plant: crashed (its own words)");
+        assert_eq!(block.at, None);
+        let _ = std::fs::remove_dir_all(&dir);
+        // summary.json's block: the message and the event's numbers side by side, or null.
+        let json = serde_json::to_value(Crashed {
+            message: "m".into(),
+            at: Some(at),
+        })
+        .unwrap();
+        assert_eq!(
+            json,
+            serde_json::json!({"message": "m", "t_s": at.t_s, "tick": 49_380, "speed_m_s": 3.25})
+        );
+        let back: Crashed = serde_json::from_value(json).unwrap();
+        assert_eq!(back.at, Some(at));
+        assert_eq!(
+            CommandError::Crashed {
+                message,
+                report: String::new()
+            }
+            .exit_code(),
+            4
+        );
+    }
 }

@@ -54,8 +54,8 @@ fn releases(
     }))
 }
 
-/// `summary.json` without what the report adds after it (`diverged`, `latency`, `plots`: empty
-/// here).
+/// `summary.json` without what the report adds after it (`diverged`, `crashed`, `latency`,
+/// `plots`: empty here).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn summary(
     config: &Config,
@@ -136,6 +136,7 @@ pub(super) fn summary(
             attitude_trigger: config.attitude.trigger,
         },
         diverged: None,
+        crashed: None,
         latency: Default::default(),
         plots: Vec::new(),
     })
@@ -163,6 +164,9 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
     );
     if let Some(d) = &s.diverged {
         out.push_str(&format!("  flight ended: {}\n", d.message));
+    }
+    if let Some(c) = &s.crashed {
+        out.push_str(&format!("  flight ended: {}\n", c.message));
     }
     for p in &s.processes {
         // pid and cycles unpadded: the line as it has always been printed (the widths this
@@ -217,4 +221,54 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
     }
     out.push_str(&format!("run directory: {}\n", dir.display()));
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use uav_report::run_files::Crashed;
+
+    fn summary() -> Summary {
+        Summary {
+            run_id: "r".into(),
+            mode: RunMode::Realtime,
+            duration_s: 10.0,
+            wall_s: 10.0,
+            speed_x_real_time: 1.0,
+            final_position_error_m: 0.0,
+            max_tilt_deg: 0.0,
+            thrust_min_n: 0.0,
+            thrust_max_n: 0.0,
+            processes: Vec::new(),
+            restarts: 0,
+            realtime_refused: Vec::new(),
+            kills: Vec::new(),
+            faults: Vec::new(),
+            recorder: Default::default(),
+            config: SummaryConfig {
+                eps: 0.1,
+                position_trigger: Trigger::Timer,
+                attitude_trigger: Trigger::Timer,
+            },
+            diverged: None,
+            crashed: None,
+            latency: Default::default(),
+            plots: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_crash_is_one_line_of_the_terminal_report() {
+        let mut s = summary();
+        s.crashed = Some(Crashed {
+            message: "crashed at t = 12.345 s: hit the ground at 3.25 m/s".into(),
+            at: None,
+        });
+        let text = summary_text(&s, Path::new("/run"));
+        let said: Vec<&str> = text.lines().filter(|l| l.contains("crashed")).collect();
+        assert_eq!(
+            said,
+            ["  flight ended: crashed at t = 12.345 s: hit the ground at 3.25 m/s"]
+        );
+    }
 }
