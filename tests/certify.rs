@@ -245,6 +245,7 @@ fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
         },
         diverged: None,
         crashed: None,
+        baseline_deviation_m: None,
         latency,
         plots: Vec::new(),
     }

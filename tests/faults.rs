@@ -15,20 +15,23 @@
 //!   plus [`RESTART_SLACK_MS`] for the supervisor to see the exit, clean the
 //!   dead node and spawn; back (the consumer sees fresh data again): that
 //!   plus [`START_SLACK_MS`] for the new process to start and publish;
-//! * tilt at most 15 degrees and altitude loss at most 10 cm: level hold
-//!   at hover thrust, or the last command held then hover thrust with zero
-//!   torque, for a few hundred ms near hover moves the vehicle by
-//!   millimetres to centimetres; these bounds are an order above what
-//!   was measured and far below a crash;
-//! * recovery: back within 5 cm of the set point before the end of the
-//!   flight.
+//! * tilt at most 15 degrees: level hold at hover thrust, or the last
+//!   command held then hover thrust with zero torque, for a few hundred ms
+//!   near hover tilts the vehicle by a fraction of a degree; the bound is an
+//!   order above what was measured and far below a crash;
+//! * what a fault cost (its deviation from the nominal flight) is the
+//!   host's business and is not bounded here: the tests check that it is
+//!   measured (present, finite, in the documented band, over a window in
+//!   simulated time that starts at the kill's truth row), that the flight
+//!   rejoined the nominal within a window of a few seconds, and that
+//!   nothing crashed.
 
 mod common;
 
 use std::time::Duration;
 
 use common::*;
-use uav_report::run_files::FaultReport;
+use uav_report::run_files::{EventRow, FaultReport, TruthRow};
 
 const FAULT_CONFIG: &str = "[supervisor]\nrestart_backoff_ms = 200.0\n";
 
@@ -103,11 +106,72 @@ fn assert_fault_handled(f: &FaultReport, config: &uav_config::Config) {
     );
     assert!(back <= back_bound, "{what}: back after {back} ms: {f:?}");
     assert!(f.max_tilt_deg <= 15.0, "{what}: {f:?}");
-    assert!(f.altitude_loss_m <= 0.10, "{what}: {f:?}");
+    let rejoin = measured(f, "rejoin_s", f.rejoin_s);
     assert!(
-        f.recover_s.is_some(),
-        "{what}: never back within 5 cm: {f:?}"
+        (0.0..=f.window_sim_s).contains(&rejoin),
+        "{what}: rejoined after {rejoin} s, outside its window: {f:?}"
     );
+}
+
+/// The rejoin band the README documents: `max(5 mm, 2 x baseline_deviation_m)`.
+fn documented_band_m(s: &Summary) -> f64 {
+    0.005_f64.max(2.0 * s.baseline_deviation_m.expect("a baseline"))
+}
+
+/// What every fault of a run that flew reports against the nominal flight: the baseline and
+/// each fault's deviation figures, measured and finite; the documented band; no crash.
+fn assert_cost_measured(s: &Summary) {
+    assert!(s.crashed.is_none() && s.diverged.is_none(), "{s:?}");
+    let baseline = s.baseline_deviation_m.expect("a baseline deviation");
+    assert!(baseline.is_finite() && baseline >= 0.0, "{s:?}");
+    for f in &s.faults {
+        for (key, v) in [
+            ("deviation_at_kill_m", f.deviation_at_kill_m),
+            ("max_deviation_m", f.max_deviation_m),
+            ("max_tilt_deviation_deg", f.max_tilt_deviation_deg),
+        ] {
+            let v = measured(f, key, v);
+            assert!(v.is_finite() && v >= 0.0, "{key} = {v}: {f:?}");
+        }
+        assert!(
+            f.max_deviation_m >= f.deviation_at_kill_m,
+            "the window starts at the kill: {f:?}"
+        );
+        assert_eq!(f.rejoin_band_m, documented_band_m(s), "{f:?}");
+    }
+}
+
+/// Each fault's window is measured in simulated time: it starts at the tick of the last truth
+/// row released (`sample_ns`) at or before its kill (the `kill_sent` event's wall clock) and
+/// runs to the next kill's row, or to the last row.
+fn assert_windows_in_simulated_time(run: &Run, s: &Summary) {
+    let truth = TruthRow::read_all(&run.out("truth.csv")).unwrap_or_else(|e| panic!("{e}"));
+    let events = EventRow::read_all(&run.out("events.csv")).unwrap_or_else(|e| panic!("{e}"));
+    let kills: Vec<&EventRow> = events
+        .iter()
+        .filter(|e| e.kind == "kill_sent" && e.source == "supervisor")
+        .collect();
+    assert_eq!(kills.len(), s.faults.len(), "one fault per kill: {s:?}");
+    let row_at = |wall_ns: u64| {
+        truth
+            .iter()
+            .rposition(|r| r.sample_ns <= wall_ns)
+            .expect("a truth row before the kill")
+    };
+    for (i, (f, k)) in s.faults.iter().zip(&kills).enumerate() {
+        assert_eq!(f.process, k.subject, "{f:?}");
+        let start = &truth[row_at(k.wall_ns)];
+        let end = match kills.get(i + 1) {
+            Some(next) => &truth[row_at(next.wall_ns)],
+            None => truth.last().unwrap(),
+        };
+        assert_eq!(
+            (f.kill_tick, f.kill_sim_s),
+            (start.tick, start.t_s),
+            "{f:?}"
+        );
+        assert_eq!(f.window_sim_s, end.t_s - start.t_s, "{f:?}");
+    }
 }
 
 #[test]
@@ -137,6 +201,9 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
         assert_eq!(f.process, process, "{f:?}");
         assert_fault_handled(f, &config);
     }
+    // What each kill cost, beside the baseline, measured against the nominal flight.
+    assert_cost_measured(&s);
+    assert_windows_in_simulated_time(&run, &s);
     assert!(s.final_position_error_m < 0.05, "{s:?}");
     // Every step is in the event log, in order, for each kill.
     let events = Csv::read(&run.out("events.csv"));
@@ -327,6 +394,7 @@ fn a_kill_from_outside_is_handled_like_ours() {
     assert_eq!(f.process, "attitude");
     assert!(f.external);
     assert!(f.restart_ms.is_some() && f.back_ms.is_some(), "{f:?}");
+    assert_cost_measured(&s);
     assert!(s.final_position_error_m < 0.05);
     run.assert_nothing_left();
 }
@@ -363,9 +431,36 @@ fn a_chaos_run_with_a_fixed_seed_survives_every_kill() {
             f.detect_ms.is_some() && f.restart_ms.is_some() && f.back_ms.is_some(),
             "{f:?}"
         );
-        assert!(f.max_tilt_deg <= 15.0 && f.altitude_loss_m <= 0.10, "{f:?}");
+        assert!(f.max_tilt_deg <= 15.0, "{f:?}");
     }
+    assert_cost_measured(&s);
+    assert_windows_in_simulated_time(&run, &s);
     assert!(s.final_position_error_m < 0.05, "{s:?}");
+}
+
+#[test]
+fn the_lockstep_stack_flies_its_nominal_flight_so_its_baseline_deviation_is_zero() {
+    // The nominal is `uav-stack sim` of the same configuration, compared tick by tick: the
+    // lockstep stack equals it to the last bit. A start 1.5 m away and 30 degrees over, so
+    // that the flight moves and the comparison means something.
+    let run = Run::new("nomls");
+    let cfg = run.config("tilted.toml", &rotated_start_toml(30.0, [1.0, 1.0, 0.0]));
+    let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "4", "--config"]);
+    cmd.arg(&cfg);
+    assert_success(
+        &run_bounded(&mut cmd, Duration::from_secs(60)),
+        "lockstep run",
+    );
+    let s = run.summary();
+    assert_eq!(s.baseline_deviation_m, Some(0.0), "{s:?}");
+    assert!(s.crashed.is_none() && s.faults.is_empty());
+    // Untyped, as the README names them: both keys are there, `crashed` null.
+    let json = run.summary_json();
+    assert_eq!(json["baseline_deviation_m"], serde_json::json!(0.0));
+    assert!(json.as_object().unwrap().contains_key("crashed"));
+    assert!(json["crashed"].is_null());
+    let truth = Csv::read(&run.out("truth.csv"));
+    assert!(truth.rows.len() > 700, "{} rows", truth.rows.len());
 }
 
 #[test]
@@ -444,6 +539,9 @@ fn malformed_samples_are_rejected_counted_and_harmless() {
     assert_eq!(rejected("attitude", "imu"), 0);
     // Unharmed: converged, no tilt excursion, no thrust out of its normal range.
     assert!(s.final_position_error_m < 0.02, "{s:?}");
+    // No fault: the baseline is the whole flight's deviation from the nominal.
+    assert!(s.faults.is_empty(), "{s:?}");
+    assert_cost_measured(&s);
     assert!(s.max_tilt_deg < 10.0, "{s:?}");
     let truth = Csv::read(&run.out("truth.csv"));
     assert!(

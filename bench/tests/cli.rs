@@ -109,6 +109,8 @@ fn chaos_help_names_every_flag() {
             "--seed <S>",
             "--per-run <K>",
             "--gap-s <G>",
+            "--duration <S>",
+            "--config <FILE>",
             "--fifo <PRIO>",
             "--out <DIR>",
         ],
@@ -124,6 +126,17 @@ fn chaos_refuses_bad_values_naming_the_flag() {
     refused(CHAOS, &["--gap-s", "NaN"], "--gap-s");
     refused(CHAOS, &["--fifo", "100"], "--fifo");
     refused(CHAOS, &["--seed=-1"], "--seed");
+    refused(CHAOS, &["--duration", "4"], "--duration");
+    refused(
+        CHAOS,
+        &["--duration", "10", "--per-run", "20"],
+        "--duration",
+    );
+    refused(
+        CHAOS,
+        &["--config", "/nonexistent/scenario.toml"],
+        "--config",
+    );
 }
 
 #[test]

@@ -147,6 +147,12 @@ pub struct Summary {
     /// `null`, or where and how fast the vehicle hit the ground.
     #[serde(deserialize_with = "required")]
     pub crashed: Option<Crashed>,
+    /// The largest distance between the flight and its nominal (the same configuration flown
+    /// by `uav-stack sim`, compared at the same physics tick) over the part no fault touched:
+    /// the whole flight without faults, else up to the first kill. What timing alone costs;
+    /// 0 in lockstep. `null` if no row could be compared.
+    #[serde(deserialize_with = "opt_f64")]
+    pub baseline_deviation_m: Option<f64>,
     /// Every process's latency figures, see [`LatencyBlock`].
     pub latency: LatencyBlock,
     /// The plots' file names, in the run directory.
@@ -267,15 +273,29 @@ pub struct Kill {
     pub at_s: f64,
 }
 
-/// What one kill did.
+/// What one kill did: how fast the stack saw and mended it (wall-clock times from the kill),
+/// and what it cost the flight (measured against the nominal flight at the same physics tick,
+/// over the fault's window: from the kill to the next kill or the end of the flight, in
+/// simulated time).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FaultReport {
     pub process: String,
     /// The kill (ours), or the supervisor seeing the exit (a kill from
-    /// outside, or a crash): the times below count from here.
+    /// outside, or a crash), in wall-clock seconds since the stack's time
+    /// origin: the times in ms below count from here.
     pub kill_at_s: f64,
     /// Killed by someone else than the supervisor (`kill -9 PID`, a crash).
     pub external: bool,
+    /// The physics tick of the last truth row released at or before the kill
+    /// (its `sample_ns`): where the fault's window starts.
+    pub kill_tick: u64,
+    /// Simulated time of `kill_tick` (within a tick of `kill_at_s` unless a
+    /// dead plant paused the world before the kill).
+    #[serde(deserialize_with = "nan_if_null")]
+    pub kill_sim_s: f64,
+    /// Simulated length of the fault's window: to the next kill's tick, or the last truth row.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub window_sim_s: f64,
     /// Kill to the first consumer reporting the killed process's output stale
     /// (or entering the failsafe for it).
     #[serde(deserialize_with = "opt_f64")]
@@ -290,17 +310,28 @@ pub struct FaultReport {
     #[serde(deserialize_with = "opt_f64")]
     pub back_ms: Option<f64>,
     pub failsafe: bool,
+    /// Largest absolute tilt over the window, whatever caused it (the planned motion too): how
+    /// far over the vehicle was, not what the fault cost (that is `max_tilt_deviation_deg`).
     #[serde(deserialize_with = "nan_if_null")]
     pub max_tilt_deg: f64,
-    /// Largest rise of `z` (e3 down) above its value at the kill.
-    #[serde(deserialize_with = "nan_if_null")]
-    pub altitude_loss_m: f64,
-    #[serde(deserialize_with = "nan_if_null")]
-    pub max_position_error_m: f64,
-    /// Kill to the position error being within 5 cm for the rest of the
-    /// window (0 if it never left the band); `None` if it never got back.
+    /// `|xi_run - xi_nominal|` at the kill: what earlier faults (or timing) left.
     #[serde(deserialize_with = "opt_f64")]
-    pub recover_s: Option<f64>,
+    pub deviation_at_kill_m: Option<f64>,
+    /// Largest `|xi_run - xi_nominal|` over the window.
+    #[serde(deserialize_with = "opt_f64")]
+    pub max_deviation_m: Option<f64>,
+    /// Largest angle between the thrust axes `R e3` of the run and of the nominal over the
+    /// window.
+    #[serde(deserialize_with = "opt_f64")]
+    pub max_tilt_deviation_deg: Option<f64>,
+    /// Simulated time from the kill until the deviation is within `rejoin_band_m` for the rest
+    /// of the window (0 if it never left the band); `None` if it is outside at the window's end.
+    #[serde(deserialize_with = "opt_f64")]
+    pub rejoin_s: Option<f64>,
+    /// The band of `rejoin_s`: `max(5 mm, 2 x baseline_deviation_m)`: the run's own timing
+    /// noise with room to spare, never tighter than 5 mm.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub rejoin_band_m: f64,
 }
 
 /// The `latency` block of `summary.json`: `{<process>: {<metric>: figures}}`,

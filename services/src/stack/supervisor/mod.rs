@@ -10,8 +10,12 @@
 //! stopped, the run directory is written as far as it can be
 //! (`summary.json` says where the flight diverged or crashed) and the
 //! command exits 3 or 4 with one line saying so.
+//!
+//! After the flight, the report measures it against its nominal: the same
+//! configuration flown by `uav-stack sim` ([`nominal`]).
 
 pub mod faults;
+pub mod nominal;
 mod summary;
 
 use std::io::{IsTerminal, Write};
@@ -22,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use uav_config::Config;
 use uav_msgs::{PlantSaved, PositionSaved, event};
-use uav_report::run_files::{self, Crashed, CrashedAt, Diverged, DivergedAt};
+use uav_report::run_files::{self, Crashed, CrashedAt, Diverged, DivergedAt, TruthRow};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::run_root::{self, LockError, RunLock};
@@ -585,9 +589,9 @@ fn fly(
     }
 }
 
-/// The run's report after the flight: faults, `summary.json` (with
-/// `diverged` and `crashed`: null or where the flight ended), latency,
-/// plots; returns the terminal text.
+/// The run's report after the flight: the nominal flight and the faults
+/// measured against it, `summary.json` (with `diverged` and `crashed`: null
+/// or where the flight ended), latency, plots; returns the terminal text.
 #[allow(clippy::too_many_arguments)]
 fn write_report(
     config: &Config,
@@ -600,14 +604,13 @@ fn write_report(
     t0_ns: u64,
     ended: Ended,
 ) -> Result<String, CommandError> {
-    let truth = faults::read_truth(&dir.join("truth.csv"))
+    let truth = TruthRow::read_all(&dir.join("truth.csv"))
         .map_err(|e| CommandError::Failed(e.to_string()))?;
-    let faults = faults::analyse(
-        &recorded.events,
-        &truth,
-        t0_ns,
-        uav_math::sim::SETTLE_BAND_M,
-    );
+    // The nominal as far as the flight went, by tick (a plant resumed at its saved tick flies
+    // fewer simulated seconds than the wall clock saw).
+    let last_tick = truth.iter().map(|r| r.tick).max().unwrap_or(0);
+    let nominal = nominal::nominal_flight(config, last_tick);
+    let analysis = faults::analyse(&recorded.events, &truth, &nominal, t0_ns);
     let mut summary = summary::summary(
         config,
         opts,
@@ -617,7 +620,7 @@ fn write_report(
         recorded,
         flight.wall_s,
         flight.restarts,
-        &faults,
+        &analysis,
     )?;
     summary.diverged = ended.diverged;
     summary.crashed = ended.crashed;

@@ -66,7 +66,7 @@ pub(super) fn summary(
     rec: &RecorderStats,
     wall_s: f64,
     restarts: usize,
-    faults: &[faults::FaultReport],
+    analysis: &faults::Analysis,
 ) -> Result<Summary, CommandError> {
     let last = rec
         .last_truth
@@ -128,7 +128,8 @@ pub(super) fn summary(
         restarts: restarts as u64,
         realtime_refused,
         kills: opts.kills.clone(),
-        faults: faults.to_vec(),
+        faults: analysis.faults.clone(),
+        baseline_deviation_m: analysis.baseline_deviation_m,
         recorder: rec.counts,
         config: SummaryConfig {
             eps: config.attitude.eps,
@@ -140,6 +141,72 @@ pub(super) fn summary(
         latency: Default::default(),
         plots: Vec::new(),
     })
+}
+
+/// A length for the terminal: millimetres under a metre, else metres.
+fn length(m: f64) -> String {
+    if m.abs() < 1.0 {
+        format!("{:.1} mm", m * 1e3)
+    } else {
+        format!("{m:.3} m")
+    }
+}
+
+fn or_na(v: Option<f64>, show: impl Fn(f64) -> String) -> String {
+    v.map_or("n/a".into(), show)
+}
+
+/// One line: the baseline deviation from the nominal flight and what the faults cost (each
+/// fault for up to three, else the worst and the count rejoined).
+fn deviation_line(s: &Summary) -> String {
+    let baseline = or_na(s.baseline_deviation_m, length);
+    let mut line = format!("  deviation from the nominal flight: baseline {baseline}");
+    if let Some(band) = s.faults.first().map(|f| f.rejoin_band_m) {
+        let cost = |f: &run_files::FaultReport| {
+            format!(
+                "{} / {}",
+                or_na(f.max_deviation_m, length),
+                or_na(f.max_tilt_deviation_deg, |d| format!("{d:.2} deg"))
+            )
+        };
+        let rejoined =
+            |f: &run_files::FaultReport| or_na(f.rejoin_s, |t| format!("rejoined after {t:.2} s"));
+        line.push_str(&format!("; faults (rejoin band {}): ", length(band)));
+        if s.faults.len() <= 3 {
+            let each: Vec<String> = s
+                .faults
+                .iter()
+                .map(|f| {
+                    let rejoin = match f.rejoin_s {
+                        Some(_) => rejoined(f),
+                        None => "not rejoined".into(),
+                    };
+                    format!("{}@{:.2} s {}, {rejoin}", f.process, f.kill_sim_s, cost(f))
+                })
+                .collect();
+            line.push_str(&each.join("; "));
+        } else {
+            let worst = s.faults.iter().max_by(|a, b| {
+                let d = |f: &run_files::FaultReport| f.max_deviation_m.unwrap_or(f64::NEG_INFINITY);
+                d(a).total_cmp(&d(b))
+            });
+            let back: Vec<f64> = s.faults.iter().filter_map(|f| f.rejoin_s).collect();
+            if let Some(w) = worst {
+                line.push_str(&format!(
+                    "largest {} ({}@{:.2} s); ",
+                    cost(w),
+                    w.process,
+                    w.kill_sim_s
+                ));
+            }
+            line.push_str(&format!("{} of {} rejoined", back.len(), s.faults.len()));
+            if let Some(slowest) = back.iter().copied().reduce(f64::max) {
+                line.push_str(&format!(", the slowest after {slowest:.2} s"));
+            }
+        }
+    }
+    line.push('\n');
+    line
 }
 
 pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
@@ -168,6 +235,7 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
     if let Some(c) = &s.crashed {
         out.push_str(&format!("  flight ended: {}\n", c.message));
     }
+    out.push_str(&deviation_line(s));
     for p in &s.processes {
         // pid and cycles unpadded: the line as it has always been printed (the widths this
         // format once had were never applied to the JSON values it printed).
@@ -226,9 +294,9 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use uav_report::run_files::Crashed;
+    use uav_report::run_files::{Crashed, FaultReport};
 
-    fn summary() -> Summary {
+    fn summary(faults: Vec<FaultReport>, baseline_deviation_m: Option<f64>) -> Summary {
         Summary {
             run_id: "r".into(),
             mode: RunMode::Realtime,
@@ -243,7 +311,7 @@ mod tests {
             restarts: 0,
             realtime_refused: Vec::new(),
             kills: Vec::new(),
-            faults: Vec::new(),
+            faults,
             recorder: Default::default(),
             config: SummaryConfig {
                 eps: 0.1,
@@ -252,14 +320,88 @@ mod tests {
             },
             diverged: None,
             crashed: None,
+            baseline_deviation_m,
             latency: Default::default(),
             plots: Vec::new(),
         }
     }
 
+    fn fault(process: &str, at_s: f64, dev_m: f64, rejoin_s: Option<f64>) -> FaultReport {
+        FaultReport {
+            process: process.into(),
+            kill_at_s: at_s,
+            external: false,
+            kill_tick: (at_s * 4000.0) as u64,
+            kill_sim_s: at_s,
+            window_sim_s: 1.0,
+            detect_ms: None,
+            exit_seen_ms: None,
+            restart_ms: None,
+            back_ms: None,
+            failsafe: true,
+            max_tilt_deg: 1.0,
+            deviation_at_kill_m: Some(0.0),
+            max_deviation_m: Some(dev_m),
+            max_tilt_deviation_deg: Some(1.5),
+            rejoin_s,
+            rejoin_band_m: 0.05,
+        }
+    }
+
+    fn line_of(s: &Summary) -> String {
+        let text = summary_text(s, Path::new("/run"));
+        let lines: Vec<&str> = text.lines().filter(|l| l.contains("nominal")).collect();
+        assert_eq!(lines.len(), 1, "one line: {text}");
+        lines[0].to_string()
+    }
+
+    #[test]
+    fn the_terminal_says_the_baseline_and_each_faults_cost_in_one_line() {
+        assert_eq!(
+            line_of(&summary(Vec::new(), Some(0.0031))),
+            "  deviation from the nominal flight: baseline 3.1 mm"
+        );
+        assert_eq!(
+            line_of(&summary(Vec::new(), None)),
+            "  deviation from the nominal flight: baseline n/a"
+        );
+        let two = summary(
+            vec![
+                fault("position", 6.0, 0.0123, Some(0.84)),
+                fault("plant", 12.0, 1.5, None),
+            ],
+            Some(0.0031),
+        );
+        assert_eq!(
+            line_of(&two),
+            "  deviation from the nominal flight: baseline 3.1 mm; faults (rejoin band 50.0 mm): \
+             position@6.00 s 12.3 mm / 1.50 deg, rejoined after 0.84 s; \
+             plant@12.00 s 1.500 m / 1.50 deg, not rejoined"
+        );
+        let many = summary(
+            (0..5)
+                .map(|i| {
+                    fault(
+                        "attitude",
+                        2.0 + f64::from(i),
+                        0.01 * f64::from(i),
+                        Some(0.1 * f64::from(i)),
+                    )
+                })
+                .chain([fault("plant", 8.0, 0.002, None)])
+                .collect(),
+            Some(0.001),
+        );
+        assert_eq!(
+            line_of(&many),
+            "  deviation from the nominal flight: baseline 1.0 mm; faults (rejoin band 50.0 mm): \
+             largest 40.0 mm / 1.50 deg (attitude@6.00 s); 5 of 6 rejoined, the slowest after 0.40 s"
+        );
+    }
+
     #[test]
     fn a_crash_is_one_line_of_the_terminal_report() {
-        let mut s = summary();
+        let mut s = summary(Vec::new(), Some(0.0));
         s.crashed = Some(Crashed {
             message: "crashed at t = 12.345 s: hit the ground at 3.25 m/s".into(),
             at: None,
