@@ -14,6 +14,7 @@ use std::time::Duration;
 
 use nalgebra::Vector3;
 use uav_math::sim::Rates;
+use uav_math::world::Scenario;
 use uav_msgs::{
     Actuator, ActuatorTopic, AttitudeSetpoint, Event, EventTopic, Message, SetpointTopic, Topic,
     Truth, TruthTopic,
@@ -251,7 +252,11 @@ fn record(
     }
 }
 
-/// Position error of a truth sample (the set point is the origin).
-pub fn position_error_m(t: &Truth) -> f64 {
-    Vector3::from(t.pos_m).norm()
+/// Position error of a truth sample: its distance from the set point at its time (the
+/// origin without a mission).
+pub fn position_error_m(t: &Truth, scenario: &Scenario) -> f64 {
+    let set_point = scenario
+        .reference(t.t_s)
+        .map_or(Vector3::zeros(), |r| r.pos_m);
+    (Vector3::from(t.pos_m) - set_point).norm()
 }
