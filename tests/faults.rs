@@ -170,7 +170,11 @@ fn assert_windows_in_simulated_time(run: &Run, s: &Summary) {
             (start.tick, start.t_s),
             "{f:?}"
         );
-        assert_eq!(f.window_sim_s, end.t_s - start.t_s, "{f:?}");
+        // The same length, however it is rounded (ticks or times subtracted).
+        assert!(
+            (f.window_sim_s - (end.t_s - start.t_s)).abs() < 1e-9,
+            "{f:?}"
+        );
     }
 }
 

@@ -350,3 +350,115 @@ fn a_killed_plant_pauses_the_world_and_the_restarted_one_flies_every_tick_of_the
     assert_eq!(resumed.len(), 1, "{resumed:?}");
     assert!(resumed[0] > 0.0);
 }
+
+/// A square of 2 m sides in wind, 1 m up, each corner held 4 s: a kill during each
+/// segment leaves the rest of the segment and the hold to rejoin the nominal flight.
+const SQUARE_FOR_KILLS: &str = "
+[initial]
+position_m = [0.0, 0.0, 0.0]
+
+[mission]
+waypoints = [[0.0, 0.0, -1.0, 4.0], [2.0, 0.0, -1.0, 4.0], [2.0, 2.0, -1.0, 4.0], [0.0, 2.0, -1.0, 4.0]]
+speed_m_s = 1.5
+
+[wind]
+mean_m_s = [1.0, 0.5, 0.0]
+gust_m_s = 0.3
+gust_tau_s = 2.0
+drag_n_s_m = 0.1
+seed = 5
+
+[ground]
+z_m = 1.0
+";
+
+#[test]
+fn a_kill_of_each_process_during_a_segment_of_the_square_is_survived_and_costed() {
+    let _lock = realtime_lock();
+    let run = Run::new("sqk");
+    let cfg = run.config("square.toml", SQUARE_FOR_KILLS);
+    let c = Config::from_toml(SQUARE_FOR_KILLS).unwrap();
+    let legs = c.scenario().mission.unwrap().legs().to_vec();
+    // Mid-segment: 6.5 s in the first side (5.25 .. 7.75), 13 s in the second, 19.5 s in
+    // the third (simulated time; the plant's kill comes last, so until then wall time is
+    // simulated time).
+    for (k, at) in [(1, 6.5), (2, 13.0), (3, 19.5)] {
+        assert!(legs[k].start_s < at && at < legs[k].arrive_s());
+    }
+    let out = run_bounded(
+        run.run_cmd(&[
+            "--duration",
+            "25",
+            "--kill",
+            "position@6.5",
+            "--kill",
+            "attitude@13",
+            "--kill",
+            "plant@19.5",
+            "--config",
+        ])
+        .arg(&cfg),
+        LIMIT,
+    );
+    assert_success(&out, "the square with three kills");
+    run.assert_nothing_left();
+    let s = run.summary();
+    assert!(s.crashed.is_none(), "{s:?}");
+    assert_eq!(s.restarts, 3);
+    let baseline = s.baseline_deviation_m.expect("a baseline deviation");
+    assert!(baseline.is_finite() && baseline >= 0.0);
+    assert_eq!(s.faults.len(), 3, "{:?}", s.faults);
+    for (f, process) in s.faults.iter().zip(["position", "attitude", "plant"]) {
+        assert_eq!(f.process, process);
+        assert!(f.detect_ms.is_some() && f.restart_ms.is_some(), "{f:?}");
+        let deviation = f.max_deviation_m.expect("a deviation from the nominal");
+        assert!(deviation.is_finite() && deviation >= f.deviation_at_kill_m.unwrap());
+        assert!(f.max_tilt_deviation_deg.unwrap().is_finite());
+        assert_eq!(f.rejoin_band_m, (2.0 * baseline).max(0.005));
+        assert!(
+            f.rejoin_s.is_some(),
+            "{process} never rejoined the nominal flight: {f:?}"
+        );
+    }
+    // The report says it too (the figures themselves belong to the host and the bench).
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("deviation from the nominal flight: baseline"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn a_crash_ends_the_stack_with_status_4_and_no_restart_in_both_modes() {
+    let _lock = realtime_lock();
+    for mode in ["lockstep", "realtime"] {
+        let run = Run::new(&format!("cr{}", &mode[..1]));
+        let cfg = run.config(
+            "crash.toml",
+            "[initial]\nposition_m = [0.0, 0.0, 0.5]\nvelocity_m_s = [0.0, 0.0, 3.0]\n\
+             [ground]\nz_m = 1.0\ntouchdown_speed_m_s = 1.0\n",
+        );
+        let out = run_bounded(
+            run.run_cmd(&["--mode", mode, "--duration", "5", "--config"])
+                .arg(&cfg),
+            LIMIT,
+        );
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(4), "{mode}: {stderr}");
+        assert!(stderr.contains("crashed at t = "), "{mode}: {stderr}");
+        run.assert_nothing_left();
+        let s = run.summary();
+        assert_eq!(s.restarts, 0, "{mode}");
+        let at = s
+            .crashed
+            .expect("summary.json says crashed")
+            .at
+            .expect("from the event");
+        if mode == "lockstep" {
+            // The same contact as sim's: the tick and the descent speed, to the bit.
+            let c = Config::load(Some(&cfg)).unwrap();
+            let expected = fly(&c, 5.0).crashed.expect("sim crashes");
+            assert_eq!((at.tick, at.speed_m_s), (expected.tick, expected.speed_m_s));
+        }
+    }
+}

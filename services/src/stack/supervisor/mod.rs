@@ -487,7 +487,12 @@ fn divergence_of(
 /// Where and how fast a crashed flight hit the ground: its one line, and the
 /// `crashed` block of `summary.json`. From the plant's `crashed` event; if
 /// that was lost, from the last line of the plant's log.
-fn crash_of(rec: &RecorderStats, rates: &uav_math::sim::Rates, dir: &Path) -> (String, Crashed) {
+fn crash_of(
+    rec: &RecorderStats,
+    rates: &uav_math::sim::Rates,
+    touchdown_m_s: f64,
+    dir: &Path,
+) -> (String, Crashed) {
     let event = rec
         .events
         .iter()
@@ -499,10 +504,14 @@ fn crash_of(rec: &RecorderStats, rates: &uav_math::sim::Rates, dir: &Path) -> (S
                 tick: e.header.tick,
                 speed_m_s: e.value,
             };
-            let message = format!(
-                "crashed at t = {:.3} s: hit the ground at {:.2} m/s",
-                at.t_s, at.speed_m_s
-            );
+            // The line `sim` prints, from the event (at the contact's tick).
+            let message = uav_math::ground::Crash {
+                t_s: at.t_s,
+                tick: at.tick,
+                speed_m_s: at.speed_m_s,
+                limit_m_s: touchdown_m_s,
+            }
+            .to_string();
             (
                 message.clone(),
                 Crashed {
@@ -584,7 +593,8 @@ fn fly(
             Err(CommandError::Diverged { message, report })
         }
         Ok(Ending::Crashed) => {
-            let (message, block) = crash_of(&recorded, &rates, dir);
+            let (message, block) =
+                crash_of(&recorded, &rates, config.ground.touchdown_speed_m_s, dir);
             let report = or_said(report(Ended {
                 diverged: None,
                 crashed: Some(block),
@@ -868,14 +878,15 @@ mod tests {
         };
         let dir = std::env::temp_dir().join(format!("uav-crash-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let (message, block) = crash_of(&recorded(vec![landed, crash]), &rates, &dir);
+        let (message, block) = crash_of(&recorded(vec![landed, crash]), &rates, 1.0, &dir);
         let at = block.at.expect("from the event");
         assert_eq!(at.tick, 49_380);
         assert_eq!(at.t_s, rates.tick_time_s(49_380));
         assert_eq!(at.speed_m_s, 3.25);
         assert_eq!(
             message,
-            "crashed at t = 12.345 s: hit the ground at 3.25 m/s"
+            "crashed at t = 12.3450 s: touched the ground descending at 3.250 m/s \
+             (ground.touchdown_speed_m_s = 1)"
         );
         assert_eq!(block.message, message);
         // The event lost: the plant's last line, and no numbers.
@@ -884,7 +895,7 @@ mod tests {
             "started\nplant: crashed (its own words)\n\n",
         )
         .unwrap();
-        let (message, block) = crash_of(&recorded(vec![landed]), &rates, &dir);
+        let (message, block) = crash_of(&recorded(vec![landed]), &rates, 1.0, &dir);
         assert_eq!(message, "plant: crashed (its own words)");
         assert_eq!(block.at, None);
         let _ = std::fs::remove_dir_all(&dir);
