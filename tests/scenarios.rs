@@ -420,6 +420,24 @@ fn a_kill_of_each_process_during_a_segment_of_the_square_is_survived_and_costed(
             "{process} never rejoined the nominal flight: {f:?}"
         );
     }
+    // deviation.csv holds what the figures were taken from: each fault's largest deviation is
+    // the largest row of its window, and the plot marks the kills.
+    let dev = uav_report::run_files::DeviationRow::read_all(&run.out("deviation.csv")).unwrap();
+    assert_eq!(dev.len(), Csv::read(&run.out("truth.csv")).rows.len());
+    for (i, f) in s.faults.iter().enumerate() {
+        let end = s.faults.get(i + 1).map_or(u64::MAX, |n| n.kill_tick);
+        let largest = dev
+            .iter()
+            .filter(|r| r.tick >= f.kill_tick && r.tick <= end)
+            .map(|r| r.deviation_m)
+            .fold(0.0, f64::max);
+        assert_eq!(largest, f.max_deviation_m.unwrap(), "{f:?}");
+    }
+    assert!(
+        s.plots.iter().any(|p| p == "deviation.png"),
+        "{:?}",
+        s.plots
+    );
     // The report says it too (the figures themselves belong to the host and the bench).
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(

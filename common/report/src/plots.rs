@@ -13,6 +13,8 @@
 //!   the log `1/(1-p)` axis (labels 0 %, 90 %, 99 %, 99.9 %, ...), y the value in µs (log axis, so
 //!   that sub-microsecond and millisecond curves fit on one chart); one curve per histogram.
 //! * [`flight_plot`]: position x, y, z, tilt and thrust against time from a `truth.csv`.
+//! * [`deviation_plot`]: a run's deviation from its nominal flight (position and thrust axis)
+//!   against simulated time, each kill marked.
 //! * [`run_plots`]: every plot of a run directory (a percentile chart per metric with every
 //!   process's curve, and the flight).
 
@@ -444,6 +446,75 @@ impl Render for FlightChart<'_> {
 pub fn flight_plot(truth_csv: &Path, out: &Path) -> io::Result<()> {
     let f = read_flight(truth_csv)?;
     render_to(out, &FlightChart(&f))
+}
+
+/// A run's deviation from the nominal and its kills (simulated time, process).
+struct DeviationChart<'a> {
+    rows: &'a [run_files::DeviationRow],
+    kills: &'a [(f64, String)],
+}
+
+impl Render for DeviationChart<'_> {
+    fn render<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> io::Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        area.fill(&WHITE).map_err(err)?;
+        let area = area
+            .titled("deviation from the nominal flight", ("sans-serif", 22))
+            .map_err(err)?;
+        let t: Vec<f64> = self.rows.iter().map(|r| r.t_s).collect();
+        let (t0, t1) = range(&[&t]);
+        let mm: Vec<f64> = self.rows.iter().map(|r| r.deviation_m * 1e3).collect();
+        let deg: Vec<f64> = self.rows.iter().map(|r| r.tilt_deviation_deg).collect();
+        for (panel, (ylabel, ys)) in area
+            .split_evenly((2, 1))
+            .iter()
+            .zip([("position (mm)", &mm), ("thrust axis (deg)", &deg)])
+        {
+            let (_, y1) = range(&[ys]);
+            let mut chart = ChartBuilder::on(panel)
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(70)
+                .build_cartesian_2d(t0..t1, 0.0..y1.max(1e-6))
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("simulated t (s)")
+                .y_desc(ylabel)
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(LineSeries::new(
+                    t.iter().copied().zip(ys.iter().copied()),
+                    PALETTE[0].stroke_width(1),
+                ))
+                .map_err(err)?;
+            for (at, process) in self.kills {
+                let c = PALETTE[1];
+                chart
+                    .draw_series(LineSeries::new([(*at, 0.0), (*at, y1)], c.stroke_width(1)))
+                    .map_err(err)?;
+                chart
+                    .draw_series([Text::new(
+                        format!("kill {process}"),
+                        (*at, y1 * 0.95),
+                        ("sans-serif", 12),
+                    )])
+                    .map_err(err)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Writes the deviation plot of `deviation_csv` ([`run_files::DEVIATION_COLUMNS`]) to `out`
+/// (`.png` or `.svg`), each kill (simulated time, process) marked by a vertical line.
+pub fn deviation_plot(deviation_csv: &Path, kills: &[(f64, String)], out: &Path) -> io::Result<()> {
+    let rows = run_files::DeviationRow::read_all(deviation_csv)?;
+    render_to(out, &DeviationChart { rows: &rows, kills })
 }
 
 /// Every plot of a run directory, as PNG and SVG: `latency.<metric>.png|svg` for each metric

@@ -494,6 +494,11 @@ rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz";
 pub const ACTUATOR_COLUMNS: &str =
     "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,setpoint_tick,setpoint_failsafe";
 
+/// Columns of `deviation.csv` (a real-time run): each truth row's distance from the nominal
+/// flight at the same tick (`deviation_m`) and the angle between the two thrust axes
+/// (`tilt_deviation_deg`), in simulated time.
+pub const DEVIATION_COLUMNS: &str = "t,tick,deviation_m,tilt_deviation_deg";
+
 /// Columns of `events.csv`: `t` in seconds since the stack's time origin.
 pub const EVENT_COLUMNS: &str = "t,wall_ns,tick,source,kind,subject,value";
 
@@ -758,6 +763,28 @@ impl ActuatorRow {
                 torque_nm: r.f64s(["taux", "tauy", "tauz"])?,
                 setpoint_tick: r.get("setpoint_tick")?,
                 setpoint_failsafe: r.get::<u64>("setpoint_failsafe")? == 1,
+            })
+        })
+    }
+}
+
+/// A row of `deviation.csv` ([`DEVIATION_COLUMNS`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviationRow {
+    pub t_s: f64,
+    pub tick: u64,
+    pub deviation_m: f64,
+    pub tilt_deviation_deg: f64,
+}
+
+impl DeviationRow {
+    pub fn read_all(path: &Path) -> Result<Vec<DeviationRow>, RunFileError> {
+        Csv::read(path)?.typed(|r| {
+            Ok(DeviationRow {
+                t_s: r.get("t")?,
+                tick: r.get("tick")?,
+                deviation_m: r.get("deviation_m")?,
+                tilt_deviation_deg: r.get("tilt_deviation_deg")?,
             })
         })
     }

@@ -626,6 +626,7 @@ fn write_report(
     let last_tick = truth.iter().map(|r| r.tick).max().unwrap_or(0);
     let nominal = nominal::nominal_flight(config, last_tick);
     let analysis = faults::analyse(&recorded.events, &truth, &nominal, t0_ns);
+    let deviation_plots = write_deviation(dir, &truth, &nominal, &analysis.faults)?;
     let mut summary = summary::summary(
         config,
         opts,
@@ -646,7 +647,9 @@ fn write_report(
         dir.display()
     )))?;
     summary.latency = latency;
-    let plots = uav_report::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
+    let mut plots =
+        uav_report::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
+    plots.extend(deviation_plots);
     summary.plots = plots
         .iter()
         .map(|p| {
@@ -659,6 +662,40 @@ fn write_report(
     run_files::write_json(&path, &summary)
         .map_err(io_context(format!("cannot write {}", path.display())))?;
     Ok(summary::summary_text(&summary, dir))
+}
+
+/// `deviation.csv` (each truth row against the nominal row of its tick) and its plot with the
+/// kills marked; returns the plots written.
+fn write_deviation(
+    dir: &Path,
+    truth: &[TruthRow],
+    nominal: &[nominal::Pose],
+    faults: &[run_files::FaultReport],
+) -> Result<Vec<PathBuf>, CommandError> {
+    let run: Vec<nominal::Pose> = truth.iter().map(nominal::Pose::of_truth).collect();
+    let mut text = format!("{}\n", run_files::DEVIATION_COLUMNS);
+    for (row, dev) in truth.iter().zip(nominal::deviations(&run, nominal)) {
+        if let Some(d) = dev {
+            text.push_str(&format!(
+                "{:e},{},{:e},{:e}\n",
+                row.t_s, row.tick, d.pos_m, d.tilt_deg
+            ));
+        }
+    }
+    let csv = dir.join("deviation.csv");
+    std::fs::write(&csv, text).map_err(io_context(format!("cannot write {}", csv.display())))?;
+    let kills: Vec<(f64, String)> = faults
+        .iter()
+        .map(|f| (f.kill_sim_s, f.process.clone()))
+        .collect();
+    let mut out = Vec::new();
+    for ext in ["png", "svg"] {
+        let p = dir.join(format!("deviation.{ext}"));
+        uav_report::plots::deviation_plot(&csv, &kills, &p)
+            .map_err(io_context(format!("cannot draw {}", p.display())))?;
+        out.push(p);
+    }
+    Ok(out)
 }
 
 /// The monitoring loop: sends the scheduled kills, sees processes exit,
