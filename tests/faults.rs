@@ -384,6 +384,26 @@ fn the_position_loop_restarts_bumpless_from_its_saved_virtual_states() {
             .any(|r| r[events.col("kind")] == "resumed_from_saved"
                 && r[events.col("source")] == "position")
     );
+    // While the position loop was dead the attitude loop flew its failsafe setpoint: those
+    // commands say so, name no setpoint, and stay out of the plant's end_to_end_camera
+    // (every applied command is in end_to_end_imu; only those from a position-loop setpoint
+    // are in end_to_end_camera).
+    let actuator = uav_report::run_files::ActuatorRow::read_all(&run.out("actuator.csv")).unwrap();
+    let failsafe: Vec<_> = actuator.iter().filter(|a| a.setpoint_failsafe).collect();
+    assert!(
+        !failsafe.is_empty(),
+        "no command from the failsafe setpoint"
+    );
+    assert!(failsafe.iter().all(|a| a.setpoint_tick == 0));
+    let plant: uav_report::run_files::ProcessLatencyReport =
+        uav_report::run_files::read_json(&run.out("plant.latency.json")).unwrap();
+    let n = |metric: &str| plant.loops[0].metrics[metric].p.n;
+    let (imu, camera) = (n("end_to_end_imu"), n("end_to_end_camera"));
+    assert!(
+        imu > camera && imu - camera <= failsafe.len() as u64,
+        "applied commands {imu}, from a position-loop setpoint {camera}, from the failsafe {}",
+        failsafe.len()
+    );
 }
 
 #[test]
