@@ -109,6 +109,78 @@ mod tests {
         }
     }
 
+    fn good_imu() -> Imu {
+        Imu {
+            r: uav_math::so3::to_row_major(&uav_math::so3::exp(&nalgebra::Vector3::new(
+                0.3, -0.2, 1.0,
+            ))),
+            omega_rad_s: [1.0, -2.0, 0.5],
+            ..Imu::default()
+        }
+    }
+
+    #[test]
+    fn a_good_imu_sample_passes_and_each_corruption_is_rejected() {
+        assert!(imu(&good_imu()));
+        let corrupt: [fn(&mut Imu); 7] = [
+            |m| m.r[2] = f64::NAN,
+            |m| m.r[4] *= 1.01,
+            |m| m.r = [-1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            |m| m.r = [0.0; 9],
+            |m| m.omega_rad_s[0] = f64::NAN,
+            |m| m.omega_rad_s[2] = f64::INFINITY,
+            |m| m.omega_rad_s[1] = 2.0 * MAX_RATE_RAD_S,
+        ];
+        for c in corrupt {
+            let mut m = good_imu();
+            c(&mut m);
+            assert!(!imu(&m), "{m:?}");
+        }
+    }
+
+    #[test]
+    fn a_good_camera_sample_passes_and_each_corruption_is_rejected() {
+        let good = Camera {
+            pos_m: [1.0, -2.0, 0.5],
+            ..Camera::default()
+        };
+        assert!(camera(&good));
+        for bad in [
+            [f64::NAN, 0.0, 0.0],
+            [0.0, f64::NEG_INFINITY, 0.0],
+            [0.0, 0.0, 2.0 * MAX_POSITION_M],
+        ] {
+            assert!(!camera(&Camera { pos_m: bad, ..good }), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn noisy_sensors_of_a_scenario_are_never_rejected() {
+        // The scenario's noise (a random rotation of R, gyro noise and bias, camera noise) is
+        // what a real sensor reports: the validators must let it through.
+        let text = "[sensors]\ngyro_noise_rad_s = 0.05\ngyro_bias_rad_s = [0.02, -0.01, 0.0]\n\
+                    attitude_noise_rad = 0.02\ncamera_noise_m = 0.1\ncamera_dropout = 0.3\n";
+        let config = uav_config::Config::from_toml(text).unwrap();
+        let world = uav_math::world::World::new(config.vehicle(), config.scenario());
+        let mut state = world.start(config.initial_state());
+        state.body.r = uav_math::so3::exp(&nalgebra::Vector3::new(0.4, -0.3, 2.0));
+        for tick in 0..20_000 {
+            let (r, omega) = world.imu(&state, tick);
+            let m = Imu {
+                r: uav_math::so3::to_row_major(&r),
+                omega_rad_s: omega.into(),
+                ..Imu::default()
+            };
+            assert!(imu(&m), "tick {tick}: {m:?}");
+            if let Some(pos) = world.camera(&state, tick) {
+                assert!(camera(&Camera {
+                    pos_m: pos.into(),
+                    ..Camera::default()
+                }));
+            }
+        }
+    }
+
     #[test]
     fn a_reflection_is_not_a_rotation() {
         let mut s = good_setpoint();
