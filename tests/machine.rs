@@ -146,9 +146,11 @@ fn an_ordinary_user_flies_the_default_configuration_and_is_told_what_was_refused
     assert!(err < 0.15, "final position error {err} m");
     // Each process's log has one line per real-time step.
     let mut logged = Vec::new();
-    for name in ["plant", "position", "attitude"] {
+    // Rate-monotonic priorities by default: the faster loop higher.
+    for (name, fifo) in [("plant", 50), ("attitude", 49), ("position", 48)] {
         let log = std::fs::read_to_string(out_dir.join(format!("{name}.log"))).unwrap();
-        for step in ["pin to core", "mlockall", "timer slack", "SCHED_FIFO 50"] {
+        let fifo = format!("SCHED_FIFO {fifo}");
+        for step in ["pin to core", "mlockall", "timer slack", fifo.as_str()] {
             assert!(
                 log.lines().any(|l| l.starts_with(&format!("rt: {step}"))
                     && (l.ends_with(" applied")

@@ -184,13 +184,28 @@ pub struct CoresSection {
 
 /// Real-time set-up of every process; each step is a switch, and a step the
 /// system refuses is logged in one line and the run goes on.
+/// The order of the processes' `SCHED_FIFO` priorities.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PriorityOrder {
+    /// The faster loop higher (rate-monotonic scheduling): `fifo_priority` for the fastest,
+    /// one less for each slower rate (the plant at 4 kHz above the attitude loop at 1 kHz
+    /// above the position loop at 50 Hz, by default), so the 50 Hz loop sharing a core with
+    /// the plant never delays a physics step.
+    RateMonotonic,
+    /// Every process at `fifo_priority`: on a shared core they run in turn (FIFO among equals).
+    Equal,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeSection {
     pub pin_cores: bool,
     pub mlockall: bool,
-    /// `SCHED_FIFO` priority (1-99); 0 leaves the normal scheduler.
+    /// `SCHED_FIFO` priority (1-99) of the fastest loop; 0 leaves the normal scheduler.
     pub fifo_priority: u32,
+    /// How the three processes' priorities follow from `fifo_priority`.
+    pub priority_order: PriorityOrder,
     /// `PR_SET_TIMERSLACK` in ns; 0 leaves the default.
     pub timer_slack_ns: u64,
     /// Sleep until this long before each release, then spin.
@@ -316,6 +331,7 @@ impl Default for RealtimeSection {
             pin_cores: true,
             mlockall: true,
             fifo_priority: 50,
+            priority_order: PriorityOrder::RateMonotonic,
             timer_slack_ns: 1,
             spin_us: 0,
         }
@@ -716,6 +732,18 @@ impl Config {
                 "must be 0 (off) or 1..99",
             ));
         }
+        if self.realtime.fifo_priority > 0
+            && ["plant", "position", "attitude"]
+                .iter()
+                .any(|p| self.fifo_priority_of(p) == 0)
+        {
+            return Err(ConfigError::new(
+                "realtime.fifo_priority",
+                self.realtime.fifo_priority,
+                "must be at least 3 with priority_order = \"rate-monotonic\" (the slowest of \
+                 three rates gets fifo_priority - 2), or 0 (off)",
+            ));
+        }
         if u128::from(self.realtime.spin_us) * 1000 * u128::from(a.rate_hz) >= 1_000_000_000 {
             return Err(ConfigError::new(
                 "realtime.spin_us",
@@ -764,6 +792,31 @@ impl Config {
         } else {
             1_000_000_000 / u64::from(hz)
         }
+    }
+
+    /// The loop rate of process `name` (Hz): the physics rate for the plant.
+    pub fn rate_hz(&self, name: &str) -> u32 {
+        match name {
+            "plant" => self.plant.physics_hz,
+            "position" => self.position.rate_hz,
+            _ => self.attitude.rate_hz,
+        }
+    }
+
+    /// The `SCHED_FIFO` priority of process `name` (0: the normal scheduler): `fifo_priority`
+    /// less, rate-monotonically, the number of distinct faster rates.
+    pub fn fifo_priority_of(&self, name: &str) -> u32 {
+        let rt = &self.realtime;
+        if rt.fifo_priority == 0 || rt.priority_order == PriorityOrder::Equal {
+            return rt.fifo_priority;
+        }
+        let mine = self.rate_hz(name);
+        let faster: std::collections::BTreeSet<u32> = ["plant", "position", "attitude"]
+            .iter()
+            .map(|p| self.rate_hz(p))
+            .filter(|hz| *hz > mine)
+            .collect();
+        rt.fifo_priority.saturating_sub(faster.len() as u32)
     }
 
     /// The test overrun of loop `name`: `(busy-wait ns, every n cycles)`.
@@ -953,6 +1006,27 @@ mod tests {
             e.rule
                 .contains("shorter than the loop's period (2000 us at `position.rate_hz` = 500)"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn priorities_are_rate_monotonic_by_default_and_equal_on_request() {
+        let c = Config::default();
+        let of = |c: &Config| ["plant", "attitude", "position"].map(|p| c.fifo_priority_of(p));
+        assert_eq!(of(&c), [50, 49, 48]);
+        let equal = Config::from_toml("[realtime]\npriority_order = \"equal\"").unwrap();
+        assert_eq!(of(&equal), [50, 50, 50]);
+        let off = Config::from_toml("[realtime]\nfifo_priority = 0").unwrap();
+        assert_eq!(of(&off), [0, 0, 0]);
+        // Equal rates share a priority.
+        let same = Config::from_toml("[plant]\nphysics_hz = 1000\nimu_hz = 1000\ntruth_hz = 200\n")
+            .unwrap();
+        assert_eq!(of(&same), [50, 50, 49]);
+        let e = Config::from_toml("[realtime]\nfifo_priority = 2").unwrap_err();
+        assert_eq!(e.key, "realtime.fifo_priority");
+        assert!(e.rule.contains("at least 3"), "{e}");
+        assert!(
+            Config::from_toml("[realtime]\nfifo_priority = 2\npriority_order = \"equal\"").is_ok()
         );
     }
 

@@ -96,7 +96,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     let request = RtRequest {
         core: rt.pin_cores.then(|| core_of(&config, name)),
         mlockall: rt.mlockall,
-        fifo_priority: (rt.fifo_priority > 0).then_some(rt.fifo_priority as i32),
+        fifo_priority: Some(config.fifo_priority_of(name) as i32).filter(|p| *p > 0),
         timer_slack_ns: (rt.timer_slack_ns > 0).then_some(rt.timer_slack_ns),
     };
     let rt_lines = apply_and_log(&request)
