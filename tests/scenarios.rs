@@ -410,7 +410,19 @@ fn a_kill_of_each_process_during_a_segment_of_the_square_is_survived_and_costed(
     assert_eq!(s.faults.len(), 3, "{:?}", s.faults);
     for (f, process) in s.faults.iter().zip(["position", "attitude", "plant"]) {
         assert_eq!(f.process, process);
-        assert!(f.detect_ms.is_some() && f.restart_ms.is_some(), "{f:?}");
+        assert!(f.restart_ms.is_some(), "{f:?}");
+        if f.detect_ms.is_none() {
+            // Only a restart quicker than the consumer's timeout goes unseen: the restarted
+            // position loop published before the attitude loop found its setpoint stale.
+            assert_eq!(process, "position", "{f:?}");
+            let published = Csv::read(&run.out("setpoint.csv")).u64s("publish_ns");
+            let longest_gap_ms =
+                published.windows(2).map(|w| w[1] - w[0]).max().unwrap() as f64 * 1e-6;
+            assert!(
+                longest_gap_ms < c.attitude.setpoint_timeout_ms + 1.0,
+                "a {longest_gap_ms} ms gap in the setpoints went undetected: {f:?}"
+            );
+        }
         let deviation = f.max_deviation_m.expect("a deviation from the nominal");
         assert!(deviation.is_finite() && deviation >= f.deviation_at_kill_m.unwrap());
         assert!(f.max_tilt_deviation_deg.unwrap().is_finite());
