@@ -3,6 +3,7 @@
 //! `uav-config` and `uav-report`.
 
 pub mod clock;
+pub mod heartbeat;
 pub mod ipc;
 pub mod latency;
 pub mod periodic;

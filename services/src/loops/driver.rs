@@ -13,6 +13,13 @@
 //! next step (the lockstep handoff), then computes and publishes the same way. Whatever ends the
 //! loop (a stop, the end of the flight, an error, a divergence), the statistics and the
 //! latency files are written.
+//!
+//! **Heartbeat.** The driver beats the process's heartbeat ([`heartbeat::beat`]) after every
+//! return of its wait: each timer release (late ones too), each producer event, and every
+//! [`WAIT_SLICE`] of a wait for an event that does not come; lockstep waits beat in
+//! [`crate::loops::lockstep_wait::wait_for`]. So a loop that is slow, or that rightly waits for a
+//! dead producer, keeps beating; only one that makes no progress at all stops. When the loop
+//! ends it says so ([`heartbeat::stopping`]) before writing its files.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -20,6 +27,7 @@ use std::time::Duration;
 use uav_config::Trigger;
 use uav_msgs::{Header, Topic};
 use uav_runtime::clock::now_ns;
+use uav_runtime::heartbeat;
 use uav_runtime::ipc::{IpcError, Listener};
 use uav_runtime::latency::LoopTimer;
 use uav_runtime::periodic::{Periodic, Release};
@@ -28,7 +36,7 @@ use uav_runtime::shutdown::stop_requested;
 use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::freshness::{Freshness, Input};
-use crate::loops::process::{Mode, Overrun, ProcessStats, Started, write_timing};
+use crate::loops::process::{Mode, Overrun, ProcessStats, Started, WAIT_SLICE, write_timing};
 
 /// Wake-ups of an event-triggered loop (a topic's [`Listener`], or a fake in tests).
 pub trait Wake {
@@ -199,6 +207,7 @@ impl Driver {
     pub fn run(mut self, process: &mut impl Process) -> Result<(), CommandError> {
         let started_ns = now_ns();
         let ended = self.run_loop(process);
+        heartbeat::stopping();
         for (input, n) in process.rejected() {
             self.stats.rejected.insert(input.to_string(), n);
         }
@@ -226,13 +235,14 @@ impl Driver {
                 }
                 Schedule::Timer(periodic) => {
                     let r = periodic.wait();
+                    heartbeat::beat();
                     io.stats.cycle(r.start_ns);
                     io.stats.skipped_releases += r.skipped;
                     io.timer.on_release(r.release_ns, r.start_ns, r.skipped);
                     io.release = Some(r);
                 }
                 Schedule::Event { wake, timeout } => {
-                    if wake.wait(*timeout)? {
+                    if wait_beating(wake.as_ref(), *timeout)? {
                         io.stats.cycle(now_ns());
                     }
                 }
@@ -242,6 +252,21 @@ impl Driver {
             }
         }
         Ok(())
+    }
+}
+
+/// Waits for `wake` up to `timeout` in slices of at most [`WAIT_SLICE`], beating the heartbeat
+/// after each: however long the timeout, a loop waiting for its producer keeps beating.
+fn wait_beating(wake: &dyn Wake, timeout: Duration) -> Result<bool, IpcError> {
+    let mut left = timeout;
+    loop {
+        let slice = left.min(WAIT_SLICE);
+        let woken = wake.wait(slice)?;
+        heartbeat::beat();
+        left = left.saturating_sub(slice);
+        if woken || left.is_zero() || stop_requested() {
+            return Ok(woken);
+        }
     }
 }
 

@@ -3,6 +3,7 @@
 //! before the wait began.
 
 use uav_msgs::Topic;
+use uav_runtime::heartbeat;
 use uav_runtime::ipc::{IpcError, Listener, Publisher, Subscriber};
 use uav_runtime::shutdown::stop_requested;
 
@@ -24,7 +25,8 @@ impl<T: Topic> Reconnect for Publisher<T> {
 /// caller's own `publishers` hand their last sample to consumers that
 /// connected late (iceoryx2 delivers history only on a send or an explicit
 /// connection update), so a process that starts late never deadlocks a
-/// lockstep stack.
+/// lockstep stack. Every wake-up (at least every [`WAIT_SLICE`]) beats the
+/// heartbeat: waiting for one's turn is not a hang.
 pub fn wait_for<T: Topic>(
     sub: &mut Subscriber<T>,
     listener: &Listener<T>,
@@ -32,6 +34,7 @@ pub fn wait_for<T: Topic>(
     publishers: &[&dyn Reconnect],
 ) -> Result<Option<T::Msg>, IpcError> {
     loop {
+        heartbeat::beat();
         if let Some(m) = sub.latest()?
             && accept(&m)
         {

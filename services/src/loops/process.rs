@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use uav_config::Config;
 use uav_report::run_files;
 use uav_runtime::clock::now_ns;
+use uav_runtime::heartbeat::{self, Heartbeat};
 use uav_runtime::ipc::Ipc;
 use uav_runtime::rt::{RtRequest, apply_and_log};
 use uav_runtime::run_root::{LockError, RunLock};
@@ -75,7 +76,8 @@ fn core_of(config: &Config, name: &str) -> usize {
 
 /// Start-up common to every process, in this order: config (status 2 on a
 /// violation), stop handler, die with the supervisor, real-time set-up
-/// (each refused step logged in one line), iceoryx2 node.
+/// (each refused step logged in one line), iceoryx2 node, heartbeat (installed here, beaten
+/// first by the loop: start-up is never judged a hang).
 pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandError> {
     let config = Config::load(args.config.as_deref())?;
     install_stop_handler();
@@ -104,6 +106,10 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         .map(|o| format!("{name}: {o}"))
         .collect();
     let ipc = Ipc::new(&args.run_id, name)?;
+    // The watchdog's view of this process: beaten by the driver from its first cycle on.
+    let hb = Heartbeat::open_or_create(&args.run_id, name)
+        .map_err(|e| CommandError::Failed(format!("{name}: {e}")))?;
+    heartbeat::install(hb);
     let t0_ns = args.t0_ns.unwrap_or_else(|| now_ns() + 500_000_000);
     Ok(Started {
         name,
@@ -115,8 +121,9 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     })
 }
 
-/// How long a lockstep wait blocks before it looks at the stop flag again.
-pub const WAIT_SLICE: Duration = Duration::from_millis(20);
+/// How long a lockstep or event wait blocks before it looks at the stop flag again and beats
+/// the heartbeat (so a loop rightly waiting for a dead producer is alive, not hung).
+pub const WAIT_SLICE: Duration = uav_runtime::heartbeat::BEAT_SLICE;
 
 /// Counts of one process's loop, written to `<out>/<name>.stats.json`: the
 /// run file [`run_files::ProcessStats`] (its fields through `Deref`), started
