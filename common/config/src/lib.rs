@@ -161,6 +161,24 @@ pub struct SupervisorSection {
     /// the run with an error.
     pub max_restarts: u32,
     pub restart_window_s: f64,
+    /// The watchdog: a process whose heartbeat has not advanced for this long (after its first
+    /// beat) is hung, SIGKILLed and restarted like a crashed one. A slow loop still beats every
+    /// cycle and a waiting one every wait slice, so only a loop making no progress at all for
+    /// this long is killed.
+    pub plant_hang_timeout_ms: f64,
+    pub position_hang_timeout_ms: f64,
+    pub attitude_hang_timeout_ms: f64,
+}
+
+impl SupervisorSection {
+    /// The hang timeout of process `name` (`plant`, `position`, `attitude`), in ms.
+    pub fn hang_timeout_ms(&self, name: &str) -> f64 {
+        match name {
+            "plant" => self.plant_hang_timeout_ms,
+            "position" => self.position_hang_timeout_ms,
+            _ => self.attitude_hang_timeout_ms,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -288,6 +306,9 @@ impl Default for SupervisorSection {
             restart_backoff_ms: 20.0,
             max_restarts: 5,
             restart_window_s: 10.0,
+            plant_hang_timeout_ms: 200.0,
+            position_hang_timeout_ms: 200.0,
+            attitude_hang_timeout_ms: 200.0,
         }
     }
 }
@@ -654,6 +675,31 @@ impl Config {
         ] {
             if !(ms.is_finite() && ms >= 0.0) {
                 return Err(ConfigError::new(key, ms, "must be a finite number >= 0"));
+            }
+        }
+        // A live loop beats at least once per period and once per wait slice: a timeout of
+        // twice the longer of them can never take a live loop for a hung one.
+        let slice_ms = uav_runtime::heartbeat::BEAT_SLICE.as_secs_f64() * 1e3;
+        for (name, hz) in [
+            ("plant", pl.physics_hz),
+            ("position", p.rate_hz),
+            ("attitude", a.rate_hz),
+        ] {
+            let key = format!("supervisor.{name}_hang_timeout_ms");
+            let ms = self.supervisor.hang_timeout_ms(name);
+            positive(&key, ms)?;
+            let period_ms = 1e3 / f64::from(hz);
+            let min_ms = 2.0 * period_ms.max(slice_ms);
+            if ms < min_ms {
+                return Err(ConfigError::new(
+                    &key,
+                    ms,
+                    format!(
+                        "must be >= {min_ms} ms: twice the longest a live {name} loop goes \
+                         without a heartbeat (its period, {period_ms} ms, or the wait slice, \
+                         {slice_ms} ms)"
+                    ),
+                ));
             }
         }
         let t = &self.testing;

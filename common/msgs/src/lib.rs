@@ -158,6 +158,8 @@ pub mod event {
     pub const RESUMED_FROM_SAVED: u32 = 7;
     pub const FRESH_START: u32 = 8;
     pub const KILL_SENT: u32 = 9;
+    /// The supervisor saw a process end: the value is its exit status (>= 0), or minus the
+    /// signal that killed it (-9 for SIGKILL).
     pub const PROCESS_EXITED: u32 = 10;
     pub const DEAD_NODE_CLEANED: u32 = 11;
     pub const RESTARTED: u32 = 12;
@@ -173,6 +175,16 @@ pub mod event {
     /// The vehicle rests on the ground (touched it slowly enough): the value
     /// is the descent speed at contact (m/s).
     pub const LANDED: u32 = 16;
+    /// The supervisor's watchdog found a process hung (its heartbeat did not advance for its
+    /// `supervisor.<name>_hang_timeout_ms`) and SIGKILLs it: the value is the time since the
+    /// heartbeat last advanced (ms, as the supervisor's 5 ms polls saw it).
+    pub const HANG_DETECTED: u32 = 17;
+    /// The supervisor stopped a process (SIGSTOP, `--freeze`): the value is the planned
+    /// duration (ms).
+    pub const FREEZE_SENT: u32 = 18;
+    /// The supervisor let a frozen process go on (SIGCONT) after its freeze: the value is
+    /// its pid.
+    pub const THAW_SENT: u32 = 19;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -208,6 +220,9 @@ pub mod event {
             DIVERGED => "diverged",
             CRASHED => "crashed",
             LANDED => "landed",
+            HANG_DETECTED => "hang_detected",
+            FREEZE_SENT => "freeze_sent",
+            THAW_SENT => "thaw_sent",
             _ => "unknown",
         }
     }

@@ -137,6 +137,8 @@ pub struct Summary {
     pub realtime_refused: Vec<String>,
     /// The kills that were scheduled (`--kill`, `--chaos`).
     pub kills: Vec<Kill>,
+    /// The freezes that were scheduled (`--freeze`, `--chaos-freezes`).
+    pub freezes: Vec<Freeze>,
     /// What each kill did.
     pub faults: Vec<FaultReport>,
     pub recorder: RecorderCounts,
@@ -273,6 +275,28 @@ pub struct Kill {
     pub at_s: f64,
 }
 
+/// One SIGSTOP to send (`--freeze NAME@TIME:DURATION`): `at_s` after the stack's time origin,
+/// and a SIGCONT `duration_s` later if the process is still alive (the watchdog kills one
+/// frozen for longer than its hang timeout).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Freeze {
+    pub process: String,
+    pub at_s: f64,
+    pub duration_s: f64,
+}
+
+/// How a fault's process ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FaultKind {
+    /// It exited by itself, with a status.
+    Exit,
+    /// A signal killed it: ours (`--kill`, `--chaos`) or someone else's.
+    Signal,
+    /// The supervisor's watchdog killed it: its heartbeat stopped for its hang timeout.
+    Hang,
+}
+
 /// What one kill did: how fast the stack saw and mended it (wall-clock times from the kill),
 /// and what it cost the flight (measured against the nominal flight at the same physics tick,
 /// over the fault's window: from the kill to the next kill or the end of the flight, in
@@ -286,6 +310,8 @@ pub struct FaultReport {
     pub kill_at_s: f64,
     /// Killed by someone else than the supervisor (`kill -9 PID`, a crash).
     pub external: bool,
+    /// `exit`, `signal` or `hang` (see [`FaultKind`]).
+    pub kind: FaultKind,
     /// The physics tick of the last truth row released at or before the kill
     /// (its `sample_ns`): where the fault's window starts.
     pub kill_tick: u64,
@@ -300,6 +326,10 @@ pub struct FaultReport {
     /// (or entering the failsafe for it).
     #[serde(deserialize_with = "opt_f64")]
     pub detect_ms: Option<f64>,
+    /// A hang: from the fault's start (our freeze, else the last heartbeat the supervisor saw)
+    /// to the watchdog's verdict and SIGKILL; `null` for other kinds.
+    #[serde(deserialize_with = "opt_f64")]
+    pub hang_detect_ms: Option<f64>,
     /// Kill to the supervisor seeing the process exit.
     #[serde(deserialize_with = "opt_f64")]
     pub exit_seen_ms: Option<f64>,

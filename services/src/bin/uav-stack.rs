@@ -73,9 +73,18 @@ enum Command {
         /// the start; repeatable.
         #[arg(long, value_name = "NAME@TIME")]
         kill: Vec<String>,
+        /// SIGSTOP process NAME TIME seconds after the start, SIGCONT it DURATION
+        /// seconds later if it is still alive (the watchdog kills one frozen for
+        /// longer than its hang timeout); repeatable, e.g. attitude@5:1.
+        #[arg(long, value_name = "NAME@TIME:DURATION")]
+        freeze: Vec<String>,
         /// N SIGKILLs of random processes at random times (real time only).
         #[arg(long, value_name = "N")]
         chaos: Option<u32>,
+        /// N freezes of 1 s of random processes at random times, among the --chaos
+        /// faults (each a hang for the watchdog).
+        #[arg(long, value_name = "N")]
+        chaos_freezes: Option<u32>,
         /// Seed of the --chaos schedule (the same seed gives the same kills).
         #[arg(long, value_name = "S", default_value_t = 1)]
         seed: u64,
@@ -122,12 +131,20 @@ fn run(cli: Cli) -> Result<String, CommandError> {
             run_id,
             timeout,
             kill,
+            freeze,
             chaos,
+            chaos_freezes,
             seed,
         } => {
-            let kills =
-                uav_services::stack::supervisor::faults::schedule(&kill, chaos, seed, duration)
-                    .map_err(|e| CommandError::Failed(e.to_string()))?;
+            let faults = uav_services::stack::supervisor::faults::schedule(
+                &kill,
+                &freeze,
+                chaos,
+                chaos_freezes,
+                seed,
+                duration,
+            )
+            .map_err(|e| CommandError::Failed(e.to_string()))?;
             uav_services::stack::supervisor::run(&RunOptions {
                 config,
                 mode,
@@ -135,7 +152,8 @@ fn run(cli: Cli) -> Result<String, CommandError> {
                 out,
                 run_id,
                 timeout_s: timeout,
-                kills,
+                kills: faults.kills,
+                freezes: faults.freezes,
             })
         }
         Command::Clean { run_id } => uav_services::stack::supervisor::clean(run_id.as_deref()),

@@ -1,12 +1,13 @@
-//! Fault injection (`--kill NAME@TIME`, `--chaos N --seed S`) and the
-//! measurement of each fault: from the events, time to detect, to restart
+//! Fault injection (`--kill NAME@TIME`, `--freeze NAME@TIME:DURATION`, `--chaos N
+//! --seed S`, `--chaos-freezes N`) and the measurement of each fault (a kill, an exit nobody
+//! announced, or a hang the watchdog found): from the events, time to detect, to restart
 //! and until the consumer sees fresh data again (wall clock); from the
 //! flight log against the nominal flight ([`super::nominal`]), what the
 //! fault cost over its window (simulated time): the largest deviation in
 //! position and in thrust axis, and when the flight rejoined the nominal.
 
 use uav_msgs::{Event, event};
-pub use uav_report::run_files::{FaultReport, Kill, TruthRow};
+pub use uav_report::run_files::{FaultKind, FaultReport, Freeze, Kill, TruthRow};
 
 use super::PROCESSES;
 use super::nominal::{self, Pose};
@@ -37,6 +38,31 @@ pub fn parse_kill(text: &str) -> Result<Kill, ScheduleError> {
     Ok(Kill {
         process: name.to_string(),
         at_s,
+    })
+}
+
+/// Parses `NAME@TIME:DURATION` (`attitude@5:1`: SIGSTOP at 5 s, SIGCONT at 6 s).
+pub fn parse_freeze(text: &str) -> Result<Freeze, ScheduleError> {
+    let refuse = |rule: String| ScheduleError(format!("--freeze {text}: {rule}"));
+    let (kill_part, duration) = text.rsplit_once(':').ok_or_else(|| {
+        refuse("expected NAME@SECONDS:SECONDS, e.g. attitude@5:1 (frozen at 5 s for 1 s)".into())
+    })?;
+    let at = parse_kill(kill_part).map_err(|e| {
+        refuse(
+            e.0.trim_start_matches(&format!("--kill {kill_part}: "))
+                .replace("NAME@SECONDS", "NAME@SECONDS:SECONDS")
+                .to_string(),
+        )
+    })?;
+    let duration_s: f64 = duration
+        .parse()
+        .ok()
+        .filter(|t: &f64| t.is_finite() && *t > 0.0)
+        .ok_or_else(|| refuse("the DURATION after `:` must be a number of seconds > 0".into()))?;
+    Ok(Freeze {
+        process: at.process,
+        at_s: at.at_s,
+        duration_s,
     })
 }
 
@@ -89,20 +115,71 @@ pub fn chaos(
 /// on its own.
 pub const CHAOS_SPACING_S: f64 = 0.5;
 
-/// The kills of a run: every `--kill`, and `--chaos N` random ones between
-/// 2 s after the start and 2 s before the end; sorted by time.
+/// How long a chaos freeze lasts: far above the default hang timeout (200 ms), so that each
+/// is a hang the watchdog must find.
+pub const CHAOS_FREEZE_S: f64 = 1.0;
+
+/// The faults to inject into a run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Schedule {
+    /// SIGKILLs, sorted by time.
+    pub kills: Vec<Kill>,
+    /// SIGSTOPs (each with its SIGCONT), sorted by time.
+    pub freezes: Vec<Freeze>,
+}
+
+/// The faults of a run: every `--kill` and `--freeze`; `--chaos N` random kills and
+/// `--chaos-freezes F` random freezes of [`CHAOS_FREEZE_S`] between 2 s after the start and 2 s
+/// before the end (with freezes, N + F faults drawn as `--chaos N+F` would draw kills, spaced
+/// by [`CHAOS_FREEZE_S`] more, and F of them, chosen by the seed, made freezes; without, the
+/// kills of `--chaos N` alone, as always); each sorted by time.
 pub fn schedule(
     kill_args: &[String],
+    freeze_args: &[String],
     chaos_n: Option<u32>,
+    chaos_freezes: Option<u32>,
     seed: u64,
     duration_s: f64,
-) -> Result<Vec<Kill>, ScheduleError> {
+) -> Result<Schedule, ScheduleError> {
     let mut kills = kill_args
         .iter()
         .map(|k| parse_kill(k))
         .collect::<Result<Vec<_>, _>>()?;
-    if let Some(n) = chaos_n {
-        kills.extend(chaos(n, seed, 2.0, duration_s - 2.0, CHAOS_SPACING_S)?);
+    let mut freezes = freeze_args
+        .iter()
+        .map(|f| parse_freeze(f))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (n, f) = (chaos_n.unwrap_or(0), chaos_freezes.unwrap_or(0));
+    if f == 0 {
+        if let Some(n) = chaos_n {
+            kills.extend(chaos(n, seed, 2.0, duration_s - 2.0, CHAOS_SPACING_S)?);
+        }
+    } else {
+        let spacing = CHAOS_SPACING_S + CHAOS_FREEZE_S;
+        let drawn = chaos(n + f, seed, 2.0, duration_s - 2.0 - CHAOS_FREEZE_S, spacing)
+            .map_err(|e| ScheduleError(format!("--chaos-freezes {f}: {e}")))?;
+        let mut rng = SplitMix(seed ^ 0xF8EE_2E5F_8EE2_E5F8);
+        let mut frozen = vec![false; drawn.len()];
+        for left in (n + 1..=n + f).rev() {
+            // the `left`-th of the still unfrozen faults (uniform)
+            let k = (rng.next() % u64::from(left)) as usize;
+            let i = (0..drawn.len())
+                .filter(|&i| !frozen[i])
+                .nth(k)
+                .expect("a fault");
+            frozen[i] = true;
+        }
+        for (d, frozen) in drawn.into_iter().zip(frozen) {
+            if frozen {
+                freezes.push(Freeze {
+                    process: d.process,
+                    at_s: d.at_s,
+                    duration_s: CHAOS_FREEZE_S,
+                });
+            } else {
+                kills.push(d);
+            }
+        }
     }
     if let Some(k) = kills.iter().find(|k| k.at_s > duration_s) {
         return Err(ScheduleError(format!(
@@ -110,8 +187,15 @@ pub fn schedule(
             k.process, k.at_s
         )));
     }
+    if let Some(k) = freezes.iter().find(|k| k.at_s > duration_s) {
+        return Err(ScheduleError(format!(
+            "--freeze {}@{}:{}: after the end of the flight ({duration_s} s)",
+            k.process, k.at_s, k.duration_s
+        )));
+    }
     kills.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-    Ok(kills)
+    freezes.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    Ok(Schedule { kills, freezes })
 }
 
 /// Which input, watched by which process, goes stale when `process` dies.
@@ -140,6 +224,74 @@ pub struct Analysis {
     pub baseline_deviation_m: Option<f64>,
 }
 
+/// Where a fault starts, and what kind it is.
+#[derive(Debug, Clone, Copy)]
+struct Start {
+    /// Wall clock (`CLOCK_MONOTONIC` ns): our kill or freeze, the last heartbeat a hang was
+    /// judged from, or the exit the supervisor saw.
+    at_ns: u64,
+    /// The process (its source code).
+    subject: u32,
+    kind: FaultKind,
+    external: bool,
+}
+
+/// The faults in the events, by start time: our kills (`signal`); the watchdog's hangs
+/// (`hang`, starting at our freeze that caused it, else at the last heartbeat seen: the hang
+/// event's time less its value); and exits nobody announced by a kill or a hang just before
+/// (`exit` with a status, `signal` if a signal killed the process).
+fn fault_starts(events: &[Event]) -> Vec<Start> {
+    let announced = |exit: &Event| {
+        events.iter().any(|k| {
+            matches!(k.kind, event::KILL_SENT | event::HANG_DETECTED)
+                && k.subject == exit.subject
+                && k.header.sample_ns <= exit.header.sample_ns
+                && exit.header.sample_ns - k.header.sample_ns < 1_000_000_000
+        })
+    };
+    // The freeze of `hang`'s process still in force when the hang was found.
+    let freeze_of = |hang: &Event| {
+        events
+            .iter()
+            .filter(|e| e.subject == hang.subject && e.header.sample_ns <= hang.header.sample_ns)
+            .filter(|e| matches!(e.kind, event::FREEZE_SENT | event::THAW_SENT))
+            .max_by_key(|e| e.header.sample_ns)
+            .filter(|e| e.kind == event::FREEZE_SENT)
+    };
+    let mut starts: Vec<Start> = events
+        .iter()
+        .filter_map(|e| {
+            let (at_ns, kind, external) = match e.kind {
+                event::KILL_SENT => (e.header.sample_ns, FaultKind::Signal, false),
+                event::HANG_DETECTED => {
+                    let at = freeze_of(e).map_or_else(
+                        || e.header.sample_ns.saturating_sub((e.value * 1e6) as u64),
+                        |f| f.header.sample_ns,
+                    );
+                    (at, FaultKind::Hang, false)
+                }
+                event::PROCESS_EXITED if !announced(e) => {
+                    let kind = if e.value < 0.0 {
+                        FaultKind::Signal
+                    } else {
+                        FaultKind::Exit
+                    };
+                    (e.header.sample_ns, kind, true)
+                }
+                _ => return None,
+            };
+            Some(Start {
+                at_ns,
+                subject: e.subject,
+                kind,
+                external,
+            })
+        })
+        .collect();
+    starts.sort_by_key(|s| s.at_ns);
+    starts
+}
+
 /// The truth row a kill at wall-clock `kill_ns` falls on: the last one released at or before it
 /// (by its `sample_ns`); the first row if none was.
 fn row_at_kill(truth: &[TruthRow], kill_ns: u64) -> usize {
@@ -156,27 +308,10 @@ fn row_at_kill(truth: &[TruthRow], kill_ns: u64) -> usize {
 /// simulated time part after its kill.
 pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u64) -> Analysis {
     let t_of = |e: &Event| (e.header.sample_ns as f64 - t0_ns as f64) * 1e-9;
-    // A fault starts with our kill, or with an exit nobody announced.
-    let announced = |exit: &Event| {
-        events.iter().any(|k| {
-            k.kind == event::KILL_SENT
-                && k.subject == exit.subject
-                && k.header.sample_ns <= exit.header.sample_ns
-                && exit.header.sample_ns - k.header.sample_ns < 1_000_000_000
-        })
-    };
-    let kills: Vec<&Event> = events
-        .iter()
-        .filter(|e| {
-            e.kind == event::KILL_SENT || (e.kind == event::PROCESS_EXITED && !announced(e))
-        })
-        .collect();
+    let kills = fault_starts(events);
     let run: Vec<Pose> = truth.iter().map(Pose::of_truth).collect();
     let dev = nominal::deviations(&run, nominal);
-    let starts: Vec<usize> = kills
-        .iter()
-        .map(|k| row_at_kill(truth, k.header.sample_ns))
-        .collect();
+    let starts: Vec<usize> = kills.iter().map(|k| row_at_kill(truth, k.at_ns)).collect();
     let last_row = truth.len().saturating_sub(1);
     let baseline_deviation_m = match starts.first() {
         None => nominal::max_deviation_m(&dev),
@@ -184,10 +319,11 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
     };
     let band_m = nominal::rejoin_band_m(baseline_deviation_m);
     let mut out = Vec::new();
+    let t_ns = |ns: u64| (ns as f64 - t0_ns as f64) * 1e-9;
     for (i, k) in kills.iter().enumerate() {
         let process = event::party(k.subject).to_string();
-        let t_kill = t_of(k);
-        let t_next = kills.get(i + 1).map_or(f64::INFINITY, |n| t_of(n));
+        let t_kill = t_ns(k.at_ns);
+        let t_next = kills.get(i + 1).map_or(f64::INFINITY, |n| t_ns(n.at_ns));
         let after = |pred: &dyn Fn(&Event) -> bool| {
             events
                 .iter()
@@ -205,6 +341,9 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
                 event::INPUT_STALE | event::FAILSAFE_ENTERED | event::FALLBACK_APPLIED
             ) && inputs.contains(&e.subject)
         });
+        let hang_detect_ms = (k.kind == FaultKind::Hang)
+            .then(|| after(&|e| e.kind == event::HANG_DETECTED && e.subject == k.subject))
+            .flatten();
         let exit_seen_ms =
             after(&|e| e.kind == event::PROCESS_EXITED && e.subject == source_code(&process));
         let restart_ms =
@@ -225,7 +364,8 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
         out.push(FaultReport {
             process,
             kill_at_s: t_kill,
-            external: k.kind == event::PROCESS_EXITED,
+            external: k.external,
+            kind: k.kind,
             kill_tick: window.first().map_or(0, |p| p.tick),
             kill_sim_s: window.first().map_or(0.0, |p| p.t_s),
             window_sim_s: match (window.first(), window.last()) {
@@ -233,6 +373,7 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
                 _ => 0.0,
             },
             detect_ms,
+            hang_detect_ms,
             exit_seen_ms,
             restart_ms,
             back_ms,

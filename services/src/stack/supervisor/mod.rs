@@ -13,6 +13,13 @@
 //!
 //! After the flight, the report measures it against its nominal: the same
 //! configuration flown by `uav-stack sim` ([`nominal`]).
+//!
+//! **Watchdog.** Every process beats a heartbeat in shared memory
+//! ([`uav_runtime::heartbeat`]) each cycle and each time a wait on purpose wakes. The watch
+//! loop reads them every 5 ms; a process whose heartbeat has not advanced for its
+//! `supervisor.<name>_hang_timeout_ms` (judged only after its first beat, and not once it
+//! says its loop has ended) is hung: a `hang_detected` event, a SIGKILL, and the restart
+//! policy as for any death. Slow is not hung: a late cycle still beats.
 
 pub mod faults;
 pub mod nominal;
@@ -28,6 +35,7 @@ use uav_config::Config;
 use uav_msgs::{PlantSaved, PositionSaved, event};
 use uav_report::run_files::{self, Crashed, CrashedAt, Diverged, DivergedAt, TruthRow};
 use uav_runtime::clock::now_ns;
+use uav_runtime::heartbeat::Heartbeat;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
 use uav_runtime::run_root::{self, LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested};
@@ -50,6 +58,9 @@ pub struct RunOptions {
     pub timeout_s: Option<f64>,
     /// SIGKILLs to send, sorted by time (from `--kill` and `--chaos`).
     pub kills: Vec<faults::Kill>,
+    /// SIGSTOPs to send, each with its SIGCONT, sorted by time (from `--freeze` and
+    /// `--chaos-freezes`).
+    pub freezes: Vec<faults::Freeze>,
 }
 
 /// The three processes, in start order.
@@ -64,6 +75,76 @@ struct Proc {
     restarts: Vec<Instant>,
     /// Set when the process died and is to be started again at that time.
     restart_at: Option<Instant>,
+    /// Its heartbeat, read by the watchdog.
+    heartbeat: Heartbeat,
+    /// The count last read and when it was seen to advance (`None` until the first beat of
+    /// this incarnation: start-up is not judged).
+    beat: (u64, Option<Instant>),
+    /// Set when the watchdog killed this incarnation: how long it had not beaten (ms).
+    hung_ms: Option<f64>,
+}
+
+/// What the watchdog makes of one look at a process's heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Pulse {
+    /// Beating, or not judged (starting, stopping, dead).
+    Alive,
+    /// No beat for this long, at least its hang timeout.
+    Hung(Duration),
+}
+
+impl Proc {
+    fn new(name: &'static str, child: Child, heartbeat: Heartbeat) -> Proc {
+        let count = heartbeat.count();
+        Proc {
+            name,
+            child,
+            exited: None,
+            restarts: Vec::new(),
+            restart_at: None,
+            heartbeat,
+            beat: (count, None),
+            hung_ms: None,
+        }
+    }
+
+    /// A new incarnation: its start-up is not judged until it beats.
+    fn started(&mut self, child: Child) {
+        self.child = child;
+        self.exited = None;
+        self.restart_at = None;
+        self.beat = (self.heartbeat.count(), None);
+        self.hung_ms = None;
+    }
+
+    /// How it ended, for an error line: its exit status, or the watchdog's verdict.
+    fn ending(&self, st: ExitStatus) -> String {
+        match self.hung_ms {
+            Some(ms) => format!("hung: no heartbeat for {ms:.0} ms, killed by the watchdog"),
+            None => st.to_string(),
+        }
+    }
+
+    /// Reads the heartbeat at `now`: hung if it has not advanced for `timeout` since this
+    /// incarnation's first beat.
+    fn pulse(&mut self, now: Instant, timeout: Duration) -> Pulse {
+        let count = self.heartbeat.count();
+        if count != self.beat.0 {
+            self.beat = (count, Some(now));
+            return Pulse::Alive;
+        }
+        match self.beat.1 {
+            Some(at) if self.exited.is_none() && !self.heartbeat.is_stopping() => {
+                let quiet = now.saturating_duration_since(at);
+                if quiet >= timeout {
+                    Pulse::Hung(quiet)
+                } else {
+                    Pulse::Alive
+                }
+            }
+            _ => Pulse::Alive,
+        }
+    }
 }
 
 impl Proc {
@@ -245,9 +326,12 @@ fn signal(p: &Proc, sig: libc::c_int) {
     }
 }
 
-/// SIGTERM, then SIGKILL after a grace period.
+/// SIGTERM (and SIGCONT, for one we froze), then SIGKILL after a grace period.
 fn stop_all(procs: &mut [Proc]) {
-    procs.iter().for_each(|p| signal(p, libc::SIGTERM));
+    procs.iter().for_each(|p| {
+        signal(p, libc::SIGTERM);
+        signal(p, libc::SIGCONT);
+    });
     let deadline = Instant::now() + Duration::from_secs(3);
     for p in procs.iter_mut() {
         while p.exited.is_none() {
@@ -302,9 +386,9 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
             opts.duration_s
         )));
     }
-    if opts.mode == Mode::Lockstep && !opts.kills.is_empty() {
+    if opts.mode == Mode::Lockstep && !(opts.kills.is_empty() && opts.freezes.is_empty()) {
         return Err(CommandError::Failed(
-            "--kill and --chaos need --mode realtime (lockstep is the deterministic mode: it does not restart processes)".into(),
+            "--kill, --freeze and --chaos need --mode realtime (lockstep is the deterministic mode: it does not restart processes)".into(),
         ));
     }
     let run_id = opts.run_id.clone().unwrap_or_else(new_run_id);
@@ -553,14 +637,17 @@ fn fly(
     };
     let mut procs = Vec::new();
     for name in PROCESSES {
+        // Created here, owner-only, before the process that beats it exists.
+        let heartbeat = match Heartbeat::open_or_create(run_id, name) {
+            Ok(h) => h,
+            Err(e) => {
+                stop_all(&mut procs);
+                let _ = recorder.finish();
+                return Err(CommandError::Failed(format!("supervisor: {e}")));
+            }
+        };
         match launch.spawn(name) {
-            Ok(child) => procs.push(Proc {
-                name,
-                child,
-                exited: None,
-                restarts: Vec::new(),
-                restart_at: None,
-            }),
+            Ok(child) => procs.push(Proc::new(name, child, heartbeat)),
             Err(e) => {
                 stop_all(&mut procs);
                 let _ = recorder.finish();
@@ -716,6 +803,12 @@ fn watch(
     let policy = &config.supervisor;
     let restart_on = policy.restart && opts.mode == Mode::Realtime;
     let mut kills: std::collections::VecDeque<faults::Kill> = opts.kills.iter().cloned().collect();
+    let mut freezes: std::collections::VecDeque<faults::Freeze> =
+        opts.freezes.iter().cloned().collect();
+    // Frozen processes to let go on: (wall time s, name, pid frozen).
+    let mut thaws: Vec<(f64, &'static str, u32)> = Vec::new();
+    let hang_timeout =
+        |name: &str| Duration::from_secs_f64(config.supervisor.hang_timeout_ms(name) * 1e-3);
     let (mut prev, mut prev_at) = (recorder.stats(), Instant::now());
     let mut restarts = 0;
     let outcome = loop {
@@ -740,6 +833,42 @@ fn watch(
                 keeper.emit(event::KILL_SENT, p.source(), f64::from(p.child.id()));
             }
         }
+        while freezes.front().is_some_and(|f| f.at_s <= t_s) {
+            let f = freezes.pop_front().expect("a due freeze");
+            if let Some(p) = procs
+                .iter_mut()
+                .find(|p| p.name == f.process && p.exited.is_none())
+            {
+                signal(p, libc::SIGSTOP);
+                keeper.emit(event::FREEZE_SENT, p.source(), f.duration_s * 1e3);
+                thaws.push((f.at_s + f.duration_s, p.name, p.child.id()));
+            }
+        }
+        thaws.retain(|&(at_s, name, pid)| {
+            if at_s > t_s {
+                return true;
+            }
+            // Only the incarnation we froze, if the watchdog has not killed it meanwhile.
+            if let Some(p) = procs
+                .iter()
+                .find(|p| p.name == name && p.exited.is_none() && p.child.id() == pid)
+            {
+                signal(p, libc::SIGCONT);
+                keeper.emit(event::THAW_SENT, p.source(), f64::from(pid));
+            }
+            false
+        });
+        let now = Instant::now();
+        for p in procs.iter_mut() {
+            if let Pulse::Hung(quiet) = p.pulse(now, hang_timeout(p.name)) {
+                let quiet_ms = quiet.as_secs_f64() * 1e3;
+                keeper.emit(event::HANG_DETECTED, p.source(), quiet_ms);
+                signal(p, libc::SIGKILL);
+                // judged once: the exit follows
+                p.beat.1 = None;
+                p.hung_ms = Some(quiet_ms);
+            }
+        }
         let mut failed = None;
         let mut ended = None;
         for p in procs.iter_mut() {
@@ -752,26 +881,26 @@ fn watch(
                     ended = Some(e);
                     continue;
                 }
-                keeper.emit(
-                    event::PROCESS_EXITED,
-                    p.source(),
-                    f64::from(st.code().or(st.signal()).unwrap_or(-1)),
-                );
+                // the status, or minus the signal
+                let how = st.code().or(st.signal().map(|s| -s)).unwrap_or(i32::MIN);
+                keeper.emit(event::PROCESS_EXITED, p.source(), f64::from(how));
                 let window = Duration::from_secs_f64(policy.restart_window_s);
                 p.restarts.retain(|t| t.elapsed() <= window);
                 if !restart_on {
                     failed = Some(format!(
-                        "uav-{} stopped ({st}): {}",
+                        "uav-{} stopped ({}): {}",
                         p.name,
+                        p.ending(st),
                         last_log_line(launch.dir, p.name)
                     ));
                 } else if p.restarts.len() >= policy.max_restarts as usize {
                     failed = Some(format!(
-                        "uav-{} died {} times within {} s (supervisor.max_restarts = {}): giving up; last: {st}",
+                        "uav-{} died {} times within {} s (supervisor.max_restarts = {}): giving up; last: {}",
                         p.name,
                         p.restarts.len() + 1,
                         policy.restart_window_s,
-                        policy.max_restarts
+                        policy.max_restarts,
+                        p.ending(st)
                     ));
                 } else {
                     p.restart_at = Some(
@@ -789,9 +918,7 @@ fn watch(
                 match launch.spawn(p.name) {
                     Ok(child) => {
                         keeper.emit(event::RESTARTED, p.source(), f64::from(child.id()));
-                        p.child = child;
-                        p.exited = None;
-                        p.restart_at = None;
+                        p.started(child);
                         p.restarts.push(Instant::now());
                         restarts += 1;
                     }

@@ -128,6 +128,7 @@ pub(super) fn summary(
         restarts: restarts as u64,
         realtime_refused,
         kills: opts.kills.clone(),
+        freezes: opts.freezes.clone(),
         faults: analysis.faults.clone(),
         baseline_deviation_m: analysis.baseline_deviation_m,
         recorder: rec.counts,
@@ -236,6 +237,22 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
         out.push_str(&format!("  flight ended: {}\n", c.message));
     }
     out.push_str(&deviation_line(s));
+    for f in s
+        .faults
+        .iter()
+        .filter(|f| f.kind == run_files::FaultKind::Hang)
+    {
+        let ms = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{v:.0} ms"));
+        out.push_str(&format!(
+            "  hang: {}@{:.2} s found by the watchdog after {}, exit seen {}, restarted {}, back {}\n",
+            f.process,
+            f.kill_at_s,
+            ms(f.hang_detect_ms),
+            ms(f.exit_seen_ms),
+            ms(f.restart_ms),
+            ms(f.back_ms)
+        ));
+    }
     for p in &s.processes {
         // pid and cycles unpadded: the line as it has always been printed (the widths this
         // format once had were never applied to the JSON values it printed).
@@ -311,6 +328,7 @@ mod tests {
             restarts: 0,
             realtime_refused: Vec::new(),
             kills: Vec::new(),
+            freezes: Vec::new(),
             faults,
             recorder: Default::default(),
             config: SummaryConfig {
@@ -331,10 +349,12 @@ mod tests {
             process: process.into(),
             kill_at_s: at_s,
             external: false,
+            kind: run_files::FaultKind::Signal,
             kill_tick: (at_s * 4000.0) as u64,
             kill_sim_s: at_s,
             window_sim_s: 1.0,
             detect_ms: None,
+            hang_detect_ms: None,
             exit_seen_ms: None,
             restart_ms: None,
             back_ms: None,
