@@ -894,6 +894,36 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_hang_timeout_must_exceed_twice_the_longest_gap_between_beats_and_the_error_names_it() {
+        let c = Config::default();
+        assert_eq!(c.supervisor.hang_timeout_ms("attitude"), 200.0);
+        c.validate().unwrap();
+        for (text, key) in [
+            (
+                "position_hang_timeout_ms = 0",
+                "supervisor.position_hang_timeout_ms",
+            ),
+            (
+                "plant_hang_timeout_ms = nan",
+                "supervisor.plant_hang_timeout_ms",
+            ),
+            // the position loop beats every 20 ms: 30 ms could kill a live one
+            (
+                "position_hang_timeout_ms = 30",
+                "supervisor.position_hang_timeout_ms",
+            ),
+        ] {
+            let e = Config::from_toml(&format!("[supervisor]\n{text}\n"))
+                .and_then(|c| c.validate().map(|_| c))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+        let ok = Config::from_toml("[supervisor]\nattitude_hang_timeout_ms = 40\n").unwrap();
+        ok.validate().unwrap();
+    }
+
+    #[test]
     fn an_empty_file_gives_the_defaults() {
         assert_eq!(Config::from_toml("").unwrap(), Config::default());
     }

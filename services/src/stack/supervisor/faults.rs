@@ -301,7 +301,7 @@ fn row_at_kill(truth: &[TruthRow], kill_ns: u64) -> usize {
         .unwrap_or(0)
 }
 
-/// Measures every kill from the events, the truth log and the nominal flight (poses by tick,
+/// Measures every fault (see [`fault_starts`]) from the events, the truth log and the nominal flight (poses by tick,
 /// [`nominal::nominal_flight`]). `t0_ns` is the stack's time origin. A fault's window runs in
 /// simulated time from the truth row of its kill to that of the next kill, or to the last row:
 /// a plant that resumes at its saved tick pauses the world while it is dead, so wall and
@@ -514,6 +514,104 @@ mod tests {
         let none = analyse(&[], &truth, &nominal, T0_NS);
         assert!(none.faults.is_empty());
         assert!((none.baseline_deviation_m.unwrap() - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn freeze_arguments_parse_and_chaos_freezes_replace_some_of_the_chaos_kills() {
+        assert_eq!(
+            parse_freeze("attitude@5:1").unwrap(),
+            Freeze {
+                process: "attitude".into(),
+                at_s: 5.0,
+                duration_s: 1.0
+            }
+        );
+        for (bad, rule) in [
+            ("attitude@5", "NAME@SECONDS:SECONDS"),
+            ("motor@5:1", "NAME must be one of"),
+            ("attitude@5:0", "> 0"),
+            ("attitude@x:1", ">= 0"),
+        ] {
+            let e = parse_freeze(bad).unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("--freeze {bad}: ")) && e.contains(rule),
+                "{e}"
+            );
+        }
+        // Without freezes, --chaos draws the kills it always drew.
+        let kills = schedule(&[], &[], Some(6), None, 7, 30.0).unwrap();
+        assert_eq!(
+            kills.kills,
+            chaos(6, 7, 2.0, 28.0, CHAOS_SPACING_S).unwrap()
+        );
+        let mixed = schedule(&[], &["plant@3:0.5".into()], Some(4), Some(3), 7, 30.0).unwrap();
+        assert_eq!((mixed.kills.len(), mixed.freezes.len()), (4, 4));
+        assert_eq!(
+            mixed,
+            schedule(&[], &["plant@3:0.5".into()], Some(4), Some(3), 7, 30.0).unwrap()
+        );
+        let chaos_freezes: Vec<&Freeze> = mixed
+            .freezes
+            .iter()
+            .filter(|f| f.duration_s == CHAOS_FREEZE_S)
+            .collect();
+        assert_eq!(chaos_freezes.len(), 3);
+        assert!(chaos_freezes.iter().all(|f| f.at_s + f.duration_s <= 28.0));
+    }
+
+    #[test]
+    fn each_fault_has_its_kind_and_a_hang_starts_at_its_freeze_or_its_last_heartbeat() {
+        let with = |kind, subject, wall_s, value| Event {
+            value,
+            ..ev(kind, subject, wall_s)
+        };
+        let events = [
+            ev(event::KILL_SENT, event::SOURCE_PLANT, 1.0),
+            with(event::PROCESS_EXITED, event::SOURCE_PLANT, 1.005, -9.0),
+            // our freeze, found hung 205 ms later
+            with(event::FREEZE_SENT, event::SOURCE_ATTITUDE, 2.0, 1000.0),
+            with(event::HANG_DETECTED, event::SOURCE_ATTITUDE, 2.205, 204.0),
+            with(event::PROCESS_EXITED, event::SOURCE_ATTITUDE, 2.21, -9.0),
+            // a hang of its own (a deadlock, someone else's SIGSTOP): from its last beat
+            with(event::HANG_DETECTED, event::SOURCE_POSITION, 3.25, 250.0),
+            with(event::PROCESS_EXITED, event::SOURCE_POSITION, 3.255, -9.0),
+            // someone else's SIGKILL, then an exit with a status
+            with(event::PROCESS_EXITED, event::SOURCE_ATTITUDE, 4.0, -9.0),
+            with(event::PROCESS_EXITED, event::SOURCE_POSITION, 5.0, 1.0),
+        ];
+        let a = analyse(&events, &[], &[], T0_NS);
+        let got: Vec<(&str, FaultKind, bool)> = a
+            .faults
+            .iter()
+            .map(|f| (f.process.as_str(), f.kind, f.external))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("plant", FaultKind::Signal, false),
+                ("attitude", FaultKind::Hang, false),
+                ("position", FaultKind::Hang, false),
+                ("attitude", FaultKind::Signal, true),
+                ("position", FaultKind::Exit, true),
+            ]
+        );
+        let (frozen, own) = (&a.faults[1], &a.faults[2]);
+        assert!((frozen.kill_at_s - 2.0).abs() < 1e-9, "{frozen:?}");
+        assert!(
+            (frozen.hang_detect_ms.unwrap() - 205.0).abs() < 1e-6,
+            "{frozen:?}"
+        );
+        assert!((own.kill_at_s - 3.0).abs() < 1e-9, "{own:?}");
+        assert!(
+            (own.hang_detect_ms.unwrap() - 250.0).abs() < 1e-6,
+            "{own:?}"
+        );
+        assert!(
+            a.faults
+                .iter()
+                .filter(|f| f.kind != FaultKind::Hang)
+                .all(|f| f.hang_detect_ms.is_none())
+        );
     }
 
     #[test]
