@@ -229,6 +229,7 @@ fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
         restarts: 0,
         realtime_refused: Vec::new(),
         kills: Vec::new(),
+        freezes: Vec::new(),
         faults: Vec::new(),
         recorder: run_files::RecorderCounts {
             truth_rows: 0,

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo run --release -p uav-bench --bin chaos -- [--kills 200] [--seed 1] [--per-run 20]
-//!     [--gap-s 1.5] [--duration S] [--config FILE] [--fifo PRIO] [--out results]
+//!     [--gap-s 1.5] [--duration S] [--config FILE] [--fifo PRIO] [--freezes F] [--out results]
 //! ```
 //!
 //! The kills are spread over several runs of `uav-stack run --mode realtime --chaos K --seed S`
@@ -81,10 +81,20 @@ struct Args {
     #[arg(long, value_name = "PRIO", default_value_t = 0,
           value_parser = clap::value_parser!(i32).range(0..=99))]
     fifo: i32,
+    /// Freezes per run besides its kills (`uav-stack run --chaos-freezes F`: SIGSTOPs of 1 s,
+    /// each a hang the watchdog must find, kill and restart); each run is then 1.5 s longer per
+    /// fault (the supervisor spaces faults 1.5 s apart when some are freezes). 0: kills only.
+    #[arg(long, value_name = "F", default_value_t = 0)]
+    freezes: u32,
     /// Results directory: the report goes to DIR/chaos.
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
 }
+
+/// The supervisor's spacing of chaos faults when some are freezes (its kill spacing plus the
+/// 1 s freeze), and the freeze's length kept clear of the run's end.
+const FREEZE_SPACING_S: f64 = 1.5;
+const FREEZE_S: f64 = 1.0;
 
 /// `--gap-s`: a finite number of seconds, at least the supervisor's kill spacing plus 10 ms.
 fn gap_s(v: &str) -> Result<f64, String> {
@@ -115,8 +125,13 @@ fn duration_s(v: &str) -> Result<f64, String> {
 impl Args {
     /// The length of a run with `k` kills.
     fn run_duration_s(&self, k: u32) -> f64 {
+        let freezes = if self.freezes > 0 {
+            FREEZE_S + FREEZE_SPACING_S * f64::from(k + self.freezes)
+        } else {
+            0.0
+        };
         self.duration_s
-            .unwrap_or(2.0 * MARGIN_S + self.gap_s * f64::from(k))
+            .unwrap_or(2.0 * MARGIN_S + self.gap_s * f64::from(k) + freezes)
     }
 
     /// What the flags mean together: `--duration` must hold `--per-run` kills.
@@ -208,13 +223,17 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
     let run_dir = dir.join(format!("run-{index:03}"));
     let _ = std::fs::remove_dir_all(&run_dir);
     let run_id = format!("ch{}-{index}", std::process::id() % 100_000);
-    eprintln!("run {index}: --chaos {k} --seed {seed} --duration {duration_s}");
+    eprintln!(
+        "run {index}: --chaos {k} --chaos-freezes {} --seed {seed} --duration {duration_s}",
+        a.freezes
+    );
     let started = Instant::now();
-    let out = sb::stack_run(stack, config, duration_s, &run_dir, &run_id)
-        .args(["--chaos", &k.to_string(), "--seed", &seed.to_string()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .output();
+    let mut cmd = sb::stack_run(stack, config, duration_s, &run_dir, &run_id);
+    cmd.args(["--chaos", &k.to_string(), "--seed", &seed.to_string()]);
+    if a.freezes > 0 {
+        cmd.args(["--chaos-freezes", &a.freezes.to_string()]);
+    }
+    let out = cmd.stdout(Stdio::null()).stderr(Stdio::piped()).output();
     let wall_s = started.elapsed().as_secs_f64();
     let crashed = out
         .as_ref()
@@ -246,8 +265,12 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
         eprintln!("  {e}");
     }
     eprintln!(
-        "  {} kills measured, {} restarts, baseline deviation {} mm, {:.1} s wall",
+        "  {} faults measured ({} hangs), {} restarts, baseline deviation {} mm, {:.1} s wall",
         faults.len(),
+        faults
+            .iter()
+            .filter(|f| f.raw.kind == uav_report::run_files::FaultKind::Hang)
+            .count(),
         summary.as_ref().map_or(0, |s| s.restarts),
         num(
             summary
