@@ -106,11 +106,32 @@ pub struct AttitudeSection {
     pub phase_us: u64,
     /// An IMU sample older than this is stale: stop publishing, wait.
     pub imu_timeout_ms: f64,
-    /// A setpoint whose camera sample is older than this is stale: hold the
-    /// vehicle level with the last yaw at hover thrust.
+    /// A setpoint whose camera sample is older than this is stale: the staged failsafe
+    /// begins, holding the vehicle level with the last yaw at hover thrust.
     pub setpoint_timeout_ms: f64,
+    /// The failsafe's level hold lasts this long, then its open-loop descent begins.
+    pub land_after_ms: f64,
+    /// The descent first pulls `descent_thrust_fraction * m g` (0 < f < 1), accelerating
+    /// down at `(1 - f) g`...
+    pub descent_thrust_fraction: f64,
+    /// ...until its open-loop model says it descends this fast, then hover thrust holds that
+    /// speed (drag ignored) down to the touchdown, where the motors stop.
+    pub descent_speed_m_s: f64,
     /// Deadline of a cycle (release to publish); 0 means the period.
     pub deadline_us: u64,
+}
+
+/// What the plant's actuators do once a stale command has been held `plant.actuator_hold_ms`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActuatorLoss {
+    /// Keep the last command for as long as none comes.
+    Hold,
+    /// Keep it `plant.actuator_cut_ms` longer, then zero thrust and torque: what a real ESC
+    /// does when its signal stops.
+    Cut,
+    /// Hover thrust and zero torque: a simulator's kindness, no real motor does this.
+    Hover,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -130,9 +151,12 @@ pub struct PlantSection {
     pub truth_hz: u32,
     /// An actuator command whose IMU sample is older than this is stale.
     pub actuator_timeout_ms: f64,
-    /// A stale command is held this much longer, then the safe fallback
-    /// (hover thrust, zero torque) is applied.
+    /// A stale command is held this much longer, then `actuator_loss` applies.
     pub actuator_hold_ms: f64,
+    /// What the actuators do then: `hold`, `cut` or `hover` (see [`ActuatorLoss`]).
+    pub actuator_loss: ActuatorLoss,
+    /// `cut`: the last command is kept this much longer still before the cut (0: at once).
+    pub actuator_cut_ms: f64,
     /// Deadline of a physics cycle (release to done); 0 means the period.
     pub deadline_us: u64,
 }
@@ -256,6 +280,9 @@ impl Default for AttitudeSection {
             phase_us: 150,
             imu_timeout_ms: 5.0,
             setpoint_timeout_ms: 60.0,
+            land_after_ms: 2000.0,
+            descent_thrust_fraction: 0.9,
+            descent_speed_m_s: 0.5,
             deadline_us: 0,
         }
     }
@@ -277,6 +304,8 @@ impl Default for PlantSection {
             truth_hz: 200,
             actuator_timeout_ms: 5.0,
             actuator_hold_ms: 20.0,
+            actuator_loss: ActuatorLoss::Hover,
+            actuator_cut_ms: 0.0,
             deadline_us: 0,
         }
     }
@@ -647,6 +676,8 @@ impl Config {
         }
         for (key, ms) in [
             ("plant.actuator_hold_ms", pl.actuator_hold_ms),
+            ("plant.actuator_cut_ms", pl.actuator_cut_ms),
+            ("attitude.land_after_ms", a.land_after_ms),
             (
                 "supervisor.restart_backoff_ms",
                 self.supervisor.restart_backoff_ms,
@@ -656,6 +687,15 @@ impl Config {
                 return Err(ConfigError::new(key, ms, "must be a finite number >= 0"));
             }
         }
+        let f = a.descent_thrust_fraction;
+        if !(f > 0.0 && f < 1.0) {
+            return Err(ConfigError::new(
+                "attitude.descent_thrust_fraction",
+                f,
+                "must satisfy 0 < f < 1 (a fraction of the hover thrust m g: below 1 to descend)",
+            ));
+        }
+        positive("attitude.descent_speed_m_s", a.descent_speed_m_s)?;
         let t = &self.testing;
         if !["", "plant", "position", "attitude"].contains(&t.overrun_loop.as_str()) {
             return Err(ConfigError::new(
@@ -916,11 +956,49 @@ mod tests {
                 "[position]\nkx = 1.0\ntrigger = \"sometimes\"",
                 "position.trigger",
             ),
+            (
+                "[attitude]\ndescent_thrust_fraction = 1.0",
+                "attitude.descent_thrust_fraction",
+            ),
+            (
+                "[attitude]\ndescent_thrust_fraction = 0",
+                "attitude.descent_thrust_fraction",
+            ),
+            (
+                "[attitude]\ndescent_speed_m_s = 0",
+                "attitude.descent_speed_m_s",
+            ),
+            ("[attitude]\nland_after_ms = -1", "attitude.land_after_ms"),
+            ("[plant]\nactuator_cut_ms = -1", "plant.actuator_cut_ms"),
+            ("[plant]\nactuator_loss = \"coast\"", "plant.actuator_loss"),
         ];
         for (text, key) in cases {
             let e = err(text);
             assert_eq!(e.key, key, "{text}: {e}");
             assert!(!e.to_string().contains('\n'));
+        }
+    }
+
+    #[test]
+    fn a_descent_thrust_fraction_of_one_or_more_says_the_rule() {
+        let e = err("[attitude]\ndescent_thrust_fraction = 1.2");
+        assert_eq!(
+            e.to_string(),
+            "invalid config: `attitude.descent_thrust_fraction` = 1.2: must satisfy 0 < f < 1 \
+             (a fraction of the hover thrust m g: below 1 to descend)"
+        );
+    }
+
+    #[test]
+    fn the_actuator_loss_is_read_by_name_and_hover_by_default() {
+        assert_eq!(Config::default().plant.actuator_loss, ActuatorLoss::Hover);
+        for (word, loss) in [
+            ("hold", ActuatorLoss::Hold),
+            ("cut", ActuatorLoss::Cut),
+            ("hover", ActuatorLoss::Hover),
+        ] {
+            let c = Config::from_toml(&format!("[plant]\nactuator_loss = \"{word}\"")).unwrap();
+            assert_eq!(c.plant.actuator_loss, loss);
         }
     }
 

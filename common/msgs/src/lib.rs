@@ -173,6 +173,17 @@ pub mod event {
     /// The vehicle rests on the ground (touched it slowly enough): the value
     /// is the descent speed at contact (m/s).
     pub const LANDED: u32 = 16;
+    // 17-19: the supervisor's watchdog.
+    /// The attitude loop's setpoint failsafe left its level hold for the open-loop descent
+    /// (`attitude.land_after_ms` after it was entered, [`FAILSAFE_ENTERED`] being the level
+    /// hold): the value is the descent speed it aims at (m/s).
+    pub const DESCENT: u32 = 20;
+    /// The attitude loop's setpoint failsafe stopped the motors (thrust 0, zero torque): the
+    /// plant reported the touchdown ([`LANDED`]), whose descent speed is the value (m/s).
+    pub const MOTORS_OFF: u32 = 21;
+    /// The plant cut its actuators (`plant.actuator_loss = "cut"`): zero thrust and torque;
+    /// the value is the age of the last command (ms).
+    pub const ACTUATORS_CUT: u32 = 22;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -208,6 +219,9 @@ pub mod event {
             DIVERGED => "diverged",
             CRASHED => "crashed",
             LANDED => "landed",
+            DESCENT => "descent",
+            MOTORS_OFF => "motors_off",
+            ACTUATORS_CUT => "actuators_cut",
             _ => "unknown",
         }
     }
@@ -350,14 +364,16 @@ pub const LOG_QOS: Qos = Qos {
 };
 
 /// The event stream: deep for the recorder, room for every process, the
-/// supervisor and restarted processes beside not yet cleaned dead ones.
+/// supervisor and restarted processes beside not yet cleaned dead ones. Subscribers: the
+/// recorder, the attitude loop (it learns the touchdown from the plant's [`event::LANDED`])
+/// and a restarted one beside a dead one, and tests.
 pub const EVENT_QOS: Qos = Qos {
     history_size: 0,
     subscriber_max_buffer_size: 1024,
     consumer_buffer_size: 1024,
     enable_safe_overflow: true,
     max_publishers: 12,
-    max_subscribers: 4,
+    max_subscribers: 8,
     max_nodes: 24,
 };
 
