@@ -2,9 +2,11 @@
 //! latest setpoint, publishing thrust and torque. The law is stateless, so a
 //! restarted attitude loop takes over at once.
 //!
-//! Faults (real time): a stale setpoint (position loop dead) is replaced by
-//! the failsafe setpoint: level, the last yaw, hover thrust. A stale IMU
-//! (plant dead) stops the publishing (the plant then falls back itself).
+//! Faults (real time): a stale setpoint (position loop dead) starts the staged
+//! failsafe (`setpoint_guard`): level hold, after `land_after_ms` an open-loop
+//! descent, motors off on the touchdown, which the plant's `landed` event
+//! (the events topic) tells. A stale IMU (plant dead) stops the publishing
+//! (the plant then falls back itself).
 
 use std::time::Duration;
 
@@ -12,9 +14,9 @@ use nalgebra::Vector3;
 use uav_config::Trigger;
 use uav_math::attitude::AttitudeController;
 use uav_math::position::AttitudeSetpoint as MathSetpoint;
-use uav_msgs::{Actuator, ActuatorTopic, Imu, ImuTopic, SetpointTopic, event};
+use uav_msgs::{Actuator, ActuatorTopic, EventTopic, Imu, ImuTopic, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::ipc::{IpcError, Listener, Publisher, Wakeup};
+use uav_runtime::ipc::{IpcError, Listener, Publisher, Subscriber, Wakeup};
 use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
@@ -24,24 +26,30 @@ use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
-use crate::loops::setpoint_guard::SetpointGuard;
+use crate::loops::setpoint_guard::{DescentLaw, SetpointGuard};
 use crate::loops::validate::{self, Limits};
 
 /// The torque for one IMU sample and setpoint, published; `behind` is the header of the
 /// position-loop setpoint used, `None` for the failsafe setpoint (the command says so).
+/// `motors_off`: zero torque, whatever the law says (the setpoint's thrust is 0 then).
 fn publish(
     ctl: &AttitudeController,
     imu: &Imu,
     sp: &MathSetpoint,
     behind: Option<&uav_msgs::Header>,
+    motors_off: bool,
     out: &mut Publisher<ActuatorTopic>,
 ) -> Result<uav_msgs::Header, IpcError> {
     let from = behind.copied().unwrap_or_default();
-    let torque = ctl.torque_nm(
-        &sp.rd,
-        &messages::imu_rotation(imu),
-        &Vector3::from(imu.omega_rad_s),
-    );
+    let torque = if motors_off {
+        Vector3::zeros()
+    } else {
+        ctl.torque_nm(
+            &sp.rd,
+            &messages::imu_rotation(imu),
+            &Vector3::from(imu.omega_rad_s),
+        )
+    };
     out.send(Actuator {
         header: messages::header(imu.header.tick, imu.header.sample_ns),
         thrust_n: sp.thrust_n,
@@ -64,6 +72,8 @@ struct AttitudeLoop {
     setpoint: Input<SetpointTopic>,
     out: Publisher<ActuatorTopic>,
     guard: SetpointGuard,
+    /// Real time: the events topic, for the plant's `landed` (the failsafe's touchdown).
+    events_in: Option<Subscriber<EventTopic>>,
     /// Woken by the IMU's event: compute once per new sample.
     event_trigger: bool,
     last_imu_tick: Option<u64>,
@@ -90,15 +100,29 @@ impl AttitudeLoop {
         imu: &Imu,
         sp: &MathSetpoint,
         behind: Option<&uav_msgs::Header>,
+        motors_off: bool,
     ) -> Result<(), CommandError> {
         io.overrun();
-        let sent = publish(&self.ctl, imu, sp, behind, &mut self.out)?;
+        let sent = publish(&self.ctl, imu, sp, behind, motors_off, &mut self.out)?;
         match behind {
             Some(b) => io.published(
                 &sent,
                 &[(IMU, imu.header.sample_ns), (SETPOINT, b.sample_ns)],
             ),
             None => io.published(&sent, &[(IMU, imu.header.sample_ns)]),
+        }
+        Ok(())
+    }
+
+    /// Tells the failsafe about the plant's touchdowns reported since the last cycle.
+    fn read_touchdowns(&mut self) -> Result<(), IpcError> {
+        let Some(sub) = &mut self.events_in else {
+            return Ok(());
+        };
+        while let Some(e) = sub.next()? {
+            if e.kind == event::LANDED && e.source == event::SOURCE_PLANT {
+                self.guard.landed(e.header.tick, e.value);
+            }
         }
         Ok(())
     }
@@ -123,13 +147,15 @@ impl Process for AttitudeLoop {
         }
         self.last_imu_tick = Some(m.header.tick);
         io.released_by(m.header.publish_ns);
-        let (sp, behind, change) = self.guard.choose(setpoint);
-        if let Some((kind, age_ms)) = change {
+        self.read_touchdowns()?;
+        let c = self.guard.choose(setpoint, m.header.tick);
+        if let Some((kind, value)) = c.change {
             io.events
-                .emit(kind, event::INPUT_SETPOINT, age_ms, m.header.tick)?;
+                .emit(kind, event::INPUT_SETPOINT, value, m.header.tick)?;
         }
-        let used = matches!(setpoint, Freshness::Fresh(_)).then_some(behind);
-        self.answer(io, &m, &sp, used.as_ref())?;
+        let fresh = matches!(setpoint, Freshness::Fresh(_)) && !c.motors_off;
+        let used = fresh.then_some(c.behind);
+        self.answer(io, &m, &c.setpoint, used.as_ref(), c.motors_off)?;
         Ok(true)
     }
 
@@ -158,12 +184,12 @@ impl Process for AttitudeLoop {
             }
         }
         match self.setpoint.last().copied() {
-            Some(sp) => self.answer(io, &m, &messages::setpoint(&sp), Some(&sp.header))?,
+            Some(sp) => self.answer(io, &m, &messages::setpoint(&sp), Some(&sp.header), false)?,
             None => {
                 // No setpoint yet (the first camera sample was lost): the failsafe's level
                 // hold, as `sim` flies it.
-                let (sp, _, _) = self.guard.choose(Freshness::Missing);
-                self.answer(io, &m, &sp, None)?;
+                let c = self.guard.choose(Freshness::Missing, tick);
+                self.answer(io, &m, &c.setpoint, None, false)?;
             }
         }
         Ok(true)
@@ -228,7 +254,20 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             timeout(cfg.attitude.setpoint_timeout_ms),
         ),
         out: s.ipc.publisher::<ActuatorTopic>(wakeup)?,
-        guard: SetpointGuard::new(cfg.position.yaw_rad, cfg.vehicle().hover_thrust_n()),
+        guard: SetpointGuard::new(
+            cfg.position.yaw_rad,
+            DescentLaw {
+                hover_n: cfg.vehicle().hover_thrust_n(),
+                gravity_m_s2: cfg.vehicle.gravity_m_s2,
+                thrust_fraction: cfg.attitude.descent_thrust_fraction,
+                speed_m_s: cfg.attitude.descent_speed_m_s,
+            },
+            cfg.attitude.land_after_ms,
+            rates.ticks_to_s(1),
+        ),
+        events_in: realtime
+            .then(|| s.ipc.subscriber::<EventTopic>())
+            .transpose()?,
         event_trigger: realtime && cfg.attitude.trigger == Trigger::Event,
         last_imu_tick: None,
         lockstep,
