@@ -8,8 +8,9 @@
 //! ground reports a `crashed` event and ends the plant with status 4.
 //!
 //! Faults (real time): a stale actuator command is held for
-//! `actuator_hold_ms`, then the safe fallback (hover thrust, zero torque)
-//! is applied and reported. The world is saved after every step, and a
+//! `actuator_hold_ms`, then `actuator_loss` applies and is reported (`hold`
+//! the last command, `cut` zero thrust and torque after `actuator_cut_ms`,
+//! `hover` hover thrust and zero torque: `actuator_hold`). The world is saved after every step, and a
 //! restarted plant resumes from it **at its saved tick**: the world pauses
 //! while the plant is dead (simulated time, the mission and the gusts
 //! included), and the downtime is reported as an event. A plant's ticks keep
@@ -39,7 +40,7 @@ use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
 use crate::events::Events;
-use crate::loops::actuator_hold::{ActuatorIn, CommandHold};
+use crate::loops::actuator_hold::{ActuatorIn, CommandHold, Loss};
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::wait_for;
@@ -296,11 +297,13 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             realtime.then_some(timeout_ns),
         ),
         hold: CommandHold {
-            fallback: hover,
+            loss: cfg.plant.actuator_loss,
+            hover,
             hold_ns: ms_to_ns(cfg.plant.actuator_hold_ms),
+            cut_ns: ms_to_ns(cfg.plant.actuator_cut_ms),
             // Counted from tick 0 (or from now, for a restarted plant).
             started_ns: now_ns().max(s.t0_ns),
-            in_fallback: false,
+            state: Loss::Commanded,
         },
         limits: Limits::for_vehicle(&cfg.vehicle()),
         timeout_ns,
