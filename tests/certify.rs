@@ -246,6 +246,7 @@ fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
         diverged: None,
         crashed: None,
         baseline_deviation_m: None,
+        failsafe_stages: Vec::new(),
         latency,
         plots: Vec::new(),
     }

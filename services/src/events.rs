@@ -5,6 +5,7 @@
 use uav_math::envelope::{Divergence, Quantity};
 use uav_math::sim::Rates;
 use uav_msgs::{Event, EventTopic, event};
+use uav_report::run_files::FailsafeStage;
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, IpcError, Publisher, Wakeup};
 
@@ -100,6 +101,31 @@ pub fn divergence(e: &Event, rates: &Rates) -> Option<Divergence> {
         quantity,
         e.value,
     ))
+}
+
+/// The failsafe stages the events record, in order (`summary.json`'s `failsafe_stages`).
+pub fn failsafe_stages(events: &[Event], rates: &Rates) -> Vec<FailsafeStage> {
+    events
+        .iter()
+        .filter(|e| {
+            matches!(
+                e.kind,
+                event::FAILSAFE_ENTERED
+                    | event::DESCENT
+                    | event::MOTORS_OFF
+                    | event::FAILSAFE_LEFT
+                    | event::FALLBACK_APPLIED
+                    | event::ACTUATORS_CUT
+            )
+        })
+        .map(|e| FailsafeStage {
+            stage: event::name(e.kind).to_string(),
+            source: event::party(e.source).to_string(),
+            t_s: rates.tick_time_s(e.header.tick),
+            tick: e.header.tick,
+            value: e.value,
+        })
+        .collect()
 }
 
 #[cfg(test)]

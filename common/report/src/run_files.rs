@@ -147,6 +147,10 @@ pub struct Summary {
     /// `null`, or where and how fast the vehicle hit the ground.
     #[serde(deserialize_with = "required")]
     pub crashed: Option<Crashed>,
+    /// Every failsafe stage entered, in order: the attitude loop's `failsafe_entered` (the
+    /// level hold), `descent`, `motors_off`, `failsafe_left`, and the plant's
+    /// `fallback_applied`, `actuators_cut`.
+    pub failsafe_stages: Vec<FailsafeStage>,
     /// The largest distance between the flight and its nominal (the same configuration flown
     /// by `uav-stack sim`, compared at the same physics tick) over the part no fault touched:
     /// the whole flight without faults, else up to the first kill. What timing alone costs;
@@ -251,6 +255,21 @@ pub struct Crashed {
     /// `None` when the event was lost and the line came from the plant's log.
     #[serde(flatten)]
     pub at: Option<CrashedAt>,
+}
+
+/// A failsafe stage entered: which, by whom, when (simulated time of its physics tick).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailsafeStage {
+    /// The event's kind (`descent`, ...).
+    pub stage: String,
+    /// The process (`attitude`, `plant`).
+    pub source: String,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub t_s: f64,
+    pub tick: u64,
+    /// The event's value (an age in ms, a speed in m/s).
+    #[serde(deserialize_with = "nan_if_null")]
+    pub value: f64,
 }
 
 /// The contact of a crash, from the plant's `crashed` event.

@@ -73,7 +73,8 @@ pub(super) fn summary(
         .ok_or_else(|| CommandError::Failed("the recorder received no truth sample".into()))?;
     let mut processes = Vec::new();
     let mut realtime_refused: Vec<String> = Vec::new();
-    for p in procs {
+    // A process dead at the end (its restart still pending) left no statistics.
+    for p in procs.iter().filter(|p| p.restart_at.is_none()) {
         let stats: ProcessStats = run_files::read_json(&run_files::stats_path(dir, p.name))
             .map_err(|e| {
                 CommandError::Failed(format!("uav-{} left no statistics ({e})", p.name))
@@ -130,6 +131,7 @@ pub(super) fn summary(
         kills: opts.kills.clone(),
         faults: analysis.faults.clone(),
         baseline_deviation_m: analysis.baseline_deviation_m,
+        failsafe_stages: crate::events::failsafe_stages(&rec.events, &config.rates()),
         recorder: rec.counts,
         config: SummaryConfig {
             eps: config.attitude.eps,
@@ -321,6 +323,7 @@ mod tests {
             diverged: None,
             crashed: None,
             baseline_deviation_m,
+            failsafe_stages: Vec::new(),
             latency: Default::default(),
             plots: Vec::new(),
         }
