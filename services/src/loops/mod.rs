@@ -1,7 +1,7 @@
 //! The three control processes — plant, position loop, attitude loop — each in one file that
 //! says what it reads, what it computes and what it does when an input is stale; their
-//! failsafes ([`actuator_hold`]: the plant's hold-then-fallback, [`setpoint_guard`]: the
-//! attitude loop's level hold); and what they share: the loop itself ([`driver`]), start-up and
+//! failsafes ([`actuator_hold`]: the plant's hold, then `hold`, `cut` or `hover`;
+//! [`setpoint_guard`]: the attitude loop's level hold, descent, motors off); and what they share: the loop itself ([`driver`]), start-up and
 //! statistics ([`process`]), an input's freshness ([`freshness`]), sample checks
 //! ([`validate`]), the lockstep handoff ([`lockstep_wait`]) and the conversions between wire
 //! messages and math types ([`messages`]).

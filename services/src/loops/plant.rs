@@ -10,10 +10,10 @@
 //! Faults (real time): a stale actuator command is held for
 //! `actuator_hold_ms`, then `actuator_loss` applies and is reported (`hold`
 //! the last command, `cut` zero thrust and torque after `actuator_cut_ms`,
-//! `hover` hover thrust and zero torque: `actuator_hold`). The world is saved after every step, and a
-//! restarted plant resumes from it **at its saved tick**: the world pauses
-//! while the plant is dead (simulated time, the mission and the gusts
-//! included), and the downtime is reported as an event. A plant's ticks keep
+//! `hover` hover thrust and zero torque: `actuator_hold`). The world is
+//! saved after every step, and a restarted plant resumes from it **at its
+//! saved tick**: the world pauses while the plant is dead (simulated time,
+//! the mission and the gusts included), and the downtime is reported as an event. A plant's ticks keep
 //! the same phase to the release grid (a fresh plant starts tick 0, and a
 //! restarted one its saved tick, on a release congruent to it modulo every
 //! sensor's and loop's period), so the controllers' timers still read each
