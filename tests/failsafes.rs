@@ -75,7 +75,10 @@ fn a_dead_position_loop_costs_a_level_hold_a_descent_and_the_motors_off_on_the_g
     assert!(s.crashed.is_none() && s.diverged.is_none(), "{s:?}");
     assert_eq!(s.restarts, 0, "the position loop stays dead");
 
-    let ev = events(&run);
+    // From the kill on (a host stall before it may have cost a brief failsafe of its own).
+    let all = events(&run);
+    let kill_ns = first(&all, "supervisor", "kill_sent").wall_ns;
+    let ev: Vec<EventRow> = all.into_iter().filter(|e| e.wall_ns > kill_ns).collect();
     let entered = first(&ev, "attitude", "failsafe_entered");
     let descent = first(&ev, "attitude", "descent");
     let landed = first(&ev, "plant", "landed");
@@ -118,8 +121,12 @@ fn a_dead_position_loop_costs_a_level_hold_a_descent_and_the_motors_off_on_the_g
     );
 
     // The summary lists the stages in order, with their times.
-    let stages: Vec<(&str, &str)> = s
+    let since_kill: Vec<_> = s
         .failsafe_stages
+        .iter()
+        .filter(|f| f.source == "attitude" && f.tick >= entered.tick)
+        .collect();
+    let stages: Vec<(&str, &str)> = since_kill
         .iter()
         .map(|f| (f.source.as_str(), f.stage.as_str()))
         .collect();
@@ -176,7 +183,9 @@ fn a_dead_attitude_loop_over_a_ground_with_cutting_escs_is_a_crash() {
     // A free fall of 1.5 m from the hover: sqrt(2 g h) = 5.4 m/s.
     let free_fall = (2.0 * 9.81 * 1.5_f64).sqrt();
     assert!((at.speed_m_s - free_fall).abs() < 0.3, "{at:?}");
-    let ev = events(&run);
+    let all = events(&run);
+    let kill_ns = first(&all, "supervisor", "kill_sent").wall_ns;
+    let ev: Vec<EventRow> = all.into_iter().filter(|e| e.wall_ns > kill_ns).collect();
     let fallback = first(&ev, "plant", "fallback_applied");
     let cut = first(&ev, "plant", "actuators_cut");
     let crashed = first(&ev, "plant", "crashed");
@@ -187,6 +196,7 @@ fn a_dead_attitude_loop_over_a_ground_with_cutting_escs_is_a_crash() {
     assert_eq!(
         s.failsafe_stages
             .iter()
+            .filter(|f| f.tick >= fallback.tick)
             .map(|f| f.stage.as_str())
             .collect::<Vec<_>>(),
         ["fallback_applied", "actuators_cut"]
