@@ -431,6 +431,30 @@ fn a_kill_from_outside_is_handled_like_ours() {
 }
 
 #[test]
+fn a_plant_that_exits_0_before_the_end_of_the_flight_fails_the_run() {
+    let _lock = realtime_lock();
+    let run = Run::new("early");
+    let cfg = run.config("faults.toml", FAULT_CONFIG);
+    let mut cmd = run.run_cmd(&["--duration", "10", "--config"]);
+    cmd.arg(&cfg);
+    let handle = std::thread::spawn(move || run_bounded(&mut cmd, Duration::from_secs(60)));
+    let plant = wait_for_process(&run.id, "plant");
+    std::thread::sleep(Duration::from_secs(2));
+    // SAFETY: SIGTERM to the stack's plant: it stops cleanly, with status 0, 8 s early.
+    assert_eq!(unsafe { libc::kill(plant, libc::SIGTERM) }, 0);
+    let out = handle.join().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("uav-plant exited with status 0 before the end of the flight"),
+        "{stderr}"
+    );
+    // What was flown is still written.
+    assert!(run.summary().duration_s < 9.0);
+    run.assert_nothing_left();
+}
+
+#[test]
 fn a_chaos_run_with_a_fixed_seed_survives_every_kill() {
     let _lock = realtime_lock();
     let run = Run::new("chaos");

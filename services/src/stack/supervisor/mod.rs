@@ -670,7 +670,15 @@ fn fly(
     };
     match flight.outcome {
         Err(e) => Err(e),
-        Ok(Ending::Flew) => report(Ended::default()),
+        Ok(Ending::Flew) => match early_end(config, opts.duration_s, &recorded) {
+            // A plant that exits 0 before its last tick (a stray SIGTERM, a bug) did not fly
+            // the flight: the run fails, with what was flown written.
+            Some(why) => {
+                let written = or_said(report(Ended::default()));
+                Err(CommandError::Failed(format!("{why}\n{written}")))
+            }
+            None => report(Ended::default()),
+        },
         Ok(Ending::Diverged) => {
             let (message, block) = divergence_of(&recorded, &rates, dir);
             let report = or_said(report(Ended {
@@ -689,6 +697,24 @@ fn fly(
             Err(CommandError::Crashed { message, report })
         }
     }
+}
+
+/// Why a plant that exited with status 0 did not fly the whole flight: its last truth row is
+/// short of the last row of `duration_s` (`None`: it flew to the end).
+fn early_end(config: &Config, duration_s: f64, recorded: &RecorderStats) -> Option<String> {
+    let rates = config.rates();
+    let last_tick = (duration_s * f64::from(rates.physics_hz)).round() as u64;
+    let every = rates.divisor(rates.log_hz);
+    let expected = last_tick / every * every;
+    let flown = recorded.last_truth.map(|t| t.header.tick);
+    (flown.is_none_or(|t| t < expected)).then(|| {
+        format!(
+            "uav-plant exited with status 0 before the end of the flight: its last truth row \
+             is tick {} of {expected} (t = {:.3} s of {duration_s} s)",
+            flown.map_or("none".to_string(), |t| t.to_string()),
+            flown.map_or(0.0, |t| rates.tick_time_s(t)),
+        )
+    })
 }
 
 /// The run's report after the flight: the nominal flight and the faults
