@@ -1,6 +1,11 @@
 //! Reporting events ([`uav_msgs::Event`]) from a process: detections,
 //! failsafes, rejections, resumptions. Non-blocking; the recorder writes
 //! them to `events.csv`.
+//!
+//! **Best effort**, in the loops as in the supervisor: a control loop must not
+//! die because its diagnostics could not be sent. A failed send is counted
+//! ([`Events::failed`], in the process's statistics as `events_failed`) and
+//! said once in the process's log; the loop goes on.
 
 use uav_math::envelope::{Divergence, Quantity};
 use uav_math::sim::Rates;
@@ -14,6 +19,7 @@ use crate::loops::freshness::Transition;
 pub struct Events {
     source: u32,
     publisher: Publisher<EventTopic>,
+    failed: u64,
 }
 
 impl Events {
@@ -21,12 +27,19 @@ impl Events {
         Ok(Self {
             source,
             publisher: ipc.publisher::<EventTopic>(Wakeup::Silent)?,
+            failed: 0,
         })
     }
 
-    /// Reports `kind` about `subject` now, with a number and the physics tick.
-    pub fn emit(&mut self, kind: u32, subject: u32, value: f64, tick: u64) -> Result<(), IpcError> {
-        self.publisher.send(Event {
+    /// Events that could not be sent so far.
+    pub fn failed(&self) -> u64 {
+        self.failed
+    }
+
+    /// Reports `kind` about `subject` now, with a number and the physics tick; a send that
+    /// fails is counted, never fatal.
+    pub fn emit(&mut self, kind: u32, subject: u32, value: f64, tick: u64) {
+        let sent = self.publisher.send(Event {
             header: uav_msgs::Header {
                 seq: 0,
                 publish_ns: 0,
@@ -38,37 +51,38 @@ impl Events {
             subject,
             _reserved: 0,
             value,
-        })?;
-        Ok(())
+        });
+        if let Err(e) = sent {
+            if self.failed == 0 {
+                eprintln!(
+                    "events: cannot send ({e}): counting the failures (events_failed), the loop goes on"
+                );
+            }
+            self.failed += 1;
+        }
     }
 
     /// Reports a freshness change of input `subject` (ages in ms).
-    pub fn transition(
-        &mut self,
-        t: Option<Transition>,
-        subject: u32,
-        tick: u64,
-    ) -> Result<(), IpcError> {
+    pub fn transition(&mut self, t: Option<Transition>, subject: u32, tick: u64) {
         match t {
             Some(Transition::BecameStale { age_ns }) => {
                 self.emit(event::INPUT_STALE, subject, age_ns as f64 * 1e-6, tick)
             }
             Some(Transition::CameBack) => self.emit(event::INPUT_BACK, subject, 0.0, tick),
-            None => Ok(()),
+            None => {}
         }
     }
 
     /// Reports that the state of physics tick `tick` left the sane envelope.
-    pub fn diverged(&mut self, d: &Divergence, tick: u64) -> Result<(), IpcError> {
+    pub fn diverged(&mut self, d: &Divergence, tick: u64) {
         self.emit(event::DIVERGED, subject_of(d.quantity), d.value, tick)
     }
 
     /// Reports `n` rejected samples of input `subject`.
-    pub fn rejected(&mut self, n: u64, subject: u32, tick: u64) -> Result<(), IpcError> {
+    pub fn rejected(&mut self, n: u64, subject: u32, tick: u64) {
         if n > 0 {
-            self.emit(event::REJECTED, subject, n as f64, tick)?;
+            self.emit(event::REJECTED, subject, n as f64, tick);
         }
-        Ok(())
     }
 }
 

@@ -445,6 +445,9 @@ pub struct ProcessStats {
     /// Measured cycle rate, `(cycles - 1) / (last - first)`.
     pub rate_hz: f64,
     pub rt: Vec<String>,
+    /// Events (diagnostics) that could not be sent: best effort, never fatal to the loop.
+    #[serde(default)]
+    pub events_failed: u64,
 }
 
 impl ProcessStats {

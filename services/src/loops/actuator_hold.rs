@@ -135,17 +135,17 @@ impl ActuatorIn {
         let changes = self.hold.apply(fresh, cmd, now, self.timeout_ns);
         let subject = event::INPUT_ACTUATOR;
         if changes.fallback {
-            events.emit(event::FALLBACK_APPLIED, subject, 0.0, tick)?;
+            events.emit(event::FALLBACK_APPLIED, subject, 0.0, tick);
         }
         if changes.cut {
             let age_ms = match fresh {
                 Freshness::Stale { age_ns, .. } => age_ns as f64 * 1e-6,
                 _ => 0.0,
             };
-            events.emit(event::ACTUATORS_CUT, subject, age_ms, tick)?;
+            events.emit(event::ACTUATORS_CUT, subject, age_ms, tick);
         }
         if changes.left {
-            events.emit(event::FAILSAFE_LEFT, subject, 0.0, tick)?;
+            events.emit(event::FAILSAFE_LEFT, subject, 0.0, tick);
         }
         Ok(())
     }

@@ -151,7 +151,7 @@ impl Process for AttitudeLoop {
         let c = self.guard.choose(setpoint, m.header.tick);
         if let Some((kind, value)) = c.change {
             io.events
-                .emit(kind, event::INPUT_SETPOINT, value, m.header.tick)?;
+                .emit(kind, event::INPUT_SETPOINT, value, m.header.tick);
         }
         let fresh = matches!(setpoint, Freshness::Fresh(_)) && !c.motors_off;
         let used = fresh.then_some(c.behind);
@@ -214,7 +214,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let realtime = args.mode == Mode::Realtime;
     let timeout = |ms| realtime.then(|| ms_to_ns(ms));
     let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?;
-    events.emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0)?;
+    events.emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0);
     let wakeup = if realtime {
         Wakeup::Silent
     } else {

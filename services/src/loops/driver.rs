@@ -119,9 +119,9 @@ impl Io<'_> {
         tick: u64,
     ) -> Result<Freshness<T::Msg>, IpcError> {
         let rejected = input.poll(valid)?;
-        self.events.rejected(rejected, subject, tick)?;
+        self.events.rejected(rejected, subject, tick);
         let (fresh, change) = input.check(now_ns());
-        self.events.transition(change, subject, tick)?;
+        self.events.transition(change, subject, tick);
         Ok(fresh)
     }
 
@@ -211,6 +211,7 @@ impl Driver {
         for (input, n) in process.rejected() {
             self.stats.rejected.insert(input.to_string(), n);
         }
+        self.stats.events_failed = self.events.failed();
         let name = self.stats.name.clone();
         write_timing(self.out.as_deref(), &name, &self.timer, started_ns)?;
         self.stats.finish(self.out.as_deref())?;

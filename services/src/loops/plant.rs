@@ -98,7 +98,7 @@ impl PlantLoop {
     fn within(&self, io: &mut Io) -> Result<(), CommandError> {
         envelope::check(&self.state.body, self.rates.tick_time_s(self.tick)).map_err(|d| {
             // Best effort: the exit status says it too.
-            let _ = io.events.diverged(&d, self.tick);
+            io.events.diverged(&d, self.tick);
             CommandError::diverged(&d, String::new())
         })
     }
@@ -152,15 +152,13 @@ impl PlantLoop {
         {
             Contact::Crashed(c) => {
                 // Best effort: the exit status says it too.
-                let _ = io.events.emit(event::CRASHED, source, c.speed_m_s, tick);
+                io.events.emit(event::CRASHED, source, c.speed_m_s, tick);
                 return Err(CommandError::Crashed {
                     message: c.to_string(),
                     report: String::new(),
                 });
             }
-            Contact::Landed { speed_m_s } => {
-                io.events.emit(event::LANDED, source, speed_m_s, tick)?
-            }
+            Contact::Landed { speed_m_s } => io.events.emit(event::LANDED, source, speed_m_s, tick),
             Contact::Airborne | Contact::Resting => {}
         }
         self.tick += 1;
@@ -200,7 +198,7 @@ impl PlantLoop {
             let down_ms = now_ns().saturating_sub(p.saved_ns) as f64 * 1e-6;
             let source = event::SOURCE_PLANT;
             io.events
-                .emit(event::RESUMED_FROM_SAVED, source, down_ms, self.tick)?;
+                .emit(event::RESUMED_FROM_SAVED, source, down_ms, self.tick);
         }
         Ok(Some(offset))
     }

@@ -203,7 +203,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         (event::RESUMED_FROM_SAVED, age)
     });
     let tick = position.last_tick.unwrap_or(0);
-    events.emit(kind, event::SOURCE_POSITION, value, tick)?;
+    events.emit(kind, event::SOURCE_POSITION, value, tick);
     Driver::new(
         &s,
         schedule,

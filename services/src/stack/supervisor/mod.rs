@@ -489,7 +489,7 @@ impl Keeper {
 
     fn emit(&mut self, kind: u32, subject: u32, value: f64) {
         // The event log is best effort; the run goes on without it.
-        let _ = self.events.emit(kind, subject, value, 0);
+        self.events.emit(kind, subject, value, 0);
     }
 }
 
