@@ -46,7 +46,7 @@ use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
-use crate::loops::validate::Limits;
+use crate::loops::validate::{self, Limits};
 
 /// Name of the plant's state store.
 pub const STATE_STORE: &str = "plant-state";
@@ -310,6 +310,14 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     // Before the first command arrives, real time holds hover thrust; in lockstep the first
     // command is always waited for.
     let resume = store.as_ref().map(|st| st.read()).filter(|p| p.valid == 1);
+    if let Some(p) = resume.as_ref().filter(|p| !validate::plant_saved(p)) {
+        // The saved world is the flight: a corrupted one cannot be flown on, nor replaced by
+        // the initial state (that would teleport the vehicle).
+        return Err(CommandError::Failed(format!(
+            "the saved state in `{STATE_STORE}` is not a valid state (non-finite, not a rotation              or outside the sane envelope): cannot resume at tick {}",
+            p.tick
+        )));
+    }
     let world = World::new(cfg.vehicle(), cfg.scenario());
     let (state, cmd) = resume.as_ref().map_or_else(
         || (world.start(cfg.initial_state()), hover),

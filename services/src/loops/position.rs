@@ -60,6 +60,13 @@ impl PositionLoop {
         if saved.valid != 1 || age_ms > self.config.position.resume_max_age_ms {
             return None;
         }
+        if !validate::position_saved(&saved) {
+            // A corrupted store: start as Proposition 1 does, and say why.
+            eprintln!(
+                "position: the saved virtual states are not valid ({saved:?}): a fresh start"
+            );
+            return None;
+        }
         let v = VirtualState {
             q_m: Vector3::from(saved.q_m),
             w_m: Vector3::from(saved.w_m),

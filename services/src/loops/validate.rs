@@ -4,7 +4,7 @@
 //! broken producer without ever touching a real command.
 
 use uav_math::params::Vehicle;
-use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Imu};
+use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Imu, PlantSaved, PositionSaved};
 
 /// Largest position magnitude accepted (m).
 pub const MAX_POSITION_M: f64 = 1.0e4;
@@ -55,6 +55,28 @@ pub fn imu(m: &Imu) -> bool {
 
 pub fn camera(m: &Camera) -> bool {
     finite(&m.pos_m) && norm(&m.pos_m) <= MAX_POSITION_M
+}
+
+/// A plant state read back from its store: finite, a rotation, inside the sane envelope (a
+/// corrupted store must not be flown on).
+pub fn plant_saved(p: &PlantSaved) -> bool {
+    let (world, cmd) = crate::loops::messages::restored(p);
+    let scalars = [cmd.thrust_n, world.motors.thrust_n];
+    rotation(&p.r)
+        && finite(&scalars)
+        && finite(&p.torque_nm)
+        && finite(&p.gust_m_s)
+        && finite(&p.motor_torque_nm)
+        && p.on_ground <= 1
+        && uav_math::envelope::check(&world.body, 0.0).is_ok()
+}
+
+/// Saved virtual states read back from their store: finite, and positions inside the sane
+/// envelope.
+pub fn position_saved(p: &PositionSaved) -> bool {
+    [p.q_m, p.w_m, p.held_pos_m]
+        .iter()
+        .all(|v| finite(v) && norm(v) <= MAX_POSITION_M)
 }
 
 pub fn setpoint(m: &AttitudeSetpoint, limits: &Limits) -> bool {
@@ -179,6 +201,46 @@ mod tests {
                 }));
             }
         }
+    }
+
+    #[test]
+    fn a_corrupted_saved_state_is_not_resumed_from() {
+        let config = uav_config::Config::default();
+        let world = uav_math::world::World::new(config.vehicle(), config.scenario());
+        let good = crate::loops::messages::saved(
+            7,
+            &world.start(config.initial_state()),
+            &Default::default(),
+            1,
+        );
+        assert!(plant_saved(&good));
+        let corrupt: [fn(&mut PlantSaved); 6] = [
+            |p| p.pos_m[0] = f64::NAN,
+            |p| p.vel_m_s[2] = 1e9,
+            |p| p.r[0] = 2.0,
+            |p| p.thrust_n = f64::INFINITY,
+            |p| p.gust_m_s[1] = f64::NAN,
+            |p| p.on_ground = 7,
+        ];
+        for c in corrupt {
+            let mut p = good;
+            c(&mut p);
+            assert!(!plant_saved(&p), "{p:?}");
+        }
+        let v = PositionSaved {
+            valid: 1,
+            q_m: [1.0, 2.0, 3.0],
+            ..PositionSaved::default()
+        };
+        assert!(position_saved(&v));
+        assert!(!position_saved(&PositionSaved {
+            w_m: [f64::NAN, 0.0, 0.0],
+            ..v
+        }));
+        assert!(!position_saved(&PositionSaved {
+            held_pos_m: [0.0, 0.0, 1e9],
+            ..v
+        }));
     }
 
     #[test]
