@@ -702,7 +702,7 @@ mod tests {
 
     #[test]
     fn the_soak_flies_the_given_configuration_with_a_restart_policy_that_never_ends_it() {
-        let dir = std::env::temp_dir().join(format!("uav-chaos-{}", std::process::id()));
+        let dir = uav_runtime::scratch_path("chaos");
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("scenario.toml");
         std::fs::write(

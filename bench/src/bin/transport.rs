@@ -705,7 +705,7 @@ fn main() {
         child_main(&a, &kind);
         return;
     }
-    a.dir = std::env::temp_dir().join(format!("uav-transport-{}", std::process::id()));
+    a.dir = uav_runtime::scratch_path("transport");
     let rt_lines = setup_rt(0, a.fifo);
     for l in &rt_lines {
         eprintln!("{l}");

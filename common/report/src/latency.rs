@@ -621,7 +621,7 @@ mod tests {
 
     #[test]
     fn a_run_directory_merges_into_latency_md_and_the_summary_block() {
-        let dir = std::env::temp_dir().join(format!("uav-latency-{}", std::process::id()));
+        let dir = uav_runtime::scratch_path("latency");
         let _ = std::fs::remove_dir_all(&dir);
         let mut att = LoopTimer::new("attitude", MS, None, &["imu", "setpoint"], &[]);
         run(&mut att, 500, |k| if k == 100 { 2_500_000 } else { 50_000 });

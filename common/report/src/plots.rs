@@ -556,7 +556,7 @@ mod tests {
     use super::*;
 
     fn tmp(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("uav-plots-{}-{name}", std::process::id()));
+        let d = uav_runtime::scratch_path(&format!("plots-{name}"));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d

@@ -888,7 +888,7 @@ mod tests {
     use super::*;
 
     fn tmp(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("uav-run-files-{}", std::process::id()));
+        let d = uav_runtime::scratch_path("run-files");
         std::fs::create_dir_all(&d).unwrap();
         d.join(name)
     }

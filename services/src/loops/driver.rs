@@ -397,7 +397,7 @@ mod tests {
     }
 
     fn scratch(tag: &str) -> std::path::PathBuf {
-        let d = std::env::temp_dir().join(format!("uav-driver-{}-{tag}", std::process::id()));
+        let d = uav_runtime::scratch_path(&format!("driver-{tag}"));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d

@@ -143,7 +143,7 @@ mod tests {
     }
 
     fn file(name: &str, columns: &str, row: &str) -> std::path::PathBuf {
-        let p = std::env::temp_dir().join(format!("uav-flight-log-{}-{name}", std::process::id()));
+        let p = uav_runtime::scratch_path(&format!("flight-log-{name}"));
         std::fs::write(&p, format!("{columns}\n{row}\n")).unwrap();
         p
     }

@@ -286,11 +286,7 @@ enum Lockstep {
 /// Runs the real stack in lockstep for `duration_s` at `eps`.
 fn lockstep_run(config: &Config, eps: f64, duration_s: f64) -> Result<Lockstep, CommandError> {
     let me = std::env::current_exe().map_err(io_context("cannot locate uav-stack"))?;
-    let dir = std::env::temp_dir().join(format!(
-        "uav-certify-{}-{}",
-        std::process::id(),
-        (eps * 1e9) as u64
-    ));
+    let dir = uav_runtime::scratch_path(&format!("certify-{}", (eps * 1e9) as u64));
     std::fs::create_dir_all(&dir)
         .map_err(io_context(format!("cannot create {}", dir.display())))?;
     let mut c = config.clone();

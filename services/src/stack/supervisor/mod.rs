@@ -1066,7 +1066,7 @@ mod tests {
             value: 0.4,
             ..crash
         };
-        let dir = std::env::temp_dir().join(format!("uav-crash-{}", std::process::id()));
+        let dir = uav_runtime::scratch_path("crash");
         std::fs::create_dir_all(&dir).unwrap();
         let (message, block) = crash_of(&recorded(vec![landed, crash]), &rates, 1.0, &dir);
         let at = block.at.expect("from the event");
