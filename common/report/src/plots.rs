@@ -558,7 +558,7 @@ mod tests {
     fn tmp(name: &str) -> PathBuf {
         let d = uav_runtime::scratch_path(&format!("plots-{name}"));
         let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
+        uav_runtime::make_dir(&d).unwrap();
         d
     }
 

@@ -889,7 +889,7 @@ mod tests {
 
     fn tmp(name: &str) -> PathBuf {
         let d = uav_runtime::scratch_path("run-files");
-        std::fs::create_dir_all(&d).unwrap();
+        uav_runtime::make_dir(&d).unwrap();
         d.join(name)
     }
 

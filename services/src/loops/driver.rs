@@ -399,7 +399,7 @@ mod tests {
     fn scratch(tag: &str) -> std::path::PathBuf {
         let d = uav_runtime::scratch_path(&format!("driver-{tag}"));
         let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
+        uav_runtime::make_dir(&d).unwrap();
         d
     }
 

@@ -1067,7 +1067,7 @@ mod tests {
             ..crash
         };
         let dir = uav_runtime::scratch_path("crash");
-        std::fs::create_dir_all(&dir).unwrap();
+        uav_runtime::make_dir(&dir).unwrap();
         let (message, block) = crash_of(&recorded(vec![landed, crash]), &rates, 1.0, &dir);
         let at = block.at.expect("from the event");
         assert_eq!(at.tick, 49_380);
