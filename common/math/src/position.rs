@@ -128,23 +128,24 @@ impl PositionController {
     }
 
     /// [`PositionController::update`] toward a moving set point: the law in the error
-    /// coordinates `e = pos - reference.pos` (the virtual states follow `e`), with
-    /// `feed_forward` the reference's acceleration fed forward. `None` is the origin at rest.
+    /// coordinates `e = pos - reference.pos` (the virtual states follow `e`), with the
+    /// reference's acceleration fed forward (zero it for no feed-forward:
+    /// `Scenario::law_reference`). `None` is the origin at rest.
     pub fn update_toward(
         &mut self,
         pos_m: Vector3<f64>,
-        reference: Option<(&Reference, bool)>,
+        reference: Option<&Reference>,
         dt_s: f64,
     ) -> AttitudeSetpoint {
         let error = match reference {
             None => pos_m,
-            Some((r, _)) => pos_m - r.pos_m,
+            Some(r) => pos_m - r.pos_m,
         };
         let mut next = self.state.advanced(dt_s);
         next.held_pos_m = error;
         self.state = next;
         let mut thrust = self.thrust_vector(&error, &next);
-        if let Some((r, true)) = reference {
+        if let Some(r) = reference {
             thrust -= r.acc_m_s2 * self.vehicle.mass_kg;
         }
         let (thrust_n, rd) = thrust_and_attitude(&thrust, self.gains.yaw_rad);

@@ -209,8 +209,7 @@ impl Simulation {
                 .last_position_tick
                 .map_or(0.0, |last| rates.ticks_to_s(k - last));
             let sc = &self.setup.scenario;
-            let reference = sc.reference(rates.tick_time_s(self.camera_tick));
-            let feed_forward = sc.mission.as_ref().is_some_and(|m| m.feed_forward);
+            let reference = sc.law_reference(rates.tick_time_s(self.camera_tick));
             if self.last_position_tick.is_none() {
                 // Proposition 1's start from the first sample the loop gets (a later one
                 // when the first is lost), in the error coordinates.
@@ -218,11 +217,9 @@ impl Simulation {
                 self.position =
                     PositionController::new(self.setup.position, self.setup.vehicle, first_error);
             }
-            self.setpoint = self.position.update_toward(
-                self.camera,
-                reference.as_ref().map(|r| (r, feed_forward)),
-                dt,
-            );
+            self.setpoint = self
+                .position
+                .update_toward(self.camera, reference.as_ref(), dt);
             self.last_position_tick = Some(k);
         }
         if on(rates.attitude_hz) {

@@ -37,6 +37,21 @@ impl Scenario {
         self.mission.as_ref().map(|m| m.reference(t_s))
     }
 
+    /// The set point as law (15) tracks it at time `t_s`: the reference, with its acceleration
+    /// zeroed when the mission says `feed_forward = false`; `None` without a mission.
+    pub fn law_reference(&self, t_s: f64) -> Option<Reference> {
+        let m = self.mission.as_ref()?;
+        let r = m.reference(t_s);
+        Some(if m.feed_forward {
+            r
+        } else {
+            Reference {
+                acc_m_s2: Vector3::zeros(),
+                ..r
+            }
+        })
+    }
+
     /// Whether the camera sample of `tick` is lost.
     pub fn camera_dropped(&self, tick: u64) -> bool {
         self.sensors.is_some_and(|s| s.camera_dropped(tick))

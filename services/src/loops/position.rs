@@ -88,14 +88,13 @@ impl PositionLoop {
         let (gains, vehicle) = (self.config.position_gains(), self.config.vehicle());
         let reference = self
             .scenario
-            .reference(self.rates.tick_time_s(cam.header.tick));
-        let feed_forward = self.config.mission.feed_forward;
+            .law_reference(self.rates.tick_time_s(cam.header.tick));
         // Proposition 1's start from the first sample, in the error coordinates.
         let first_error = reference.map_or(pos, |r| pos - r.pos_m);
         let ctl = self
             .controller
             .get_or_insert_with(|| PositionController::new(gains, vehicle, first_error));
-        let sp = ctl.update_toward(pos, reference.as_ref().map(|r| (r, feed_forward)), dt);
+        let sp = ctl.update_toward(pos, reference.as_ref(), dt);
         let v = *ctl.state();
         let h = messages::header(cam.header.tick, cam.header.sample_ns);
         io.overrun();
