@@ -51,6 +51,10 @@ pub struct ProcessArgs {
     /// Plant only: stop after this simulated time (s); default: run until stopped.
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
+    /// Which start of this process this is (the supervisor counts from 0 and adds one per
+    /// restart): it names the instance's files and is in the header of every sample it sends.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub instance: u32,
 }
 
 /// A started process: its configuration, node and real-time outcome lines.
@@ -60,6 +64,8 @@ pub struct Started {
     pub ipc: Ipc,
     pub rt_lines: Vec<String>,
     pub t0_ns: u64,
+    /// Which start of this process this is (`--instance`).
+    pub instance: u32,
     /// Started by hand: a shared hold on the run id, so that no cleaner removes the run while
     /// this process lives (a supervisor's run is held by the supervisor).
     pub run_lock: Option<RunLock>,
@@ -117,6 +123,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         ipc,
         rt_lines,
         t0_ns,
+        instance: args.instance,
         run_lock,
     })
 }

@@ -77,6 +77,8 @@ struct Proc {
     restart_at: Option<Instant>,
     /// Its heartbeat, read by the watchdog.
     heartbeat: Heartbeat,
+    /// The instance now running: 0 for the first start, one more per restart.
+    instance: u32,
     /// The count last read and when it was seen to advance (`None` until the first beat of
     /// this incarnation: start-up is not judged).
     beat: (u64, Option<Instant>),
@@ -103,6 +105,7 @@ impl Proc {
             restarts: Vec::new(),
             restart_at: None,
             heartbeat,
+            instance: 0,
             beat: (count, None),
             hung_ms: None,
         }
@@ -111,6 +114,7 @@ impl Proc {
     /// A new incarnation: its start-up is not judged until it beats.
     fn started(&mut self, child: Child) {
         self.child = child;
+        self.instance += 1;
         self.exited = None;
         self.restart_at = None;
         self.beat = (self.heartbeat.count(), None);
@@ -271,9 +275,9 @@ struct Launch<'a> {
 }
 
 impl Launch<'_> {
-    /// Starts `uav-<name>`; its stderr is appended to `<dir>/<name>.log`
+    /// Starts instance `instance` of `uav-<name>`; its stderr is appended to `<dir>/<name>.log`
     /// (so that a restarted process's log follows its predecessor's).
-    fn spawn(&self, name: &str) -> Result<Child, CommandError> {
+    fn spawn(&self, name: &str, instance: u32) -> Result<Child, CommandError> {
         let log_path = self.dir.join(format!("{name}.log"));
         let log = std::fs::OpenOptions::new()
             .create(true)
@@ -290,6 +294,7 @@ impl Launch<'_> {
             .arg(self.dir.join("config.toml"))
             .args(["--run-id", self.run_id, "--mode", mode])
             .args(["--t0-ns", &self.t0_ns.to_string()])
+            .args(["--instance", &instance.to_string()])
             .arg("--out")
             .arg(self.dir)
             .env(PARENT_PID_ENV, std::process::id().to_string())
@@ -646,7 +651,7 @@ fn fly(
                 return Err(CommandError::Failed(format!("supervisor: {e}")));
             }
         };
-        match launch.spawn(name) {
+        match launch.spawn(name, 0) {
             Ok(child) => procs.push(Proc::new(name, child, heartbeat)),
             Err(e) => {
                 stop_all(&mut procs);
@@ -941,7 +946,7 @@ fn watch(
                     failed = Some(format!("cannot keep the state of uav-{}: {e}", p.name));
                     continue;
                 }
-                match launch.spawn(p.name) {
+                match launch.spawn(p.name, p.instance + 1) {
                     Ok(child) => {
                         keeper.emit(event::RESTARTED, p.source(), f64::from(child.id()));
                         p.started(child);
