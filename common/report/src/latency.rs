@@ -14,9 +14,9 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::io;
+use std::io::{self, Write as _};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
 use base64::Engine as _;
 use hdrhistogram::Histogram;
@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::run_files::{
     LatencyBlock, LoopReport, MetricReport, MetricSummary, ProcessLatencyReport, read_json,
-    write_json,
+    write_atomically, write_json,
 };
 use uav_runtime::latency::{HIST_SIGFIG, LoopTimer, new_histogram};
 
@@ -76,22 +76,77 @@ fn invalid(msg: impl Into<String>) -> io::Error {
     io::Error::new(io::ErrorKind::InvalidData, msg.into())
 }
 
-/// An HdrHistogram interval log holding `h` as one interval of `duration` starting at 0 (after
-/// the BaseTime), tagged `tag` (no spaces, commas or colons), V2 deflate-compressed, base64.
-pub fn to_interval_log(h: &Histogram<u64>, tag: &str, duration: Duration) -> io::Result<String> {
+/// The header of an interval log: a comment naming it, and `StartTime` and `BaseTime` both at
+/// `base` (interval start times count from there).
+fn interval_log_header(tag: &str, base: SystemTime) -> io::Result<Vec<u8>> {
     let mut buf = Vec::new();
     let mut ser = V2DeflateSerializer::new();
-    {
-        let mut w = IntervalLogWriterBuilder::new()
-            .add_comment(&format!("uav-rt {tag}: values in ns"))
-            .with_base_time(std::time::UNIX_EPOCH)
-            .with_max_value_divisor(HGRM_UNIT_RATIO)
-            .begin_log_with(&mut buf, &mut ser)?;
-        let t = Tag::new(tag).ok_or_else(|| invalid(format!("bad tag `{tag}`")))?;
-        w.write_histogram(h, Duration::ZERO, duration, Some(t))
-            .map_err(|e| invalid(format!("{e:?}")))?;
+    IntervalLogWriterBuilder::new()
+        .add_comment(&format!("uav-rt {tag}: values in ns"))
+        .with_start_time(base)
+        .with_base_time(base)
+        .begin_log_with(&mut buf, &mut ser)?;
+    Ok(buf)
+}
+
+/// One interval's line: `Tag=<tag>,<start s>,<duration s>,<max ns>,<V2 deflate base64>`.
+fn interval_line(
+    ser: &mut V2DeflateSerializer,
+    h: &Histogram<u64>,
+    tag: &str,
+    start: Duration,
+    duration: Duration,
+) -> io::Result<Vec<u8>> {
+    let mut buf = Vec::new();
+    // A builder with nothing configured writes no header: only the interval's line.
+    let mut w = IntervalLogWriterBuilder::new().begin_log_with(&mut buf, ser)?;
+    let t = Tag::new(tag).ok_or_else(|| invalid(format!("bad tag `{tag}`")))?;
+    w.write_histogram(h, start, duration, Some(t))
+        .map_err(|e| invalid(format!("{e:?}")))?;
+    Ok(buf)
+}
+
+/// An HdrHistogram interval log holding `h` as one interval of `duration` starting at 0 (after
+/// the BaseTime, the Unix epoch), tagged `tag` (no spaces, commas or colons), V2
+/// deflate-compressed, base64.
+pub fn to_interval_log(h: &Histogram<u64>, tag: &str, duration: Duration) -> io::Result<String> {
+    let mut text = interval_log_header(tag, std::time::UNIX_EPOCH)?;
+    let mut ser = V2DeflateSerializer::new();
+    text.extend(interval_line(&mut ser, h, tag, Duration::ZERO, duration)?);
+    String::from_utf8(text).map_err(|e| invalid(e.to_string()))
+}
+
+/// An interval log being written as a loop runs: created with its header, then one line per
+/// interval, each line in one `write` so that a killed process never leaves half a line.
+pub struct IntervalLogFile {
+    file: std::fs::File,
+    ser: V2DeflateSerializer,
+    tag: String,
+}
+
+impl IntervalLogFile {
+    /// Creates (or truncates) `path` for the histograms tagged `tag`, interval times counted
+    /// from `base` (wall clock).
+    pub fn create(path: &Path, tag: &str, base: SystemTime) -> io::Result<IntervalLogFile> {
+        let mut file = std::fs::File::create(path)?;
+        file.write_all(&interval_log_header(tag, base)?)?;
+        Ok(IntervalLogFile {
+            file,
+            ser: V2DeflateSerializer::new(),
+            tag: tag.to_string(),
+        })
     }
-    String::from_utf8(buf).map_err(|e| invalid(e.to_string()))
+
+    /// Appends `h` as the interval `[start, start + duration)` after the base time.
+    pub fn append(
+        &mut self,
+        h: &Histogram<u64>,
+        start: Duration,
+        duration: Duration,
+    ) -> io::Result<()> {
+        let line = interval_line(&mut self.ser, h, &self.tag, start, duration)?;
+        self.file.write_all(&line)
+    }
 }
 
 fn decode(ih: &IntervalLogHistogram<'_>) -> io::Result<Histogram<u64>> {
@@ -103,25 +158,37 @@ fn decode(ih: &IntervalLogHistogram<'_>) -> io::Result<Histogram<u64>> {
         .map_err(|e| invalid(format!("histogram: {e:?}")))
 }
 
-/// Reads an interval log back: the sum (exact `add`) of all its intervals.
-pub fn from_interval_log(text: &str) -> io::Result<Histogram<u64>> {
-    let mut sum = new_histogram();
-    let mut any = false;
+/// The intervals of an interval log: `(start after the base time, duration, histogram)` each.
+pub fn intervals_of(text: &str) -> io::Result<Vec<(Duration, Duration, Histogram<u64>)>> {
+    let mut out = Vec::new();
     for entry in IntervalLogIterator::new(text.as_bytes()) {
         match entry.map_err(|e| invalid(format!("interval log: {e:?}")))? {
             LogEntry::Interval(ih) => {
-                sum.add(decode(&ih)?)
-                    .map_err(|e| invalid(format!("add: {e:?}")))?;
-                any = true;
+                out.push((ih.start_timestamp(), ih.duration(), decode(&ih)?));
             }
             LogEntry::StartTime(_) | LogEntry::BaseTime(_) => {}
         }
     }
-    if any {
-        Ok(sum)
-    } else {
-        Err(invalid("interval log has no histogram"))
+    Ok(out)
+}
+
+/// The sum (exact `add`) of all the intervals of a log, empty if it has none yet (a process
+/// killed before its first interval was written).
+pub fn sum_of_intervals(text: &str) -> io::Result<Histogram<u64>> {
+    let mut sum = new_histogram();
+    for (_, _, h) in intervals_of(text)? {
+        sum.add(h).map_err(|e| invalid(format!("add: {e:?}")))?;
     }
+    Ok(sum)
+}
+
+/// Reads an interval log back: the sum (exact `add`) of all its intervals; an error if it has
+/// none.
+pub fn from_interval_log(text: &str) -> io::Result<Histogram<u64>> {
+    if intervals_of(text)?.is_empty() {
+        return Err(invalid("interval log has no histogram"));
+    }
+    sum_of_intervals(text)
 }
 
 /// HdrHistogram's sub-bucket count for [`HIST_SIGFIG`]: the next power of two of `2 * 10^sigfig`.
@@ -296,9 +363,31 @@ pub fn process_json_path(dir: &Path, process: &str) -> PathBuf {
     dir.join(format!("{process}.latency.json"))
 }
 
-/// Writes the timing report of process `process`: for every loop and metric
-/// `<dir>/<process>.<loop>.<metric>.hlog` and `.hgrm`, and `<dir>/<process>.latency.json`
-/// (a [`ProcessLatencyReport`]):
+/// Writes the timing report of process `process` in one go: for every loop and metric
+/// `<dir>/<process>.<loop>.<metric>.hlog` (one interval of `duration`, the time the loops ran) and
+/// `.hgrm`, and `<dir>/<process>.latency.json` (a [`ProcessLatencyReport`], see
+/// [`write_report_files`]). Returns the report.
+pub fn write_process_report(
+    dir: &Path,
+    process: &str,
+    loops: &[&LoopTimer],
+    duration: Duration,
+) -> io::Result<ProcessLatencyReport> {
+    std::fs::create_dir_all(dir)?;
+    for lt in loops {
+        for m in lt.metrics() {
+            let stem = metric_stem(process, lt.name(), &m.name);
+            let text = to_interval_log(&m.hist, &stem, duration)?;
+            std::fs::write(dir.join(format!("{stem}.hlog")), text)?;
+        }
+    }
+    write_report_files(dir, process, loops, duration)
+}
+
+/// Writes what a process's report has besides its interval logs (which are kept as the loop
+/// runs, see [`IntervalLogFile`]): for every loop and metric `<dir>/<process>.<loop>.<metric>.hgrm`,
+/// and `<dir>/<process>.latency.json` (a [`ProcessLatencyReport`]), each through a temporary
+/// file so that a reader (or a kill) never sees half of one:
 ///
 /// ```text
 /// { "process": .., "loops": [ { "loop": .., "period_ns", "deadline_ns", "cycles",
@@ -308,14 +397,13 @@ pub fn process_json_path(dir: &Path, process: &str) -> PathBuf {
 ///   "max_ns", "misses", "longest_miss_run", "skipped", "hlog", "hgrm" } } } ] }
 /// ```
 ///
-/// `duration` is the time the loops ran (the interval's length in the logs). Returns the report.
-pub fn write_process_report(
+/// `duration` is the time the loops ran. Returns the report.
+pub fn write_report_files(
     dir: &Path,
     process: &str,
     loops: &[&LoopTimer],
     duration: Duration,
 ) -> io::Result<ProcessLatencyReport> {
-    std::fs::create_dir_all(dir)?;
     let mut report = ProcessLatencyReport {
         process: process.to_string(),
         loops: Vec::new(),
@@ -326,8 +414,7 @@ pub fn write_process_report(
             let stem = metric_stem(process, lt.name(), &m.name);
             let hlog = format!("{stem}.hlog");
             let hgrm = format!("{stem}.hgrm");
-            std::fs::write(dir.join(&hlog), to_interval_log(&m.hist, &stem, duration)?)?;
-            std::fs::write(dir.join(&hgrm), to_hgrm(&m.hist))?;
+            write_atomically(&dir.join(&hgrm), to_hgrm(&m.hist).as_bytes())?;
             let figures = MetricReport {
                 p: Percentiles::of(&m.hist),
                 misses: lt.misses(),

@@ -4,6 +4,7 @@
 //! the run's merged latency report ([`latency`]), and the plots of a run and of the benchmarks
 //! ([`plots`]).
 
+pub mod instances;
 pub mod latency;
 pub mod plots;
 pub mod run_files;

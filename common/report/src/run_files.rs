@@ -64,10 +64,21 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, RunFileError> {
     serde_json::from_str(&text).map_err(|e| file_error(path, e))
 }
 
-/// Writes `value` as pretty JSON (keys sorted, as `json!` did) plus a newline.
+/// Writes `value` as pretty JSON (keys sorted, as `json!` did) plus a newline, through a
+/// temporary file (see [`write_atomically`]).
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
     let v = serde_json::to_value(value).map_err(std::io::Error::other)?;
-    std::fs::write(path, format!("{v:#}\n"))
+    write_atomically(path, format!("{v:#}\n").as_bytes())
+}
+
+/// Writes `bytes` to `<path>.tmp`, then renames it to `path`: a reader, or a kill of the
+/// writer, sees the old file or the new one, never half of one.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
 }
 
 /// `f64` that reads `null` (how serde_json writes NaN and infinity) as NaN.
@@ -172,10 +183,12 @@ impl Summary {
     }
 }
 
-/// A process's entry in `summary.json`'s `processes`.
+/// A process's entry in `summary.json`'s `processes`: the sum over its instances (one per
+/// start), each of which is in `instances`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ProcessSummary {
     pub name: String,
+    /// The last instance's.
     pub pid: u32,
     pub cycles: u64,
     /// Measured cycle rate.
@@ -193,10 +206,46 @@ pub struct ProcessSummary {
     pub restarts: u64,
     /// The real-time set-up lines of the process (`applied`, `limited`, `refused`).
     pub rt: Vec<String>,
+    /// Every instance, in start order.
+    pub instances: Vec<InstanceSummary>,
 }
 
-/// The release accounting of a timer-released loop (its last incarnation):
-/// `ran + skipped = due`, `due = last_index - first_index + 1`.
+/// One instance (one start) of a process in `summary.json`: what its own files say, up to
+/// when, and, for one that did not end normally, how much of its life they miss.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct InstanceSummary {
+    pub instance: u32,
+    /// 0 if it left no figures (killed before its loop began).
+    pub pid: u32,
+    pub cycles: u64,
+    pub published: u64,
+    pub skipped_releases: u64,
+    pub rejected: BTreeMap<String, u64>,
+    /// As for the process; `null` without a release grid or without figures.
+    #[serde(deserialize_with = "required")]
+    pub releases: Option<Releases>,
+    /// Samples per metric in its interval logs; the process's merged histograms add these up.
+    pub samples: BTreeMap<String, u64>,
+    /// It ended normally and wrote its last figures.
+    pub complete: bool,
+    /// Wall-clock seconds since the stack's time origin up to which its figures count; `null`
+    /// if it left none.
+    #[serde(deserialize_with = "opt_f64")]
+    pub recorded_until_s: Option<f64>,
+    /// When the supervisor saw it exit (s since the time origin); `null` for an instance
+    /// stopped at the end of the run.
+    #[serde(deserialize_with = "opt_f64")]
+    pub exit_seen_s: Option<f64>,
+    /// For an instance that died: `exit_seen_s - recorded_until_s` in ms, the part of its life
+    /// whose figures are lost (its files are kept every second, so about a second at most).
+    #[serde(deserialize_with = "opt_f64")]
+    pub unrecorded_ms: Option<f64>,
+}
+
+/// The release accounting of a timer-released loop: `ran + skipped = due`. For one instance
+/// `due = last_index - first_index + 1`; for a process, the sum over its instances (the
+/// releases of the downtime between two instances are not due), from the first instance's
+/// first index to the last one's last.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Releases {
     pub first_index: u64,
@@ -425,32 +474,49 @@ pub fn stats_path(dir: &Path, process: &str) -> PathBuf {
     dir.join(format!("{process}.stats.json"))
 }
 
-/// Counts of one process's loop, written to `<out>/<name>.stats.json`.
+/// Counts of one process's loop, written to `<out>/<name>.stats.json`: by the process once a
+/// second while it runs and when it ends (`complete`), and by the supervisor for the sum of a
+/// process's instances (`instance` is then the last one).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct ProcessStats {
     pub name: String,
     pub pid: u32,
+    /// Which start of the process this is (`--instance`: 0, then one more per restart).
+    pub instance: u32,
+    #[serde(flatten)]
+    pub counts: CycleCounts,
+    /// Samples rejected (NaN, infinity, out of range), per input.
+    pub rejected: BTreeMap<String, u64>,
+    /// Time of physics tick 0, the origin of the stack's release grids.
+    pub t0_ns: u64,
+    /// Measured cycle rate, `(cycles - 1) / (last - first)`.
+    pub rate_hz: f64,
+    pub rt: Vec<String>,
+    /// The loop ended and wrote its last figures; false while it runs, and for good when it
+    /// was killed: the figures then end at `recorded_until_ns`.
+    pub complete: bool,
+    /// `CLOCK_MONOTONIC` time up to which these figures (and the interval logs) cover the loop.
+    pub recorded_until_ns: u64,
+}
+
+/// The counters of a loop: one plain value, copied into each second's snapshot without
+/// allocating.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CycleCounts {
     /// Loop cycles that ran (released and computed).
     pub cycles: u64,
     /// Releases skipped after an overrun (timer trigger).
     pub skipped_releases: u64,
     /// Outputs published.
     pub published: u64,
-    /// Samples rejected (NaN, infinity, out of range), per input.
-    pub rejected: BTreeMap<String, u64>,
     pub first_cycle_ns: u64,
     pub last_cycle_ns: u64,
-    /// Time of physics tick 0, the origin of the stack's release grids.
-    pub t0_ns: u64,
-    /// Measured cycle rate, `(cycles - 1) / (last - first)`.
-    pub rate_hz: f64,
-    pub rt: Vec<String>,
     /// Events (diagnostics) that could not be sent: best effort, never fatal to the loop.
     #[serde(default)]
     pub events_failed: u64,
 }
 
-impl ProcessStats {
+impl CycleCounts {
     /// Counts one cycle that started at `now`.
     pub fn cycle(&mut self, now: u64) {
         if self.cycles == 0 {
@@ -460,14 +526,21 @@ impl ProcessStats {
         self.cycles += 1;
     }
 
-    /// Sets `rate_hz` from the counts: `(cycles - 1) / (last - first)`, 0 under two cycles.
-    pub fn measure_rate(&mut self) {
+    /// `(cycles - 1) / (last - first)`, 0 under two cycles.
+    pub fn rate_hz(&self) -> f64 {
         let span = self.last_cycle_ns.saturating_sub(self.first_cycle_ns);
-        self.rate_hz = if self.cycles > 1 && span > 0 {
+        if self.cycles > 1 && span > 0 {
             (self.cycles - 1) as f64 * 1e9 / span as f64
         } else {
             0.0
-        };
+        }
+    }
+}
+
+impl ProcessStats {
+    /// Sets `rate_hz` from the counts.
+    pub fn measure_rate(&mut self) {
+        self.rate_hz = self.counts.rate_hz();
     }
 
     /// Writes `<dir>/<name>.stats.json` (through a temporary file, so that a

@@ -22,6 +22,14 @@
 //! grows it, and values above the bound are clamped to it (`tests/no_alloc.rs` checks this with
 //! a counting allocator).
 //!
+//! # Intervals
+//!
+//! The histograms hold what was recorded since the last [`LoopTimer::take_interval`]; the
+//! counters are cumulative. Once a second the loop's driver hands the histograms to a writer
+//! thread by swapping them with an emptied [`Interval`] (no allocation, no copy), so that they
+//! reach the interval logs while the loop runs and a killed process loses at most its last
+//! interval. A timer that is never asked for an interval keeps everything, as before.
+//!
 //! # Metrics of a loop
 //!
 //! * `wakeup_lateness`: start minus release;
@@ -84,6 +92,37 @@ impl Metric {
     }
 }
 
+/// The counters of a [`LoopTimer`] at one moment (see the accessors of the same names).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopCounts {
+    pub cycles: u64,
+    pub published: u64,
+    pub skipped: u64,
+    pub misses: u64,
+    pub longest_miss_run: u64,
+    pub first_release_ns: u64,
+    pub last_release_ns: u64,
+}
+
+/// What a loop recorded over one interval `[start_ns, end_ns)` (`CLOCK_MONOTONIC`): one histogram
+/// per metric, in the order of [`LoopTimer::metrics`], and the timer's counters at `end_ns`.
+#[derive(Debug, Clone)]
+pub struct Interval {
+    pub start_ns: u64,
+    pub end_ns: u64,
+    pub hists: Vec<Histogram<u64>>,
+    pub counts: LoopCounts,
+}
+
+impl Interval {
+    /// Empties the histograms for the next use (does not allocate).
+    pub fn clear(&mut self) {
+        for h in &mut self.hists {
+            h.reset();
+        }
+    }
+}
+
 /// Index of the fixed metrics in [`LoopTimer::metrics`].
 const WAKEUP: usize = 0;
 const EXECUTION: usize = 1;
@@ -119,6 +158,8 @@ pub struct LoopTimer {
     start_ns: u64,
     pending_skipped: u64,
     open: bool,
+    /// Start of the interval being recorded (set by [`LoopTimer::take_interval`]).
+    interval_start_ns: u64,
 }
 
 impl LoopTimer {
@@ -157,6 +198,70 @@ impl LoopTimer {
             start_ns: 0,
             pending_skipped: 0,
             open: false,
+            interval_start_ns: 0,
+        }
+    }
+
+    /// An empty interval shaped like this timer's histograms (allocates: call it before the
+    /// loop).
+    pub fn new_interval(&self) -> Interval {
+        Interval {
+            start_ns: 0,
+            end_ns: 0,
+            hists: self.metrics.iter().map(|_| new_histogram()).collect(),
+            counts: LoopCounts::default(),
+        }
+    }
+
+    /// Starts the first interval at `now_ns` (before the loop; the default is 0).
+    pub fn begin_intervals(&mut self, now_ns: u64) {
+        self.interval_start_ns = now_ns;
+    }
+
+    /// Ends the interval being recorded at `now_ns`: its histograms go into `into` (which must be
+    /// empty, see [`Interval::clear`]; its histograms become the timer's), with the counters as
+    /// of now. Never allocates.
+    pub fn take_interval(&mut self, into: &mut Interval, now_ns: u64) {
+        debug_assert_eq!(
+            into.hists.len(),
+            self.metrics.len(),
+            "interval of another timer"
+        );
+        for (m, h) in self.metrics.iter_mut().zip(into.hists.iter_mut()) {
+            std::mem::swap(&mut m.hist, h);
+        }
+        into.start_ns = self.interval_start_ns;
+        into.end_ns = now_ns;
+        into.counts = self.counts();
+        self.interval_start_ns = now_ns;
+    }
+
+    /// Adds what `interval` recorded to this timer and takes its counters: the cumulative view
+    /// that the writer thread keeps of a loop (allocates nothing; not for the loop itself).
+    pub fn absorb(&mut self, interval: &Interval) {
+        for (m, h) in self.metrics.iter_mut().zip(&interval.hists) {
+            m.hist.add(h).expect("histograms of the same bounds add");
+        }
+        let c = interval.counts;
+        self.cycles = c.cycles;
+        self.published = c.published;
+        self.skipped = c.skipped;
+        self.misses = c.misses;
+        self.longest_miss_run = c.longest_miss_run;
+        self.first_release_ns = c.first_release_ns;
+        self.last_release_ns = c.last_release_ns;
+    }
+
+    /// The counters now.
+    pub fn counts(&self) -> LoopCounts {
+        LoopCounts {
+            cycles: self.cycles,
+            published: self.published,
+            skipped: self.skipped,
+            misses: self.misses,
+            longest_miss_run: self.longest_miss_run,
+            first_release_ns: self.first_release_ns,
+            last_release_ns: self.last_release_ns,
         }
     }
 
@@ -212,7 +317,8 @@ impl LoopTimer {
     pub fn inputs(&self) -> usize {
         self.inputs
     }
-    /// All metrics, in order: wakeup_lateness, execution, response, input ages, extras.
+    /// All metrics, in order: wakeup_lateness, execution, response, input ages, extras; what was
+    /// recorded since the last [`LoopTimer::take_interval`].
     pub fn metrics(&self) -> &[Metric] {
         &self.metrics
     }
@@ -441,6 +547,52 @@ mod tests {
             release += 1000;
         }
         assert_eq!((t.misses(), t.longest_miss_run()), (6, 3));
+    }
+
+    #[test]
+    fn intervals_taken_and_absorbed_add_up_to_the_whole_run() {
+        let mut whole = LoopTimer::new("attitude", MS, None, &["imu"], &[]);
+        run(
+            &mut whole,
+            300,
+            |k| if k == 100 { 3_500_000 } else { 100_000 },
+        );
+        // the same run, taken in three intervals and absorbed by a cumulative view
+        let mut t = LoopTimer::new("attitude", MS, None, &["imu"], &[]);
+        let mut sum = LoopTimer::new("attitude", MS, None, &["imu"], &[]);
+        let mut iv = t.new_interval();
+        t.begin_intervals(5);
+        let mut p = crate::periodic::Periodic::new(MS, 10 * MS, 0);
+        let (mut now, mut ends) = (10 * MS, Vec::new());
+        for k in 0..300u64 {
+            let (_, release, skipped) = p.advance(now);
+            let start = now.max(release) + 2_000;
+            t.on_release(release, start, skipped);
+            let publish = start + if k == 100 { 3_500_000 } else { 100_000 };
+            t.on_publish(publish);
+            t.record_input_age(0, publish - release + 500_000);
+            now = publish;
+            if k == 99 || k == 199 || k == 299 {
+                t.take_interval(&mut iv, now);
+                ends.push((iv.start_ns, iv.end_ns, iv.hists[EXECUTION].len()));
+                sum.absorb(&iv);
+                iv.clear();
+            }
+        }
+        // contiguous intervals, each with its own cycles
+        assert_eq!(ends[0].0, 5);
+        assert_eq!((ends[1].0, ends[2].0), (ends[0].1, ends[1].1));
+        assert_eq!(
+            ends.iter().map(|e| e.2).collect::<Vec<_>>(),
+            [100, 100, 100]
+        );
+        // the timer kept nothing after the last take; the sum is the whole run
+        assert!(t.metrics().iter().all(|m| m.hist.is_empty()));
+        assert_eq!(sum.counts(), whole.counts());
+        assert_eq!(sum.counts(), t.counts());
+        for (a, b) in sum.metrics().iter().zip(whole.metrics()) {
+            assert_eq!(a.hist, b.hist, "{}", a.name);
+        }
     }
 
     #[test]

@@ -365,6 +365,15 @@ pub fn apply(req: &RtRequest) -> Vec<RtOutcome> {
     out
 }
 
+/// Puts the calling thread back under the ordinary scheduler (`SCHED_OTHER`): for a helper
+/// thread of a real-time process (it inherits the loop's `SCHED_FIFO` priority otherwise, and
+/// would hold the loop's core while it works). Returns whether the kernel agreed.
+pub fn ordinary_scheduling_for_this_thread() -> bool {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) == 0 }
+}
+
 /// [`apply`] and print every outcome on stderr, one line each.
 pub fn apply_and_log(req: &RtRequest) -> Vec<RtOutcome> {
     let out = apply(req);

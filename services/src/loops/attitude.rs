@@ -27,6 +27,7 @@ use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::setpoint_guard::{DescentLaw, SetpointGuard};
+use crate::loops::timing_files::Rejected;
 use crate::loops::validate::{self, Limits};
 
 /// The torque for one IMU sample and setpoint, published; `behind` is the header of the
@@ -195,10 +196,10 @@ impl Process for AttitudeLoop {
         Ok(true)
     }
 
-    fn rejected(&self) -> Vec<(&'static str, u64)> {
-        vec![
-            ("imu", self.imu.rejected),
-            ("setpoint", self.setpoint.rejected),
+    fn rejected(&self) -> Rejected {
+        [
+            Some(("imu", self.imu.rejected)),
+            Some(("setpoint", self.setpoint.rejected)),
         ]
     }
 }

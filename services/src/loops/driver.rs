@@ -26,6 +26,7 @@ use std::time::Duration;
 
 use uav_config::Trigger;
 use uav_msgs::{Header, Topic};
+use uav_report::run_files::CycleCounts;
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat;
 use uav_runtime::ipc::{IpcError, Listener};
@@ -36,7 +37,8 @@ use uav_runtime::shutdown::stop_requested;
 use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::freshness::{Freshness, Input};
-use crate::loops::process::{Mode, Overrun, ProcessStats, Started, WAIT_SLICE, write_timing};
+use crate::loops::process::{Mode, Overrun, ProcessStats, Started, WAIT_SLICE};
+use crate::loops::timing_files::{Rejected, TimingFiles};
 
 /// Wake-ups of an event-triggered loop (a topic's [`Listener`], or a fake in tests).
 pub trait Wake {
@@ -93,8 +95,9 @@ pub trait Process {
     /// Lockstep, once per step: block for the inputs of the next step, then compute and
     /// publish. `Ok(false)` once stopped while waiting (or at the end of the flight).
     fn step(&mut self, io: &mut Io) -> Result<bool, CommandError>;
-    /// Samples rejected so far, per input, for the statistics.
-    fn rejected(&self) -> Vec<(&'static str, u64)>;
+    /// Samples rejected so far, per input, for the statistics (called once a second inside
+    /// the loop: it must not allocate).
+    fn rejected(&self) -> Rejected;
 }
 
 /// The driver's side of one cycle, handed to the process.
@@ -135,7 +138,7 @@ impl Io<'_> {
 
     /// Counts a lockstep step (real-time cycles are counted by the driver).
     pub fn step_started(&mut self) {
-        self.stats.cycle(now_ns());
+        self.stats.counts.cycle(now_ns());
     }
 
     /// Busy-waits here when `[testing]` makes this loop overrun; call it just before sending.
@@ -151,14 +154,14 @@ impl Io<'_> {
             self.timer
                 .record_input_age(input, sent.publish_ns.saturating_sub(sample_ns));
         }
-        self.stats.published += 1;
+        self.stats.counts.published += 1;
     }
 
     /// The end of a cycle that published something not timed by [`Io::published`] (the plant's
     /// physics step).
     pub fn cycle_done(&mut self, at_ns: u64, published: u64) {
         self.timer.on_publish(at_ns);
-        self.stats.published += published;
+        self.stats.counts.published += published;
     }
 
     /// A metric of the loop's timer (the plant's end-to-end figures).
@@ -202,24 +205,55 @@ impl Driver {
         }
     }
 
-    /// Runs `process` until a stop is requested or it ends; then writes the statistics and
-    /// the latency files, whatever ended the loop, and returns how it ended.
+    /// Runs `process` until a stop is requested or it ends, its statistics and latency files
+    /// kept up to date every second ([`TimingFiles`]) if there is an output directory; then
+    /// writes their last figures, whatever ended the loop, and returns how it ended. Without an
+    /// output directory, prints the cycle count and rate.
     pub fn run(mut self, process: &mut impl Process) -> Result<(), CommandError> {
-        let started_ns = now_ns();
-        let ended = self.run_loop(process);
-        heartbeat::stopping();
-        for (input, n) in process.rejected() {
-            self.stats.rejected.insert(input.to_string(), n);
-        }
-        self.stats.events_failed = self.events.failed();
         let name = self.stats.name.clone();
-        write_timing(self.out.as_deref(), &name, &self.timer, started_ns)?;
-        self.stats.finish(self.out.as_deref())?;
+        let files_error = |e| {
+            CommandError::Failed(format!(
+                "{name}: cannot write its statistics and latency files: {e}"
+            ))
+        };
+        let mut files = match &self.out {
+            Some(dir) => {
+                Some(TimingFiles::start(dir, &mut self.timer, &self.stats).map_err(files_error)?)
+            }
+            None => None,
+        };
+        let ended = self.run_loop(process, files.as_mut());
+        heartbeat::stopping();
+        self.stats.counts.events_failed = self.events.failed();
+        let rejected = process.rejected();
+        for (input, n) in rejected.iter().flatten() {
+            self.stats.rejected.insert(input.to_string(), *n);
+        }
+        match files {
+            Some(f) => f
+                .finish(&mut self.timer, self.stats.counts, rejected)
+                .map_err(files_error)?,
+            None => {
+                let c = self.stats.counts;
+                eprintln!("{name}: {} cycles at {:.2} Hz", c.cycles, c.rate_hz());
+            }
+        }
         ended.map_err(|e| e.in_process(&name))
     }
 
-    fn run_loop(&mut self, process: &mut impl Process) -> Result<(), CommandError> {
+    fn run_loop(
+        &mut self,
+        process: &mut impl Process,
+        mut files: Option<&mut TimingFiles>,
+    ) -> Result<(), CommandError> {
         while !stop_requested() {
+            if let Some(f) = files.as_deref_mut() {
+                let counts = CycleCounts {
+                    events_failed: self.events.failed(),
+                    ..self.stats.counts
+                };
+                f.maybe_hand_off(&mut self.timer, counts, || process.rejected(), now_ns());
+            }
             let mut io = Io {
                 events: &mut self.events,
                 timer: &mut self.timer,
@@ -237,14 +271,14 @@ impl Driver {
                 Schedule::Timer(periodic) => {
                     let r = periodic.wait();
                     heartbeat::beat();
-                    io.stats.cycle(r.start_ns);
-                    io.stats.skipped_releases += r.skipped;
+                    io.stats.counts.cycle(r.start_ns);
+                    io.stats.counts.skipped_releases += r.skipped;
                     io.timer.on_release(r.release_ns, r.start_ns, r.skipped);
                     io.release = Some(r);
                 }
                 Schedule::Event { wake, timeout } => {
                     if wait_beating(wake.as_ref(), *timeout)? {
-                        io.stats.cycle(now_ns());
+                        io.stats.counts.cycle(now_ns());
                     }
                 }
             }
@@ -360,8 +394,8 @@ mod tests {
             Ok(self.cycles > 0)
         }
 
-        fn rejected(&self) -> Vec<(&'static str, u64)> {
-            vec![("imu", self.imu.rejected)]
+        fn rejected(&self) -> Rejected {
+            [Some(("imu", self.imu.rejected)), None]
         }
     }
 

@@ -16,4 +16,5 @@ pub mod plant;
 pub mod position;
 pub mod process;
 pub mod setpoint_guard;
+pub mod timing_files;
 pub mod validate;

@@ -46,6 +46,7 @@ use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
+use crate::loops::timing_files::Rejected;
 use crate::loops::validate::{self, Limits};
 
 /// Name of the plant's state store.
@@ -258,8 +259,8 @@ impl Process for PlantLoop {
         Ok(self.more())
     }
 
-    fn rejected(&self) -> Vec<(&'static str, u64)> {
-        vec![("actuator", self.actuator.input.rejected)]
+    fn rejected(&self) -> Rejected {
+        [Some(("actuator", self.actuator.input.rejected)), None]
     }
 }
 

@@ -28,6 +28,7 @@ use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
+use crate::loops::timing_files::Rejected;
 use crate::loops::validate;
 
 /// Name of the position loop's state store.
@@ -154,8 +155,8 @@ impl Process for PositionLoop {
         Ok(true)
     }
 
-    fn rejected(&self) -> Vec<(&'static str, u64)> {
-        vec![("camera", self.camera.rejected)]
+    fn rejected(&self) -> Rejected {
+        [Some(("camera", self.camera.rejected)), None]
     }
 }
 

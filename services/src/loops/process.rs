@@ -17,7 +17,7 @@ use uav_runtime::rt::{RtRequest, apply_and_log};
 use uav_runtime::run_root::{LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, install_stop_handler};
 
-use crate::error::{CommandError, io_context};
+use crate::error::CommandError;
 
 /// How the stack advances (README "The multi-process stack").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -45,7 +45,8 @@ pub struct ProcessArgs {
     /// CLOCK_MONOTONIC time (ns) of physics tick 0, shared by the stack; default: now + 0.5 s.
     #[arg(long, value_name = "NS")]
     pub t0_ns: Option<u64>,
-    /// Directory to write this process's statistics (`<name>.stats.json`) into.
+    /// Directory to keep this process's statistics (`<name>.stats.json`) and latency files in,
+    /// updated every second while it runs.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Plant only: stop after this simulated time (s); default: run until stopped.
@@ -132,9 +133,9 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
 /// the heartbeat (so a loop rightly waiting for a dead producer is alive, not hung).
 pub const WAIT_SLICE: Duration = uav_runtime::heartbeat::BEAT_SLICE;
 
-/// Counts of one process's loop, written to `<out>/<name>.stats.json`: the
-/// run file [`run_files::ProcessStats`] (its fields through `Deref`), started
-/// from the process's start-up and finished with a [`CommandError`].
+/// Counts of one process's loop, written to `<out>/<name>.stats.json` (see
+/// [`crate::loops::timing_files`]): the run file [`run_files::ProcessStats`] (its fields
+/// through `Deref`), started from the process's start-up.
 #[derive(Debug, Clone, Default)]
 pub struct ProcessStats(pub run_files::ProcessStats);
 
@@ -156,25 +157,11 @@ impl ProcessStats {
         Self(run_files::ProcessStats {
             name: started.name.to_string(),
             pid: std::process::id(),
+            instance: started.instance,
             rt: started.rt_lines.clone(),
             t0_ns: started.t0_ns,
             ..Default::default()
         })
-    }
-
-    /// Finishes the figures and writes them, if an output directory was given.
-    pub fn finish(mut self, out: Option<&std::path::Path>) -> Result<(), CommandError> {
-        self.measure_rate();
-        let Some(dir) = out else {
-            eprintln!(
-                "{}: {} cycles at {:.2} Hz",
-                self.name, self.cycles, self.rate_hz
-            );
-            return Ok(());
-        };
-        self.0
-            .write(dir)
-            .map_err(|e| CommandError::Failed(e.to_string()))
     }
 }
 
@@ -222,21 +209,4 @@ impl Overrun {
             }
         }
     }
-}
-
-/// Writes a loop's histograms (V2 logs, `.hgrm`, `<name>.latency.json`)
-/// into the run directory, if there is one.
-pub fn write_timing(
-    out: Option<&std::path::Path>,
-    name: &str,
-    timer: &uav_runtime::latency::LoopTimer,
-    started_ns: u64,
-) -> Result<(), CommandError> {
-    let Some(dir) = out else { return Ok(()) };
-    let elapsed = Duration::from_nanos(now_ns().saturating_sub(started_ns));
-    uav_report::latency::write_process_report(dir, name, &[timer], elapsed)
-        .map(|_| ())
-        .map_err(io_context(format!(
-            "{name}: cannot write its latency report"
-        )))
 }

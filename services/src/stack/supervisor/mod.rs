@@ -79,6 +79,9 @@ struct Proc {
     heartbeat: Heartbeat,
     /// The instance now running: 0 for the first start, one more per restart.
     instance: u32,
+    /// When the supervisor saw each instance that died exit (`CLOCK_MONOTONIC` ns), by
+    /// instance: where a killed instance's figures end, to say how much of them is lost.
+    exit_seen_ns: std::collections::BTreeMap<u32, u64>,
     /// The count last read and when it was seen to advance (`None` until the first beat of
     /// this incarnation: start-up is not judged).
     beat: (u64, Option<Instant>),
@@ -106,6 +109,7 @@ impl Proc {
             restart_at: None,
             heartbeat,
             instance: 0,
+            exit_seen_ns: Default::default(),
             beat: (count, None),
             hung_ms: None,
         }
@@ -275,9 +279,16 @@ struct Launch<'a> {
 }
 
 impl Launch<'_> {
-    /// Starts instance `instance` of `uav-<name>`; its stderr is appended to `<dir>/<name>.log`
-    /// (so that a restarted process's log follows its predecessor's).
+    /// Starts instance `instance` of `uav-<name>`, its statistics and latency files in
+    /// `<dir>/instances/<name>-<instance>/`; its stderr is appended to `<dir>/<name>.log` (so
+    /// that a restarted process's log follows its predecessor's).
     fn spawn(&self, name: &str, instance: u32) -> Result<Child, CommandError> {
+        let out = uav_report::instances::instance_dir(self.dir, name, instance);
+        // Each level with its mode set (iceoryx2 changes the process's umask for a moment).
+        for d in [out.parent().unwrap_or(self.dir), &out] {
+            uav_runtime::make_dir(d)
+                .map_err(io_context(format!("cannot create {}", d.display())))?;
+        }
         let log_path = self.dir.join(format!("{name}.log"));
         let log = std::fs::OpenOptions::new()
             .create(true)
@@ -296,7 +307,7 @@ impl Launch<'_> {
             .args(["--t0-ns", &self.t0_ns.to_string()])
             .args(["--instance", &instance.to_string()])
             .arg("--out")
-            .arg(self.dir)
+            .arg(&out)
             .env(PARENT_PID_ENV, std::process::id().to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -755,6 +766,7 @@ fn write_report(
         flight.wall_s,
         flight.restarts,
         &analysis,
+        t0_ns,
     )?;
     summary.diverged = ended.diverged;
     summary.crashed = ended.crashed;
@@ -907,6 +919,7 @@ fn watch(
                 && let Ok(Some(st)) = p.child.try_wait()
             {
                 p.exited = Some(st);
+                p.exit_seen_ns.insert(p.instance, now_ns());
                 if let Some(e) = ending_of(p.name, st) {
                     // The flight is over (flown, diverged, crashed), not the plant: no restart.
                     ended = Some(e);

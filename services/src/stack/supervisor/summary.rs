@@ -3,8 +3,9 @@
 use std::path::Path;
 
 use uav_config::{Config, Trigger};
+use uav_report::instances::merge_process;
 use uav_report::run_files::{
-    self, ProcessStats, ProcessSummary, Releases, RunMode, Summary, SummaryConfig,
+    self, InstanceSummary, LoopReport, ProcessSummary, Releases, RunMode, Summary, SummaryConfig,
 };
 
 use super::{Proc, RunOptions, faults};
@@ -27,31 +28,96 @@ fn grid_origin_ns(config: &Config, opts: &RunOptions, name: &str, t0_ns: u64) ->
     (trigger == Trigger::Timer).then_some(t0_ns + phase_us * 1000)
 }
 
-/// The release accounting of a timer-released loop (its last incarnation):
-/// the first and last release index on the grid, the releases due between
-/// them, and how many of them ran and were skipped (`ran + skipped = due`).
-fn releases(
-    dir: &Path,
-    name: &str,
-    origin_ns: Option<u64>,
-) -> Result<Option<Releases>, CommandError> {
-    let Some(origin) = origin_ns else {
-        return Ok(None);
-    };
-    let report = uav_report::latency::read_process_report(dir, name)
-        .map_err(|e| CommandError::Failed(format!("uav-{name} left no latency report ({e})")))?;
-    let Some(l) = report.loops.first().filter(|l| l.cycles > 0) else {
-        return Ok(None);
-    };
+/// The release accounting of one instance's loop on the grid that starts at `origin_ns`
+/// (`None`: no grid, or no figures).
+fn releases(l: Option<&LoopReport>, origin_ns: Option<u64>) -> Option<Releases> {
+    let (l, origin) = (l.filter(|l| l.cycles > 0)?, origin_ns?);
     let index = |ns: u64| ns.saturating_sub(origin) / l.period_ns;
     let (first, last) = (index(l.first_release_ns), index(l.last_release_ns));
-    Ok(Some(Releases {
+    Some(Releases {
         first_index: first,
         last_index: last,
         due: last - first + 1,
         ran: l.cycles,
         skipped: l.skipped,
-    }))
+    })
+}
+
+/// The releases of several instances: summed, from the first's first index to the last's last.
+fn sum_releases(each: impl Iterator<Item = Releases>) -> Option<Releases> {
+    each.reduce(|a, b| Releases {
+        first_index: a.first_index,
+        last_index: b.last_index,
+        due: a.due + b.due,
+        ran: a.ran + b.ran,
+        skipped: a.skipped + b.skipped,
+    })
+}
+
+/// Seconds of a `CLOCK_MONOTONIC` time since the stack's time origin.
+fn since_t0_s(ns: u64, t0_ns: u64) -> f64 {
+    (ns as f64 - t0_ns as f64) * 1e-9
+}
+
+/// Merges process `p`'s instances into the run's files and its `summary.json` entry.
+fn process_summary(
+    config: &Config,
+    opts: &RunOptions,
+    dir: &Path,
+    p: &Proc,
+    t0_ns: u64,
+) -> Result<ProcessSummary, CommandError> {
+    let merged = merge_process(dir, p.name, p.instance + 1).map_err(|e| {
+        CommandError::Failed(format!("cannot merge the figures of uav-{}: {e}", p.name))
+    })?;
+    let origin = grid_origin_ns(config, opts, p.name, t0_ns);
+    let instances: Vec<InstanceSummary> = merged
+        .instances
+        .iter()
+        .map(|i| {
+            let exit_seen_ns = p.exit_seen_ns.get(&i.instance).copied();
+            let s = i.stats.as_ref();
+            let recorded_until_ns = s.map(|s| s.recorded_until_ns);
+            let complete = s.is_some_and(|s| s.complete);
+            InstanceSummary {
+                instance: i.instance,
+                pid: s.map_or(0, |s| s.pid),
+                cycles: s.map_or(0, |s| s.counts.cycles),
+                published: s.map_or(0, |s| s.counts.published),
+                skipped_releases: s.map_or(0, |s| s.counts.skipped_releases),
+                rejected: s.map(|s| s.rejected.clone()).unwrap_or_default(),
+                releases: releases(i.report.as_ref(), origin),
+                samples: i.samples.clone(),
+                complete,
+                recorded_until_s: recorded_until_ns.map(|ns| since_t0_s(ns, t0_ns)),
+                exit_seen_s: exit_seen_ns.map(|ns| since_t0_s(ns, t0_ns)),
+                unrecorded_ms: match (complete, exit_seen_ns, recorded_until_ns) {
+                    (false, Some(exit), Some(until)) => Some(since_t0_s(exit, until) * 1e3),
+                    _ => None,
+                },
+            }
+        })
+        .collect();
+    let stats = merged.stats;
+    let configured = match p.name {
+        "plant" => config.plant.physics_hz,
+        "position" => config.position.rate_hz,
+        _ => config.attitude.rate_hz,
+    };
+    Ok(ProcessSummary {
+        releases: sum_releases(instances.iter().filter_map(|i| i.releases)),
+        name: stats.name,
+        pid: stats.pid,
+        cycles: stats.counts.cycles,
+        rate_hz: stats.rate_hz,
+        configured_rate_hz: configured,
+        skipped_releases: stats.counts.skipped_releases,
+        published: stats.counts.published,
+        rejected: stats.rejected,
+        restarts: u64::from(p.instance),
+        rt: stats.rt,
+        instances,
+    })
 }
 
 /// `summary.json` without what the report adds after it (`diverged`, `crashed`, `latency`,
@@ -67,19 +133,16 @@ pub(super) fn summary(
     wall_s: f64,
     restarts: usize,
     analysis: &faults::Analysis,
+    t0_ns: u64,
 ) -> Result<Summary, CommandError> {
     let last = rec
         .last_truth
         .ok_or_else(|| CommandError::Failed("the recorder received no truth sample".into()))?;
     let mut processes = Vec::new();
     let mut realtime_refused: Vec<String> = Vec::new();
-    // A process dead at the end (its restart still pending) left no statistics.
-    for p in procs.iter().filter(|p| p.restart_at.is_none()) {
-        let stats: ProcessStats = run_files::read_json(&run_files::stats_path(dir, p.name))
-            .map_err(|e| {
-                CommandError::Failed(format!("uav-{} left no statistics ({e})", p.name))
-            })?;
-        for line in &stats.rt {
+    for p in procs {
+        let entry = process_summary(config, opts, dir, p, t0_ns)?;
+        for line in &entry.rt {
             // "<process>: rt: <step> refused (...)": each step once for the whole stack (the
             // first process's line; mlockall's figures differ a little between processes).
             let step = line.split_once("rt: ").map_or(line.as_str(), |(_, s)| s);
@@ -89,28 +152,7 @@ pub(super) fn summary(
                 realtime_refused.push(step.to_string());
             }
         }
-        let configured = match p.name {
-            "plant" => config.plant.physics_hz,
-            "position" => config.position.rate_hz,
-            _ => config.attitude.rate_hz,
-        };
-        processes.push(ProcessSummary {
-            releases: releases(
-                dir,
-                p.name,
-                grid_origin_ns(config, opts, p.name, stats.t0_ns),
-            )?,
-            name: stats.name,
-            pid: stats.pid,
-            cycles: stats.cycles,
-            rate_hz: stats.rate_hz,
-            configured_rate_hz: configured,
-            skipped_releases: stats.skipped_releases,
-            published: stats.published,
-            rejected: stats.rejected,
-            restarts: p.restarts.len() as u64,
-            rt: stats.rt,
-        });
+        processes.push(entry);
     }
     Ok(Summary {
         run_id: run_id.to_string(),

@@ -1,0 +1,214 @@
+//! The files a loop's timing and counts go to, kept up to date while it runs: once a second
+//! the driver hands what the loop recorded ([`Snapshot`]: the histograms of the interval, the
+//! counters) to a writer thread, which appends the interval to each metric's `.hlog` and
+//! rewrites `<name>.latency.json`, the `.hgrm` files and `<name>.stats.json` from the sum so
+//! far. So a killed process loses at most its last second of figures, and its files say up to
+//! when they count (`recorded_until_ns`, `complete`).
+//!
+//! The hand-off never allocates and never blocks the loop: two boxed snapshots go round between
+//! the loop and the writer over bounded channels; the loop swaps its histograms with an emptied
+//! one ([`LoopTimer::take_interval`]) when the writer has given one back, and otherwise tries
+//! again on its next cycle (the interval just gets longer). The writer runs under the ordinary
+//! scheduler, so that compressing and writing never delays a `SCHED_FIFO` loop on its core.
+
+use std::io;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, SystemTime};
+
+use uav_report::latency::{IntervalLogFile, metric_stem, write_report_files};
+use uav_report::run_files::{CycleCounts, ProcessStats};
+use uav_runtime::clock::now_ns;
+use uav_runtime::latency::{Interval, LoopTimer};
+
+/// How often the loop hands its figures to the writer.
+pub const INTERVAL_NS: u64 = 1_000_000_000;
+
+/// Inputs whose rejections a process counts, at most.
+pub const MAX_INPUTS: usize = 2;
+
+/// Rejected samples per input, `(input, count)`, without allocating (unused entries `None`).
+pub type Rejected = [Option<(&'static str, u64)>; MAX_INPUTS];
+
+/// What the loop hands over: one interval of its histograms and its counters at the end of it.
+pub struct Snapshot {
+    pub interval: Interval,
+    pub counts: CycleCounts,
+    pub rejected: Rejected,
+}
+
+/// The writer thread of one loop and the loop's side of the hand-off.
+pub struct TimingFiles {
+    empty: Receiver<Box<Snapshot>>,
+    filled: Option<SyncSender<Box<Snapshot>>>,
+    writer: Option<JoinHandle<io::Result<()>>>,
+    next_ns: u64,
+}
+
+impl TimingFiles {
+    /// Creates the interval logs of `timer`'s metrics in `dir` and starts the writer, which
+    /// writes `stats` (the process's identity: name, pid, instance, t0, rt lines) with the
+    /// counts of each snapshot. The first interval starts now.
+    pub fn start(dir: &Path, timer: &mut LoopTimer, stats: &ProcessStats) -> io::Result<Self> {
+        uav_runtime::make_dir(dir)?;
+        let now = now_ns();
+        // Interval times count from physics tick 0 (its wall-clock time), for every instance.
+        let base = if stats.t0_ns >= now {
+            SystemTime::now() + Duration::from_nanos(stats.t0_ns - now)
+        } else {
+            SystemTime::now() - Duration::from_nanos(now - stats.t0_ns)
+        };
+        let mut logs = Vec::new();
+        for m in timer.metrics() {
+            let stem = metric_stem(&stats.name, timer.name(), &m.name);
+            logs.push(IntervalLogFile::create(
+                &dir.join(format!("{stem}.hlog")),
+                &stem,
+                base,
+            )?);
+        }
+        let (filled_tx, filled_rx) = sync_channel::<Box<Snapshot>>(2);
+        let (empty_tx, empty_rx) = sync_channel::<Box<Snapshot>>(2);
+        for _ in 0..2 {
+            empty_tx
+                .send(Box::new(Snapshot {
+                    interval: timer.new_interval(),
+                    counts: CycleCounts::default(),
+                    rejected: [None; MAX_INPUTS],
+                }))
+                .expect("the channel holds two");
+        }
+        timer.begin_intervals(now);
+        // The instance's statistics exist from its first cycle on, with nothing counted yet.
+        let mut stats = stats.clone();
+        stats.recorded_until_ns = now;
+        stats.write(dir).map_err(io::Error::from)?;
+        let writer = Writer {
+            dir: dir.to_path_buf(),
+            logs,
+            sum: timer.clone(),
+            stats,
+            first_ns: now,
+        };
+        let thread = std::thread::Builder::new()
+            .name(format!("{}-files", writer.stats.name))
+            .spawn(move || writer.run(filled_rx, empty_tx))?;
+        Ok(TimingFiles {
+            empty: empty_rx,
+            filled: Some(filled_tx),
+            writer: Some(thread),
+            next_ns: now + INTERVAL_NS,
+        })
+    }
+
+    /// Once a cycle: when a second has passed since the last hand-off, hands the interval
+    /// and the counters to the writer if it has a snapshot free (else tries next cycle).
+    /// Never allocates, never blocks.
+    #[inline]
+    pub fn maybe_hand_off(
+        &mut self,
+        timer: &mut LoopTimer,
+        counts: CycleCounts,
+        rejected: impl FnOnce() -> Rejected,
+        now: u64,
+    ) {
+        if now < self.next_ns {
+            return;
+        }
+        let Ok(mut snap) = self.empty.try_recv() else {
+            return;
+        };
+        timer.take_interval(&mut snap.interval, now);
+        snap.counts = counts;
+        snap.rejected = rejected();
+        if let Some(tx) = &self.filled {
+            // Full or gone: the writer failed, which `finish` reports.
+            let _ = tx.try_send(snap);
+        }
+        self.next_ns = now + INTERVAL_NS;
+    }
+
+    /// The loop has ended: hands over the last interval (waiting for the writer if need be),
+    /// lets the writer mark the figures complete, and returns its first error.
+    pub fn finish(
+        mut self,
+        timer: &mut LoopTimer,
+        counts: CycleCounts,
+        rejected: Rejected,
+    ) -> io::Result<()> {
+        let now = now_ns();
+        let snap = match self.empty.try_recv() {
+            Ok(s) => Some(s),
+            Err(TryRecvError::Empty) => self.empty.recv().ok(),
+            Err(TryRecvError::Disconnected) => None,
+        };
+        if let (Some(mut snap), Some(tx)) = (snap, self.filled.take()) {
+            timer.take_interval(&mut snap.interval, now);
+            snap.counts = counts;
+            snap.rejected = rejected;
+            let _ = tx.send(snap);
+        }
+        self.filled = None;
+        match self.writer.take().map(JoinHandle::join) {
+            Some(Ok(result)) => result,
+            Some(Err(_)) => Err(io::Error::other("the timing writer thread panicked")),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The writer thread's state: the interval logs, the sum of the intervals so far, the stats.
+struct Writer {
+    dir: PathBuf,
+    logs: Vec<IntervalLogFile>,
+    sum: LoopTimer,
+    stats: ProcessStats,
+    first_ns: u64,
+}
+
+impl Writer {
+    fn run(
+        mut self,
+        filled: Receiver<Box<Snapshot>>,
+        empty: SyncSender<Box<Snapshot>>,
+    ) -> io::Result<()> {
+        uav_runtime::rt::ordinary_scheduling_for_this_thread();
+        while let Ok(mut snap) = filled.recv() {
+            self.write(&snap)?;
+            snap.interval.clear();
+            // The loop may have ended meanwhile.
+            let _ = empty.send(snap);
+        }
+        // The loop ended (its last snapshot was the last one sent): the figures are complete.
+        self.stats.complete = true;
+        self.write_stats()
+    }
+
+    fn write(&mut self, snap: &Snapshot) -> io::Result<()> {
+        let iv = &snap.interval;
+        let t0 = self.stats.t0_ns;
+        let start = iv.start_ns.max(t0);
+        let (from, length) = (
+            Duration::from_nanos(start - t0),
+            Duration::from_nanos(iv.end_ns.saturating_sub(start)),
+        );
+        for (log, h) in self.logs.iter_mut().zip(&iv.hists) {
+            log.append(h, from, length)?;
+        }
+        self.sum.absorb(iv);
+        let ran = Duration::from_nanos(iv.end_ns.saturating_sub(self.first_ns));
+        write_report_files(&self.dir, &self.stats.name, &[&self.sum], ran)?;
+        self.stats.counts = snap.counts;
+        for (input, n) in snap.rejected.iter().flatten() {
+            self.stats.rejected.insert(input.to_string(), *n);
+        }
+        self.stats.recorded_until_ns = iv.end_ns;
+        self.write_stats()
+    }
+
+    fn write_stats(&mut self) -> io::Result<()> {
+        self.stats.measure_rate();
+        self.stats.write(&self.dir).map_err(io::Error::from)
+    }
+}
