@@ -1,7 +1,10 @@
 //! The attitude loop's steady-state cycle allocates nothing of its own after
 //! its warm-up: real iceoryx2 ports (IMU and setpoint in, actuator out),
-//! input validation and age checks, the law (35), the timing histograms. A
-//! counting global allocator (this test binary only) sees every allocation.
+//! input validation and age checks, the law (35), the timing histograms and
+//! their hand-off to the writer thread of the loop's files (every 1000 cycles
+//! here, on a clock that advances 1 ms per cycle). A counting global allocator
+//! (this test binary only) sees every allocation of the loop's thread; the
+//! writer thread's own (compression, files) are its business.
 //!
 //! iceoryx2 0.10 itself allocates exactly one small block per sent sample:
 //! `Publisher::loan_uninit` wraps each sample's shared state in a heap `Arc`
@@ -18,7 +21,9 @@ use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Header, Imu, ImuTopic,
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, Wakeup};
 use uav_runtime::latency::LoopTimer;
+use uav_report::run_files::CycleCounts;
 use uav_services::loops::freshness::{Freshness, Input};
+use uav_services::loops::timing_files::TimingFiles;
 use uav_services::loops::validate::{self, Limits};
 
 #[path = "support/counting_alloc.rs"]
@@ -49,6 +54,15 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
     let mut timer = LoopTimer::new("attitude", 1_000_000, None, &["imu", "setpoint"], &[]);
     let mut applied = 0u64;
     let sends = std::cell::Cell::new(0u64);
+    let dir = uav_runtime::scratch_path("no-alloc");
+    let _ = std::fs::remove_dir_all(&dir);
+    let stats = uav_report::run_files::ProcessStats {
+        name: "attitude".into(),
+        t0_ns: now_ns(),
+        ..Default::default()
+    };
+    let mut files = TimingFiles::start(&dir, &mut timer, &stats).unwrap();
+    let clock0 = now_ns();
 
     let mut cycle = |k: u64| {
         let now = now_ns();
@@ -113,6 +127,13 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
         if act_sub.latest().unwrap().is_some() {
             applied += 1;
         }
+        let counts = CycleCounts {
+            cycles: k + 1,
+            published: k + 1,
+            ..CycleCounts::default()
+        };
+        let rejected = || [Some(("imu", imu.rejected)), Some(("setpoint", setpoint.rejected))];
+        files.maybe_hand_off(&mut timer, counts, rejected, clock0 + k * 1_000_000);
     };
     for k in 0..200 {
         cycle(k);
@@ -130,6 +151,20 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
         allocations, counted_sends,
         "5000 steady-state cycles: {allocations} allocations for {counted_sends} iceoryx2 sends (one each is iceoryx2's own)"
     );
+    // The hand-offs happened and lost nothing: the interval logs hold every cycle.
+    let counts = CycleCounts {
+        cycles: 5_200,
+        ..CycleCounts::default()
+    };
+    files.finish(&mut timer, counts, [None, None]).unwrap();
+    let log = std::fs::read_to_string(dir.join("attitude.attitude.execution.hlog")).unwrap();
+    let intervals = uav_report::latency::intervals_of(&log).unwrap();
+    // Five hand-offs were due and one more at the end; a writer still busy with the one
+    // before makes the loop try again on later cycles, so fewer may have happened.
+    assert!(intervals.len() >= 3, "{} intervals", intervals.len());
+    let n: u64 = intervals.iter().map(|(_, _, h)| h.len()).sum();
+    assert_eq!(n, 5_200);
+    let _ = std::fs::remove_dir_all(&dir);
     drop((producer, consumer));
     uav_runtime::ipc::teardown(&run_id);
 }
