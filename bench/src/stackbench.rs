@@ -1,6 +1,7 @@
 //! Pieces shared by the `stack` and `chaos` benchmarks: finding and running `uav-stack`, the
-//! machine's conditions, typed reads of `summary.json` (`uav_report::run_files`), `cyclictest`'s histogram output and
-//! percentiles of plain samples.
+//! machine's conditions, typed reads of `summary.json` (`uav_report::run_files`), `cyclictest`'s
+//! histogram output, percentiles of plain samples and the medians, ratios and tallies of paired
+//! comparisons.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -436,6 +437,80 @@ pub fn percentiles(v: &[f64]) -> Option<[f64; 4]> {
     Some([q(0.5), q(0.9), q(0.99), s[s.len() - 1]])
 }
 
+// ---------------------------------------------------------------------------------------------
+// Paired comparisons
+
+/// Median of `v` (the mean of the middle two for an even count), non-finite values left out;
+/// `None` if nothing is left.
+pub fn median(v: &[f64]) -> Option<f64> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    Some(if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    })
+}
+
+/// `a / b` as a table cell: `0.42×`; `both 0` when both are zero, `∞ (b = 0)` when only `b` is,
+/// `n/a` when either is missing.
+pub fn ratio_cell(a: Option<f64>, b: Option<f64>) -> String {
+    match (a, b) {
+        (Some(a), Some(b)) if a.is_finite() && b.is_finite() => {
+            if b == 0.0 {
+                if a == 0.0 {
+                    "both 0".into()
+                } else {
+                    "∞ (b = 0)".into()
+                }
+            } else {
+                let r = a / b;
+                if r < 10.0 {
+                    format!("{r:.2}×")
+                } else {
+                    format!("{r:.0}×")
+                }
+            }
+        }
+        _ => "n/a".into(),
+    }
+}
+
+/// How the pairs `(a, b)` of a paired comparison fell: how many with `a` below, equal to and
+/// above `b`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PairTally {
+    pub below: usize,
+    pub equal: usize,
+    pub above: usize,
+}
+
+/// Tallies the pairs `(a, b)` (pairs with a non-finite member are left out).
+pub fn pair_tally(pairs: &[(f64, f64)]) -> PairTally {
+    let mut t = PairTally::default();
+    for &(a, b) in pairs.iter().filter(|(a, b)| a.is_finite() && b.is_finite()) {
+        match a.total_cmp(&b) {
+            std::cmp::Ordering::Less => t.below += 1,
+            std::cmp::Ordering::Equal => t.equal += 1,
+            std::cmp::Ordering::Greater => t.above += 1,
+        }
+    }
+    t
+}
+
+/// The `SCHED_FIFO` priority a process's real-time lines say was applied
+/// (`"plant: rt: SCHED_FIFO 50 applied"` → 50); `None` if none was.
+pub fn fifo_priority_applied(rt: &[String]) -> Option<u32> {
+    rt.iter().find_map(|l| {
+        let rest = l.split_once("SCHED_FIFO ")?.1.strip_suffix(" applied")?;
+        rest.parse().ok()
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -528,5 +603,58 @@ mod tests {
         assert_eq!(p50(metric(None, "plant", "execution")), None);
         assert_eq!(us(None), "n/a");
         assert_eq!(us(Some(22_500)), "22.5");
+    }
+
+    #[test]
+    fn the_median_of_an_even_count_is_the_mean_of_the_middle_two() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), Some(2.5));
+        assert_eq!(median(&[7.0]), Some(7.0));
+        assert_eq!(median(&[f64::NAN, 5.0, 1.0]), Some(3.0), "NaN left out");
+        assert_eq!(median(&[]), None);
+        assert_eq!(median(&[f64::NAN]), None);
+    }
+
+    #[test]
+    fn ratios_say_when_a_side_is_zero_or_missing() {
+        assert_eq!(ratio_cell(Some(1.0), Some(4.0)), "0.25×");
+        assert_eq!(ratio_cell(Some(30.0), Some(2.0)), "15×");
+        assert_eq!(ratio_cell(Some(0.0), Some(0.0)), "both 0");
+        assert_eq!(ratio_cell(Some(3.0), Some(0.0)), "∞ (b = 0)");
+        assert_eq!(ratio_cell(Some(0.0), Some(3.0)), "0.00×");
+        assert_eq!(ratio_cell(None, Some(3.0)), "n/a");
+        assert_eq!(ratio_cell(Some(f64::NAN), Some(3.0)), "n/a");
+    }
+
+    #[test]
+    fn pairs_are_tallied_below_equal_above() {
+        let t = pair_tally(&[
+            (1.0, 2.0),
+            (2.0, 2.0),
+            (3.0, 2.0),
+            (0.0, 5.0),
+            (f64::NAN, 1.0),
+        ]);
+        assert_eq!(
+            t,
+            PairTally {
+                below: 2,
+                equal: 1,
+                above: 1
+            }
+        );
+    }
+
+    #[test]
+    fn the_applied_fifo_priority_is_read_from_the_rt_lines() {
+        let lines = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let applied = lines(&[
+            "position: rt: pin to core 0 applied",
+            "position: rt: SCHED_FIFO 48 applied",
+        ]);
+        assert_eq!(fifo_priority_applied(&applied), Some(48));
+        let refused = lines(&["plant: rt: SCHED_FIFO 50 refused (EPERM)"]);
+        assert_eq!(fifo_priority_applied(&refused), None);
+        assert_eq!(fifo_priority_applied(&[]), None);
     }
 }
