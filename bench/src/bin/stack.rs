@@ -3,6 +3,8 @@
 //! ```text
 //! cargo run --release -p uav-bench --bin stack -- [--seconds 10] [--out results] [--fifo 50]
 //!     [--load-core 0] [--cyclictest both|default|laptop|off]
+//!     [--priority-order both|rate-monotonic|equal] [--pairs 3]
+//!     [--loads idle,one-core,both-cores] [--triggers timer,event] [--only all|priority]
 //! ```
 //!
 //! Conditions: {idle, one core loaded, both cores loaded} x {SCHED_OTHER, SCHED_FIFO where
@@ -11,6 +13,15 @@
 //! `--seconds` with the timer trigger and again with the event trigger. cyclictest normally holds
 //! `/dev/cpu_dma_latency` at 0 (idle vCPUs poll); the stack does not, so with `--cyclictest both`
 //! it also runs `cyclictest --laptop` (idle vCPUs halt, as they do under the stack).
+//!
+//! Under SCHED_FIFO the stack runs with each `[realtime] priority_order` of `--priority-order`
+//! (rate-monotonic: plant `--fifo`, attitude one less, position one less again; equal: all three
+//! at `--fifo`), `--pairs` times per trigger, the two orders alternating (rate-monotonic, equal,
+//! rate-monotonic, equal, ...) so that drifting host noise falls on both alike; the report
+//! compares them per loop: misses over releases due and response p50 / p99.9 / max, medians over
+//! the pairs and their ratio rate-monotonic / equal. Under SCHED_OTHER the order means nothing
+//! and is not run. `--only priority --loads idle,one-core --triggers timer` runs that comparison
+//! alone (no SCHED_OTHER, no cyclictest).
 //!
 //! Load comes from `stress-ng --cpu N --taskset C` if it is installed, else from a built-in hog
 //! (this binary re-executed with `--hog CORE`: a busy loop pinned to the core). Nothing is
@@ -29,10 +40,10 @@ use serde_json::{Value, json};
 use uav_bench::stackbench::{
     self as sb, Cyclic, CyclicStats, Figure, MAX, P50, P99, P99_9, metric, us,
 };
+use uav_config::PriorityOrder;
 use uav_report::run_files::{LatencyBlock, MetricSummary, Summary};
 
 const PROCESSES: [&str; 3] = ["plant", "position", "attitude"];
-const TRIGGERS: [&str; 2] = ["timer", "event"];
 
 /// The real stack under load, beside `cyclictest` in the same conditions.
 ///
@@ -44,6 +55,12 @@ const TRIGGERS: [&str; 2] = ["timer", "event"];
 /// so with `--cyclictest both` it also runs `cyclictest --laptop` (idle vCPUs halt, as they do
 /// under the stack). Needs the stack's binaries next to this one (`cargo build
 /// --release` first).
+///
+/// Under SCHED_FIFO each `[realtime] priority_order` of `--priority-order` runs `--pairs` times
+/// per trigger, rate-monotonic and equal alternating, and the report compares the two per loop
+/// (misses over releases due, response p50 / p99.9 / max; medians over the pairs and their ratio
+/// rate-monotonic / equal). Under SCHED_OTHER the order means nothing and is not run. `--only
+/// priority` runs the SCHED_FIFO conditions alone, without cyclictest.
 ///
 /// Load comes from `stress-ng --cpu N --taskset C` if it is installed, else from a built-in
 /// busy loop pinned to the core. Nothing is installed; what is missing is said in the output and
@@ -71,6 +88,27 @@ struct Cli {
     /// Which cyclictest baselines to run under each load and policy.
     #[arg(long, value_enum, default_value_t = CyclictestRuns::Both)]
     cyclictest: CyclictestRuns,
+    /// The `[realtime] priority_order` of the SCHED_FIFO conditions: `both` alternates
+    /// rate-monotonic and equal and compares them (under SCHED_OTHER it means nothing).
+    #[arg(long, value_enum, default_value_t = OrderRuns::Both)]
+    priority_order: OrderRuns,
+    /// Runs of each priority order per trigger in each SCHED_FIFO condition (with `both`: pairs,
+    /// rate-monotonic then equal), 1..=50.
+    #[arg(long, value_name = "N", default_value_t = 3,
+          value_parser = clap::value_parser!(u32).range(1..=50))]
+    pairs: u32,
+    /// The loads to run under, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', value_name = "LOAD",
+          default_values_t = [Load::Idle, Load::One, Load::Both])]
+    loads: Vec<Load>,
+    /// The triggers of the position and attitude loops to run, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', value_name = "TRIGGER",
+          default_values_t = [TriggerRun::Timer, TriggerRun::Event])]
+    triggers: Vec<TriggerRun>,
+    /// `priority`: only the SCHED_FIFO conditions and no cyclictest (the priority-order
+    /// comparison alone); `all`: every condition.
+    #[arg(long, value_enum, default_value_t = Only::All)]
+    only: Only,
     /// Internal: be the built-in load on core N (a busy loop until killed).
     #[arg(long, value_name = "N", hide = true)]
     hog: Option<usize>,
@@ -87,6 +125,44 @@ enum CyclictestRuns {
     Laptop,
     /// No cyclictest baseline.
     Off,
+}
+
+/// The priority orders of the SCHED_FIFO conditions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum OrderRuns {
+    /// Rate-monotonic and equal, alternating, compared.
+    Both,
+    /// `priority_order = "rate-monotonic"` only (the stack's default).
+    RateMonotonic,
+    /// `priority_order = "equal"` only.
+    Equal,
+}
+
+/// A trigger of the position and attitude loops.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum TriggerRun {
+    /// Released on their own timer grid.
+    Timer,
+    /// Released by their input's event.
+    Event,
+}
+
+impl TriggerRun {
+    fn name(self) -> &'static str {
+        match self {
+            TriggerRun::Timer => "timer",
+            TriggerRun::Event => "event",
+        }
+    }
+}
+
+/// Which conditions to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Only {
+    /// Every condition, with cyclictest.
+    All,
+    /// The SCHED_FIFO conditions alone, without cyclictest: the priority-order comparison.
+    Priority,
 }
 
 /// `--seconds`: finite, at least 1.
@@ -109,6 +185,15 @@ struct Args {
     /// The cyclictest runs of each condition: `false` as it runs by default, `true` with
     /// `--laptop`.
     cyclictest: Vec<bool>,
+    /// The priority orders of the SCHED_FIFO conditions, in the order they alternate.
+    orders: Vec<PriorityOrder>,
+    /// Runs of each order per trigger in each SCHED_FIFO condition.
+    pairs: usize,
+    /// Loads in the order they run (idle, one core, both cores), each once.
+    loads: Vec<Load>,
+    triggers: Vec<&'static str>,
+    /// Only the SCHED_FIFO conditions (the priority-order comparison).
+    only_priority: bool,
 }
 
 impl From<Cli> for Args {
@@ -118,12 +203,28 @@ impl From<Cli> for Args {
             out: c.out,
             fifo: c.fifo,
             load_core: c.load_core,
-            cyclictest: match c.cyclictest {
-                CyclictestRuns::Both => vec![false, true],
-                CyclictestRuns::Default => vec![false],
-                CyclictestRuns::Laptop => vec![true],
-                CyclictestRuns::Off => vec![],
+            cyclictest: match (c.only, c.cyclictest) {
+                (Only::Priority, _) | (_, CyclictestRuns::Off) => vec![],
+                (_, CyclictestRuns::Both) => vec![false, true],
+                (_, CyclictestRuns::Default) => vec![false],
+                (_, CyclictestRuns::Laptop) => vec![true],
             },
+            orders: match c.priority_order {
+                OrderRuns::Both => vec![PriorityOrder::RateMonotonic, PriorityOrder::Equal],
+                OrderRuns::RateMonotonic => vec![PriorityOrder::RateMonotonic],
+                OrderRuns::Equal => vec![PriorityOrder::Equal],
+            },
+            pairs: c.pairs as usize,
+            loads: [Load::Idle, Load::One, Load::Both]
+                .into_iter()
+                .filter(|l| c.loads.contains(l))
+                .collect(),
+            triggers: [TriggerRun::Timer, TriggerRun::Event]
+                .into_iter()
+                .filter(|t| c.triggers.contains(t))
+                .map(TriggerRun::name)
+                .collect(),
+            only_priority: c.only == Only::Priority,
         }
     }
 }
@@ -144,10 +245,15 @@ fn hog(core: usize) -> ! {
 // ---------------------------------------------------------------------------------------------
 // Load
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Load {
+    /// Nothing else started.
     Idle,
+    /// A busy loop on `--load-core`.
+    #[value(name = "one-core")]
     One,
+    /// A busy loop on each of cores 0 and 1.
+    #[value(name = "both-cores")]
     Both,
 }
 
@@ -298,9 +404,67 @@ fn run_cyclictest(ct: &Path, seconds: f64, fifo: Option<i32>, laptop: bool) -> C
 // ---------------------------------------------------------------------------------------------
 // The stack
 
+/// One `uav-stack run` of a condition.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Plan {
+    trigger: &'static str,
+    /// `None` under SCHED_OTHER, where the order means nothing.
+    order: Option<PriorityOrder>,
+    /// Which run of its order and trigger this is (0 first): the pair, with two orders.
+    pair: usize,
+}
+
+/// The stack runs of one load and policy, in the order they run. Under SCHED_FIFO: per pair, per
+/// trigger, each order in turn (A/B/A/B...), so that the two runs of a pair are neighbours in
+/// time; under SCHED_OTHER one run per trigger and no order.
+fn plan(
+    fifo: bool,
+    triggers: &[&'static str],
+    orders: &[PriorityOrder],
+    pairs: usize,
+) -> Vec<Plan> {
+    if !fifo {
+        return triggers
+            .iter()
+            .map(|&trigger| Plan {
+                trigger,
+                order: None,
+                pair: 0,
+            })
+            .collect();
+    }
+    let mut v = Vec::new();
+    for pair in 0..pairs {
+        for &trigger in triggers {
+            for &o in orders {
+                v.push(Plan {
+                    trigger,
+                    order: Some(o),
+                    pair,
+                });
+            }
+        }
+    }
+    v
+}
+
+/// `[realtime] priority_order`'s value for `o`.
+fn order_key(o: PriorityOrder) -> &'static str {
+    match o {
+        PriorityOrder::RateMonotonic => "rate-monotonic",
+        PriorityOrder::Equal => "equal",
+    }
+}
+
 #[derive(Debug)]
 struct StackRun {
     trigger: &'static str,
+    order: Option<PriorityOrder>,
+    pair: usize,
+    /// The condition in words, as the tables show it (`idle fifo rate-monotonic timer #2`).
+    name: String,
+    /// `/proc/loadavg` just before the run.
+    loadavg: String,
     dir: PathBuf,
     error: Option<String>,
     /// The run's line if its flight diverged (exit status 3): a result.
@@ -315,14 +479,15 @@ struct StackRun {
     wakeup_all: Option<Histogram<u64>>,
 }
 
-fn config_text(trigger: &str, fifo: Option<i32>) -> String {
+fn config_text(trigger: &str, fifo: Option<i32>, order: Option<PriorityOrder>) -> String {
     format!(
         "# written by the stack benchmark\n\
          [position]\ntrigger = \"{trigger}\"\n\n\
          [attitude]\ntrigger = \"{trigger}\"\n\n\
-         [realtime]\nfifo_priority = {}\npin_cores = true\nmlockall = true\n\
-         timer_slack_ns = 1\nspin_us = 0\n",
-        fifo.unwrap_or(0)
+         [realtime]\nfifo_priority = {}\npriority_order = \"{}\"\npin_cores = true\n\
+         mlockall = true\ntimer_slack_ns = 1\nspin_us = 0\n",
+        fifo.unwrap_or(0),
+        order_key(order.unwrap_or(PriorityOrder::RateMonotonic))
     )
 }
 
@@ -330,18 +495,40 @@ fn run_stack(
     stack: &Path,
     a: &Args,
     runs: &Path,
-    label: &str,
-    trigger: &'static str,
-    fifo: Option<i32>,
+    block: &Block,
+    plan: Plan,
     index: usize,
 ) -> StackRun {
-    let dir = runs.join(label);
+    let Plan {
+        trigger,
+        order,
+        pair,
+    } = plan;
+    let fifo = block.fifo;
+    let order_label = order.map_or(String::new(), |o| format!("-{}", order_key(o)));
+    let label = format!("{}{order_label}-{trigger}-{}", block.label(), pair + 1);
+    let name = format!(
+        "{} {}{} {trigger}{}",
+        block.load.name(),
+        block.policy(),
+        order.map_or(String::new(), |o| format!(" {}", order_key(o))),
+        if fifo.is_some() && a.pairs > 1 {
+            format!(" #{}", pair + 1)
+        } else {
+            String::new()
+        }
+    );
+    let dir = runs.join(&label);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(runs).expect("runs dir");
     let config = runs.join(format!("{label}.toml"));
-    std::fs::write(&config, config_text(trigger, fifo)).expect("config");
+    std::fs::write(&config, config_text(trigger, fifo, order)).expect("config");
     let run_id = format!("sb{}-{index}", std::process::id() % 100_000);
-    eprintln!("  uav-stack run ({label}), {} s", a.seconds);
+    let loadavg = sb::loadavg();
+    eprintln!(
+        "  uav-stack run ({label}), {} s, load average {loadavg}",
+        a.seconds
+    );
     let out = sb::stack_run(stack, &config, a.seconds, &dir, &run_id)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -389,6 +576,10 @@ fn run_stack(
     }
     StackRun {
         trigger,
+        order,
+        pair,
+        name,
+        loadavg,
         dir,
         error,
         diverged,
@@ -409,10 +600,16 @@ impl StackRun {
         self.summary.as_ref()?.process(name)
     }
 
-    /// Misses over releases of one loop: misses / (cycles + skipped releases).
-    fn miss_ratio(&self, proc_: &str) -> Option<(u64, u64)> {
+    /// The releases due of one loop: its release grid's `due`, or cycles + skipped releases for
+    /// a loop with no grid (event trigger).
+    fn releases_due(&self, proc_: &str) -> Option<u64> {
         let p = self.process(proc_)?;
-        let releases = p.cycles + p.skipped_releases;
+        Some(p.releases.map_or(p.cycles + p.skipped_releases, |r| r.due))
+    }
+
+    /// Misses over releases of one loop: misses / releases due.
+    fn miss_ratio(&self, proc_: &str) -> Option<(u64, u64)> {
+        let releases = self.releases_due(proc_)?;
         let misses = ["response", "wakeup_lateness", "execution"]
             .iter()
             .find_map(|m| self.m(proc_, m).map(|m| m.misses))?;
@@ -428,6 +625,8 @@ impl StackRun {
                 json!({
                     "cycles": s.map(|s| s.cycles),
                     "skipped_releases": s.map(|s| s.skipped_releases),
+                    "releases_due": self.releases_due(p),
+                    "fifo_priority": s.and_then(|s| sb::fifo_priority_applied(&s.rt)),
                     "rate_hz": s.map(|s| s.rate_hz),
                     "miss_ratio": self.miss_ratio(p).map(|(m, r)| m as f64 / r.max(1) as f64),
                     "misses": self.miss_ratio(p).map(|(m, _)| m),
@@ -437,6 +636,9 @@ impl StackRun {
         }
         json!({
             "trigger": self.trigger,
+            "priority_order": self.order.map(order_key),
+            "pair": self.pair + 1,
+            "loadavg_before": self.loadavg,
             "run_dir": self.dir,
             "error": self.error,
             "diverged": self.diverged,
@@ -515,6 +717,275 @@ impl Block {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// The priority orders compared
+
+/// One SCHED_FIFO condition and trigger: its rate-monotonic and equal runs, paired.
+struct Comparison<'a> {
+    block: &'a Block,
+    trigger: &'static str,
+    /// `(rate-monotonic, equal)` of each pair whose two runs both ended and left a summary.
+    pairs: Vec<(&'a StackRun, &'a StackRun)>,
+    planned: usize,
+}
+
+impl Comparison<'_> {
+    fn name(&self) -> String {
+        format!(
+            "{} {} ({} of {} pairs)",
+            self.block.load.name(),
+            self.trigger,
+            self.pairs.len(),
+            self.planned
+        )
+    }
+
+    /// The medians over the pairs of `f`, rate-monotonic and equal.
+    fn medians(&self, f: &dyn Fn(&StackRun) -> Option<f64>) -> (Option<f64>, Option<f64>) {
+        let rm: Vec<f64> = self.pairs.iter().filter_map(|p| f(p.0)).collect();
+        let eq: Vec<f64> = self.pairs.iter().filter_map(|p| f(p.1)).collect();
+        (sb::median(&rm), sb::median(&eq))
+    }
+}
+
+fn comparisons<'a>(blocks: &'a [Block], a: &Args) -> Vec<Comparison<'a>> {
+    let mut v = Vec::new();
+    for b in blocks.iter().filter(|b| b.fifo.is_some()) {
+        for &trigger in &a.triggers {
+            let find = |order, pair| {
+                b.runs.iter().find(|r| {
+                    r.trigger == trigger
+                        && r.order == Some(order)
+                        && r.pair == pair
+                        && r.error.is_none()
+                        && r.summary.is_some()
+                })
+            };
+            let pairs = (0..a.pairs)
+                .filter_map(|i| {
+                    Some((
+                        find(PriorityOrder::RateMonotonic, i)?,
+                        find(PriorityOrder::Equal, i)?,
+                    ))
+                })
+                .collect();
+            v.push(Comparison {
+                block: b,
+                trigger,
+                pairs,
+                planned: a.pairs,
+            });
+        }
+    }
+    v
+}
+
+fn run_misses(p: &'static str) -> impl Fn(&StackRun) -> Option<f64> {
+    move |r| r.miss_ratio(p).map(|(m, _)| m as f64)
+}
+
+fn run_response(p: &'static str, f: Figure) -> impl Fn(&StackRun) -> Option<f64> {
+    move |r| r.m(p, "response").map(|m| f(m) as f64)
+}
+
+/// A median count with its share of `due`: `12 (0.030%)`.
+fn count_cell(v: Option<f64>, due: Option<f64>) -> String {
+    match (v, due) {
+        (None, _) => "n/a".into(),
+        (Some(v), Some(d)) if d > 0.0 => format!("{v} ({:.3}%)", 100.0 * v / d),
+        (Some(v), _) => format!("{v}"),
+    }
+}
+
+fn us_f(v: Option<f64>) -> String {
+    us(v.map(|v| v.round() as u64))
+}
+
+fn ratio_value(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) if b != 0.0 => Some(a / b),
+        _ => None,
+    }
+}
+
+/// The report's priority-order section and its JSON.
+fn priority_section(blocks: &[Block], a: &Args, fifo_ok: bool, fifo_why: &str) -> (String, Value) {
+    let mut md = String::from("## Priority order: rate-monotonic against equal (SCHED_FIFO)\n\n");
+    if !fifo_ok {
+        md.push_str(&format!(
+            "Not run: SCHED_FIFO is not allowed ({fifo_why}). Under SCHED_OTHER the processes \
+             have no real-time priority, so the order means nothing there.\n\n"
+        ));
+        return (md, Value::Null);
+    }
+    if a.orders.len() < 2 {
+        md.push_str(&format!(
+            "Only `priority_order = \"{}\"` was run (`--priority-order`): nothing to compare; its \
+             runs are in the tables above.\n\n",
+            order_key(a.orders[0])
+        ));
+        return (md, Value::Null);
+    }
+    md.push_str(&format!(
+        "SCHED_FIFO, `fifo_priority = {p}`. `rate-monotonic` (the default): plant {p}, attitude \
+         loop {}, position loop {}; `equal`: all three {p}, so on core 0 the plant and the \
+         position loop run in turn (FIFO among equals) instead of the plant preempting. The \
+         priority column is what each process's `SCHED_FIFO` line says it applied (first pair). \
+         The runs alternate rate-monotonic, equal, rate-monotonic, equal, ... ({} pairs per \
+         trigger, each run {} s), so that drifting host noise falls on both alike; the load \
+         average before each run is in the last table. Figures are medians over the complete \
+         pairs (both runs ended and left a summary); ratio = rate-monotonic / equal of the \
+         medians. Misses: response misses (`latency.<process>.response.misses`, skipped \
+         releases included) of the median run, with their share of the releases due (the \
+         release grid's `due`, cycles + skipped without a grid); `rm < = > eq`: in how many \
+         pairs rate-monotonic missed fewer, as many, more. Under SCHED_OTHER the processes \
+         have no real-time priority: the order means nothing there and was not run.\n\n",
+        (a.fifo - 1).max(1),
+        (a.fifo - 2).max(1),
+        a.pairs,
+        a.seconds,
+        p = a.fifo,
+    ));
+    let cmps = comparisons(blocks, a);
+    let prio = |r: &StackRun, p: &str| r.process(p).and_then(|s| sb::fifo_priority_applied(&s.rt));
+    let prio_text = |v: Option<u32>| v.map_or("-".to_string(), |v| v.to_string());
+
+    md.push_str(
+        "### Deadline misses\n\n\
+         | condition | loop | priority rm / eq | releases due | misses rm | misses eq | rm / eq \
+         | pairs rm < = > eq |\n|---|---|---|---:|---:|---:|---:|---|\n",
+    );
+    let mut json_cmps = Vec::new();
+    for c in &cmps {
+        let mut procs = serde_json::Map::new();
+        for p in PROCESSES {
+            let due = c.medians(&|r| r.releases_due(p).map(|d| d as f64));
+            let due_all = sb::median(&[due.0, due.1].into_iter().flatten().collect::<Vec<_>>());
+            let (m_rm, m_eq) = c.medians(&run_misses(p));
+            let tally = sb::pair_tally(
+                &c.pairs
+                    .iter()
+                    .filter_map(|(x, y)| Some((run_misses(p)(x)?, run_misses(p)(y)?)))
+                    .collect::<Vec<_>>(),
+            );
+            let (prio_rm, prio_eq) = c
+                .pairs
+                .first()
+                .map_or((None, None), |(x, y)| (prio(x, p), prio(y, p)));
+            md.push_str(&format!(
+                "| {} | {p} | {} / {} | {} | {} | {} | {} | {} / {} / {} |\n",
+                c.name(),
+                prio_text(prio_rm),
+                prio_text(prio_eq),
+                due_all.map_or("n/a".into(), |d| format!("{d}")),
+                count_cell(m_rm, due.0),
+                count_cell(m_eq, due.1),
+                sb::ratio_cell(m_rm, m_eq),
+                tally.below,
+                tally.equal,
+                tally.above,
+            ));
+            let mut resp = serde_json::Map::new();
+            for (key, f) in [("p50_ns", P50), ("p99_9_ns", P99_9), ("max_ns", MAX)] {
+                let (x, y) = c.medians(&run_response(p, f));
+                resp.insert(
+                    key.into(),
+                    json!({"rate_monotonic": x, "equal": y, "ratio": ratio_value(x, y)}),
+                );
+            }
+            procs.insert(
+                p.into(),
+                json!({
+                    "fifo_priority": {"rate_monotonic": prio_rm, "equal": prio_eq},
+                    "releases_due_median": due_all,
+                    "misses_median": {"rate_monotonic": m_rm, "equal": m_eq,
+                                      "ratio": ratio_value(m_rm, m_eq)},
+                    "pairs_misses": {"rate_monotonic_fewer": tally.below, "same": tally.equal,
+                                     "rate_monotonic_more": tally.above},
+                    "response": resp,
+                }),
+            );
+        }
+        json_cmps.push(json!({
+            "load": c.block.load.name(),
+            "load_generator": c.block.load_what,
+            "trigger": c.trigger,
+            "pairs_planned": c.planned,
+            "pairs_complete": c.pairs.len(),
+            "processes": procs,
+            "pairs": c.pairs.iter().map(|(x, y)| json!({
+                "pair": x.pair + 1,
+                "rate_monotonic": {"run_dir": x.dir, "loadavg_before": x.loadavg},
+                "equal": {"run_dir": y.dir, "loadavg_before": y.loadavg},
+            })).collect::<Vec<_>>(),
+        }));
+    }
+    md.push('\n');
+
+    md.push_str(
+        "### Response time\n\n\
+         µs, medians over the pairs, `rm / eq` and their ratio.\n\n\
+         | condition | loop | p50 rm / eq | ratio | p99.9 rm / eq | ratio | max rm / eq | ratio \
+         |\n|---|---|---|---:|---|---:|---|---:|\n",
+    );
+    for c in &cmps {
+        for p in PROCESSES {
+            let mut cells = Vec::new();
+            for f in [P50, P99_9, MAX] {
+                let (x, y) = c.medians(&run_response(p, f));
+                cells.push(format!(
+                    "{} / {} | {}",
+                    us_f(x),
+                    us_f(y),
+                    sb::ratio_cell(x, y)
+                ));
+            }
+            md.push_str(&format!("| {} | {p} | {} |\n", c.name(), cells.join(" | ")));
+        }
+    }
+    md.push('\n');
+
+    md.push_str(
+        "### Each pair\n\n\
+         `rm / eq`. Misses over releases due are counts; response max in µs.\n\n\
+         | condition | pair | load average before | misses plant | misses position | misses \
+         attitude | max plant | max position | max attitude |\n\
+         |---|---:|---|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for c in &cmps {
+        for (x, y) in &c.pairs {
+            let m = |r: &StackRun, p: &'static str| {
+                r.miss_ratio(p)
+                    .map_or("n/a".into(), |(m, d)| format!("{m}/{d}"))
+            };
+            let mx = |r: &StackRun, p: &'static str| us(r.m(p, "response").map(MAX));
+            md.push_str(&format!(
+                "| {} {} | {} | {} / {} | {} / {} | {} / {} | {} / {} | {} / {} | {} / {} | {} / \
+                 {} |\n",
+                c.block.load.name(),
+                c.trigger,
+                x.pair + 1,
+                x.loadavg,
+                y.loadavg,
+                m(x, "plant"),
+                m(y, "plant"),
+                m(x, "position"),
+                m(y, "position"),
+                m(x, "attitude"),
+                m(y, "attitude"),
+                mx(x, "plant"),
+                mx(y, "plant"),
+                mx(x, "position"),
+                mx(y, "position"),
+                mx(x, "attitude"),
+                mx(y, "attitude"),
+            ));
+        }
+    }
+    md.push('\n');
+    (md, Value::Array(json_cmps))
+}
+
 fn main() {
     let cli = Cli::parse();
     if let Some(core) = cli.hog {
@@ -547,10 +1018,17 @@ fn main() {
         "stack: SCHED_FIFO {}: {fifo_why}",
         if fifo_ok { "allowed" } else { "not allowed" }
     );
-    let policies: Vec<Option<i32>> = if fifo_ok {
-        vec![None, Some(a.fifo)]
-    } else {
-        vec![None]
+    if a.only_priority && !fifo_ok {
+        eprintln!(
+            "stack: --only priority needs SCHED_FIFO, which is not allowed ({fifo_why}): nothing \
+             to run"
+        );
+        std::process::exit(1);
+    }
+    let policies: Vec<Option<i32>> = match (fifo_ok, a.only_priority) {
+        (false, _) => vec![None],
+        (true, false) => vec![None, Some(a.fifo)],
+        (true, true) => vec![Some(a.fifo)],
     };
     let out = a.out.join("stack");
     let runs_dir = out.join("runs");
@@ -560,7 +1038,7 @@ fn main() {
     let started = Instant::now();
     let mut blocks = Vec::new();
     let mut index = 0;
-    for load in [Load::Idle, Load::One, Load::Both] {
+    for &load in &a.loads {
         let loader = Loader::start(load, a.load_core, stress_ng.as_deref());
         for &fifo in &policies {
             let mut b = Block {
@@ -581,12 +1059,10 @@ fn main() {
                     b.ct.push(run_cyclictest(ct, a.seconds, fifo, laptop));
                 }
             }
-            for trigger in TRIGGERS {
+            for p in plan(fifo.is_some(), &a.triggers, &a.orders, a.pairs) {
                 index += 1;
-                let label = format!("{}-{trigger}", b.label());
-                b.runs.push(run_stack(
-                    &stack, &a, &runs_dir, &label, trigger, fifo, index,
-                ));
+                let r = run_stack(&stack, &a, &runs_dir, &b, p, index);
+                b.runs.push(r);
             }
             blocks.push(b);
         }
@@ -646,12 +1122,28 @@ fn main() {
     md.push_str(&format!(
         "`uav-stack run --mode realtime` for {} s per condition: plant (4 kHz) and position loop \
          (50 Hz) pinned to core 0, attitude loop (1 kHz) to core 1, `mlockall`, timer slack 1 ns, \
-         no spinning (`spin_us = 0`); both loops on the timer or on the event trigger. Under \
-         each load and policy `cyclictest` ran just before the two stack runs ({}s, two threads \
-         pinned to cores 0 and 1, 1 kHz, `-m -h 10000`); its columns repeat for both triggers. \
-         Total {:.0} s.\n\n",
+         no spinning (`spin_us = 0`); both loops on the {} trigger. Under SCHED_FIFO each \
+         priority order ({}) ran {} time(s) per trigger, the orders alternating; under \
+         SCHED_OTHER the order means nothing and one run per trigger was made. {} Total {:.0} \
+         s.\n\n",
         a.seconds,
-        a.seconds.ceil(),
+        a.triggers.join(" or the "),
+        a.orders
+            .iter()
+            .map(|&o| format!("`{}`", order_key(o)))
+            .collect::<Vec<_>>()
+            .join(", "),
+        a.pairs,
+        if a.cyclictest.is_empty() {
+            "No cyclictest baseline was run.".to_string()
+        } else {
+            format!(
+                "Under each load and policy `cyclictest` ran just before the stack runs ({}s, two \
+                 threads pinned to cores 0 and 1, 1 kHz, `-m -h 10000`); its columns repeat for \
+                 each run.",
+                a.seconds.ceil()
+            )
+        },
         total_s
     ));
     md.push_str("## Machine\n\n");
@@ -682,8 +1174,9 @@ fn main() {
          µs, `p50 / p99 / p99.9 / max`. cyclictest: both threads merged; `dma0` as cyclictest \
          runs by default (it holds `/dev/cpu_dma_latency` at 0, idle vCPUs poll), `laptop` with \
          `--laptop` (idle vCPUs halt, as under the stack). Ours: wake-up lateness of the three \
-         loops merged (`latency.all`). Misses: misses over releases (cycles + skipped \
-         releases; skipped releases count as misses), count in brackets. End to end at the \
+         loops merged (`latency.all`). Misses: misses over releases due (the release grid's \
+         `due`, cycles + skipped releases without a grid; skipped releases count as misses), \
+         count in brackets. End to end at the \
          plant: IMU sample → torque applied, camera sample → torque applied (`p50 / p99 / \
          max`).\n\n\
          | condition | cyclictest dma0 | cyclictest laptop | ours wake-up (all) | misses plant | \
@@ -693,10 +1186,8 @@ fn main() {
     for b in &blocks {
         for r in &b.runs {
             md.push_str(&format!(
-                "| {} {} {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-                b.load.name(),
-                b.policy(),
-                r.trigger,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                r.name,
                 ct_cells(b.ct(false)),
                 ct_cells(b.ct(true)),
                 pct_cells(r.m("all", "wakeup_lateness"), &[P50, P99, P99_9, MAX]),
@@ -710,29 +1201,25 @@ fn main() {
     }
     md.push('\n');
 
+    let (priority_md, priority_json) = priority_section(&blocks, &a, fifo_ok, &fifo_why);
+    md.push_str(&priority_md);
+
     md.push_str(
         "## Per loop\n\n\
          µs. Wake-up lateness `p50 / p99 / p99.9 / max`, execution and response `p50 / p99 / \
-         max`; misses (longest run of consecutive misses); FIFO: the process's `SCHED_FIFO` line.\n\n\
+         max`; misses (longest run of consecutive misses); FIFO: the priority its `SCHED_FIFO` line says it applied.\n\n\
          | condition | loop | cycles | skipped | wake-up | execution | response | misses | \
          FIFO |\n|---|---|---:|---:|---|---|---|---:|---|\n",
     );
     for b in &blocks {
         for r in &b.runs {
             if let Some(e) = &r.error {
-                md.push_str(&format!(
-                    "| {} {} {} | **failed** | | | {e} | | | | |\n",
-                    b.load.name(),
-                    b.policy(),
-                    r.trigger
-                ));
+                md.push_str(&format!("| {} | **failed** | | | {e} | | | | |\n", r.name));
             }
             if let Some(d) = &r.diverged {
                 md.push_str(&format!(
-                    "| {} {} {} | **diverged** | | | {d} | | | | |\n",
-                    b.load.name(),
-                    b.policy(),
-                    r.trigger
+                    "| {} | **diverged** | | | {d} | | | | |\n",
+                    r.name
                 ));
             }
             for p in PROCESSES {
@@ -740,18 +1227,16 @@ fn main() {
                 let fifo = s
                     .and_then(|s| s.rt.iter().find(|l| l.contains("SCHED_FIFO")))
                     .map_or("-".into(), |l| {
-                        if l.ends_with("applied") {
-                            "applied".to_string()
-                        } else {
-                            "refused".to_string()
+                        match s.and_then(|s| sb::fifo_priority_applied(&s.rt)) {
+                            Some(prio) => format!("{prio} applied"),
+                            None if l.ends_with("applied") => "applied".to_string(),
+                            None => "refused".to_string(),
                         }
                     });
                 let w = r.m(p, "wakeup_lateness");
                 md.push_str(&format!(
-                    "| {} {} {} | {p} | {} | {} | {} | {} | {} | {} ({}) | {fifo} |\n",
-                    b.load.name(),
-                    b.policy(),
-                    r.trigger,
+                    "| {} | {p} | {} | {} | {} | {} | {} | {} ({}) | {fifo} |\n",
+                    r.name,
                     s.map_or("n/a".into(), |s| s.cycles.to_string()),
                     s.map_or("n/a".into(), |s| s.skipped_releases.to_string()),
                     pct_cells(w, &[P50, P99, P99_9, MAX]),
@@ -800,9 +1285,13 @@ fn main() {
                 curves.push((format!("cyclictest {v}"), h));
             }
         }
-        for r in &b.runs {
+        // the first run of each order and trigger: the curves of the others would hide them
+        for r in b.runs.iter().filter(|r| r.pair == 0) {
             if let Some(h) = &r.wakeup_all {
-                curves.push((format!("ours {}", r.trigger), h));
+                let order = r
+                    .order
+                    .map_or(String::new(), |o| format!(" {}", order_key(o)));
+                curves.push((format!("ours {}{order}", r.trigger), h));
             }
         }
         if curves.is_empty() {
@@ -841,6 +1330,9 @@ fn main() {
         "cyclictest": ct_version,
         "missing": missing,
         "plots": plots,
+        "priority_orders": a.orders.iter().map(|&o| order_key(o)).collect::<Vec<_>>(),
+        "pairs": a.pairs,
+        "priority_comparison": priority_json,
         "conditions": blocks.iter().map(|b| json!({
             "load": b.load.name(),
             "load_generator": b.load_what,
@@ -870,6 +1362,76 @@ mod tests {
         assert_eq!((a.seconds, a.fifo, a.load_core), (10.0, 50, 0));
         assert_eq!(a.out, PathBuf::from("results"));
         assert_eq!(a.cyclictest, vec![false, true]);
+        assert_eq!(
+            a.orders,
+            vec![PriorityOrder::RateMonotonic, PriorityOrder::Equal]
+        );
+        assert_eq!(a.pairs, 3);
+        assert_eq!(a.loads, vec![Load::Idle, Load::One, Load::Both]);
+        assert_eq!(a.triggers, vec!["timer", "event"]);
+        assert!(!a.only_priority);
+    }
+
+    #[test]
+    fn only_priority_drops_cyclictest_and_keeps_the_loads_in_their_order() {
+        let c = Cli::try_parse_from([
+            "stack",
+            "--only",
+            "priority",
+            "--loads",
+            "one-core,idle,idle",
+            "--triggers",
+            "timer",
+            "--pairs",
+            "5",
+        ])
+        .unwrap();
+        let a = Args::from(c);
+        assert!(a.only_priority);
+        assert!(a.cyclictest.is_empty());
+        assert_eq!(a.loads, vec![Load::Idle, Load::One]);
+        assert_eq!(a.triggers, vec!["timer"]);
+        assert_eq!(a.pairs, 5);
+        assert!(Cli::try_parse_from(["stack", "--pairs", "0"]).is_err());
+        assert!(Cli::try_parse_from(["stack", "--loads", "half"]).is_err());
+    }
+
+    #[test]
+    fn the_orders_alternate_within_each_pair_and_only_under_fifo() {
+        let rm = PriorityOrder::RateMonotonic;
+        let eq = PriorityOrder::Equal;
+        let p = plan(true, &["timer", "event"], &[rm, eq], 2);
+        let got: Vec<(usize, &str, Option<PriorityOrder>)> =
+            p.iter().map(|p| (p.pair, p.trigger, p.order)).collect();
+        assert_eq!(
+            got,
+            vec![
+                (0, "timer", Some(rm)),
+                (0, "timer", Some(eq)),
+                (0, "event", Some(rm)),
+                (0, "event", Some(eq)),
+                (1, "timer", Some(rm)),
+                (1, "timer", Some(eq)),
+                (1, "event", Some(rm)),
+                (1, "event", Some(eq)),
+            ]
+        );
+        let other = plan(false, &["timer", "event"], &[rm, eq], 2);
+        assert_eq!(other.len(), 2, "one run per trigger under SCHED_OTHER");
+        assert!(other.iter().all(|p| p.order.is_none() && p.pair == 0));
+    }
+
+    #[test]
+    fn the_written_config_gives_each_order_its_priorities() {
+        let of = |order| {
+            let c = uav_config::Config::from_toml(&config_text("timer", Some(50), Some(order)))
+                .unwrap();
+            ["plant", "attitude", "position"].map(|p| c.fifo_priority_of(p))
+        };
+        assert_eq!(of(PriorityOrder::RateMonotonic), [50, 49, 48]);
+        assert_eq!(of(PriorityOrder::Equal), [50, 50, 50]);
+        let other = uav_config::Config::from_toml(&config_text("event", None, None)).unwrap();
+        assert_eq!(other.fifo_priority_of("plant"), 0);
     }
 
     #[test]
