@@ -271,6 +271,71 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
     );
     assert_eq!(s.recorder.truth_lost, 0);
     assert_eq!(s.recorder.actuator_lost, 0);
+    assert_instances_add_up(&run, &s);
+}
+
+/// How much of a killed instance's life its files may miss: they are written every second
+/// (`uav_services::loops::timing_files::INTERVAL_NS`), plus a slack for a writer thread that
+/// a busy host runs late (it runs at nice 10).
+const UNRECORDED_BOUND_MS: f64 = 1000.0 + 1000.0;
+
+/// Every process's figures are the sum of its instances', read from the instances' own files:
+/// cycles, published, skipped releases, and every histogram (merged interval log against the
+/// instances' interval logs); a killed instance's figures end at most a second or so before
+/// it died, and say so.
+fn assert_instances_add_up(run: &Run, s: &Summary) {
+    use uav_report::latency::{intervals_of, read_process_report};
+    for p in &s.processes {
+        let name = p.name.as_str();
+        assert_eq!(p.instances.len() as u64, p.restarts + 1, "{name}: {p:?}");
+        let sum = |f: fn(&uav_report::run_files::InstanceSummary) -> u64| {
+            p.instances.iter().map(f).sum::<u64>()
+        };
+        assert_eq!(p.cycles, sum(|i| i.cycles), "{name}");
+        assert_eq!(p.published, sum(|i| i.published), "{name}");
+        assert_eq!(p.skipped_releases, sum(|i| i.skipped_releases), "{name}");
+        let report = read_process_report(&run.out(""), name).unwrap();
+        for (metric, m) in &report.loops[0].metrics {
+            let merged = intervals_of(&std::fs::read_to_string(run.out(&m.hlog)).unwrap()).unwrap();
+            let merged_n: u64 = merged.iter().map(|(_, _, h)| h.len()).sum();
+            assert_eq!(merged_n, m.p.n, "{name} {metric}: the log and its report");
+            let mut each = 0;
+            for i in &p.instances {
+                let path = run.out(&format!("instances/{name}-{}/{}", i.instance, m.hlog));
+                let text = std::fs::read_to_string(&path).unwrap();
+                let n: u64 = intervals_of(&text)
+                    .unwrap()
+                    .iter()
+                    .map(|(_, _, h)| h.len())
+                    .sum();
+                assert_eq!(Some(&n), i.samples.get(metric), "{}", path.display());
+                each += n;
+            }
+            assert_eq!(
+                merged_n, each,
+                "{name} {metric}: merged = sum of the instances"
+            );
+        }
+        for i in &p.instances {
+            if p.restarts > 0 && i.instance < p.restarts as u32 {
+                // killed: incomplete, its loss said and bounded
+                assert!(!i.complete, "{name} {}: {i:?}", i.instance);
+                let lost = i.unrecorded_ms.unwrap_or_else(|| panic!("{name}: {i:?}"));
+                assert!(
+                    (0.0..=UNRECORDED_BOUND_MS).contains(&lost),
+                    "{name} {}: {lost} ms unrecorded: {i:?}",
+                    i.instance
+                );
+                assert!(
+                    i.cycles > 0,
+                    "{name}: a killed instance kept its figures: {i:?}"
+                );
+            } else {
+                assert!(i.complete, "{name} {}: {i:?}", i.instance);
+                assert_eq!(i.unrecorded_ms, None);
+            }
+        }
+    }
 }
 
 #[test]

@@ -295,8 +295,27 @@ fn summary_json_has_every_key_the_readme_documents() {
             "rejected",
             "restarts",
             "rt",
+            "instances",
         ] {
             has(p, key, "a process");
+        }
+        for i in p["instances"].as_array().expect("instances is a list") {
+            for key in [
+                "instance",
+                "pid",
+                "cycles",
+                "published",
+                "skipped_releases",
+                "rejected",
+                "releases",
+                "samples",
+                "complete",
+                "recorded_until_s",
+                "exit_seen_s",
+                "unrecorded_ms",
+            ] {
+                has(i, key, "an instance");
+            }
         }
         // lockstep has no release grid
         assert!(p["releases"].is_null(), "{p:#}");

@@ -18,10 +18,10 @@ use nalgebra::Vector3;
 use uav_config::Config;
 use uav_math::attitude::AttitudeController;
 use uav_msgs::{Actuator, ActuatorTopic, AttitudeSetpoint, Header, Imu, ImuTopic, SetpointTopic};
+use uav_report::run_files::CycleCounts;
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, Wakeup};
 use uav_runtime::latency::LoopTimer;
-use uav_report::run_files::CycleCounts;
 use uav_services::loops::freshness::{Freshness, Input};
 use uav_services::loops::timing_files::TimingFiles;
 use uav_services::loops::validate::{self, Limits};
@@ -132,7 +132,12 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
             published: k + 1,
             ..CycleCounts::default()
         };
-        let rejected = || [Some(("imu", imu.rejected)), Some(("setpoint", setpoint.rejected))];
+        let rejected = || {
+            [
+                Some(("imu", imu.rejected)),
+                Some(("setpoint", setpoint.rejected)),
+            ]
+        };
         files.maybe_hand_off(&mut timer, counts, rejected, clock0 + k * 1_000_000);
     };
     for k in 0..200 {

@@ -365,13 +365,20 @@ pub fn apply(req: &RtRequest) -> Vec<RtOutcome> {
     out
 }
 
-/// Puts the calling thread back under the ordinary scheduler (`SCHED_OTHER`): for a helper
-/// thread of a real-time process (it inherits the loop's `SCHED_FIFO` priority otherwise, and
-/// would hold the loop's core while it works). Returns whether the kernel agreed.
-pub fn ordinary_scheduling_for_this_thread() -> bool {
+/// Puts the calling thread under the ordinary scheduler (`SCHED_OTHER`) at nice 10: for a
+/// helper thread of a real-time process, which would otherwise inherit the loop's `SCHED_FIFO`
+/// priority and hold the loop's core while it works, or, without real-time priority, compete
+/// with the loop as an equal. Returns whether the kernel agreed to both.
+pub fn background_scheduling_for_this_thread() -> bool {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) == 0 }
+    let other = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) == 0 };
+    // SAFETY: on Linux a thread id names one thread for PRIO_PROCESS; raising nice is allowed.
+    let nice = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10) == 0
+    };
+    other && nice
 }
 
 /// [`apply`] and print every outcome on stderr, one line each.

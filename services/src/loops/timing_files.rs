@@ -9,7 +9,7 @@
 //! the loop and the writer over bounded channels; the loop swaps its histograms with an emptied
 //! one ([`LoopTimer::take_interval`]) when the writer has given one back, and otherwise tries
 //! again on its next cycle (the interval just gets longer). The writer runs under the ordinary
-//! scheduler, so that compressing and writing never delays a `SCHED_FIFO` loop on its core.
+//! scheduler at nice 10, so that compressing and writing never delays the loop on its core.
 
 use std::io;
 use std::path::{Path, PathBuf};
@@ -173,7 +173,7 @@ impl Writer {
         filled: Receiver<Box<Snapshot>>,
         empty: SyncSender<Box<Snapshot>>,
     ) -> io::Result<()> {
-        uav_runtime::rt::ordinary_scheduling_for_this_thread();
+        uav_runtime::rt::background_scheduling_for_this_thread();
         while let Ok(mut snap) = filled.recv() {
             self.write(&snap)?;
             snap.interval.clear();
