@@ -777,6 +777,10 @@ fn write_report(
         dir.display()
     )))?;
     summary.latency = latency;
+    let md = dir.join("latency.md");
+    let mut text = std::fs::read_to_string(&md).unwrap_or_default();
+    text.push_str(&summary::instances_markdown(&summary.processes));
+    std::fs::write(&md, text).map_err(io_context(format!("cannot write {}", md.display())))?;
     let mut plots =
         uav_report::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
     plots.extend(deviation_plots);

@@ -188,6 +188,30 @@ pub(super) fn summary(
     })
 }
 
+/// The `latency.md` section on instances: each process's starts, what each one's figures count
+/// (the rows above merge them), and what a killed one's miss.
+pub(super) fn instances_markdown(processes: &[ProcessSummary]) -> String {
+    let mut s = String::from(
+        "\n## Instances\n\nEach start of a process keeps its own figures; the rows above are \
+         their exact merge. A killed instance's figures stop at its last second \
+         (`unrecorded`: from there to its exit).\n\n\
+         | process | instance | pid | cycles | response n | complete | unrecorded (ms) |\n\
+         |---|---:|---:|---:|---:|---|---:|\n",
+    );
+    for p in processes {
+        for i in &p.instances {
+            let n = i.samples.get("response").copied().unwrap_or(0);
+            let lost = i.unrecorded_ms.map_or("".into(), |ms| format!("{ms:.0}"));
+            let done = if i.complete { "yes" } else { "no" };
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {n} | {done} | {lost} |\n",
+                p.name, i.instance, i.pid, i.cycles
+            ));
+        }
+    }
+    s
+}
+
 /// A length for the terminal: millimetres under a metre, else metres.
 fn length(m: f64) -> String {
     if m.abs() < 1.0 {
