@@ -231,14 +231,7 @@ fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
         kills: Vec::new(),
         freezes: Vec::new(),
         faults: Vec::new(),
-        recorder: run_files::RecorderCounts {
-            truth_rows: 0,
-            setpoint_rows: 0,
-            actuator_rows: 0,
-            truth_lost: 0,
-            setpoint_lost: 0,
-            actuator_lost: 0,
-        },
+        recorder: run_files::RecorderCounts::default(),
         config: run_files::SummaryConfig {
             eps: 0.1,
             position_trigger: uav_config::Trigger::Timer,

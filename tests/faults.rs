@@ -271,6 +271,37 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
     );
     assert_eq!(s.recorder.truth_lost, 0);
     assert_eq!(s.recorder.actuator_lost, 0);
+    // Each producer was killed once: two instances of each in the recorder's accounting, and
+    // none lost a sample outside its downtime.
+    assert_each_instance_recorded_without_loss(&s, 2);
+}
+
+/// Every topic the recorder writes (`truth` from the plant, `setpoint` from the position loop,
+/// `actuator` from the attitude loop) has `instances` entries 0, 1, ... of its producer, each
+/// a publisher of its own, each starting at seq 0 with no gap up to its last sample (every
+/// sample an instance published before its death reached the flight log, and the next
+/// instance's first one is its seq 0), nothing malformed, and the topic's totals are their sums.
+fn assert_each_instance_recorded_without_loss(s: &Summary, instances: u64) {
+    let r = &s.recorder;
+    for (topic, rows, lost) in [
+        ("truth", r.truth_rows, r.truth_lost),
+        ("setpoint", r.setpoint_rows, r.setpoint_lost),
+        ("actuator", r.actuator_rows, r.actuator_lost),
+    ] {
+        let list = &r.instances[topic];
+        let seen: Vec<(u64, u64)> = list.iter().map(|c| (c.publisher, c.instance)).collect();
+        let expected: Vec<(u64, u64)> = (0..instances).map(|i| (i, i)).collect();
+        assert_eq!(seen, expected, "{topic}: {list:?}");
+        for c in list {
+            assert_eq!(c.lost, 0, "{topic} instance {}: {c:?}", c.instance);
+            assert_eq!(c.first_seq, 0, "{topic}: {c:?}");
+            assert_eq!(c.malformed, 0, "{topic}: {c:?}");
+            assert!(c.rows > 0, "{topic}: {c:?}");
+            assert_eq!(c.last_seq + 1, c.rows, "{topic}: a gap in {c:?}");
+        }
+        assert_eq!(list.iter().map(|c| c.rows).sum::<u64>(), rows, "{topic}");
+        assert_eq!(list.iter().map(|c| c.lost).sum::<u64>(), lost, "{topic}");
+    }
 }
 
 #[test]

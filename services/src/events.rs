@@ -31,6 +31,12 @@ impl Events {
         })
     }
 
+    /// Stamps the process's `--instance` in every event's header.
+    pub fn of_instance(mut self, instance: u32) -> Self {
+        self.publisher = self.publisher.of_instance(instance);
+        self
+    }
+
     /// Events that could not be sent so far.
     pub fn failed(&self) -> u64 {
         self.failed
@@ -45,6 +51,7 @@ impl Events {
                 publish_ns: 0,
                 sample_ns: now_ns(),
                 tick,
+                instance: 0,
             },
             kind,
             source: self.source,

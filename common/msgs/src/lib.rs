@@ -19,7 +19,8 @@ pub use iceoryx2::prelude::ZeroCopySend;
 #[repr(C)]
 #[type_name("uav_rt::Header")]
 pub struct Header {
-    /// Per-publisher sequence number, from 0; a gap means lost samples.
+    /// Per-publisher sequence number, from 0 (each instance starts again at 0); a gap means
+    /// lost samples.
     pub seq: u64,
     /// When this message was sent (`CLOCK_MONOTONIC` ns).
     pub publish_ns: u64,
@@ -27,6 +28,9 @@ pub struct Header {
     pub sample_ns: u64,
     /// The plant's physics tick index of that sensor sample (for lockstep).
     pub tick: u64,
+    /// Which start of the publishing process sent it (0 for the first, one more per restart:
+    /// its `--instance`), so that a reader counts each instance's sequence on its own.
+    pub instance: u64,
 }
 
 /// Attitude measurement, published by the plant at the IMU rate.
@@ -111,8 +115,8 @@ pub struct Truth {
     pub torque_nm: [f64; 3],
 }
 
-/// Access to the [`Header`] of a message, so that the IPC layer can stamp `seq` and
-/// `publish_ns` and readers can check ages.
+/// Access to the [`Header`] of a message, so that the IPC layer can stamp `seq`, `publish_ns`
+/// and `instance`, and readers can check ages.
 pub trait Message: Debug + Copy + ZeroCopySend + Send + 'static {
     fn header(&self) -> &Header;
     fn header_mut(&mut self) -> &mut Header;
@@ -460,12 +464,13 @@ mod tests {
     #[test]
     fn flat_layout_without_padding() {
         use core::mem::{align_of, size_of};
-        assert_eq!(size_of::<Header>(), 32);
-        assert_eq!(size_of::<Imu>(), 32 + 12 * 8);
-        assert_eq!(size_of::<Camera>(), 32 + 3 * 8);
-        assert_eq!(size_of::<AttitudeSetpoint>(), 32 + 16 * 8);
-        assert_eq!(size_of::<Actuator>(), 32 + 7 * 8);
-        assert_eq!(size_of::<Truth>(), 32 + 23 * 8);
+        assert_eq!(size_of::<Header>(), 40);
+        assert_eq!(size_of::<Imu>(), 40 + 12 * 8);
+        assert_eq!(size_of::<Camera>(), 40 + 3 * 8);
+        assert_eq!(size_of::<AttitudeSetpoint>(), 40 + 16 * 8);
+        assert_eq!(size_of::<Actuator>(), 40 + 7 * 8);
+        assert_eq!(size_of::<Truth>(), 40 + 23 * 8);
+        assert_eq!(size_of::<Event>(), 40 + 4 * 4 + 8);
         assert_eq!(align_of::<Truth>(), 8);
     }
 

@@ -206,16 +206,49 @@ pub struct Releases {
     pub skipped: u64,
 }
 
-/// The recorder's row and loss counts.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// The recorder's row and loss counts: per topic in total, and per publisher instance.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RecorderCounts {
+    /// Rows written to `truth.csv`, `setpoint.csv`, `actuator.csv`.
     pub truth_rows: u64,
     pub setpoint_rows: u64,
     pub actuator_rows: u64,
-    /// Samples missing between consecutive sequence numbers, per topic.
+    /// Samples lost, per topic: the sum of its `instances`' `lost`.
     pub truth_lost: u64,
     pub setpoint_lost: u64,
     pub actuator_lost: u64,
+    /// Setpoints and actuator commands received but not written to the CSV because the
+    /// validator their consumer applies rejects them (a second publisher's malformed samples,
+    /// such as the test injector's): counted here, never logged as the controller's.
+    pub setpoint_malformed: u64,
+    pub actuator_malformed: u64,
+    /// Per topic (`truth`, `setpoint`, `actuator`), one entry per publisher the recorder saw
+    /// on it, in the order of its first sample: each start of the producer (a restarted
+    /// process is a new publisher with the next instance), and any foreign publisher.
+    pub instances: BTreeMap<String, Vec<InstanceCounts>>,
+}
+
+/// What the recorder received from one publisher of a topic (one instance of its producer,
+/// or a foreign publisher). Sequence numbers start at 0 for each; `lost` counts the missing
+/// ones: `first_seq` (samples before the first one received) plus every gap after it. A
+/// sample the publisher sent after `last_seq` and the recorder never received (the tail of a
+/// killed instance) is not seen by sequence numbers.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InstanceCounts {
+    /// Which publisher of the topic, in the order the recorder first received from them (0, 1,
+    /// ...).
+    pub publisher: u64,
+    /// `Header::instance` of its samples: the producer's start (0 first, one more per
+    /// restart); a foreign publisher says 0 or whatever it stamps.
+    pub instance: u64,
+    /// Rows written to the topic's CSV.
+    pub rows: u64,
+    /// Samples received but not written (rejected by the consumer's validator).
+    pub malformed: u64,
+    /// Samples missing from its sequence.
+    pub lost: u64,
+    pub first_seq: u64,
+    pub last_seq: u64,
 }
 
 /// The configuration figures `summary.json` repeats.

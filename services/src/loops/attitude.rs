@@ -213,7 +213,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
     let timeout = |ms| realtime.then(|| ms_to_ns(ms));
-    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?;
+    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?.of_instance(s.instance);
     events.emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0);
     let wakeup = if realtime {
         Wakeup::Silent
@@ -253,7 +253,10 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             s.ipc.subscriber::<SetpointTopic>()?,
             timeout(cfg.attitude.setpoint_timeout_ms),
         ),
-        out: s.ipc.publisher::<ActuatorTopic>(wakeup)?,
+        out: s
+            .ipc
+            .publisher::<ActuatorTopic>(wakeup)?
+            .of_instance(s.instance),
         guard: SetpointGuard::new(
             cfg.position.yaw_rad,
             DescentLaw {

@@ -9,13 +9,14 @@ use uav_math::world::WorldState;
 use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Header, Imu, PlantSaved, Truth};
 
 /// A header for a message computed from the sensor sample of `tick` taken at `sample_ns`;
-/// `seq` and `publish_ns` are stamped by the publisher.
+/// `seq`, `publish_ns` and `instance` are stamped by the publisher.
 pub fn header(tick: u64, sample_ns: u64) -> Header {
     Header {
         seq: 0,
         publish_ns: 0,
         sample_ns,
         tick,
+        instance: 0,
     }
 }
 

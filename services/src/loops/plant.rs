@@ -279,7 +279,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let cfg = &s.config;
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let events = Events::new(&s.ipc, event::SOURCE_PLANT)?;
+    let events = Events::new(&s.ipc, event::SOURCE_PLANT)?.of_instance(s.instance);
     let timeout_ns = ms_to_ns(cfg.plant.actuator_timeout_ms);
     let store = realtime
         .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PlantSaved::default()))
@@ -353,11 +353,16 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         attitude_div: div(rates.attitude_hz),
         imu_pub: s
             .ipc
-            .publisher::<ImuTopic>(wakeup(args.mode, cfg.attitude.trigger))?,
+            .publisher::<ImuTopic>(wakeup(args.mode, cfg.attitude.trigger))?
+            .of_instance(s.instance),
         camera_pub: s
             .ipc
-            .publisher::<CameraTopic>(wakeup(args.mode, cfg.position.trigger))?,
-        truth_pub: s.ipc.publisher::<TruthTopic>(Wakeup::Silent)?,
+            .publisher::<CameraTopic>(wakeup(args.mode, cfg.position.trigger))?
+            .of_instance(s.instance),
+        truth_pub: s
+            .ipc
+            .publisher::<TruthTopic>(Wakeup::Silent)?
+            .of_instance(s.instance),
         actuator,
         store,
         resume,

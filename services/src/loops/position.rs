@@ -168,7 +168,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let cfg = s.config.clone();
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?;
+    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?.of_instance(s.instance);
     let timeout = realtime.then(|| ms_to_ns(cfg.position.camera_timeout_ms));
     let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
     let first_release_ns = s.t0_ns + cfg.position.phase_us * 1000;
@@ -197,7 +197,10 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         last_tick: None,
         store,
         camera: Input::new(s.ipc.subscriber::<CameraTopic>()?, timeout),
-        out: s.ipc.publisher::<SetpointTopic>(wakeup)?,
+        out: s
+            .ipc
+            .publisher::<SetpointTopic>(wakeup)?
+            .of_instance(s.instance),
         event_trigger: realtime && cfg.position.trigger == Trigger::Event,
         div: rates.divisor(rates.position_hz),
         lockstep: (!realtime)

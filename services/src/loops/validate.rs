@@ -94,6 +94,58 @@ pub fn actuator(m: &Actuator, limits: &Limits) -> bool {
         && norm(&m.torque_nm) <= limits.torque_max_nm
 }
 
+/// The rules a consumer applies, by mode.
+///
+/// * **Real time**: every rule above: the form (finite, rotations that are rotations) and the
+///   physical ranges.
+/// * **Lockstep**: the form only. Lockstep must equal `uav-stack sim`, and `sim` applies
+///   whatever its laws compute until the state leaves the sane envelope: the position law is
+///   not saturated (with `eps = 5` the setpoints reach 136 N, above 10 m g, before the speed
+///   leaves the envelope) and the envelope bounds no body rate (`eps = 0.004` asks for
+///   3.8e16 N m before its state turns non-finite), so a range rule would reject the genuine
+///   sample of a tick, and the lockstep stack would wait for it forever. The form always
+///   holds for a sample computed from a state inside the envelope: the state is finite, `R` is
+///   re-orthonormalized every physics step, the sensor noise is a rotation `exp(hat(n))` and a
+///   finite offset, `R^d` is built from orthonormal axes (the scenario tests fly noisy sensors
+///   in lockstep against `sim`).
+#[derive(Debug, Clone, Copy)]
+pub enum Rules {
+    Realtime(Limits),
+    Lockstep,
+}
+
+impl Rules {
+    pub fn imu(&self, m: &Imu) -> bool {
+        match self {
+            Rules::Realtime(_) => imu(m),
+            Rules::Lockstep => rotation(&m.r) && finite(&m.omega_rad_s),
+        }
+    }
+
+    pub fn camera(&self, m: &Camera) -> bool {
+        match self {
+            Rules::Realtime(_) => camera(m),
+            Rules::Lockstep => finite(&m.pos_m),
+        }
+    }
+
+    pub fn setpoint(&self, m: &AttitudeSetpoint) -> bool {
+        match self {
+            Rules::Realtime(limits) => setpoint(m, limits),
+            Rules::Lockstep => {
+                rotation(&m.rd) && m.thrust_n.is_finite() && finite(&m.q_m) && finite(&m.w_m)
+            }
+        }
+    }
+
+    pub fn actuator(&self, m: &Actuator) -> bool {
+        match self {
+            Rules::Realtime(limits) => actuator(m, limits),
+            Rules::Lockstep => m.thrust_n.is_finite() && finite(&m.torque_nm),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

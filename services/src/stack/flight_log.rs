@@ -155,6 +155,7 @@ mod tests {
             publish_ns: 1_234_567_891,
             sample_ns: 1_234_000_000,
             tick: 4001,
+            instance: 2,
         };
         let truth = Truth {
             header,

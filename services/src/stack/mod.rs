@@ -1,7 +1,8 @@
 //! The multi-process stack around the loops: the supervisor that starts, watches, kills and
 //! restarts them ([`supervisor`]), the recorder of the flight log ([`recorder`],
-//! [`flight_log`]).
+//! [`flight_log`]) and its loss accounting ([`sequence_gaps`]).
 
 pub mod flight_log;
 pub mod recorder;
+pub mod sequence_gaps;
 pub mod supervisor;

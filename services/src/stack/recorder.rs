@@ -1,8 +1,11 @@
 //! The flight recorder, a thread of the supervisor: drains the truth, the
 //! setpoints and the actuator commands through deep-queued subscribers and
 //! writes them as CSV into the run directory, flushed every drain so that
-//! what was written survives a kill. Sequence gaps are counted, never
-//! hidden.
+//! what was written survives a kill. Sequence gaps are counted per publisher
+//! instance ([`SequenceGaps`]), never hidden. A setpoint or actuator command
+//! that its consumer's validator rejects (a second publisher's malformed
+//! sample) is counted as malformed and not written: the CSVs hold what the
+//! controllers sent.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -22,7 +25,9 @@ use uav_msgs::{
 use uav_report::run_files::RecorderCounts;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
+use crate::loops::validate::Rules;
 use crate::stack::flight_log::{self, TRUTH_COLUMNS};
+use crate::stack::sequence_gaps::{Origin, SequenceGaps};
 
 /// What the recorder has seen so far (shared with the live status line).
 #[derive(Debug, Clone, Default)]
@@ -72,7 +77,15 @@ struct Table<T: Topic> {
     sub: Subscriber<T>,
     out: BufWriter<File>,
     path: PathBuf,
-    next_seq: Option<u64>,
+    gaps: SequenceGaps,
+}
+
+/// What one drain of a table did.
+#[derive(Debug, Clone, Copy, Default)]
+struct Drained {
+    lost: u64,
+    written: u64,
+    malformed: u64,
 }
 
 impl<T: Topic> Table<T> {
@@ -86,33 +99,37 @@ impl<T: Topic> Table<T> {
             sub,
             out,
             path,
-            next_seq: None,
+            gaps: SequenceGaps::default(),
         })
     }
 
-    /// Drains every queued sample through `row`; returns the number lost
-    /// (sequence gaps) and written.
+    /// Drains every queued sample: accounts its sequence to its publisher's instance, and
+    /// writes it through `row` if `valid` accepts it (else counts it malformed).
     fn drain(
         &mut self,
         line: &mut String,
+        valid: impl Fn(&T::Msg) -> bool,
         mut row: impl FnMut(&T::Msg, &mut String),
-    ) -> Result<(u64, u64), RecorderError> {
-        let (mut lost, mut written) = (0, 0);
-        while let Some(m) = self.sub.next()? {
-            let seq = m.header().seq;
-            if let Some(expected) = self.next_seq {
-                // A restarted publisher starts again at 0: not a loss.
-                if seq > expected {
-                    lost += seq - expected;
-                }
+    ) -> Result<Drained, RecorderError> {
+        let mut d = Drained::default();
+        while let Some((m, publisher)) = self.sub.next_with_origin()? {
+            let h = m.header();
+            let origin = Origin {
+                publisher,
+                instance: h.instance,
+            };
+            let ok = valid(&m);
+            d.lost += self.gaps.record(origin, h.seq, ok);
+            if !ok {
+                d.malformed += 1;
+                continue;
             }
-            self.next_seq = Some(seq + 1);
             row(&m, line);
             writeln!(self.out, "{line}").map_err(file_error("write", &self.path))?;
-            written += 1;
+            d.written += 1;
         }
         self.out.flush().map_err(file_error("write", &self.path))?;
-        Ok((lost, written))
+        Ok(d)
     }
 }
 
@@ -125,11 +142,12 @@ pub struct Recorder {
 
 impl Recorder {
     /// Starts the recorder thread and returns once its subscribers exist (so
-    /// that no sample published afterwards is missed).
+    /// that no sample published afterwards is missed). `rules` are the consumers' (by mode),
+    /// with which it tells a malformed setpoint or command.
     pub fn start(
         run_id: &str,
         dir: &Path,
-        rates: Rates,
+        (rates, rules): (Rates, Rules),
         eps: f64,
         t0_ns: u64,
     ) -> Result<Recorder, RecorderError> {
@@ -148,7 +166,7 @@ impl Recorder {
                 record(
                     &run_id,
                     &dir,
-                    (rates, eps, t0_ns),
+                    (rates, rules, eps, t0_ns),
                     &stop2,
                     &stats2,
                     ready_tx,
@@ -183,7 +201,7 @@ impl Recorder {
 fn record(
     run_id: &str,
     dir: &Path,
-    (rates, eps, t0_ns): (Rates, f64, u64),
+    (rates, rules, eps, t0_ns): (Rates, Rules, f64, u64),
     stop: &AtomicBool,
     stats: &Mutex<RecorderStats>,
     ready: mpsc::Sender<Result<(), RecorderError>>,
@@ -215,34 +233,58 @@ fn record(
     loop {
         // Read the flag before draining, so the last drain follows the stop.
         let stopping = stop.load(Ordering::SeqCst);
-        let (lost, n) = truth.drain(&mut line, |m: &Truth, line| {
-            flight_log::format_truth(line, m, &rates, eps);
-            s.max_tilt_deg =
-                s.max_tilt_deg
-                    .max(uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(
-                        &m.r,
-                    )));
-            s.last_truth = Some(*m);
-        })?;
-        s.counts.truth_lost += lost;
-        s.counts.truth_rows += n;
-        let (lost, n) = setpoint.drain(&mut line, |m: &AttitudeSetpoint, line| {
-            flight_log::format_setpoint(line, m, &rates);
-        })?;
-        s.counts.setpoint_lost += lost;
-        s.counts.setpoint_rows += n;
-        let (lost, n) = actuator.drain(&mut line, |m: &Actuator, line| {
-            flight_log::format_actuator(line, m, &rates);
-            s.thrust_min_n = s.thrust_min_n.min(m.thrust_n);
-            s.thrust_max_n = s.thrust_max_n.max(m.thrust_n);
-        })?;
-        s.counts.actuator_lost += lost;
-        s.counts.actuator_rows += n;
-        // Event sequence numbers are per publisher (several), so no gap count.
-        events.drain(&mut line, |m: &Event, line| {
-            flight_log::format_event(line, m, t0_ns);
-            all_events.push(*m);
-        })?;
+        // The truth has one producer, the plant, and no consumer to validate it.
+        let d =
+            truth.drain(
+                &mut line,
+                |_| true,
+                |m: &Truth, line| {
+                    flight_log::format_truth(line, m, &rates, eps);
+                    s.max_tilt_deg = s.max_tilt_deg.max(uav_math::so3::tilt_deg(
+                        &uav_math::so3::from_row_major(&m.r),
+                    ));
+                    s.last_truth = Some(*m);
+                },
+            )?;
+        s.counts.truth_lost += d.lost;
+        s.counts.truth_rows += d.written;
+        let d = setpoint.drain(
+            &mut line,
+            |m| rules.setpoint(m),
+            |m: &AttitudeSetpoint, line| flight_log::format_setpoint(line, m, &rates),
+        )?;
+        s.counts.setpoint_lost += d.lost;
+        s.counts.setpoint_rows += d.written;
+        s.counts.setpoint_malformed += d.malformed;
+        let d = actuator.drain(
+            &mut line,
+            |m| rules.actuator(m),
+            |m: &Actuator, line| {
+                flight_log::format_actuator(line, m, &rates);
+                s.thrust_min_n = s.thrust_min_n.min(m.thrust_n);
+                s.thrust_max_n = s.thrust_max_n.max(m.thrust_n);
+            },
+        )?;
+        s.counts.actuator_lost += d.lost;
+        s.counts.actuator_rows += d.written;
+        s.counts.actuator_malformed += d.malformed;
+        // Every process and the supervisor publish events: no loss is reported for them.
+        events.drain(
+            &mut line,
+            |_| true,
+            |m: &Event, line| {
+                flight_log::format_event(line, m, t0_ns);
+                all_events.push(*m);
+            },
+        )?;
+        s.counts.instances = [
+            ("truth", truth.gaps.counts()),
+            ("setpoint", setpoint.gaps.counts()),
+            ("actuator", actuator.gaps.counts()),
+        ]
+        .into_iter()
+        .map(|(topic, c)| (topic.to_string(), c))
+        .collect();
         *stats.lock().expect("recorder stats") = s.clone();
         if stopping {
             return Ok(all_events);

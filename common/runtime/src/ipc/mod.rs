@@ -480,6 +480,7 @@ impl Ipc {
             port,
             notifier,
             seq: 0,
+            instance: 0,
             _topic: PhantomData,
         })
     }

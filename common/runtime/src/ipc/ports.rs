@@ -16,17 +16,19 @@ use uav_msgs::{Header, Message, Topic};
 use super::IpcError;
 use crate::clock;
 
-/// A typed publisher: stamps `header.seq` (from 0) and `header.publish_ns`, publishes, and
-/// notifies if made with [`Wakeup::Notify`].
+/// A typed publisher: stamps `header.seq` (from 0), `header.publish_ns` and `header.instance`,
+/// publishes, and notifies if made with [`Wakeup::Notify`].
 pub struct Publisher<T: Topic> {
     pub(super) port: IoxPublisher<ipc::Service, T::Msg, ()>,
     pub(super) notifier: Option<IoxNotifier<ipc::Service>>,
     pub(super) seq: u64,
+    /// The start of the process that publishes ([`Publisher::of_instance`]; 0 by default).
+    pub(super) instance: u64,
     pub(super) _topic: PhantomData<T>,
 }
 
 impl<T: Topic> Publisher<T> {
-    /// Sets `seq` and `publish_ns` (now) in `msg`'s header, sends it to every subscriber
+    /// Sets `seq`, `publish_ns` (now) and `instance` in `msg`'s header, sends it to every subscriber
     /// (overwriting the oldest queued sample of a full subscriber), then notifies. Returns the
     /// header as sent. Does not allocate.
     pub fn send(&mut self, mut msg: T::Msg) -> Result<Header, IpcError> {
@@ -37,6 +39,7 @@ impl<T: Topic> Publisher<T> {
         let h = msg.header_mut();
         h.seq = self.seq;
         h.publish_ns = clock::now_ns();
+        h.instance = self.instance;
         let header = *h;
         sample
             .write_payload(msg)
@@ -65,6 +68,12 @@ impl<T: Topic> Publisher<T> {
             service: T::NAME.to_string(),
             detail: format!("update connections: {e:?}"),
         })
+    }
+
+    /// Stamps `instance` (the process's `--instance`: which start it is) in every header sent.
+    pub fn of_instance(mut self, instance: u32) -> Self {
+        self.instance = u64::from(instance);
+        self
     }
 
     /// Sequence number the next message will carry.
@@ -112,6 +121,18 @@ impl<T: Topic> Subscriber<T> {
             .receive()
             .map_err(Self::receive_err)?
             .map(|s| *s.payload()))
+    }
+
+    /// [`Subscriber::next`] with the id of the publisher port that sent the sample (unique in
+    /// the system, new for every publisher, so a restarted process's is another one): the
+    /// recorder counts sequence gaps per publisher, so that a second publisher on the topic
+    /// fakes none.
+    pub fn next_with_origin(&mut self) -> Result<Option<(T::Msg, u128)>, IpcError> {
+        Ok(self
+            .port
+            .receive()
+            .map_err(Self::receive_err)?
+            .map(|s| (*s.payload(), s.header().publisher_id().value())))
     }
 
     /// Hands every queued sample, oldest first, to `f`; returns how many (a consumer checks

@@ -43,6 +43,7 @@ use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested
 use crate::error::{CommandError, io_context, status};
 use crate::events::{self, Events};
 use crate::loops::process::Mode;
+use crate::loops::validate::{Limits, Rules};
 use crate::loops::{plant, position};
 use crate::stack::recorder::{Recorder, RecorderStats, position_error_m};
 
@@ -631,7 +632,12 @@ fn fly(
     let rates = config.rates();
     let realtime = opts.mode == Mode::Realtime;
     let t0_ns = now_ns() + 300_000_000;
-    let recorder = Recorder::start(run_id, dir, rates, config.attitude.eps, t0_ns)?;
+    let rules = if realtime {
+        Rules::Realtime(Limits::for_vehicle(&config.vehicle()))
+    } else {
+        Rules::Lockstep
+    };
+    let recorder = Recorder::start(run_id, dir, (rates, rules), config.attitude.eps, t0_ns)?;
     let mut keeper = Keeper::new(run_id, realtime)?;
     let launch = Launch {
         dir,

@@ -133,7 +133,7 @@ pub(super) fn summary(
         faults: analysis.faults.clone(),
         baseline_deviation_m: analysis.baseline_deviation_m,
         failsafe_stages: crate::events::failsafe_stages(&rec.events, &config.rates()),
-        recorder: rec.counts,
+        recorder: rec.counts.clone(),
         config: SummaryConfig {
             eps: config.attitude.eps,
             position_trigger: config.position.trigger,
@@ -276,6 +276,12 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
         r.setpoint_lost,
         r.actuator_lost
     ));
+    if r.setpoint_malformed + r.actuator_malformed > 0 {
+        out.push_str(&format!(
+            "  not recorded, malformed: {} setpoints, {} actuator commands\n",
+            r.setpoint_malformed, r.actuator_malformed
+        ));
+    }
     {
         out.push_str(
             "  latency (us)            wake-up p50 / p99 / p99.9    response p99.9    misses\n",
