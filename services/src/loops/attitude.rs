@@ -27,7 +27,7 @@ use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::setpoint_guard::{DescentLaw, SetpointGuard};
-use crate::loops::validate::{self, Limits};
+use crate::loops::validate::{self, Limits, Rules};
 
 /// The torque for one IMU sample and setpoint, published; `behind` is the header of the
 /// position-loop setpoint used, `None` for the failsafe setpoint (the command says so).
@@ -163,7 +163,8 @@ impl Process for AttitudeLoop {
         let ls = self.lockstep.as_ref().expect("lockstep listens");
         let (div, last) = (ls.attitude_div, self.last_imu_tick);
         let fresh = |m: &Imu| m.header.tick.is_multiple_of(div) && Some(m.header.tick) != last;
-        let Some(m) = wait_for(self.imu.subscriber(), &ls.imu, fresh, &[&self.out])? else {
+        let valid = |m: &Imu| Rules::Lockstep.imu(m);
+        let Some(m) = wait_for(&mut self.imu, &ls.imu, valid, fresh, &[&self.out])? else {
             return Ok(false);
         };
         let tick = m.header.tick;
@@ -173,8 +174,9 @@ impl Process for AttitudeLoop {
         if tick.is_multiple_of(ls.position_div) && !ls.scenario.camera_dropped(tick) {
             // The setpoint computed from this tick's camera sample.
             let answer = wait_for(
-                self.setpoint.subscriber(),
+                &mut self.setpoint,
                 &ls.setpoint,
+                |sp| Rules::Lockstep.setpoint(sp),
                 |sp| sp.header.tick == tick,
                 &[&self.out],
             )?;

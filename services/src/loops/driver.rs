@@ -349,7 +349,7 @@ mod tests {
 
         fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
             let listener = self.lockstep.as_ref().unwrap();
-            let Some(m) = wait_for(self.imu.subscriber(), listener, |_| true, &[])? else {
+            let Some(m) = wait_for(&mut self.imu, listener, |_| true, |_| true, &[])? else {
                 return Ok(false);
             };
             io.step_started();

@@ -32,6 +32,8 @@ pub struct Input<T: Topic> {
     stale: bool,
     /// Samples rejected so far.
     pub rejected: u64,
+    /// Lockstep: the publisher whose sample answered the last wait ([`Input::take_answer`]).
+    producer: Option<u128>,
 }
 
 impl<T: Topic> Input<T> {
@@ -42,6 +44,7 @@ impl<T: Topic> Input<T> {
             latest: None,
             stale: false,
             rejected: 0,
+            producer: None,
         }
     }
 
@@ -59,6 +62,36 @@ impl<T: Topic> Input<T> {
         })?;
         self.rejected += rejected;
         Ok(rejected)
+    }
+
+    /// Lockstep: takes every queued sample and returns the newest that `wanted` accepts (the
+    /// sample of the tick waited for), if `valid` accepts it too; every other sample `valid`
+    /// rejects is counted in [`Input::rejected`] and never taken. One exception keeps lockstep
+    /// equal to `sim`, which applies whatever its laws compute: the wanted sample of the
+    /// publisher that answered the last wait (the producer of the exchange) is taken even if
+    /// malformed, as `sim` would apply it (the flight then leaves the envelope at the next
+    /// step). So a second publisher's malformed samples are rejected and counted, and the
+    /// wait goes on for the producer's sample of that tick: no deadlock. Not kept as the
+    /// input's latest ([`Input::set`] does that).
+    pub fn take_answer(
+        &mut self,
+        valid: impl Fn(&T::Msg) -> bool,
+        wanted: impl Fn(&T::Msg) -> bool,
+    ) -> Result<Option<T::Msg>, IpcError> {
+        let (mut answer, mut rejected, producer) = (None, 0, self.producer);
+        self.sub.drain_each_with_origin(|m, from| {
+            let ok = valid(&m);
+            if wanted(&m) && (ok || producer == Some(from)) {
+                answer = Some((m, from));
+            } else if !ok {
+                rejected += 1;
+            }
+        })?;
+        self.rejected += rejected;
+        Ok(answer.map(|(m, from)| {
+            self.producer = Some(from);
+            m
+        }))
     }
 
     /// The newest valid sample, fresh or not.

@@ -23,9 +23,11 @@
 //! (`uav_math::envelope`, a few comparisons): the first state outside is
 //! neither sensed nor logged; the plant reports a `diverged` event, writes
 //! its statistics and timing as on a normal end, and exits with status 3.
-//! In lockstep the commands are applied unvalidated, as `sim` applies them
-//! (that is what makes the two equal to the last bit): a non-finite command
-//! shows as a non-finite state one step later, and stops the flight there.
+//! In lockstep every command is checked for its form (`validate::Rules`) and a
+//! malformed one of another publisher rejected and counted, but the attitude
+//! loop's own command is applied as `sim` applies it (that is what makes the
+//! two equal to the last bit): a non-finite command shows as a non-finite
+//! state one step later, and stops the flight there.
 
 use uav_config::Trigger;
 use uav_math::envelope;
@@ -46,7 +48,7 @@ use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
-use crate::loops::validate::{self, Limits};
+use crate::loops::validate::{self, Limits, Rules};
 
 /// Name of the plant's state store.
 pub const STATE_STORE: &str = "plant-state";
@@ -242,8 +244,9 @@ impl Process for PlantLoop {
             let listener = self.lockstep.as_ref().expect("lockstep listens");
             let tick = self.tick;
             let answer = wait_for(
-                self.actuator.input.subscriber(),
+                &mut self.actuator.input,
                 listener,
+                |a| Rules::Lockstep.actuator(a),
                 |a| a.header.tick == tick,
                 &[&self.imu_pub, &self.camera_pub],
             )?;

@@ -28,7 +28,7 @@ use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
-use crate::loops::validate;
+use crate::loops::validate::{self, Rules};
 
 /// Name of the position loop's state store.
 pub const STATE_STORE: &str = "position-state";
@@ -145,7 +145,8 @@ impl Process for PositionLoop {
         let listener = self.lockstep.as_ref().expect("lockstep listens");
         let (div, last) = (self.div, self.last_tick);
         let fresh = |c: &Camera| c.header.tick.is_multiple_of(div) && Some(c.header.tick) != last;
-        let Some(cam) = wait_for(self.camera.subscriber(), listener, fresh, &[&self.out])? else {
+        let valid = |c: &Camera| Rules::Lockstep.camera(c);
+        let Some(cam) = wait_for(&mut self.camera, listener, valid, fresh, &[&self.out])? else {
             return Ok(false);
         };
         io.step_started();

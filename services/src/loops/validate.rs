@@ -246,6 +246,7 @@ mod tests {
                 ..Imu::default()
             };
             assert!(imu(&m), "tick {tick}: {m:?}");
+            assert!(Rules::Lockstep.imu(&m), "tick {tick}: {m:?}");
             if let Some(pos) = world.camera(&state, tick) {
                 assert!(camera(&Camera {
                     pos_m: pos.into(),
@@ -293,6 +294,50 @@ mod tests {
             held_pos_m: [0.0, 0.0, 1e9],
             ..v
         }));
+    }
+
+    #[test]
+    fn lockstep_takes_what_sim_flies_out_of_range_but_never_a_malformed_sample() {
+        let lockstep = Rules::Lockstep;
+        // What the divergence tests' flights send before their state leaves the envelope.
+        let strong = AttitudeSetpoint {
+            thrust_n: 136.4,
+            ..good_setpoint()
+        };
+        assert!(!setpoint(&strong, &limits()) && lockstep.setpoint(&strong));
+        let huge = Actuator {
+            thrust_n: 9.81,
+            torque_nm: [3.8e16, -2.1e16, 7.8e11],
+            ..Actuator::default()
+        };
+        assert!(!actuator(&huge, &limits()) && lockstep.actuator(&huge));
+        let spin = Imu {
+            omega_rad_s: [5.0e3, 0.0, 0.0],
+            ..good_imu()
+        };
+        assert!(!imu(&spin) && lockstep.imu(&spin));
+        // The form: finite, rotations that are rotations.
+        assert!(!lockstep.setpoint(&AttitudeSetpoint {
+            w_m: [0.0, f64::NAN, 0.0],
+            ..good_setpoint()
+        }));
+        let mut reflected = good_imu();
+        reflected.r[0] = -reflected.r[0];
+        reflected.r[3] = -reflected.r[3];
+        reflected.r[6] = -reflected.r[6];
+        assert!(!lockstep.imu(&reflected));
+        assert!(!lockstep.actuator(&Actuator {
+            torque_nm: [0.0, 0.0, f64::INFINITY],
+            ..huge
+        }));
+        assert!(!lockstep.camera(&Camera {
+            pos_m: [f64::NAN, 0.0, 0.0],
+            ..Camera::default()
+        }));
+        // And whatever real time accepts, lockstep accepts.
+        let realtime = Rules::Realtime(limits());
+        assert!(realtime.setpoint(&good_setpoint()) && lockstep.setpoint(&good_setpoint()));
+        assert!(realtime.imu(&good_imu()) && lockstep.imu(&good_imu()));
     }
 
     #[test]

@@ -146,6 +146,21 @@ impl<T: Topic> Subscriber<T> {
         Ok(n)
     }
 
+    /// [`Subscriber::drain_each`] with the id of the publisher port of each sample (see
+    /// [`Subscriber::next_with_origin`]): lockstep tells its producer's samples from another
+    /// publisher's.
+    pub fn drain_each_with_origin(
+        &mut self,
+        mut f: impl FnMut(T::Msg, u128),
+    ) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(s) = self.port.receive().map_err(Self::receive_err)? {
+            f(*s.payload(), s.header().publisher_id().value());
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// Whether a sample is queued.
     pub fn has_samples(&self) -> Result<bool, IpcError> {
         self.port.has_samples().map_err(Self::receive_err)
