@@ -1,6 +1,6 @@
 //! Fault injection on the real stack: real SIGKILLs of real processes,
-//! detection, failsafe, restart, recovery; malformed samples; the
-//! supervisor's own death; isolation from another Unix user.
+//! detection, failsafe, restart, recovery; the supervisor's own death;
+//! isolation from another Unix user. (Malformed samples: `tests/fuzz.rs`.)
 //!
 //! Bounds, and why. Where a time is the behaviour itself, the bound comes
 //! from the configuration the test flies (read back from the run's
@@ -576,75 +576,6 @@ fn too_many_restarts_stop_the_run_with_a_clear_error() {
         stderr.contains("uav-attitude died 2 times within 30 s (supervisor.max_restarts = 1)"),
         "{stderr}"
     );
-    run.assert_nothing_left();
-}
-
-#[test]
-fn malformed_samples_are_rejected_counted_and_harmless() {
-    let _lock = realtime_lock();
-    let run = Run::new("nan");
-    let mut stack = run.run_cmd(&["--duration", "10"]);
-    let handle = std::thread::spawn(move || run_bounded(&mut stack, Duration::from_secs(60)));
-    // Inject once the stack flies.
-    wait_for_stack(&run.id);
-    std::thread::sleep(Duration::from_secs(3));
-    let inject = |topic: &str, count: &str| {
-        let mut c = std::process::Command::new(bin_dir().join("uav-fixture-inject"));
-        c.args([
-            "--run-id",
-            &run.id,
-            "--topic",
-            topic,
-            "--count",
-            count,
-            "--period-ms",
-            "7",
-        ]);
-        std::thread::spawn(move || run_bounded(&mut c, Duration::from_secs(30)))
-    };
-    // Every injected sample is counted because each consumer's queue on a
-    // control topic holds 128 samples (`uav_msgs::CONTROL_CONSUMER_BUFFER`)
-    // and is drained every cycle: the plant, receiving the attitude loop's
-    // 1 kHz commands and these, overflows its queue only after a stall of
-    // about 110 ms; the attitude loop, receiving 50 Hz setpoints and these,
-    // after about 0.6 s. (With the former queue of 4, a plant preempted for
-    // 4 ms lost injected samples and the counts fell short.)
-    let (a, b) = (inject("setpoint", "40"), inject("actuator", "30"));
-    assert_success(&a.join().unwrap(), "setpoint injector");
-    assert_success(&b.join().unwrap(), "actuator injector");
-    assert_success(&handle.join().unwrap(), "stack");
-    let s = run.summary();
-    let rejected = |name: &str, input: &str| {
-        let p = s.process(name).unwrap();
-        *p.rejected
-            .get(input)
-            .unwrap_or_else(|| panic!("{name}: no rejected count for {input}: {p:?}"))
-    };
-    assert_eq!(rejected("attitude", "setpoint"), 40, "{s:?}");
-    assert_eq!(rejected("plant", "actuator"), 30, "{s:?}");
-    assert_eq!(rejected("attitude", "imu"), 0);
-    // Unharmed: converged, no tilt excursion, no thrust out of its normal range.
-    assert!(s.final_position_error_m < 0.02, "{s:?}");
-    // No fault: the baseline is the whole flight's deviation from the nominal.
-    assert!(s.faults.is_empty(), "{s:?}");
-    assert_cost_measured(&s);
-    assert!(s.max_tilt_deg < 10.0, "{s:?}");
-    let truth = Csv::read(&run.out("truth.csv"));
-    assert!(
-        truth
-            .f64s("T")
-            .iter()
-            .all(|t| t.is_finite() && *t > 5.0 && *t < 15.0)
-    );
-    // Each rejection is in the event log too.
-    let events = Csv::read(&run.out("events.csv"));
-    let total: f64 = events
-        .rows
-        .iter()
-        .filter(|r| r[events.col("kind")] == "rejected")
-        .map(|r| r[events.col("value")].parse::<f64>().unwrap())
-        .sum();
-    assert_eq!(total, 70.0);
     run.assert_nothing_left();
 }
 
