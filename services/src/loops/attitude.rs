@@ -28,7 +28,7 @@ use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::setpoint_guard::{DescentLaw, SetpointGuard};
 use crate::loops::timing_files::Rejected;
-use crate::loops::validate::{self, Limits};
+use crate::loops::validate::{self, Limits, Rules};
 
 /// The torque for one IMU sample and setpoint, published; `behind` is the header of the
 /// position-loop setpoint used, `None` for the failsafe setpoint (the command says so).
@@ -164,7 +164,8 @@ impl Process for AttitudeLoop {
         let ls = self.lockstep.as_ref().expect("lockstep listens");
         let (div, last) = (ls.attitude_div, self.last_imu_tick);
         let fresh = |m: &Imu| m.header.tick.is_multiple_of(div) && Some(m.header.tick) != last;
-        let Some(m) = wait_for(self.imu.subscriber(), &ls.imu, fresh, &[&self.out])? else {
+        let valid = |m: &Imu| Rules::Lockstep.imu(m);
+        let Some(m) = wait_for(&mut self.imu, &ls.imu, valid, fresh, &[&self.out])? else {
             return Ok(false);
         };
         let tick = m.header.tick;
@@ -174,8 +175,9 @@ impl Process for AttitudeLoop {
         if tick.is_multiple_of(ls.position_div) && !ls.scenario.camera_dropped(tick) {
             // The setpoint computed from this tick's camera sample.
             let answer = wait_for(
-                self.setpoint.subscriber(),
+                &mut self.setpoint,
                 &ls.setpoint,
+                |sp| Rules::Lockstep.setpoint(sp),
                 |sp| sp.header.tick == tick,
                 &[&self.out],
             )?;
@@ -214,7 +216,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
     let timeout = |ms| realtime.then(|| ms_to_ns(ms));
-    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?;
+    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?.of_instance(s.instance);
     events.emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0);
     let wakeup = if realtime {
         Wakeup::Silent
@@ -254,7 +256,10 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             s.ipc.subscriber::<SetpointTopic>()?,
             timeout(cfg.attitude.setpoint_timeout_ms),
         ),
-        out: s.ipc.publisher::<ActuatorTopic>(wakeup)?,
+        out: s
+            .ipc
+            .publisher::<ActuatorTopic>(wakeup)?
+            .of_instance(s.instance),
         guard: SetpointGuard::new(
             cfg.position.yaw_rad,
             DescentLaw {

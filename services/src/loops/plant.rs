@@ -23,9 +23,11 @@
 //! (`uav_math::envelope`, a few comparisons): the first state outside is
 //! neither sensed nor logged; the plant reports a `diverged` event, writes
 //! its statistics and timing as on a normal end, and exits with status 3.
-//! In lockstep the commands are applied unvalidated, as `sim` applies them
-//! (that is what makes the two equal to the last bit): a non-finite command
-//! shows as a non-finite state one step later, and stops the flight there.
+//! In lockstep every command is checked for its form (`validate::Rules`) and a
+//! malformed one of another publisher rejected and counted, but the attitude
+//! loop's own command is applied as `sim` applies it (that is what makes the
+//! two equal to the last bit): a non-finite command shows as a non-finite
+//! state one step later, and stops the flight there.
 
 use uav_config::Trigger;
 use uav_math::envelope;
@@ -47,7 +49,7 @@ use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::timing_files::Rejected;
-use crate::loops::validate::{self, Limits};
+use crate::loops::validate::{self, Limits, Rules};
 
 /// Name of the plant's state store.
 pub const STATE_STORE: &str = "plant-state";
@@ -243,8 +245,9 @@ impl Process for PlantLoop {
             let listener = self.lockstep.as_ref().expect("lockstep listens");
             let tick = self.tick;
             let answer = wait_for(
-                self.actuator.input.subscriber(),
+                &mut self.actuator.input,
                 listener,
+                |a| Rules::Lockstep.actuator(a),
                 |a| a.header.tick == tick,
                 &[&self.imu_pub, &self.camera_pub],
             )?;
@@ -280,7 +283,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let cfg = &s.config;
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let events = Events::new(&s.ipc, event::SOURCE_PLANT)?;
+    let events = Events::new(&s.ipc, event::SOURCE_PLANT)?.of_instance(s.instance);
     let timeout_ns = ms_to_ns(cfg.plant.actuator_timeout_ms);
     let store = realtime
         .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PlantSaved::default()))
@@ -354,11 +357,16 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         attitude_div: div(rates.attitude_hz),
         imu_pub: s
             .ipc
-            .publisher::<ImuTopic>(wakeup(args.mode, cfg.attitude.trigger))?,
+            .publisher::<ImuTopic>(wakeup(args.mode, cfg.attitude.trigger))?
+            .of_instance(s.instance),
         camera_pub: s
             .ipc
-            .publisher::<CameraTopic>(wakeup(args.mode, cfg.position.trigger))?,
-        truth_pub: s.ipc.publisher::<TruthTopic>(Wakeup::Silent)?,
+            .publisher::<CameraTopic>(wakeup(args.mode, cfg.position.trigger))?
+            .of_instance(s.instance),
+        truth_pub: s
+            .ipc
+            .publisher::<TruthTopic>(Wakeup::Silent)?
+            .of_instance(s.instance),
         actuator,
         store,
         resume,

@@ -29,7 +29,7 @@ use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::timing_files::Rejected;
-use crate::loops::validate;
+use crate::loops::validate::{self, Rules};
 
 /// Name of the position loop's state store.
 pub const STATE_STORE: &str = "position-state";
@@ -146,7 +146,8 @@ impl Process for PositionLoop {
         let listener = self.lockstep.as_ref().expect("lockstep listens");
         let (div, last) = (self.div, self.last_tick);
         let fresh = |c: &Camera| c.header.tick.is_multiple_of(div) && Some(c.header.tick) != last;
-        let Some(cam) = wait_for(self.camera.subscriber(), listener, fresh, &[&self.out])? else {
+        let valid = |c: &Camera| Rules::Lockstep.camera(c);
+        let Some(cam) = wait_for(&mut self.camera, listener, valid, fresh, &[&self.out])? else {
             return Ok(false);
         };
         io.step_started();
@@ -169,7 +170,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let cfg = s.config.clone();
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?;
+    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?.of_instance(s.instance);
     let timeout = realtime.then(|| ms_to_ns(cfg.position.camera_timeout_ms));
     let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
     let first_release_ns = s.t0_ns + cfg.position.phase_us * 1000;
@@ -198,7 +199,10 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         last_tick: None,
         store,
         camera: Input::new(s.ipc.subscriber::<CameraTopic>()?, timeout),
-        out: s.ipc.publisher::<SetpointTopic>(wakeup)?,
+        out: s
+            .ipc
+            .publisher::<SetpointTopic>(wakeup)?
+            .of_instance(s.instance),
         event_trigger: realtime && cfg.position.trigger == Trigger::Event,
         div: rates.divisor(rates.position_hz),
         lockstep: (!realtime)
