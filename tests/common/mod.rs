@@ -348,14 +348,23 @@ pub fn start_background_stack(run: &Run) -> std::process::Child {
     child
 }
 
-/// Whether a process is alive; a zombie is dead (it runs nothing and holds no lock).
+/// Whether a process is alive: any of its threads is not a zombie. A zombie is dead (it runs
+/// nothing and holds no lock), but a killed process whose main thread is already a zombie
+/// still holds its files and locks until its last thread (the writer of its timing files) has
+/// exited.
 pub fn alive(pid: i32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+    let not_zombie = |stat: &str| {
         !stat
             .rsplit(')')
             .next()
             .unwrap_or("")
             .trim_start()
             .starts_with('Z')
+    };
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return false;
+    };
+    tasks.flatten().any(|t| {
+        std::fs::read_to_string(t.path().join("stat")).is_ok_and(|stat| not_zombie(&stat))
     })
 }
