@@ -243,6 +243,7 @@ fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
         failsafe_stages: Vec::new(),
         latency,
         plots: Vec::new(),
+        verdict: Default::default(),
     }
 }
 

@@ -138,6 +138,19 @@ fn eps_5_diverges_in_lockstep_where_sim_does_and_to_the_last_bit() {
     let cfg = run.config("eps5.toml", EPS_5);
     let out = lockstep(&run, &cfg, "60");
     let line = diverged_line(&out, "lockstep eps = 5");
+    // Warned before it flew (the first line on stderr, before the divergence's), and judged
+    // after (the report, on stdout).
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.lines().next().is_some_and(
+            |l| l.starts_with("warning: attitude.eps = 5 is outside the stability window")
+        ),
+        "no warning before the flight: {err}"
+    );
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(report.contains("  NOT converged: final error"), "{report}");
+    let v = run.summary().verdict;
+    assert!(!v.converged && !v.stability.inside_window, "{v:?}");
     let sim_out = sim(&run, &cfg, "60");
     assert_eq!(line, diverged_line(&sim_out, "sim eps = 5"));
     // The flight log up to the divergence is sim's, bit for bit.
@@ -194,6 +207,16 @@ fn a_flight_inside_the_envelope_exits_0_and_says_it_did_not_diverge() {
     let out = lockstep(&run, &cfg, "2");
     assert_success(&out, "lockstep");
     assert!(run.summary().diverged.is_none());
+    // Not yet arrived after 2 s: a verdict, not a failure; the window check held.
+    let v = run.summary().verdict;
+    assert!(!v.converged && v.stability.inside_window, "{v:?}");
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(!text.contains("warning: attitude.eps"), "{text}");
+    assert!(
+        text.contains("  NOT converged") && text.contains(" inside the sampled-loop window"),
+        "{text}"
+    );
     assert_success(&sim(&run, &cfg, "2"), "sim");
     run.assert_nothing_left();
 }

@@ -88,12 +88,15 @@ fn a_dead_position_loop_costs_a_level_hold_a_descent_and_the_motors_off_on_the_g
             .any(|e| e.source == "attitude" && e.kind == "failsafe_left"),
         "{ev:#?}"
     );
-    // In order, in simulated time: the level hold lasts land_after_ms (to the next IMU tick
-    // the attitude loop read), the motors stop once the plant reports the touchdown.
+    // In order: the level hold lasts land_after_ms in simulated time (to the next IMU tick the
+    // attitude loop read), the motors stop once the plant has reported the touchdown (by the
+    // clock: `motors_off` carries the tick of the last IMU sample the attitude loop read, which
+    // can be a few ticks before the landing's when the IMU is late, as it is without real-time
+    // priority).
     let held_s = (descent.tick - entered.tick) as f64 * tick_s(&config);
     assert!((1.0..1.1).contains(&held_s), "level hold {held_s} s");
     assert!(
-        landed.tick > descent.tick && off.tick >= landed.tick,
+        landed.tick > descent.tick && off.wall_ns >= landed.wall_ns,
         "{ev:#?}"
     );
     // The touchdown at the descent speed, under the crash limit; motors_off says it.

@@ -48,13 +48,21 @@ const RESTART_SLACK_MS: f64 = 1800.0;
 const START_SLACK_MS: f64 = 1000.0;
 
 fn fly_with(run: &Run, args: &[&str], config: &str, limit_s: u64) -> Summary {
+    fly_with_report(run, args, config, limit_s).0
+}
+
+/// [`fly_with`], and the report it printed.
+fn fly_with_report(run: &Run, args: &[&str], config: &str, limit_s: u64) -> (Summary, String) {
     let cfg = run.config("faults.toml", config);
     let mut cmd = run.run_cmd(args);
     cmd.arg("--config").arg(&cfg);
     let out = run_bounded(&mut cmd, Duration::from_secs(limit_s));
     assert_success(&out, "faulted run");
     run.assert_nothing_left();
-    run.summary()
+    (
+        run.summary(),
+        String::from_utf8_lossy(&out.stdout).to_string(),
+    )
 }
 
 /// A time the supervisor measured for a fault; the test fails if it could not.
@@ -182,7 +190,7 @@ fn assert_windows_in_simulated_time(run: &Run, s: &Summary) {
 fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered() {
     let _lock = realtime_lock();
     let run = Run::new("kill3");
-    let s = fly_with(
+    let (s, report) = fly_with_report(
         &run,
         &[
             "--duration",
@@ -204,7 +212,27 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
     for (f, process) in faults.iter().zip(["position", "attitude", "plant"]) {
         assert_eq!(f.process, process, "{f:?}");
         assert_fault_handled(f, &config);
+        // The printed report lists it with its figures.
+        let line = format!(
+            "  fault: {process} killed at {:.2} s: detected {:.0} ms, exit seen {:.0} ms, restarted {:.0} ms, back {:.0} ms",
+            f.kill_at_s,
+            f.detect_ms.unwrap(),
+            f.exit_seen_ms.unwrap(),
+            f.restart_ms.unwrap(),
+            f.back_ms.unwrap()
+        );
+        assert!(report.contains(&line), "no `{line}` in:\n{report}");
     }
+    let v = &s.verdict.faults;
+    assert_eq!(
+        (v.count, v.detected, v.restarted, v.recovered),
+        (3, 3, 3, 3),
+        "{v:?}"
+    );
+    assert!(
+        report.contains("  faults: 3 (3 detected, 3 restarted, 3 recovered)"),
+        "{report}"
+    );
     // What each kill cost, beside the baseline, measured against the nominal flight.
     assert_cost_measured(&s);
     assert_windows_in_simulated_time(&run, &s);

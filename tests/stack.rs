@@ -40,6 +40,51 @@ fn lockstep_equals_sim(run: &Run, config: Option<&std::path::Path>, duration: &s
 fn lockstep_run_equals_sim_to_the_last_bit() {
     let run = Run::new("ls");
     lockstep_equals_sim(&run, None, "8");
+    // The default flight's verdict says what held: converged, inside the window, no fault,
+    // and each loop's misses over its releases (cycles plus skipped releases).
+    let s = run.summary();
+    let v = &s.verdict;
+    assert!(
+        v.converged && v.final_position_error_m <= v.converged_within_m,
+        "{v:?}"
+    );
+    assert!(v.stability.inside_window, "{v:?}");
+    assert_eq!(v.faults.count, 0);
+    assert_eq!(v.deadlines_within_budget, None, "no budget by default");
+    assert_eq!(v.deadlines.len(), 3, "{v:?}");
+    for d in &v.deadlines {
+        let p = s.process(&d.process).unwrap();
+        assert_eq!(d.releases, p.cycles + p.skipped_releases, "{d:?}");
+        let m = s.latency.metric(&d.process, "response").unwrap();
+        assert_eq!(d.misses, m.misses, "{d:?}");
+    }
+}
+
+#[test]
+fn a_deadline_miss_budget_fails_the_flight_that_exceeds_it_after_writing_its_report() {
+    // Lockstep, so that the overrun is the only thing that misses: every 10th attitude cycle
+    // busy-waits 3 ms, three times its 1 ms deadline.
+    let run = Run::new("budget");
+    let cfg = run.config(
+        "budget.toml",
+        "[verdict]\ndeadline_miss_budget_percent = 1.0\n\
+         [testing]\noverrun_loop = \"attitude\"\noverrun_us = 3000\noverrun_every = 10\n",
+    );
+    let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "1", "--config"]);
+    cmd.arg(&cfg);
+    let out = run_bounded(&mut cmd, LOCKSTEP_LIMIT);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("deadline_miss_budget_percent = 1 %"), "{err}");
+    assert!(err.contains("OVER the deadline-miss budget"), "{err}");
+    let v = run.summary().verdict;
+    assert_eq!(v.deadlines_within_budget, Some(false), "{v:?}");
+    let attitude = v
+        .deadlines
+        .iter()
+        .find(|d| d.process == "attitude")
+        .unwrap();
+    assert!(attitude.miss_percent >= 10.0, "{attitude:?}");
 }
 
 #[test]

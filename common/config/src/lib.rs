@@ -194,6 +194,34 @@ pub struct SupervisorSection {
     pub attitude_hang_timeout_ms: f64,
 }
 
+/// What the end-of-run verdict judges a flight by (`summary.json` `verdict`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VerdictSection {
+    /// The flight converged if its final position error (from the set point) is below this.
+    pub converged_within_m: f64,
+    /// A loop that misses more than this share of its releases (in %) fails the run (exit
+    /// status 1, after the report is written). 100, the default, is no budget: a noisy host
+    /// is not the stack's fault, and the verdict shows the misses anyway.
+    pub deadline_miss_budget_percent: f64,
+}
+
+impl VerdictSection {
+    /// The budget, if one is set (below 100 %).
+    pub fn deadline_miss_budget(&self) -> Option<f64> {
+        (self.deadline_miss_budget_percent < 100.0).then_some(self.deadline_miss_budget_percent)
+    }
+}
+
+impl Default for VerdictSection {
+    fn default() -> Self {
+        Self {
+            converged_within_m: 0.05,
+            deadline_miss_budget_percent: 100.0,
+        }
+    }
+}
+
 impl SupervisorSection {
     /// The hang timeout of process `name` (`plant`, `position`, `attitude`), in ms.
     pub fn hang_timeout_ms(&self, name: &str) -> f64 {
@@ -266,6 +294,7 @@ pub struct Config {
     pub cores: CoresSection,
     pub realtime: RealtimeSection,
     pub supervisor: SupervisorSection,
+    pub verdict: VerdictSection,
     pub testing: TestingSection,
     pub mission: MissionSection,
     pub wind: WindSection,
@@ -710,6 +739,18 @@ impl Config {
             ),
         ] {
             positive(key, ms)?;
+        }
+        positive(
+            "verdict.converged_within_m",
+            self.verdict.converged_within_m,
+        )?;
+        let b = self.verdict.deadline_miss_budget_percent;
+        if !(b.is_finite() && (0.0..=100.0).contains(&b)) {
+            return Err(ConfigError::new(
+                "verdict.deadline_miss_budget_percent",
+                b,
+                "must be a percentage from 0 to 100",
+            ));
         }
         for (key, ms) in [
             ("plant.actuator_hold_ms", pl.actuator_hold_ms),
@@ -1189,5 +1230,22 @@ mod tests {
         let e = err("[attitude\neps = 1");
         assert!(e.rule.contains("malformed TOML"), "{e}");
         assert_eq!(e.key, "line 1");
+    }
+
+    #[test]
+    fn the_verdict_section_names_its_rules() {
+        let c = Config::default();
+        assert_eq!(
+            c.verdict.deadline_miss_budget(),
+            None,
+            "no budget by default"
+        );
+        let c = Config::from_toml("[verdict]\ndeadline_miss_budget_percent = 0.5").unwrap();
+        assert_eq!(c.verdict.deadline_miss_budget(), Some(0.5));
+        let e = err("[verdict]\ndeadline_miss_budget_percent = 101");
+        assert_eq!(e.key, "verdict.deadline_miss_budget_percent");
+        assert!(e.rule.contains("percentage from 0 to 100"), "{e}");
+        let e = err("[verdict]\nconverged_within_m = 0");
+        assert_eq!(e.key, "verdict.converged_within_m");
     }
 }

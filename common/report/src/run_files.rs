@@ -174,6 +174,78 @@ pub struct Summary {
     pub latency: LatencyBlock,
     /// The plots' file names, in the run directory.
     pub plots: Vec<String>,
+    /// What the flight achieved, in the figures a person reads first (see [`Verdict`]).
+    pub verdict: Verdict,
+}
+
+/// `summary.json` `verdict`: did the flight converge, were the deadlines met, what did the
+/// faults do, and was the configuration inside the stability window. A verdict, not an exit
+/// status: a short flight that has not yet arrived is not converged, and not a failure.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Verdict {
+    /// The final position error (from the set point) is within `converged_within_m`, and the
+    /// flight neither diverged nor crashed.
+    pub converged: bool,
+    /// `[verdict] converged_within_m`.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub converged_within_m: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub final_position_error_m: f64,
+    /// Per loop: its misses over its releases.
+    pub deadlines: Vec<DeadlineVerdict>,
+    /// `[verdict] deadline_miss_budget_percent`; `null`: no budget (100, the default).
+    #[serde(deserialize_with = "opt_f64")]
+    pub deadline_miss_budget_percent: Option<f64>,
+    /// Every loop within the budget; `null` without a budget. Over it, the run exits 1.
+    #[serde(deserialize_with = "required")]
+    pub deadlines_within_budget: Option<bool>,
+    pub faults: FaultsVerdict,
+    pub stability: StabilityVerdict,
+}
+
+/// One loop's deadlines: `misses` (responses over `deadline_us` plus skipped releases) of
+/// `releases` (cycles that ran plus releases skipped; for an event-triggered loop, the
+/// producer's samples that woke it), summed over the process's instances.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DeadlineVerdict {
+    pub process: String,
+    pub misses: u64,
+    pub releases: u64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub miss_percent: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub deadline_us: f64,
+    pub longest_miss_run: u64,
+}
+
+/// The faults of the run (`faults`): how many, and how many of them were detected by a
+/// consumer, restarted, and recovered (the consumer saw fresh data again and the flight
+/// rejoined its nominal).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FaultsVerdict {
+    pub count: u64,
+    pub detected: u64,
+    pub restarted: u64,
+    pub recovered: u64,
+}
+
+/// The check made before the flight: `eps` against the stability window of the sampled loop
+/// at the configured rates, with the default delays (each loop's phase plus one physics step);
+/// `uav-stack certify` is the full check.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StabilityVerdict {
+    #[serde(deserialize_with = "nan_if_null")]
+    pub eps: f64,
+    pub inside_window: bool,
+    /// The window's ends; `null` if no `eps` is stable.
+    #[serde(deserialize_with = "opt_f64")]
+    pub window_lo: Option<f64>,
+    #[serde(deserialize_with = "opt_f64")]
+    pub window_hi: Option<f64>,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub attitude_delay_ms: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub position_delay_ms: f64,
 }
 
 impl Summary {

@@ -216,14 +216,75 @@ fn run_latency_ms(summary: &Summary, process: &str, metric: &str) -> Option<f64>
         .map(|m| m.p.p99_9_ns as f64 / 1e6)
 }
 
-fn delays(config: &Config, args: &CertifyArgs) -> Result<(Delay, Delay), CommandError> {
+/// The delays certify assumes without a run to measure them: each loop's phase plus one
+/// physics step (attitude, position).
+fn default_delays(config: &Config) -> (Delay, Delay) {
     let physics_ms = 1e3 / f64::from(config.plant.physics_hz);
     let default = |phase_us: u64| Delay {
         ms: phase_us as f64 / 1e3 + physics_ms,
         source: "default: phase_us + one physics step".into(),
     };
-    let mut att = default(config.attitude.phase_us);
-    let mut pos = default(config.position.phase_us);
+    (
+        default(config.attitude.phase_us),
+        default(config.position.phase_us),
+    )
+}
+
+/// The cheap check of a configuration before it flies: is its `eps` inside the stability
+/// window of the sampled loop at the configured rates, with the default delays? (No sweep, no
+/// simulation: a few hundred monodromy matrices, well under a second.)
+#[derive(Debug, Clone)]
+pub struct Preflight {
+    pub eps: f64,
+    pub window: Option<Window>,
+    pub inside: bool,
+    pub attitude_delay_ms: f64,
+    pub position_delay_ms: f64,
+}
+
+pub fn preflight(config: &Config) -> Preflight {
+    let (att, pos) = default_delays(config);
+    let model = SampledModel {
+        position: config.position_gains(),
+        attitude: config.attitude_gains(),
+        gravity_m_s2: config.vehicle.gravity_m_s2,
+    };
+    let timing = timing_of(config).with_delays(pos.ms / 1e3, att.ms / 1e3);
+    let eps = config.attitude.eps;
+    let search = WindowSearch {
+        prefer: Some(eps),
+        ..WindowSearch::default()
+    };
+    Preflight {
+        eps,
+        window: model.window(&timing, &search),
+        inside: model.stable(eps, &timing),
+        attitude_delay_ms: att.ms,
+        position_delay_ms: pos.ms,
+    }
+}
+
+impl Preflight {
+    /// The warning to print before the flight, if `eps` is outside the window.
+    pub fn warning(&self) -> Option<String> {
+        if self.inside {
+            return None;
+        }
+        let window = match &self.window {
+            Some(w) => format!("[{:.4e}, {:.4e}]", w.lo, w.hi),
+            None => "empty".into(),
+        };
+        Some(format!(
+            "warning: attitude.eps = {} is outside the stability window {window} of the sampled \
+             loop at the configured rates (delays {:.3} ms attitude, {:.3} ms position): \
+             expect this flight not to converge (`uav-stack certify` for the full check)",
+            self.eps, self.attitude_delay_ms, self.position_delay_ms
+        ))
+    }
+}
+
+fn delays(config: &Config, args: &CertifyArgs) -> Result<(Delay, Delay), CommandError> {
+    let (mut att, mut pos) = default_delays(config);
     if let Some(dir) = &args.run {
         let path = run_files::summary_path(dir);
         let summary = run_files::read_summary(dir).map_err(|e| {

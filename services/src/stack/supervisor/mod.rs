@@ -24,6 +24,7 @@
 pub mod faults;
 pub mod nominal;
 mod summary;
+mod verdict;
 
 use std::io::{IsTerminal, Write};
 use std::os::unix::process::ExitStatusExt;
@@ -642,6 +643,12 @@ fn fly(
 ) -> Result<String, CommandError> {
     let rates = config.rates();
     let realtime = opts.mode == Mode::Realtime;
+    // Before anything flies: a configuration outside the stability window is said, not flown
+    // in silence (it still flies: the user may want to see it fail).
+    let preflight = crate::tools::certify::preflight(config);
+    if let Some(warning) = preflight.warning() {
+        eprintln!("{warning}");
+    }
     let t0_ns = now_ns() + 300_000_000;
     let rules = if realtime {
         Rules::Realtime(Limits::for_vehicle(&config.vehicle()))
@@ -683,12 +690,12 @@ fn fly(
     let recorded = recorder.finish()?;
     let report = |ended: Ended| {
         write_report(
-            config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, ended,
+            config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, ended, &preflight,
         )
     };
     // What can be written is written; what cannot is said.
-    let or_said = |r: Result<String, CommandError>| {
-        r.unwrap_or_else(|e| format!("  summary.json not written: {e}\n"))
+    let or_said = |r: Result<Written, CommandError>| {
+        r.map_or_else(|e| format!("  summary.json not written: {e}\n"), |w| w.text)
     };
     match flight.outcome {
         Err(e) => Err(e),
@@ -699,7 +706,13 @@ fn fly(
                 let written = or_said(report(Ended::default()));
                 Err(CommandError::Failed(format!("{why}\n{written}")))
             }
-            None => report(Ended::default()),
+            None => {
+                let written = report(Ended::default())?;
+                match written.over_budget {
+                    Some(why) => Err(CommandError::Failed(format!("{}{why}", written.text))),
+                    None => Ok(written.text),
+                }
+            }
         },
         Ok(Ending::Diverged) => {
             let (message, block) = divergence_of(&recorded, &rates, dir);
@@ -739,9 +752,16 @@ fn early_end(config: &Config, duration_s: f64, recorded: &RecorderStats) -> Opti
     })
 }
 
+/// What [`write_report`] wrote: the terminal text, and why the run fails its deadline-miss
+/// budget, if it does.
+struct Written {
+    text: String,
+    over_budget: Option<String>,
+}
+
 /// The run's report after the flight: the nominal flight and the faults
 /// measured against it, `summary.json` (with `diverged` and `crashed`: null
-/// or where the flight ended), latency, plots; returns the terminal text.
+/// or where the flight ended, and the verdict), latency, plots; returns the terminal text.
 #[allow(clippy::too_many_arguments)]
 fn write_report(
     config: &Config,
@@ -753,7 +773,8 @@ fn write_report(
     flight: &Flight,
     t0_ns: u64,
     ended: Ended,
-) -> Result<String, CommandError> {
+    preflight: &crate::tools::certify::Preflight,
+) -> Result<Written, CommandError> {
     let truth = TruthRow::read_all(&dir.join("truth.csv"))
         .map_err(|e| CommandError::Failed(e.to_string()))?;
     // The nominal as far as the flight went, by tick (a plant resumed at its saved tick flies
@@ -798,10 +819,21 @@ fn write_report(
                 .unwrap_or_default()
         })
         .collect();
+    summary.verdict = verdict::of(&summary, config, preflight);
     let path = run_files::summary_path(dir);
     run_files::write_json(&path, &summary)
         .map_err(io_context(format!("cannot write {}", path.display())))?;
-    Ok(summary::summary_text(&summary, dir))
+    let over_budget = (summary.verdict.deadlines_within_budget == Some(false)).then(|| {
+        format!(
+            "uav-stack: a loop missed more than [verdict] deadline_miss_budget_percent = {} % \
+             of its releases\n",
+            config.verdict.deadline_miss_budget_percent
+        )
+    });
+    Ok(Written {
+        text: summary::summary_text(&summary, dir),
+        over_budget,
+    })
 }
 
 /// `deviation.csv` (each truth row against the nominal row of its tick) and its plot with the

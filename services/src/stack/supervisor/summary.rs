@@ -185,6 +185,7 @@ pub(super) fn summary(
         crashed: None,
         latency: Default::default(),
         plots: Vec::new(),
+        verdict: Default::default(),
     })
 }
 
@@ -305,20 +306,13 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
         out.push_str(&format!("  flight ended: {}\n", c.message));
     }
     out.push_str(&deviation_line(s));
-    for f in s
-        .faults
-        .iter()
-        .filter(|f| f.kind == run_files::FaultKind::Hang)
-    {
-        let ms = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{v:.0} ms"));
+    for f in s.faults.iter().take(MAX_FAULT_LINES) {
+        out.push_str(&fault_line(f));
+    }
+    if s.faults.len() > MAX_FAULT_LINES {
         out.push_str(&format!(
-            "  hang: {}@{:.2} s found by the watchdog after {}, exit seen {}, restarted {}, back {}\n",
-            f.process,
-            f.kill_at_s,
-            ms(f.hang_detect_ms),
-            ms(f.exit_seen_ms),
-            ms(f.restart_ms),
-            ms(f.back_ms)
+            "  ... and {} more faults (summary.json `faults`)\n",
+            s.faults.len() - MAX_FAULT_LINES
         ));
     }
     for p in &s.processes {
@@ -378,8 +372,39 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
             dir.join("latency.md").display()
         ));
     }
+    out.push_str(&super::verdict::text(
+        &s.verdict,
+        s.mode == RunMode::Lockstep,
+    ));
     out.push_str(&format!("run directory: {}\n", dir.display()));
     out
+}
+
+/// Faults listed one per line in the report; the rest are counted.
+const MAX_FAULT_LINES: usize = 10;
+
+/// One fault for the report: what, when, how it ended, and how fast the stack saw and mended it
+/// (wall-clock ms from the kill; what it cost the flight is on the deviation line).
+fn fault_line(f: &run_files::FaultReport) -> String {
+    let ms = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{v:.0} ms"));
+    let how = match f.kind {
+        run_files::FaultKind::Hang => {
+            format!("hung, found by the watchdog after {}", ms(f.hang_detect_ms))
+        }
+        run_files::FaultKind::Signal if f.external => "killed from outside".into(),
+        run_files::FaultKind::Signal => "killed".into(),
+        run_files::FaultKind::Exit => "exited".into(),
+    };
+    format!(
+        "  fault: {} {how} at {:.2} s: detected {}, exit seen {}, restarted {}, back {}{}\n",
+        f.process,
+        f.kill_at_s,
+        ms(f.detect_ms),
+        ms(f.exit_seen_ms),
+        ms(f.restart_ms),
+        ms(f.back_ms),
+        if f.failsafe { ", failsafe held" } else { "" },
+    )
 }
 
 #[cfg(test)]
@@ -416,6 +441,7 @@ mod tests {
             failsafe_stages: Vec::new(),
             latency: Default::default(),
             plots: Vec::new(),
+            verdict: Default::default(),
         }
     }
 
@@ -491,6 +517,25 @@ mod tests {
             line_of(&many),
             "  deviation from the nominal flight: baseline 1.0 mm; faults (rejoin band 50.0 mm): \
              largest 40.0 mm / 1.50 deg (attitude@6.00 s); 5 of 6 rejoined, the slowest after 0.40 s"
+        );
+    }
+
+    #[test]
+    fn each_fault_is_one_line_with_its_times() {
+        let mut f = fault("attitude", 6.0, 0.01, Some(0.2));
+        (f.detect_ms, f.exit_seen_ms, f.restart_ms, f.back_ms) =
+            (Some(3.2), Some(4.0), Some(27.4), Some(45.0));
+        let mut hang = fault("position", 9.0, 0.01, Some(0.2));
+        hang.kind = run_files::FaultKind::Hang;
+        hang.hang_detect_ms = Some(205.0);
+        let text = summary_text(&summary(vec![f, hang], Some(0.001)), Path::new("/run"));
+        let lines: Vec<&str> = text.lines().filter(|l| l.starts_with("  fault:")).collect();
+        assert_eq!(
+            lines,
+            [
+                "  fault: attitude killed at 6.00 s: detected 3 ms, exit seen 4 ms, restarted 27 ms, back 45 ms, failsafe held",
+                "  fault: position hung, found by the watchdog after 205 ms at 9.00 s: detected n/a, exit seen n/a, restarted n/a, back n/a, failsafe held",
+            ]
         );
     }
 
