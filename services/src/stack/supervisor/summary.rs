@@ -318,8 +318,12 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
     for p in &s.processes {
         // pid and cycles unpadded: the line as it has always been printed (the widths this
         // format once had were never applied to the JSON values it printed).
+        let restarted = match p.restarts {
+            0 => String::new(),
+            n => format!(", {n} restart(s): {} instances", n + 1),
+        };
         out.push_str(&format!(
-            "  {:<9} pid {} {} cycles at {:>8.2} Hz (configured {} Hz), {} skipped releases\n",
+            "  {:<9} pid {} {} cycles at {:>8.2} Hz (configured {} Hz), {} skipped releases{restarted}\n",
             p.name, p.pid, p.cycles, p.rate_hz, p.configured_rate_hz, p.skipped_releases,
         ));
     }
