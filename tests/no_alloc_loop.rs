@@ -61,7 +61,7 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
         t0_ns: now_ns(),
         ..Default::default()
     };
-    let mut files = TimingFiles::start(&dir, &mut timer, &stats).unwrap();
+    let mut files = TimingFiles::start(&dir, &mut timer, &stats, 1_000_000_000).unwrap();
     let clock0 = now_ns();
 
     let mut cycle = |k: u64| {

@@ -280,6 +280,9 @@ pub struct RealtimeSection {
     pub timer_slack_ns: u64,
     /// Sleep until this long before each release, then spin.
     pub spin_us: u64,
+    /// How often each process brings its statistics and latency files up to date (a writer
+    /// thread, off the loop): a killed process loses at most about this much of its figures.
+    pub stats_interval_ms: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -413,6 +416,7 @@ impl Default for RealtimeSection {
             priority_order: PriorityOrder::RateMonotonic,
             timer_slack_ns: 1,
             spin_us: 0,
+            stats_interval_ms: 1000,
         }
     }
 }
@@ -744,6 +748,14 @@ impl Config {
             "verdict.converged_within_m",
             self.verdict.converged_within_m,
         )?;
+        let every = self.realtime.stats_interval_ms;
+        if !(100..=3_600_000).contains(&every) {
+            return Err(ConfigError::new(
+                "realtime.stats_interval_ms",
+                every,
+                "must be from 100 (ms) to 3600000 (an hour)",
+            ));
+        }
         let b = self.verdict.deadline_miss_budget_percent;
         if !(b.is_finite() && (0.0..=100.0).contains(&b)) {
             return Err(ConfigError::new(

@@ -179,6 +179,8 @@ pub struct Driver {
     pub events: Events,
     /// Where the statistics and latency files go (none: printed).
     pub out: Option<PathBuf>,
+    /// How often they are brought up to date (`[realtime] stats_interval_ms`).
+    pub stats_interval_ns: u64,
 }
 
 impl Driver {
@@ -202,6 +204,7 @@ impl Driver {
             overrun: Overrun::new(&s.config, s.name),
             events,
             out,
+            stats_interval_ns: s.config.realtime.stats_interval_ms * 1_000_000,
         }
     }
 
@@ -217,9 +220,10 @@ impl Driver {
             ))
         };
         let mut files = match &self.out {
-            Some(dir) => {
-                Some(TimingFiles::start(dir, &mut self.timer, &self.stats).map_err(files_error)?)
-            }
+            Some(dir) => Some(
+                TimingFiles::start(dir, &mut self.timer, &self.stats, self.stats_interval_ns)
+                    .map_err(files_error)?,
+            ),
             None => None,
         };
         let ended = self.run_loop(process, files.as_mut());
@@ -422,6 +426,7 @@ mod tests {
             overrun: Overrun::new(&Config::default(), "fake"),
             events: Events::new(ipc, event::SOURCE_ATTITUDE).unwrap(),
             out: Some(out.to_path_buf()),
+            stats_interval_ns: 1_000_000_000,
         }
     }
 

@@ -22,9 +22,6 @@ use uav_report::run_files::{CycleCounts, ProcessStats};
 use uav_runtime::clock::now_ns;
 use uav_runtime::latency::{Interval, LoopTimer};
 
-/// How often the loop hands its figures to the writer.
-pub const INTERVAL_NS: u64 = 1_000_000_000;
-
 /// Inputs whose rejections a process counts, at most.
 pub const MAX_INPUTS: usize = 2;
 
@@ -43,14 +40,21 @@ pub struct TimingFiles {
     empty: Receiver<Box<Snapshot>>,
     filled: Option<SyncSender<Box<Snapshot>>>,
     writer: Option<JoinHandle<io::Result<()>>>,
+    /// How often the loop hands its figures over (`[realtime] stats_interval_ms`).
+    interval_ns: u64,
     next_ns: u64,
 }
 
 impl TimingFiles {
     /// Creates the interval logs of `timer`'s metrics in `dir` and starts the writer, which
     /// writes `stats` (the process's identity: name, pid, instance, t0, rt lines) with the
-    /// counts of each snapshot. The first interval starts now.
-    pub fn start(dir: &Path, timer: &mut LoopTimer, stats: &ProcessStats) -> io::Result<Self> {
+    /// counts of each snapshot, every `interval_ns`. The first interval starts now.
+    pub fn start(
+        dir: &Path,
+        timer: &mut LoopTimer,
+        stats: &ProcessStats,
+        interval_ns: u64,
+    ) -> io::Result<Self> {
         uav_runtime::make_dir(dir)?;
         let now = now_ns();
         // Interval times count from physics tick 0 (its wall-clock time), for every instance.
@@ -98,11 +102,12 @@ impl TimingFiles {
             empty: empty_rx,
             filled: Some(filled_tx),
             writer: Some(thread),
-            next_ns: now + INTERVAL_NS,
+            interval_ns,
+            next_ns: now + interval_ns,
         })
     }
 
-    /// Once a cycle: when a second has passed since the last hand-off, hands the interval
+    /// Once a cycle: when an interval has passed since the last hand-off, hands the interval
     /// and the counters to the writer if it has a snapshot free (else tries next cycle).
     /// Never allocates, never blocks.
     #[inline]
@@ -126,7 +131,7 @@ impl TimingFiles {
             // Full or gone: the writer failed, which `finish` reports.
             let _ = tx.try_send(snap);
         }
-        self.next_ns = now + INTERVAL_NS;
+        self.next_ns = now + self.interval_ns;
     }
 
     /// The loop has ended: hands over the last interval (waiting for the writer if need be),
