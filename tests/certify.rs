@@ -206,6 +206,7 @@ fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
                 p99_99_ns: p99_9_ns,
                 max_ns: p99_9_ns,
             },
+            samples_above: Default::default(),
             misses: 0,
             longest_miss_run: 0,
         };

@@ -588,6 +588,7 @@ mod tests {
                 p99_99_ns: 0,
                 max_ns: 0,
             },
+            samples_above: Default::default(),
             misses: 0,
             longest_miss_run: 0,
         };

@@ -8,7 +8,8 @@
 //! [`write_process_report`] writes, for each loop and metric, `<dir>/<process>.<loop>.<metric>.hlog`
 //! (an HdrHistogram interval log with one interval for the whole run, V2 deflate-compressed,
 //! base64) and `.hgrm` (the four-column percentile distribution `Value Percentile TotalCount
-//! 1/(1-Percentile)` that HdrHistogram's plotter reads, values in microseconds), and
+//! 1/(1-Percentile)` that HdrHistogram's plotter reads, values in microseconds, as its last
+//! footer line says: `#[Unit = us, Recorded in = ns, Value unit ratio = 1000]`), and
 //! `<dir>/<process>.latency.json`. [`merge_run`] turns a run directory into `latency.md` and the
 //! `latency` block of `summary.json`.
 
@@ -34,6 +35,8 @@ use uav_runtime::latency::{HIST_SIGFIG, LoopTimer, new_histogram};
 
 /// `.hgrm` values are divided by this (ns to µs), as HdrHistogram's "value unit ratio".
 pub const HGRM_UNIT_RATIO: f64 = 1000.0;
+/// The unit of `.hgrm` values, as their last footer line states it (ASCII, for any reader).
+pub const HGRM_UNIT: &str = "us";
 /// Percentile ticks per half distance in `.hgrm` files (HdrHistogram's default).
 pub const HGRM_TICKS_PER_HALF: u32 = 5;
 
@@ -69,6 +72,47 @@ impl Percentiles {
             p99_99_ns: q(0.9999),
             max_ns: if h.is_empty() { 0 } else { h.max() },
         }
+    }
+}
+
+/// Below this many samples above it, a percentile is the worst few samples rather than an
+/// estimate of the tail: the p99.9 of 752 samples has less than one above it.
+pub const FEW_SAMPLES_ABOVE: u64 = 10;
+
+/// How many samples of a histogram lie above each of its [`Percentiles`] (above the value's
+/// bucket). A count under [`FEW_SAMPLES_ABOVE`] marks the percentile as resting on few samples
+/// (`*` in `latency.md`, a pale curve in the plots).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SamplesAbove {
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p99_9: u64,
+    pub p99_99: u64,
+}
+
+impl SamplesAbove {
+    pub fn of(h: &Histogram<u64>) -> SamplesAbove {
+        let p = Percentiles::of(h);
+        let above = |v: u64| {
+            if h.is_empty() {
+                0
+            } else {
+                h.len() - h.count_between(0, v)
+            }
+        };
+        SamplesAbove {
+            p50: above(p.p50_ns),
+            p90: above(p.p90_ns),
+            p99: above(p.p99_ns),
+            p99_9: above(p.p99_9_ns),
+            p99_99: above(p.p99_99_ns),
+        }
+    }
+
+    /// In the order p50, p90, p99, p99.9, p99.99: whether each rests on few samples.
+    pub fn few(&self) -> [bool; 5] {
+        [self.p50, self.p90, self.p99, self.p99_9, self.p99_99].map(|n| n < FEW_SAMPLES_ABOVE)
     }
 }
 
@@ -240,6 +284,13 @@ pub fn to_hgrm(h: &Histogram<u64>) -> String {
         h.buckets(),
         sub_bucket_count()
     );
+    // The unit, in the footer's style: HdrHistogram's own files start with the column header
+    // line, and plotters skip `#` lines.
+    let _ = writeln!(
+        s,
+        "#[Unit    = {HGRM_UNIT:>12}, Recorded in    = {:>12}, Value unit ratio = {r}]",
+        "ns"
+    );
     s
 }
 
@@ -265,6 +316,10 @@ pub struct Hgrm {
     pub total_count: u64,
     pub buckets: u64,
     pub sub_buckets: u64,
+    /// Unit of the values (`us`), from the footer's `Unit`.
+    pub unit: String,
+    /// Recorded values per unit (1000: ns to µs), from the footer's `Value unit ratio`.
+    pub unit_ratio: f64,
 }
 
 fn footer_fields(line: &str) -> Vec<(String, String)> {
@@ -279,7 +334,7 @@ fn footer_fields(line: &str) -> Vec<(String, String)> {
 }
 
 /// Parses a `.hgrm` file: the header line, rows of four columns (three on the last row), and
-/// the three footer lines. Strict: any other line is an error.
+/// the four footer lines (HdrHistogram's three, then the unit's). Strict: any other line is an error.
 pub fn parse_hgrm(text: &str) -> io::Result<Hgrm> {
     let mut out = Hgrm {
         rows: Vec::new(),
@@ -289,6 +344,8 @@ pub fn parse_hgrm(text: &str) -> io::Result<Hgrm> {
         total_count: 0,
         buckets: 0,
         sub_buckets: 0,
+        unit: String::new(),
+        unit_ratio: f64::NAN,
     };
     let mut header = false;
     let mut footers = 0;
@@ -309,6 +366,9 @@ pub fn parse_hgrm(text: &str) -> io::Result<Hgrm> {
                     "Total count" => out.total_count = n()?,
                     "Buckets" => out.buckets = n()?,
                     "SubBuckets" => out.sub_buckets = n()?,
+                    "Unit" => out.unit = v.clone(),
+                    "Recorded in" => {}
+                    "Value unit ratio" => out.unit_ratio = f()?,
                     _ => return Err(bad("unknown footer field")),
                 }
             }
@@ -335,7 +395,7 @@ pub fn parse_hgrm(text: &str) -> io::Result<Hgrm> {
             },
         });
     }
-    if !header || footers != 3 {
+    if !header || footers != 4 {
         return Err(invalid("hgrm: missing header or footer"));
     }
     Ok(out)
@@ -459,8 +519,52 @@ pub struct LatencyRow {
     pub loop_name: String,
     pub metric: String,
     pub p: Percentiles,
+    pub above: SamplesAbove,
+    /// The loop's misses (for a row [`ALL_PROCESSES`], the sum of the loops').
     pub misses: u64,
     pub longest_miss_run: u64,
+}
+
+/// The deadline accounting of one loop, as its `<process>.latency.json` has it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopDeadline {
+    pub process: String,
+    pub loop_name: String,
+    pub deadline_ns: u64,
+    /// Responses over the deadline plus skipped releases.
+    pub misses: u64,
+    /// Cycles that ran plus releases skipped.
+    pub releases: u64,
+    pub longest_miss_run: u64,
+}
+
+impl LoopDeadline {
+    /// Misses in % of the releases (0 with no release).
+    pub fn miss_percent(&self) -> f64 {
+        if self.releases == 0 {
+            0.0
+        } else {
+            100.0 * self.misses as f64 / self.releases as f64
+        }
+    }
+}
+
+/// Every loop of a run directory's `<process>.latency.json` reports, in process name order.
+pub fn read_deadlines(dir: &Path) -> io::Result<Vec<LoopDeadline>> {
+    let mut out = Vec::new();
+    for report in process_reports(dir)? {
+        for l in report.loops {
+            out.push(LoopDeadline {
+                process: report.process.clone(),
+                loop_name: l.loop_name,
+                deadline_ns: l.deadline_ns,
+                misses: l.misses,
+                releases: l.cycles + l.skipped,
+                longest_miss_run: l.longest_miss_run,
+            });
+        }
+    }
+    Ok(out)
 }
 
 /// The process name of merged rows.
@@ -487,7 +591,8 @@ struct ReportEntry {
     longest_miss_run: u64,
 }
 
-fn read_reports(dir: &Path) -> io::Result<Vec<ReportEntry>> {
+/// Every `<dir>/*.latency.json`, in file name order.
+fn process_reports(dir: &Path) -> io::Result<Vec<ProcessLatencyReport>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
         .flatten()
         .map(|e| e.path())
@@ -498,9 +603,12 @@ fn read_reports(dir: &Path) -> io::Result<Vec<ReportEntry>> {
         })
         .collect();
     files.sort();
+    files.iter().map(|f| Ok(read_json(f)?)).collect()
+}
+
+fn read_reports(dir: &Path) -> io::Result<Vec<ReportEntry>> {
     let mut out = Vec::new();
-    for f in files {
-        let report: ProcessLatencyReport = read_json(&f)?;
+    for report in process_reports(dir)? {
         for l in report.loops {
             for (metric, m) in l.metrics {
                 let hist = from_interval_log(&std::fs::read_to_string(dir.join(&m.hlog))?)?;
@@ -531,6 +639,7 @@ pub fn read_run(dir: &Path) -> io::Result<Vec<LatencyRow>> {
             loop_name: e.loop_name,
             metric: e.metric.clone(),
             p: Percentiles::of(&e.hist),
+            above: SamplesAbove::of(&e.hist),
             misses: e.misses,
             longest_miss_run: e.longest_miss_run,
         });
@@ -541,11 +650,13 @@ pub fn read_run(dir: &Path) -> io::Result<Vec<LatencyRow>> {
     }
     for (metric, (hists, misses, run)) in by_metric {
         if hists.len() >= 2 {
+            let h = merge(&hists);
             rows.push(LatencyRow {
                 process: ALL_PROCESSES.to_string(),
                 loop_name: "*".to_string(),
                 metric,
-                p: Percentiles::of(&merge(&hists)),
+                p: Percentiles::of(&h),
+                above: SamplesAbove::of(&h),
                 misses,
                 longest_miss_run: run,
             });
@@ -558,38 +669,71 @@ fn us(ns: u64) -> String {
     format!("{:.1}", ns as f64 / 1000.0)
 }
 
-/// The markdown table of `rows` (values in µs).
-pub fn latency_markdown(rows: &[LatencyRow]) -> String {
+/// A percentile in µs, with `*` if it rests on few samples (see [`SamplesAbove`]).
+fn us_marked(ns: u64, few: bool) -> String {
+    if few { format!("{}*", us(ns)) } else { us(ns) }
+}
+
+/// `latency.md`: one line per loop on its deadline (misses / releases), then the percentiles
+/// of every metric (values in µs).
+pub fn latency_markdown(loops: &[LoopDeadline], rows: &[LatencyRow]) -> String {
     let mut s = String::from(
-        "# Latency\n\nValues in µs. Misses count responses over the loop's deadline and releases \
-         skipped after an overrun (longest run of consecutive misses in brackets). Rows `all` \
-         merge the same metric of every process exactly.\n\n\
-         | process | loop | metric | n | p50 | p90 | p99 | p99.9 | p99.99 | max | misses |\n\
-         |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        "# Latency\n\n## Deadlines\n\n\
+         A loop's releases are the cycles it was due to run: those that ran plus those skipped \
+         after an overrun (for a timer loop, the due times of its release grid; for an \
+         event-triggered loop, the producer's samples that woke it). A miss is a response over \
+         the deadline or a skipped release; the longest run counts consecutive misses.\n\n\
+         | process | loop | deadline (µs) | misses / releases | misses (%) | longest run |\n\
+         |---|---|---:|---:|---:|---:|\n",
+    );
+    for l in loops {
+        let _ = writeln!(s, "{}", miss_line(l));
+    }
+    s.push_str(
+        "\n## Percentiles\n\n\
+         Values in µs; `n` is the samples of the metric. A `*` marks a percentile with fewer \
+         than 10 samples above it: it is the worst few samples, not an estimate of the tail. \
+         Rows `all` merge the same metric of every process exactly.\n\n\
+         | process | loop | metric | n | p50 | p90 | p99 | p99.9 | p99.99 | max |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
+        let few = r.above.few();
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({}) |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.process,
             r.loop_name,
             r.metric,
             r.p.n,
-            us(r.p.p50_ns),
-            us(r.p.p90_ns),
-            us(r.p.p99_ns),
-            us(r.p.p99_9_ns),
-            us(r.p.p99_99_ns),
+            us_marked(r.p.p50_ns, few[0]),
+            us_marked(r.p.p90_ns, few[1]),
+            us_marked(r.p.p99_ns, few[2]),
+            us_marked(r.p.p99_9_ns, few[3]),
+            us_marked(r.p.p99_99_ns, few[4]),
             us(r.p.max_ns),
-            r.misses,
-            r.longest_miss_run
         );
     }
     s
 }
 
+/// The row of `l` in `latency.md`'s deadline table:
+/// `| process | loop | deadline (µs) | misses / releases | misses (%) | longest run |`.
+pub fn miss_line(l: &LoopDeadline) -> String {
+    format!(
+        "| {} | {} | {} | {} / {} | {:.3} | {} |",
+        l.process,
+        l.loop_name,
+        us(l.deadline_ns),
+        l.misses,
+        l.releases,
+        l.miss_percent(),
+        l.longest_miss_run
+    )
+}
+
 /// The `latency` block of `summary.json`: `{<process>: {<metric>: {n, p50_ns, p90_ns, p99_ns,
-/// p99_9_ns, p99_99_ns, max_ns, misses, longest_miss_run}}}`. A process with several loops has
+/// p99_9_ns, p99_99_ns, max_ns, samples_above, misses, longest_miss_run}}}`. A process with several loops has
 /// its metrics keyed `<loop>.<metric>` (the stack's processes have one loop each).
 pub fn latency_json(rows: &[LatencyRow]) -> LatencyBlock {
     let mut loops_of: BTreeMap<&str, std::collections::BTreeSet<&str>> = BTreeMap::new();
@@ -605,6 +749,7 @@ pub fn latency_json(rows: &[LatencyRow]) -> LatencyBlock {
         };
         let m = MetricSummary {
             p: r.p,
+            samples_above: r.above,
             misses: r.misses,
             longest_miss_run: r.longest_miss_run,
         };
@@ -617,7 +762,8 @@ pub fn latency_json(rows: &[LatencyRow]) -> LatencyBlock {
 /// the `latency` block for `summary.json` (see [`latency_json`]).
 pub fn merge_run(dir: &Path) -> io::Result<LatencyBlock> {
     let rows = read_run(dir)?;
-    std::fs::write(dir.join("latency.md"), latency_markdown(&rows))?;
+    let loops = read_deadlines(dir)?;
+    std::fs::write(dir.join("latency.md"), latency_markdown(&loops, &rows))?;
     Ok(latency_json(&rows))
 }
 
@@ -669,6 +815,9 @@ mod tests {
         assert_eq!(last.total_count, h.len());
         assert_eq!(g.total_count, h.len());
         assert_eq!((g.buckets, g.sub_buckets), (h.buckets() as u64, 2048));
+        // the unit, in a footer line: the rows stay four columns between header and footer
+        assert_eq!((g.unit.as_str(), g.unit_ratio), ("us", HGRM_UNIT_RATIO));
+        assert!(text.ends_with("Value unit ratio = 1000]\n"), "{text}");
         assert!((g.max - h.max() as f64 / 1000.0).abs() < 1e-3);
         assert!((g.mean - h.mean() / 1000.0).abs() < 1e-3);
         for r in &g.rows {
@@ -684,6 +833,64 @@ mod tests {
             );
         }
         assert!(parse_hgrm("garbage\n").is_err());
+    }
+
+    #[test]
+    fn a_percentile_with_fewer_than_ten_samples_above_it_is_marked() {
+        // 1..=1000 ns, each once: exact buckets, so the counts above are exact
+        let mut h = new_histogram();
+        for v in 1..=1000 {
+            h.record(v).unwrap();
+        }
+        let a = SamplesAbove::of(&h);
+        assert_eq!(
+            (a.p50, a.p90, a.p99, a.p99_9, a.p99_99),
+            (500, 100, 10, 1, 0)
+        );
+        assert_eq!(a.few(), [false, false, false, true, true]);
+        // the position loop's case: of 752 samples about 7 lie above p99, none above p99.9
+        let few = SamplesAbove::of(&sample_histogram(3, 752)).few();
+        assert_eq!(few, [false, false, true, true, true]);
+        assert_eq!(SamplesAbove::of(&new_histogram()).few(), [true; 5]);
+        // in latency.md: a `*` on the marked percentiles only, never on max
+        let row = LatencyRow {
+            process: "position".into(),
+            loop_name: "position".into(),
+            metric: "response".into(),
+            p: Percentiles::of(&h),
+            above: a,
+            misses: 0,
+            longest_miss_run: 0,
+        };
+        let md = latency_markdown(&[], &[row]);
+        assert!(
+            md.contains(
+                "| position | position | response | 1000 | 0.5 | 0.9 | 1.0 | 1.0* | 1.0* | 1.0 |"
+            ),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn the_miss_line_counts_misses_over_releases_once_per_loop() {
+        let l = LoopDeadline {
+            process: "plant".into(),
+            loop_name: "plant".into(),
+            deadline_ns: 250_000,
+            misses: 172,
+            releases: 60_001,
+            longest_miss_run: 10,
+        };
+        assert_eq!(
+            miss_line(&l),
+            "| plant | plant | 250.0 | 172 / 60001 | 0.287 | 10 |"
+        );
+        let none = LoopDeadline {
+            releases: 0,
+            misses: 0,
+            ..l
+        };
+        assert_eq!(none.miss_percent(), 0.0);
     }
 
     #[test]
@@ -761,6 +968,18 @@ mod tests {
             500 + att.skipped()
         );
         assert!(md.contains(&row), "{md}");
+        // one miss line per loop, from the loop's own counts; no misses column on metric rows
+        let line = format!(
+            "| attitude | attitude | 1000.0 | {} / {} |",
+            att.misses(),
+            att.cycles() + att.skipped()
+        );
+        assert_eq!(md.matches(&line).count(), 1, "{md}");
+        assert_eq!(md.matches("| attitude | attitude |").count(), 1 + 5, "{md}");
+        assert!(
+            !md.contains(&format!("({})", att.longest_miss_run())),
+            "{md}"
+        );
         // hgrm files of the run parse and agree with their logs
         let h = from_interval_log(
             &std::fs::read_to_string(dir.join("position.position.execution.hlog")).unwrap(),

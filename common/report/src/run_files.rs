@@ -24,7 +24,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Deserializer, Serialize};
 use uav_config::Trigger;
 
-use crate::latency::Percentiles;
+use crate::latency::{Percentiles, SamplesAbove};
 
 // ---------------------------------------------------------------------------------------------
 // Errors
@@ -490,11 +490,14 @@ impl LatencyBlock {
     }
 }
 
-/// One metric of the `latency` block: its percentiles (ns) and misses.
+/// One metric of the `latency` block: its percentiles (ns), how many samples lie above each
+/// (`samples_above`: `{p50, p90, p99, p99_9, p99_99}`; under 10 the percentile is the worst few
+/// samples, see [`SamplesAbove`]), and its loop's misses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MetricSummary {
     #[serde(flatten)]
     pub p: Percentiles,
+    pub samples_above: SamplesAbove,
     pub misses: u64,
     pub longest_miss_run: u64,
 }
