@@ -4,17 +4,24 @@
 //! * `.png` files: plotters' bitmap backend. Its text rendering would need the `ttf` feature
 //!   (font-kit, which needs fontconfig and freetype) or `ab_glyph` plus a font file; neither is on
 //!   a bare Debian machine. So the PNG backend here is wrapped in [`LabelledBitmap`], which draws
-//!   every label with the public-domain 8x8 bitmap font of the `font8x8` crate (ASCII only:
-//!   labels say `us`, not `µs`). Labels are blocky but readable, and nothing is loaded at run time.
+//!   every label with the public-domain 8x8 bitmap font of the `font8x8` crate (ASCII and
+//!   Latin-1, so `µs` and `°` draw). Labels are blocky but readable, and nothing is loaded at run
+//!   time. plotters sizes legend boxes and label areas with its own estimate of a font's width
+//!   (0.455 px per px of font size and character), so glyphs are scaled to that: font size 18
+//!   draws 8 px glyphs, 36 draws 16 px; every plot here uses those two sizes.
 //!
 //! The format follows the extension of the path given.
 //!
-//! * [`percentile_plot`]: percentile distributions, HdrHistogram style: x is the percentile on
-//!   the log `1/(1-p)` axis (labels 0 %, 90 %, 99 %, 99.9 %, ...), y the value in µs (log axis, so
-//!   that sub-microsecond and millisecond curves fit on one chart); one curve per histogram.
-//! * [`flight_plot`]: position x, y, z, tilt and thrust against time from a `truth.csv`.
+//! * [`percentile_plot`], [`PercentilePlot`]: percentile distributions, HdrHistogram style: x is
+//!   the percentile on the log `1/(1-p)` axis (labels 0 %, 90 %, 99 %, 99.9 %, ...), y the value in
+//!   µs (log axis, so that sub-microsecond and millisecond curves fit on one chart); one curve per
+//!   histogram, drawn pale where fewer than [`latency::FEW_SAMPLES_ABOVE`] samples lie above it,
+//!   and optionally each loop's deadline as a dashed horizontal line.
+//! * [`flight_plot`]: position x, y, z, tilt and thrust against simulated time from a
+//!   `truth.csv`, each fault ([`FlightMark`]) marked by a vertical line.
 //! * [`deviation_plot`]: a run's deviation from its nominal flight (position and thrust axis)
 //!   against simulated time, each kill marked.
+//! * [`marks_plot`]: labelled values on a log axis (`uav-stack certify --plot`).
 //! * [`run_plots`]: every plot of a run directory (a percentile chart per metric with every
 //!   process's curve, and the flight).
 
@@ -24,7 +31,9 @@ use std::path::{Path, PathBuf};
 
 use hdrhistogram::Histogram;
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
+use plotters::style::text_anchor::Pos;
 use plotters_backend::{
     BackendColor, BackendCoord, BackendTextStyle, DrawingBackend, DrawingErrorKind, FontTransform,
     text_anchor::{HPos, VPos},
@@ -52,9 +61,23 @@ impl<'a> LabelledBitmap<'a> {
         }
     }
 
-    /// Glyph scale for a font size in px: 8 px glyphs, at least 1.
+    /// Glyph scale for a font size in px: as wide as plotters' estimate, at least 1.
     fn scale(size: f64) -> i32 {
-        ((size / 11.0).round() as i32).max(1)
+        ((size * NAIVE_CHAR_WIDTH / 8.0).round() as i32).max(1)
+    }
+}
+
+/// plotters' width estimate of a character, per px of font size (its `naive` font:
+/// `0.7 * size / 1.24^2`).
+const NAIVE_CHAR_WIDTH: f64 = 0.7 / (1.24 * 1.24);
+
+/// The 8x8 glyph of `ch`: ASCII and Latin-1, `?` for anything else.
+fn glyph(ch: char) -> [u8; 8] {
+    use font8x8::legacy::{BASIC_LEGACY, LATIN_LEGACY};
+    match ch as usize {
+        c @ 0..=0x7f => BASIC_LEGACY[c],
+        c @ 0xa0..=0xff => LATIN_LEGACY[c - 0xa0],
+        _ => BASIC_LEGACY[b'?' as usize],
     }
 }
 
@@ -159,11 +182,7 @@ impl DrawingBackend for LabelledBitmap<'_> {
         };
         let t: FontTransform = style.transform();
         for (i, ch) in text.chars().enumerate() {
-            let glyph = font8x8::legacy::BASIC_LEGACY
-                .get(ch as usize)
-                .copied()
-                .unwrap_or(font8x8::legacy::BASIC_LEGACY[b'?' as usize]);
-            for (row, bits) in glyph.iter().enumerate() {
+            for (row, bits) in glyph(ch).iter().enumerate() {
                 for col in 0..8 {
                     if bits & (1 << col) == 0 {
                         continue;
@@ -196,15 +215,19 @@ trait Render {
 }
 
 fn render_to(path: &Path, r: &impl Render) -> io::Result<()> {
-    if let Some(d) = path.parent() {
+    render_sized(path, PLOT_SIZE, r)
+}
+
+fn render_sized(path: &Path, size: (u32, u32), r: &impl Render) -> io::Result<()> {
+    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(d)?;
     }
     if is_svg(path) {
-        let area = SVGBackend::new(path, PLOT_SIZE).into_drawing_area();
+        let area = SVGBackend::new(path, size).into_drawing_area();
         r.render(&area)?;
         area.present().map_err(err)
     } else {
-        let area = LabelledBitmap::new(path, PLOT_SIZE).into_drawing_area();
+        let area = LabelledBitmap::new(path, size).into_drawing_area();
         r.render(&area)?;
         area.present().map_err(err)
     }
@@ -221,30 +244,82 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(23, 190, 207),
 ];
 
-/// One curve of a percentile plot: `(1/(1-p), value µs)` points.
-fn percentile_points(h: &Histogram<u64>) -> Vec<(f64, f64)> {
+/// Font sizes of every plot (see the module documentation): titles and everything else.
+const TITLE: u32 = 36;
+const TEXT: u32 = 18;
+
+fn text_font() -> TextStyle<'static> {
+    ("sans-serif", TEXT).into_font().into()
+}
+
+/// The words and unit of a run metric's plot: `(title, y axis)`.
+pub fn metric_words(metric: &str) -> (String, String) {
+    let (title, y) = match metric {
+        "wakeup_lateness" => ("Wake-up lateness: start minus release", "Wake-up lateness"),
+        "execution" => ("Execution time: start to publish", "Execution time"),
+        "response" => ("Response time: release to publish", "Response time"),
+        "end_to_end_imu" => (
+            "End to end: IMU sample to command applied",
+            "IMU to command",
+        ),
+        "end_to_end_camera" => (
+            "End to end: camera sample to command applied",
+            "Camera to command",
+        ),
+        m => match m.strip_prefix("input_age_") {
+            Some(input) => {
+                return (
+                    format!("Input age: {input} sample to publish"),
+                    format!("Age of {input} (µs)"),
+                );
+            }
+            None => return (m.to_string(), format!("{m} (µs)")),
+        },
+    };
+    (title.to_string(), format!("{y} (µs)"))
+}
+
+/// One point of a percentile curve: `1/(1-p)`, the value (µs), and the samples above it.
+type PercentilePoint = (f64, f64, u64);
+
+/// One curve of a percentile plot, HdrHistogram's ticks, then the maximum at one sample in n.
+fn percentile_points(h: &Histogram<u64>) -> Vec<PercentilePoint> {
     if h.is_empty() {
         return Vec::new();
     }
-    let mut pts: Vec<(f64, f64)> = h
+    let n = h.len();
+    let mut below = 0;
+    let mut pts: Vec<PercentilePoint> = h
         .iter_quantiles(latency::HGRM_TICKS_PER_HALF)
-        .filter(|v| v.quantile_iterated_to() < 1.0)
-        .map(|v| {
-            (
-                1.0 / (1.0 - v.quantile_iterated_to()),
-                (v.value_iterated_to() as f64 / 1000.0).max(1e-3),
-            )
+        .filter_map(|v| {
+            below += v.count_since_last_iteration();
+            let q = v.quantile_iterated_to();
+            (q < 1.0).then(|| {
+                let us = (v.value_iterated_to() as f64 / 1000.0).max(1e-3);
+                (1.0 / (1.0 - q), us, n - below)
+            })
         })
         .collect();
-    // the maximum, at the percentile of one sample in n
-    let n = h.len() as f64;
-    pts.push((n.max(2.0), (h.max() as f64 / 1000.0).max(1e-3)));
+    pts.push(((n as f64).max(2.0), (h.max() as f64 / 1000.0).max(1e-3), 0));
     pts
 }
 
-struct PercentileChart<'a> {
-    title: &'a str,
-    curves: &'a [(String, &'a Histogram<u64>)],
+/// A percentile-distribution chart (see the module documentation).
+pub struct PercentilePlot<'a> {
+    pub title: &'a str,
+    /// The y axis, in words with the unit: `Response time (µs)`.
+    pub y_desc: &'a str,
+    /// `(label, histogram in ns)`.
+    pub curves: &'a [(String, &'a Histogram<u64>)],
+    /// `(curve label, deadline in µs)`: a dashed line in the curve's colour, labelled.
+    pub deadlines: &'a [(String, f64)],
+}
+
+impl PercentilePlot<'_> {
+    /// Writes the chart to `path` (`.png` or `.svg`).
+    pub fn write(&self, path: &Path) -> io::Result<()> {
+        render_to(path, self)
+    }
 }
 
 fn percentile_label(x: f64) -> String {
@@ -259,13 +334,13 @@ fn percentile_label(x: f64) -> String {
     }
 }
 
-impl Render for PercentileChart<'_> {
+impl Render for PercentilePlot<'_> {
     fn render<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> io::Result<()>
     where
         DB::ErrorType: 'static,
     {
         area.fill(&WHITE).map_err(err)?;
-        let all: Vec<Vec<(f64, f64)>> = self
+        let all: Vec<Vec<PercentilePoint>> = self
             .curves
             .iter()
             .map(|(_, h)| percentile_points(h))
@@ -277,24 +352,29 @@ impl Render for PercentileChart<'_> {
             .fold(10.0f64, f64::max)
             .log10()
             .ceil();
-        let (ymin, ymax) = all
+        let xhi = 10f64.powf(xmax);
+        let ys = all
             .iter()
             .flatten()
-            .fold((f64::MAX, 1e-3f64), |(a, b), p| (a.min(p.1), b.max(p.1)));
+            .map(|p| p.1)
+            .chain(self.deadlines.iter().map(|d| d.1.max(1e-3)));
+        let (ymin, ymax) = ys.fold((f64::MAX, 1e-3f64), |(a, b), y| (a.min(y), b.max(y)));
         let ymin = if ymin == f64::MAX { 1e-3 } else { ymin };
         let ylo = 10f64.powf(ymin.log10().floor());
         let yhi = 10f64.powf(ymax.log10().ceil()).max(ylo * 10.0);
         let mut chart = ChartBuilder::on(area)
-            .caption(self.title, ("sans-serif", 22))
+            .caption(self.title, ("sans-serif", TITLE))
             .margin(16)
-            .x_label_area_size(44)
-            .y_label_area_size(80)
-            .build_cartesian_2d((1f64..10f64.powf(xmax)).log_scale(), (ylo..yhi).log_scale())
+            // room for half of the right-most percentile label
+            .margin_right(48)
+            .x_label_area_size(56)
+            .y_label_area_size(90)
+            .build_cartesian_2d((1f64..xhi).log_scale(), (ylo..yhi).log_scale())
             .map_err(err)?;
         chart
             .configure_mesh()
-            .x_desc("percentile")
-            .y_desc("latency (us)")
+            .x_desc("Percentile")
+            .y_desc(self.y_desc)
             .x_label_formatter(&|x| percentile_label(*x))
             .y_label_formatter(&|y| {
                 if *y >= 1.0 {
@@ -303,23 +383,84 @@ impl Render for PercentileChart<'_> {
                     format!("{y}")
                 }
             })
-            .label_style(("sans-serif", 14))
+            .label_style(text_font())
+            .axis_desc_style(text_font())
             .draw()
             .map_err(err)?;
+        let colour_of = |label: &str| {
+            let i = self.curves.iter().position(|(l, _)| l == label);
+            i.map_or(BLACK, |i| PALETTE[i % PALETTE.len()])
+        };
+        let mut pale = false;
         for (i, ((label, _), pts)) in self.curves.iter().zip(&all).enumerate() {
             let c = PALETTE[i % PALETTE.len()];
+            // solid while 10 or more samples lie above, pale from the last such point on
+            let split = pts
+                .iter()
+                .rposition(|p| p.2 >= latency::FEW_SAMPLES_ABOVE)
+                .unwrap_or(0);
+            let xy = |p: &PercentilePoint| (p.0, p.1);
             chart
-                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                .draw_series(LineSeries::new(
+                    pts[..(split + 1).min(pts.len())].iter().map(xy),
+                    c.stroke_width(2),
+                ))
                 .map_err(err)?
                 .label(label.as_str())
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], c.stroke_width(2)));
+            if split + 1 < pts.len() {
+                pale = true;
+                chart
+                    .draw_series(LineSeries::new(
+                        pts[split..].iter().map(xy),
+                        c.mix(0.35).stroke_width(2),
+                    ))
+                    .map_err(err)?;
+            }
+        }
+        if pale {
+            let grey = RGBColor(90, 90, 90).mix(0.35);
+            chart
+                .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
+                .map_err(err)?
+                .label("pale: fewer than 10 samples above")
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 20, y)], grey.stroke_width(2))
+                });
+        }
+        // One dashed line per deadline value, labelled with every loop that has it.
+        let mut by_value: BTreeMap<u64, Vec<&str>> = BTreeMap::new();
+        for (label, us) in self.deadlines {
+            by_value
+                .entry((us * 1000.0) as u64)
+                .or_default()
+                .push(label);
+        }
+        for (ns, labels) in by_value {
+            let d = ns as f64 / 1000.0;
+            let c = colour_of(labels[0]);
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(1.0, d), (xhi, d)],
+                    10,
+                    6,
+                    c.stroke_width(2),
+                ))
+                .map_err(err)?;
+            let text = format!("deadline {}: {d} µs", labels.join(", "));
+            let style = text_font()
+                .color(&c)
+                .pos(Pos::new(HPos::Right, VPos::Bottom));
+            chart
+                .draw_series([Text::new(text, (xhi / 1.3, d * 1.1), style)])
+                .map_err(err)?;
         }
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperLeft)
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
-            .label_font(("sans-serif", 14))
+            .label_font(text_font())
             .draw()
             .map_err(err)?;
         Ok(())
@@ -327,13 +468,19 @@ impl Render for PercentileChart<'_> {
 }
 
 /// Writes a percentile-distribution chart of `curves` (label, histogram in ns) to `path`
-/// (`.png` or `.svg`).
+/// (`.png` or `.svg`), the y axis "Latency (µs)", no deadline.
 pub fn percentile_plot(
     path: &Path,
     title: &str,
     curves: &[(String, &Histogram<u64>)],
 ) -> io::Result<()> {
-    render_to(path, &PercentileChart { title, curves })
+    PercentilePlot {
+        title,
+        y_desc: "Latency (µs)",
+        curves,
+        deadlines: &[],
+    }
+    .write(path)
 }
 
 /// Columns of a flight plot read from `truth.csv`.
@@ -362,7 +509,18 @@ pub fn read_flight(csv: &Path) -> io::Result<Flight> {
     Ok(f)
 }
 
-struct FlightChart<'a>(&'a Flight);
+/// A fault marked on the flight plot: a vertical line at `t_s` (simulated seconds, the
+/// flight log's `t`) and a short label (`kill attitude`, `freeze plant`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlightMark {
+    pub t_s: f64,
+    pub label: String,
+}
+
+struct FlightChart<'a> {
+    flight: &'a Flight,
+    marks: &'a [FlightMark],
+}
 
 /// A panel of the flight plot: its y label and its (label, values) curves.
 type Panel<'a> = (&'a str, Vec<(&'a str, &'a [f64])>);
@@ -383,40 +541,89 @@ fn range(vals: &[&[f64]]) -> (f64, f64) {
     }
 }
 
+/// Draws each mark as a vertical line over `y0..y1`, its label at the top beside it; labels of
+/// marks closer than a tenth of the time axis go one line lower each, not on top of each other.
+fn draw_marks<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    marks: &[FlightMark],
+    (t0, t1): (f64, f64),
+    (y0, y1): (f64, f64),
+    labelled: bool,
+) -> io::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let c = PALETTE[1];
+    let mut placed: Vec<f64> = Vec::new();
+    for m in marks {
+        chart
+            .draw_series(LineSeries::new(
+                [(m.t_s, y0), (m.t_s, y1)],
+                c.stroke_width(1),
+            ))
+            .map_err(err)?;
+        if !labelled {
+            continue;
+        }
+        let line = placed
+            .iter()
+            .filter(|t| (m.t_s - **t).abs() < 0.1 * (t1 - t0))
+            .count();
+        placed.push(m.t_s);
+        let y = y1 - (y1 - y0) * (0.02 + 0.12 * line as f64);
+        // right of the line, or left of it near the right edge
+        let h = if m.t_s > t0 + 0.8 * (t1 - t0) {
+            HPos::Right
+        } else {
+            HPos::Left
+        };
+        let style = text_font().color(&c).pos(Pos::new(h, VPos::Top));
+        chart
+            .draw_series([Text::new(format!(" {} ", m.label), (m.t_s, y), style)])
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
 impl Render for FlightChart<'_> {
     fn render<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> io::Result<()>
     where
         DB::ErrorType: 'static,
     {
-        let f = self.0;
+        let f = self.flight;
         area.fill(&WHITE).map_err(err)?;
-        let area = area.titled("flight", ("sans-serif", 22)).map_err(err)?;
+        let area = area
+            .titled("Flight: position, tilt and thrust", ("sans-serif", TITLE))
+            .map_err(err)?;
         let panels = area.split_evenly((3, 1));
         let (t0, t1) = range(&[&f.t]);
         let series: [Panel<'_>; 3] = [
             (
-                "position (m)",
+                "Position (m)",
                 vec![("x", &f.x[..]), ("y", &f.y[..]), ("z (down)", &f.z[..])],
             ),
-            ("tilt (deg)", vec![("tilt", &f.tilt_deg[..])]),
-            ("thrust (N)", vec![("T", &f.thrust_n[..])]),
+            ("Tilt (°)", vec![("tilt", &f.tilt_deg[..])]),
+            ("Thrust (N)", vec![("thrust", &f.thrust_n[..])]),
         ];
-        for (panel, (ylabel, curves)) in panels.iter().zip(series) {
+        for (k, (panel, (ylabel, curves))) in panels.iter().zip(series).enumerate() {
             let slices: Vec<&[f64]> = curves.iter().map(|c| c.1).collect();
             let (y0, y1) = range(&slices);
             let mut chart = ChartBuilder::on(panel)
                 .margin(8)
-                .x_label_area_size(30)
-                .y_label_area_size(70)
+                .margin_right(24)
+                .x_label_area_size(if k == 2 { 50 } else { 26 })
+                .y_label_area_size(90)
                 .build_cartesian_2d(t0..t1, y0..y1)
                 .map_err(err)?;
-            chart
-                .configure_mesh()
-                .x_desc("t (s)")
-                .y_desc(ylabel)
-                .label_style(("sans-serif", 12))
-                .draw()
-                .map_err(err)?;
+            let mut mesh = chart.configure_mesh();
+            mesh.y_desc(ylabel)
+                .label_style(text_font())
+                .axis_desc_style(text_font());
+            // the time axis is the same for the three: named once, under the last
+            if k == 2 {
+                mesh.x_desc("Simulated time (s)");
+            }
+            mesh.draw().map_err(err)?;
             for (i, (label, ys)) in curves.iter().enumerate() {
                 let c = PALETTE[i % PALETTE.len()];
                 chart
@@ -428,12 +635,13 @@ impl Render for FlightChart<'_> {
                     .label(*label)
                     .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], c));
             }
+            draw_marks(&mut chart, self.marks, (t0, t1), (y0, y1), k == 0)?;
             chart
                 .configure_series_labels()
                 .position(SeriesLabelPosition::UpperRight)
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
-                .label_font(("sans-serif", 12))
+                .label_font(text_font())
                 .draw()
                 .map_err(err)?;
         }
@@ -442,10 +650,10 @@ impl Render for FlightChart<'_> {
 }
 
 /// Writes the flight plot (position, tilt, thrust against time) of CSV `truth_csv` to `out`
-/// (`.png` or `.svg`).
-pub fn flight_plot(truth_csv: &Path, out: &Path) -> io::Result<()> {
+/// (`.png` or `.svg`), each of `marks` a labelled vertical line.
+pub fn flight_plot(truth_csv: &Path, marks: &[FlightMark], out: &Path) -> io::Result<()> {
     let f = read_flight(truth_csv)?;
-    render_to(out, &FlightChart(&f))
+    render_to(out, &FlightChart { flight: &f, marks })
 }
 
 /// A run's deviation from the nominal and its kills (simulated time, process).
@@ -461,50 +669,50 @@ impl Render for DeviationChart<'_> {
     {
         area.fill(&WHITE).map_err(err)?;
         let area = area
-            .titled("deviation from the nominal flight", ("sans-serif", 22))
+            .titled("Deviation from the nominal flight", ("sans-serif", TITLE))
             .map_err(err)?;
         let t: Vec<f64> = self.rows.iter().map(|r| r.t_s).collect();
         let (t0, t1) = range(&[&t]);
         let mm: Vec<f64> = self.rows.iter().map(|r| r.deviation_m * 1e3).collect();
         let deg: Vec<f64> = self.rows.iter().map(|r| r.tilt_deviation_deg).collect();
-        for (panel, (ylabel, ys)) in area
+        let marks: Vec<FlightMark> = self
+            .kills
+            .iter()
+            .map(|(t_s, process)| FlightMark {
+                t_s: *t_s,
+                label: format!("kill {process}"),
+            })
+            .collect();
+        for (k, (panel, (ylabel, ys))) in area
             .split_evenly((2, 1))
             .iter()
-            .zip([("position (mm)", &mm), ("thrust axis (deg)", &deg)])
+            .zip([("Position (mm)", &mm), ("Thrust axis (°)", &deg)])
+            .enumerate()
         {
             let (_, y1) = range(&[ys]);
+            let y1 = y1.max(1e-6);
             let mut chart = ChartBuilder::on(panel)
                 .margin(8)
-                .x_label_area_size(30)
-                .y_label_area_size(70)
-                .build_cartesian_2d(t0..t1, 0.0..y1.max(1e-6))
+                .margin_right(24)
+                .x_label_area_size(if k == 1 { 50 } else { 26 })
+                .y_label_area_size(90)
+                .build_cartesian_2d(t0..t1, 0.0..y1)
                 .map_err(err)?;
-            chart
-                .configure_mesh()
-                .x_desc("simulated t (s)")
-                .y_desc(ylabel)
-                .label_style(("sans-serif", 12))
-                .draw()
-                .map_err(err)?;
+            let mut mesh = chart.configure_mesh();
+            mesh.y_desc(ylabel)
+                .label_style(text_font())
+                .axis_desc_style(text_font());
+            if k == 1 {
+                mesh.x_desc("Simulated time (s)");
+            }
+            mesh.draw().map_err(err)?;
             chart
                 .draw_series(LineSeries::new(
                     t.iter().copied().zip(ys.iter().copied()),
                     PALETTE[0].stroke_width(1),
                 ))
                 .map_err(err)?;
-            for (at, process) in self.kills {
-                let c = PALETTE[1];
-                chart
-                    .draw_series(LineSeries::new([(*at, 0.0), (*at, y1)], c.stroke_width(1)))
-                    .map_err(err)?;
-                chart
-                    .draw_series([Text::new(
-                        format!("kill {process}"),
-                        (*at, y1 * 0.95),
-                        ("sans-serif", 12),
-                    )])
-                    .map_err(err)?;
-            }
+            draw_marks(&mut chart, &marks, (t0, t1), (0.0, y1), true)?;
         }
         Ok(())
     }
@@ -517,25 +725,187 @@ pub fn deviation_plot(deviation_csv: &Path, kills: &[(f64, String)], out: &Path)
     render_to(out, &DeviationChart { rows: &rows, kills })
 }
 
+/// A labelled value of a [`marks_plot`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mark {
+    pub label: String,
+    pub x: f64,
+    pub color: RGBColor,
+}
+
+/// A shaded range of a [`marks_plot`], labelled inside at the bottom.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    pub label: String,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// Size of a [`marks_plot`] (px).
+pub const MARKS_PLOT_SIZE: (u32, u32) = (1000, 480);
+
+struct MarksChart<'a> {
+    title: &'a str,
+    x_desc: &'a str,
+    marks: &'a [Mark],
+    band: Option<&'a Band>,
+}
+
+impl Render for MarksChart<'_> {
+    fn render<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> io::Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        area.fill(&WHITE).map_err(err)?;
+        let xs = self
+            .marks
+            .iter()
+            .map(|m| m.x)
+            .chain(self.band.iter().flat_map(|b| [b.lo, b.hi]))
+            .filter(|x| x.is_finite() && *x > 0.0);
+        let (lo, hi) = xs.fold((f64::MAX, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
+        let (lo, hi) = if hi > 0.0 {
+            (lo / 3.0, hi * 3.0)
+        } else {
+            (0.1, 10.0)
+        };
+        // A row per mark, from the top in order of x, and the band's label in the bottom row:
+        // no two labels share a row.
+        let mut marks: Vec<&Mark> = self.marks.iter().collect();
+        marks.sort_by(|a, b| a.x.total_cmp(&b.x));
+        let rows = marks.len() as f64 + 1.0;
+        let mut chart = ChartBuilder::on(area)
+            .caption(self.title, ("sans-serif", TITLE))
+            .margin(16)
+            .margin_right(32)
+            .x_label_area_size(56)
+            .build_cartesian_2d((lo..hi).log_scale(), 0.0..rows)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .disable_y_mesh()
+            .disable_y_axis()
+            .x_desc(self.x_desc)
+            .x_label_formatter(&|x| format!("{x:.0e}"))
+            .label_style(text_font())
+            .axis_desc_style(text_font())
+            .draw()
+            .map_err(err)?;
+        if let Some(b) = self.band {
+            let c = PALETTE[0];
+            chart
+                .draw_series([Rectangle::new(
+                    [(b.lo, 0.0), (b.hi, rows)],
+                    c.mix(0.2).filled(),
+                )])
+                .map_err(err)?;
+            let style = text_font()
+                .color(&c)
+                .pos(Pos::new(HPos::Center, VPos::Center));
+            chart
+                .draw_series([Text::new(
+                    b.label.clone(),
+                    ((b.lo * b.hi).sqrt(), 0.5),
+                    style,
+                )])
+                .map_err(err)?;
+        }
+        for m in &marks {
+            chart
+                .draw_series(LineSeries::new(
+                    [(m.x, 0.0), (m.x, rows)],
+                    m.color.stroke_width(2),
+                ))
+                .map_err(err)?;
+        }
+        // Labels last, on white, so that no line runs through one; right of the line unless
+        // the label would leave the chart.
+        let (px, _) = chart.plotting_area().get_pixel_range();
+        let glyph = 8 * LabelledBitmap::scale(TEXT as f64);
+        for (i, m) in marks.iter().enumerate() {
+            let y = rows - 0.5 - i as f64;
+            let text = format!(" {} {:.3e} ", m.label, m.x);
+            let w = text.chars().count() as i32 * glyph;
+            let (x_px, y_px) = chart.backend_coord(&(m.x, y));
+            let right = x_px + w <= px.end;
+            let x0 = if right { x_px } else { x_px - w };
+            let root = chart.plotting_area().strip_coord_spec();
+            let base = root.get_base_pixel();
+            let (rx, ry) = (x0 - base.0, y_px - base.1);
+            root.draw(&Rectangle::new(
+                [(rx, ry - glyph), (rx + w, ry + glyph)],
+                WHITE.filled(),
+            ))
+            .map_err(err)?;
+            let style = text_font()
+                .color(&m.color)
+                .pos(Pos::new(HPos::Left, VPos::Center));
+            root.draw(&Text::new(text, (rx, ry), style)).map_err(err)?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes labelled values on a log axis to `path` (`.png` or `.svg`, [`MARKS_PLOT_SIZE`]): each
+/// mark a vertical line with its label and value on a row of its own, the band shaded.
+pub fn marks_plot(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    marks: &[Mark],
+    band: Option<&Band>,
+) -> io::Result<()> {
+    let chart = MarksChart {
+        title,
+        x_desc,
+        marks,
+        band,
+    };
+    render_sized(path, MARKS_PLOT_SIZE, &chart)
+}
+
 /// Every plot of a run directory, as PNG and SVG: `latency.<metric>.png|svg` for each metric
 /// with one curve per process (read from the `.hlog` files listed in the `*.latency.json`
-/// reports), and `flight.png|svg` if `truth.csv` is there. Returns the files written.
-pub fn run_plots(dir: &Path) -> io::Result<Vec<PathBuf>> {
+/// reports; the response and wake-up lateness charts with each loop's deadline), and
+/// `flight.png|svg` with `marks` if `truth.csv` is there. Returns the files written.
+pub fn run_plots(dir: &Path, marks: &[FlightMark]) -> io::Result<Vec<PathBuf>> {
     let rows = latency::read_run_histograms(dir)?;
-    let mut by_metric: BTreeMap<&str, Vec<(String, &Histogram<u64>)>> = BTreeMap::new();
-    for (process, loop_name, metric, h) in &rows {
-        let label = if process == loop_name {
-            process.clone()
+    let label = |process: &str, loop_name: &str| {
+        if process == loop_name {
+            process.to_string()
         } else {
             format!("{process}.{loop_name}")
-        };
-        by_metric.entry(metric).or_default().push((label, h));
+        }
+    };
+    let mut by_metric: BTreeMap<&str, Vec<(String, &Histogram<u64>)>> = BTreeMap::new();
+    for (process, loop_name, metric, h) in &rows {
+        by_metric
+            .entry(metric)
+            .or_default()
+            .push((label(process, loop_name), h));
     }
+    let deadlines: Vec<(String, f64)> = latency::read_deadlines(dir)?
+        .iter()
+        .map(|l| {
+            (
+                label(&l.process, &l.loop_name),
+                l.deadline_ns as f64 / 1000.0,
+            )
+        })
+        .collect();
     let mut out = Vec::new();
     for (metric, curves) in by_metric {
+        let (title, y_desc) = metric_words(metric);
+        let with_deadline = matches!(metric, "response" | "wakeup_lateness");
+        let plot = PercentilePlot {
+            title: &title,
+            y_desc: &y_desc,
+            curves: &curves,
+            deadlines: if with_deadline { &deadlines } else { &[] },
+        };
         for ext in ["png", "svg"] {
             let p = dir.join(format!("latency.{metric}.{ext}"));
-            percentile_plot(&p, metric, &curves)?;
+            plot.write(&p)?;
             out.push(p);
         }
     }
@@ -544,7 +914,7 @@ pub fn run_plots(dir: &Path) -> io::Result<Vec<PathBuf>> {
         let f = read_flight(&truth)?;
         for ext in ["png", "svg"] {
             let p = dir.join(format!("flight.{ext}"));
-            render_to(&p, &FlightChart(&f))?;
+            render_to(&p, &FlightChart { flight: &f, marks })?;
             out.push(p);
         }
     }
@@ -589,6 +959,49 @@ mod tests {
         assert_eq!(&png[1..4], b"PNG");
         let svg = std::fs::read_to_string(d.join("p.svg")).unwrap();
         assert!(svg.contains("iceoryx2") && svg.contains("99.9%"));
+        assert!(svg.contains("Latency (µs)") && !svg.contains("deadline"));
+        if std::env::var_os("UAV_KEEP_PLOTS").is_none() {
+            std::fs::remove_dir_all(&d).unwrap();
+        }
+    }
+
+    #[test]
+    fn the_bitmap_font_is_as_wide_as_plotters_lays_text_out() {
+        // the sizes the plots use: 8 px and 16 px glyphs, within a pixel of plotters' estimate
+        for (size, glyph) in [(TEXT, 8), (TITLE, 16)] {
+            assert_eq!(8 * LabelledBitmap::scale(size as f64), glyph);
+            assert!((NAIVE_CHAR_WIDTH * size as f64 - glyph as f64).abs() < 1.0);
+        }
+        assert_ne!(glyph('µ'), glyph('?'));
+        assert_ne!(glyph('°'), glyph('?'));
+    }
+
+    #[test]
+    fn a_marks_plot_labels_every_mark_once() {
+        let d = tmp("marks");
+        let marks: Vec<Mark> = [("eps*", 5e-4), ("configured eps", 0.1), ("boundary", 1.7)]
+            .iter()
+            .enumerate()
+            .map(|(i, (l, x))| Mark {
+                label: l.to_string(),
+                x: *x,
+                color: PALETTE[i],
+            })
+            .collect();
+        let band = Band {
+            label: "sampled window".into(),
+            lo: 1e-2,
+            hi: 1.6,
+        };
+        for f in ["m.png", "m.svg"] {
+            marks_plot(&d.join(f), "eps", "eps (log)", &marks, Some(&band)).unwrap();
+            assert!(nonempty(&d.join(f)), "{f}");
+        }
+        let svg = std::fs::read_to_string(d.join("m.svg")).unwrap();
+        for m in &marks {
+            assert_eq!(svg.matches(&format!(" {} ", m.label)).count(), 1, "{svg}");
+        }
+        assert!(svg.contains("sampled window"));
         if std::env::var_os("UAV_KEEP_PLOTS").is_none() {
             std::fs::remove_dir_all(&d).unwrap();
         }
@@ -622,7 +1035,11 @@ mod tests {
             ));
         }
         std::fs::write(d.join("truth.csv"), csv).unwrap();
-        let files = run_plots(&d).unwrap();
+        let kill = FlightMark {
+            t_s: 2.0,
+            label: "kill attitude".into(),
+        };
+        let files = run_plots(&d, &[kill]).unwrap();
         for f in [
             "latency.response.png",
             "latency.input_age_imu.svg",
@@ -633,6 +1050,22 @@ mod tests {
             assert!(nonempty(&d.join(f)), "{f}");
         }
         assert_eq!(read_flight(&d.join("truth.csv")).unwrap().t.len(), 500);
+        // in words, with units; the deadline on the response chart only; the kill on the flight
+        let svg = |f: &str| std::fs::read_to_string(d.join(f)).unwrap();
+        let response = svg("latency.response.svg");
+        assert!(
+            response.contains("Response time: release to publish"),
+            "{response}"
+        );
+        assert!(response.contains("Response time (µs)"));
+        assert!(response.contains("deadline attitude: 1000 µs"));
+        assert!(svg("latency.wakeup_lateness.svg").contains("deadline attitude"));
+        assert!(!svg("latency.execution.svg").contains("deadline"));
+        assert!(svg("latency.input_age_imu.svg").contains("Age of imu (µs)"));
+        // 200 samples: the top percentiles rest on fewer than 10
+        assert!(response.contains("pale: fewer than 10 samples above"));
+        let flight = svg("flight.svg");
+        assert!(flight.contains("kill attitude") && flight.contains("Simulated time (s)"));
         if std::env::var_os("UAV_KEEP_PLOTS").is_none() {
             std::fs::remove_dir_all(&d).unwrap();
         }

@@ -704,54 +704,39 @@ pub fn to_text(c: &Certificate) -> String {
 /// The plot: eps on a log axis with every boundary as a vertical line and
 /// the sampled window as a band.
 pub fn plot(c: &Certificate, path: &Path) -> Result<(), CommandError> {
-    use plotters::prelude::*;
-    let fail = |e: String| CommandError::Failed(format!("cannot draw {}: {e}", path.display()));
-    let mut marks: Vec<(String, f64, RGBColor)> = vec![
-        ("eps*".into(), c.eps_star, RGBColor(140, 86, 75)),
-        (
-            "eps* (40) corrected".into(),
-            c.eps_star_corrected,
-            RGBColor(227, 119, 194),
-        ),
-        ("configured eps".into(), c.eps, RGBColor(0, 0, 0)),
+    use uav_report::plots::{Band, Mark, marks_plot};
+    let mark = |label: &str, x: f64, (r, g, b): (u8, u8, u8)| Mark {
+        label: label.to_string(),
+        x,
+        color: plotters::style::RGBColor(r, g, b),
+    };
+    let mut marks = vec![
+        mark("eps*", c.eps_star, (140, 86, 75)),
+        mark("eps* (40) corrected", c.eps_star_corrected, (227, 119, 194)),
+        mark("configured eps", c.eps, (0, 0, 0)),
     ];
     if let Some(b) = c.continuous_boundary_eps {
-        marks.push(("continuous boundary".into(), b, RGBColor(214, 39, 40)));
+        marks.push(mark("continuous boundary", b, (214, 39, 40)));
     }
     if let Some(b) = c.empirical.1 {
-        marks.push(("empirical boundary".into(), b, RGBColor(44, 160, 44)));
+        marks.push(mark("empirical boundary", b, (44, 160, 44)));
     }
     if let Some(b) = c.empirical.0 {
-        marks.push(("empirical lower end".into(), b, RGBColor(44, 160, 44)));
+        marks.push(mark("empirical lower end", b, (44, 160, 44)));
     }
-    let lo = marks.iter().map(|m| m.1).fold(f64::INFINITY, f64::min) / 3.0;
-    let hi = marks.iter().map(|m| m.1).fold(0.0, f64::max) * 3.0;
-    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(d).map_err(io_context(format!("cannot create {}", d.display())))?;
-    }
-    let size = (900, 420);
-    if path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("svg"))
-    {
-        draw_chart(
-            SVGBackend::new(path, size).into_drawing_area(),
-            c,
-            &marks,
-            lo,
-            hi,
-        )
-        .map_err(fail)
-    } else {
-        draw_chart(
-            uav_report::plots::LabelledBitmap::new(path, size).into_drawing_area(),
-            c,
-            &marks,
-            lo,
-            hi,
-        )
-        .map_err(fail)
-    }
+    let band = c.sampled_window.map(|w| Band {
+        label: "sampled window (with delays)".into(),
+        lo: w.lo,
+        hi: w.hi,
+    });
+    marks_plot(
+        path,
+        "eps: certificate, boundaries, sampled window",
+        "eps (log scale)",
+        &marks,
+        band.as_ref(),
+    )
+    .map_err(io_context(format!("cannot draw {}", path.display())))
 }
 
 /// `uav-stack certify`: the report as text or JSON (and the plot).
@@ -766,79 +751,4 @@ pub fn run(args: &CertifyArgs) -> Result<String, CommandError> {
     } else {
         to_text(&c)
     })
-}
-
-fn draw_chart<DB: plotters::prelude::DrawingBackend>(
-    area: plotters::prelude::DrawingArea<DB, plotters::coord::Shift>,
-    c: &Certificate,
-    marks: &[(String, f64, plotters::prelude::RGBColor)],
-    lo: f64,
-    hi: f64,
-) -> Result<(), String> {
-    use plotters::prelude::*;
-    use plotters::style::text_anchor::{HPos, Pos, VPos};
-    area.fill(&WHITE).map_err(|e| e.to_string())?;
-    let mut chart = ChartBuilder::on(&area)
-        .caption(
-            "eps: certificate, boundaries and the sampled window",
-            ("sans-serif", 18),
-        )
-        .margin(15)
-        .x_label_area_size(40)
-        .build_cartesian_2d((lo..hi).log_scale(), 0.0..(marks.len() as f64 + 1.0))
-        .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .disable_y_mesh()
-        .disable_y_axis()
-        .x_desc("eps (log)")
-        .x_label_formatter(&|x| format!("{x:.0e}"))
-        .draw()
-        .map_err(|e| e.to_string())?;
-    if let Some(w) = c.sampled_window {
-        chart
-            .draw_series(std::iter::once(Rectangle::new(
-                [(w.lo, 0.0), (w.hi, marks.len() as f64 + 1.0)],
-                RGBColor(31, 119, 180).mix(0.2).filled(),
-            )))
-            .map_err(|e| e.to_string())?
-            .label("sampled window (with delays)")
-            .legend(|(x, y)| {
-                Rectangle::new(
-                    [(x, y - 5), (x + 15, y + 5)],
-                    RGBColor(31, 119, 180).mix(0.4).filled(),
-                )
-            });
-    }
-    for (i, (name, x, color)) in marks.iter().enumerate() {
-        let y = i as f64 + 1.0;
-        chart
-            .draw_series(LineSeries::new(
-                [(*x, 0.0), (*x, marks.len() as f64 + 1.0)],
-                color.stroke_width(2),
-            ))
-            .map_err(|e| e.to_string())?;
-        chart
-            .draw_series(std::iter::once(Text::new(
-                format!(" {name} {x:.3e} "),
-                (*x, y),
-                ("sans-serif", 13).into_font().color(color).pos(Pos::new(
-                    if *x > (lo * hi).sqrt() {
-                        HPos::Right
-                    } else {
-                        HPos::Left
-                    },
-                    VPos::Center,
-                )),
-            )))
-            .map_err(|e| e.to_string())?;
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| e.to_string())?;
-    area.present().map_err(|e| e.to_string())
 }

@@ -787,8 +787,9 @@ fn write_report(
     let mut text = std::fs::read_to_string(&md).unwrap_or_default();
     text.push_str(&summary::instances_markdown(&summary.processes));
     std::fs::write(&md, text).map_err(io_context(format!("cannot write {}", md.display())))?;
+    let marks = flight_marks(&summary.faults, &summary.freezes, &truth, t0_ns);
     let mut plots =
-        uav_report::plots::run_plots(dir).map_err(io_context("cannot draw the plots"))?;
+        uav_report::plots::run_plots(dir, &marks).map_err(io_context("cannot draw the plots"))?;
     plots.extend(deviation_plots);
     summary.plots = plots
         .iter()
@@ -836,6 +837,45 @@ fn write_deviation(
         out.push(p);
     }
     Ok(out)
+}
+
+/// The faults marked on `flight.png`: each kill, exit or watchdog kill at its simulated time,
+/// and each freeze at the simulated time of the last truth row sampled before it.
+fn flight_marks(
+    faults: &[run_files::FaultReport],
+    freezes: &[run_files::Freeze],
+    truth: &[TruthRow],
+    t0_ns: u64,
+) -> Vec<uav_report::plots::FlightMark> {
+    use run_files::FaultKind;
+    use uav_report::plots::FlightMark;
+    let mut marks: Vec<FlightMark> = faults
+        .iter()
+        .filter(|f| f.kill_sim_s.is_finite())
+        .map(|f| {
+            let what = match (f.kind, f.external) {
+                (FaultKind::Signal, false) => "kill",
+                (FaultKind::Signal, true) => "killed",
+                (FaultKind::Exit, _) => "exit",
+                (FaultKind::Hang, _) => "hang",
+            };
+            FlightMark {
+                t_s: f.kill_sim_s,
+                label: format!("{what} {}", f.process),
+            }
+        })
+        .collect();
+    for f in freezes {
+        let at_ns = t0_ns + (f.at_s * 1e9) as u64;
+        if let Some(row) = truth.iter().rev().find(|r| r.sample_ns <= at_ns) {
+            marks.push(FlightMark {
+                t_s: row.t_s,
+                label: format!("freeze {}", f.process),
+            });
+        }
+    }
+    marks.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    marks
 }
 
 /// The monitoring loop: sends the scheduled kills, sees processes exit,
