@@ -150,6 +150,14 @@ fn hgrm_files_parse_in_four_columns_agree_with_the_v2_logs_and_merging_is_exact(
             assert!(cols.iter().take(3).all(|c| c.parse::<f64>().is_ok()), "{l}");
         }
         let hgrm = parse_hgrm(&text).unwrap();
+        // the unit, in the footer: every line that is not a row is blank, the header or `#`
+        assert_eq!((hgrm.unit.as_str(), hgrm.unit_ratio), ("us", 1000.0));
+        assert!(
+            text.lines()
+                .filter(|l| !data.contains(l) && !l.trim().is_empty())
+                .all(|l| l.starts_with('#') || l.contains("1/(1-Percentile)")),
+            "{text}"
+        );
         let hlog =
             from_interval_log(&std::fs::read_to_string(path.with_extension("hlog")).unwrap())
                 .unwrap();
@@ -217,6 +225,25 @@ fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
     let r = s.process("attitude").unwrap().releases.unwrap();
     assert_eq!(r.ran + r.skipped, r.due, "{r:?}");
     assert_eq!(r.skipped, skipped, "{r:?}");
+    // latency.md: the loop's one miss line is these counts, over its releases (cycles that ran
+    // plus releases skipped); the metric rows have no misses column.
+    let md = std::fs::read_to_string(run.path("out").join("latency.md")).unwrap();
+    let releases = lp.cycles + skipped;
+    let line = format!(
+        "| attitude | attitude | {:.1} | {misses} / {releases} | {:.3} | {} |",
+        lp.deadline_ns as f64 / 1000.0,
+        100.0 * misses as f64 / releases as f64,
+        lp.longest_miss_run
+    );
+    assert_eq!(md.lines().filter(|l| *l == line).count(), 1, "{line}\n{md}");
+    assert!(
+        misses >= overruns + skipped,
+        "misses {misses}: at least the {overruns} late responses and the {skipped} skipped releases"
+    );
+    for l in md.lines().filter(|l| l.starts_with("| all | * |")) {
+        // process, loop, metric, n, five percentiles, max
+        assert_eq!(l.matches('|').count(), 11, "{l}");
+    }
     // Corrected for coordinated omission: the back-filled responses reach past two periods.
     assert!(s.latency.metric("attitude", "response").unwrap().p.max_ns >= 2_500_000);
     // The other loops were not asked to overrun.
@@ -343,6 +370,13 @@ fn summary_json_has_every_key_the_readme_documents() {
             "longest_miss_run",
         ] {
             assert!(m[key].is_u64(), "latency.{process}.{metric}.{key}: {m:#}");
+        }
+        for key in ["p50", "p90", "p99", "p99_9", "p99_99"] {
+            let above = &m["samples_above"][key];
+            assert!(
+                above.is_u64(),
+                "latency.{process}.{metric}.samples_above: {m:#}"
+            );
         }
     }
     for key in ["eps", "position_trigger", "attitude_trigger"] {
