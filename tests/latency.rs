@@ -356,3 +356,86 @@ fn summary_json_has_every_key_the_readme_documents() {
         s["plots"]
     );
 }
+
+/// The numbers of a process's end line (`Driver::end_line`), by the word after each.
+#[derive(Debug, PartialEq)]
+struct EndLine {
+    configured_hz: u64,
+    cycles: u64,
+    skipped: u64,
+    misses: u64,
+    releases: u64,
+}
+
+/// The end line of `name` in `stderr`: each field present, the numbers read.
+fn end_line(stderr: &str, name: &str) -> EndLine {
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with(&format!("{name}: ")) && l.contains("Hz configured"))
+        .unwrap_or_else(|| panic!("no end line of {name} in:\n{stderr}"));
+    let words: Vec<&str> = line
+        .split([' ', ',', ';', '(', ')'])
+        .filter(|w| !w.is_empty())
+        .collect();
+    let before = |label: &str| -> u64 {
+        let i = words
+            .iter()
+            .position(|w| *w == label)
+            .unwrap_or_else(|| panic!("no `{label}` in {line}"));
+        words[i - 1]
+            .parse()
+            .unwrap_or_else(|e| panic!("`{}` before `{label}` in {line}: {e}", words[i - 1]))
+    };
+    for field in ["Hz measured", "deadline misses of", "deadline", "us"] {
+        assert!(line.contains(field), "no `{field}` in {line}");
+    }
+    EndLine {
+        configured_hz: before("Hz"),
+        cycles: before("cycles"),
+        skipped: before("skipped"),
+        misses: before("deadline"),
+        releases: {
+            let i = words.iter().position(|w| *w == "of").expect("misses of");
+            words[i + 1].parse().unwrap()
+        },
+    }
+}
+
+#[test]
+fn a_process_run_by_hand_prints_its_rates_cycles_skipped_releases_and_misses_with_or_without_out() {
+    let _lock = realtime_lock();
+    let run = Run::new("hand");
+    // Every 200th physics step busy-waits 600 us, over the 250 us deadline: misses to count.
+    let cfg = run.config(
+        "hand.toml",
+        "[testing]\noverrun_loop = \"plant\"\noverrun_us = 600\noverrun_every = 200\n",
+    );
+    let plant = |out: Option<&std::path::Path>| {
+        let mut cmd = std::process::Command::new(bin_dir().join("uav-plant"));
+        cmd.args(["--run-id", &run.id, "--duration", "1", "--config"])
+            .arg(&cfg);
+        if let Some(dir) = out {
+            cmd.arg("--out").arg(dir);
+        }
+        let out = run_bounded(&mut cmd, Duration::from_secs(30));
+        assert_success(&out, "uav-plant by hand");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    // Without --out: the line alone, with the configured rate.
+    let line = end_line(&plant(None), "plant");
+    assert_eq!(line.configured_hz, 4000, "{line:?}");
+    assert!(line.cycles > 0 && line.misses > 0, "{line:?}");
+    // With --out: the same line, and it says what the files say.
+    let dir = run.path("hand-out");
+    let line = end_line(&plant(Some(&dir)), "plant");
+    let text = std::fs::read_to_string(dir.join("plant.stats.json")).unwrap();
+    let stats: run_files::ProcessStats = serde_json::from_str(&text).unwrap();
+    assert!(stats.complete, "{stats:?}");
+    assert_eq!(line.cycles, stats.counts.cycles, "{line:?} {stats:?}");
+    assert_eq!(line.skipped, stats.counts.skipped_releases, "{line:?}");
+    let report = uav_report::latency::read_process_report(&dir, "plant").unwrap();
+    let lp = &report.loops[0];
+    assert_eq!(line.misses, lp.misses, "{line:?} {lp:?}");
+    assert_eq!(line.releases, lp.cycles + lp.skipped, "{line:?} {lp:?}");
+    assert!(line.misses > 0 && line.misses <= line.releases, "{line:?}");
+}

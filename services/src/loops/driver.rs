@@ -177,7 +177,9 @@ pub struct Driver {
     pub stats: ProcessStats,
     pub overrun: Overrun,
     pub events: Events,
-    /// Where the statistics and latency files go (none: printed).
+    /// The configured rate of the loop (Hz; the physics rate for the plant), for the end line.
+    pub rate_hz: u32,
+    /// Where the statistics and latency files go (none: only the end line is printed).
     pub out: Option<PathBuf>,
 }
 
@@ -201,14 +203,15 @@ impl Driver {
             stats: ProcessStats::new(s),
             overrun: Overrun::new(&s.config, s.name),
             events,
+            rate_hz: s.config.rate_hz(s.name),
             out,
         }
     }
 
     /// Runs `process` until a stop is requested or it ends, its statistics and latency files
     /// kept up to date every second ([`TimingFiles`]) if there is an output directory; then
-    /// writes their last figures, whatever ended the loop, and returns how it ended. Without an
-    /// output directory, prints the cycle count and rate.
+    /// writes their last figures, whatever ended the loop, prints its [`Driver::end_line`] and
+    /// returns how it ended.
     pub fn run(mut self, process: &mut impl Process) -> Result<(), CommandError> {
         let name = self.stats.name.clone();
         let files_error = |e| {
@@ -229,16 +232,35 @@ impl Driver {
         for (input, n) in rejected.iter().flatten() {
             self.stats.rejected.insert(input.to_string(), *n);
         }
-        match files {
-            Some(f) => f
-                .finish(&mut self.timer, self.stats.counts, rejected)
-                .map_err(files_error)?,
-            None => {
-                let c = self.stats.counts;
-                eprintln!("{name}: {} cycles at {:.2} Hz", c.cycles, c.rate_hz());
-            }
+        if let Some(f) = files {
+            f.finish(&mut self.timer, self.stats.counts, rejected)
+                .map_err(files_error)?;
         }
+        eprintln!("{}", self.end_line());
         ended.map_err(|e| e.in_process(&name))
+    }
+
+    /// What the loop did, in one line: rates, cycles, skipped releases and deadline misses of
+    /// the releases (every cycle the timer saw, plus the skipped ones), against the deadline.
+    pub fn end_line(&self) -> String {
+        let (c, t) = (self.stats.counts, &self.timer);
+        let releases = t.cycles() + t.skipped();
+        let share = if releases > 0 {
+            100.0 * t.misses() as f64 / releases as f64
+        } else {
+            0.0
+        };
+        format!(
+            "{}: {} Hz configured, {:.2} Hz measured; {} cycles, {} skipped releases, \
+             {} deadline misses of {releases} releases ({share:.2} %, deadline {} us)",
+            self.stats.name,
+            self.rate_hz,
+            c.rate_hz(),
+            c.cycles,
+            c.skipped_releases,
+            t.misses(),
+            t.deadline_ns() as f64 / 1e3,
+        )
     }
 
     fn run_loop(
@@ -421,6 +443,7 @@ mod tests {
             }),
             overrun: Overrun::new(&Config::default(), "fake"),
             events: Events::new(ipc, event::SOURCE_ATTITUDE).unwrap(),
+            rate_hz: 1000,
             out: Some(out.to_path_buf()),
         }
     }
