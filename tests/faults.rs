@@ -236,6 +236,42 @@ fn killing_each_process_mid_flight_is_detected_failsafed_restarted_and_recovered
         .filter(|r| r[kind] == "failsafe_entered" || r[kind] == "fallback_applied")
         .collect();
     assert!(failsafes.len() >= 2, "failsafe events: {failsafes:?}");
+    // The killed plant's IMU went stale at the attitude loop (reported: a kill says nothing,
+    // unlike the end of the flight, after which nothing stale is reported).
+    let wall_ns = |r: &Vec<String>| r[events.col("wall_ns")].parse::<u64>().unwrap();
+    let first_ns = |what: &str, about: &str| {
+        let row = events
+            .rows
+            .iter()
+            .find(|r| r[kind] == what && r[subject] == about);
+        wall_ns(row.unwrap_or_else(|| panic!("no {what} about {about}")))
+    };
+    let (plant_killed_ns, ended_ns) = (
+        first_ns("kill_sent", "plant"),
+        first_ns("flight_ended", "plant"),
+    );
+    let stale: Vec<(&str, &str, u64)> = events
+        .rows
+        .iter()
+        .filter(|r| r[kind] == "input_stale")
+        .map(|r| {
+            (
+                r[events.col("source")].as_str(),
+                r[subject].as_str(),
+                wall_ns(r),
+            )
+        })
+        .collect();
+    assert!(
+        stale.iter().any(
+            |&(source, input, at)| (source, input) == ("attitude", "imu") && at > plant_killed_ns
+        ),
+        "no stale IMU after the plant's kill: {stale:?}"
+    );
+    assert!(
+        stale.iter().all(|&(_, _, at)| at < ended_ns),
+        "a stale input reported after the end of the flight: {stale:?}"
+    );
     // The restarted plant resumed its saved state.
     assert!(
         events

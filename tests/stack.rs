@@ -201,7 +201,36 @@ fn real_time_run_converges_with_three_processes_and_accounts_for_every_release()
     assert_eq!(rec.truth_rows, process(&s, "plant").published);
     assert_eq!(rec.actuator_rows, process(&s, "attitude").published);
     assert_eq!(rec.setpoint_rows, process(&s, "position").published);
+    assert_the_end_is_no_fault(&run, n);
     run.assert_nothing_left();
+}
+
+/// A flight flown to its end `last_tick`: the plant said so (`flight_ended` at its last tick),
+/// and the end left no input stale (the plant stops first, and its consumers take that for the
+/// end). A noisy host may stall a producer past its consumer's timeout mid-flight: such an
+/// input comes back, so every `input_stale` is followed by its `input_back`.
+fn assert_the_end_is_no_fault(run: &Run, last_tick: u64) {
+    let events =
+        run_files::EventRow::read_all(&run.out("events.csv")).unwrap_or_else(|e| panic!("{e}"));
+    let ended: Vec<_> = events.iter().filter(|e| e.kind == "flight_ended").collect();
+    assert_eq!(ended.len(), 1, "{events:?}");
+    assert_eq!(
+        (ended[0].source.as_str(), ended[0].tick),
+        ("plant", last_tick)
+    );
+    let mut stale = std::collections::BTreeMap::new();
+    for e in &events {
+        let input = (e.source.as_str(), e.subject.as_str());
+        match e.kind.as_str() {
+            "input_stale" => assert!(stale.insert(input, e).is_none(), "stale twice: {e:?}"),
+            "input_back" => assert!(stale.remove(&input).is_some(), "back unstale: {e:?}"),
+            _ => {}
+        }
+    }
+    assert!(
+        stale.is_empty(),
+        "inputs left stale by a normal end: {stale:?}"
+    );
 }
 
 #[test]
@@ -246,6 +275,8 @@ fn both_triggers_fly() {
             assert_one_output_per_sample(&actuator, imu, "actuator");
             assert_one_output_per_sample(&setpoint, position, "setpoint");
         }
+        let rates = run.effective_config().rates();
+        assert_the_end_is_no_fault(&run, u64::from(rates.physics_hz) * 10);
         run.assert_nothing_left();
     }
 }

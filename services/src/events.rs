@@ -12,14 +12,19 @@ use uav_math::sim::Rates;
 use uav_msgs::{Event, EventTopic, event};
 use uav_report::run_files::FailsafeStage;
 use uav_runtime::clock::now_ns;
-use uav_runtime::ipc::{Ipc, IpcError, Publisher, Wakeup};
+use uav_runtime::ipc::{Ipc, IpcError, Publisher, Subscriber, Wakeup};
 
 use crate::loops::freshness::Transition;
+use crate::loops::process::ns_to_ms;
 
 pub struct Events {
     source: u32,
     publisher: Publisher<EventTopic>,
     failed: u64,
+    /// A controller's view of the events topic, for the end of the flight (see
+    /// [`Events::quiet_after_the_flight`]).
+    flight_end: Option<Subscriber<EventTopic>>,
+    flight_over: bool,
 }
 
 impl Events {
@@ -28,7 +33,34 @@ impl Events {
             source,
             publisher: ipc.publisher::<EventTopic>(Wakeup::Silent)?,
             failed: 0,
+            flight_end: None,
+            flight_over: false,
         })
+    }
+
+    /// A controller's events: once the plant has said the flight is over (`flight_ended`, or
+    /// its `diverged` or `crashed`), a change of freshness is the end of the flight, not a
+    /// fault, and is not reported. So a normal end (the plant stops first, and the attitude
+    /// loop's IMU goes stale before the supervisor stops it) writes no `input_stale`, and a
+    /// killed plant, which says nothing, still does. The topic is read only when a change
+    /// is to be reported.
+    pub fn quiet_after_the_flight(mut self, ipc: &Ipc) -> Result<Self, IpcError> {
+        self.flight_end = Some(ipc.subscriber::<EventTopic>()?);
+        Ok(self)
+    }
+
+    /// Whether the plant has said the flight is over (reads what arrived since the last call).
+    fn flight_is_over(&mut self) -> bool {
+        if let Some(sub) = &mut self.flight_end {
+            while let Ok(Some(e)) = sub.next() {
+                let ends = matches!(
+                    e.kind,
+                    event::FLIGHT_ENDED | event::DIVERGED | event::CRASHED
+                );
+                self.flight_over |= ends && e.source == event::SOURCE_PLANT;
+            }
+        }
+        self.flight_over
     }
 
     /// Stamps the process's `--instance` in every event's header.
@@ -69,11 +101,14 @@ impl Events {
         }
     }
 
-    /// Reports a freshness change of input `subject` (ages in ms).
+    /// Reports a freshness change of input `subject` (ages in ms), unless the flight is over.
     pub fn transition(&mut self, t: Option<Transition>, subject: u32, tick: u64) {
+        if t.is_some() && self.flight_is_over() {
+            return;
+        }
         match t {
             Some(Transition::BecameStale { age_ns }) => {
-                self.emit(event::INPUT_STALE, subject, age_ns as f64 * 1e-6, tick)
+                self.emit(event::INPUT_STALE, subject, ns_to_ms(age_ns), tick)
             }
             Some(Transition::CameBack) => self.emit(event::INPUT_BACK, subject, 0.0, tick),
             None => {}
@@ -152,6 +187,44 @@ pub fn failsafe_stages(events: &[Event], rates: &Rates) -> Vec<FailsafeStage> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_controller_reports_stale_inputs_until_the_plant_says_the_flight_ended() {
+        let run = format!("ev{}", std::process::id() % 100_000);
+        uav_runtime::ipc::teardown(&run);
+        let ipc = Ipc::new(&run, "events-test").unwrap();
+        let mut log = ipc.subscriber::<EventTopic>().unwrap();
+        let mut attitude = Events::new(&ipc, event::SOURCE_ATTITUDE)
+            .unwrap()
+            .quiet_after_the_flight(&ipc)
+            .unwrap();
+        let mut plant = Events::new(&ipc, event::SOURCE_PLANT).unwrap();
+        let mut position = Events::new(&ipc, event::SOURCE_POSITION).unwrap();
+        let stale = Some(Transition::BecameStale { age_ns: 5_023_000 });
+        // What the attitude loop reported (the order across publishers is iceoryx2's).
+        let reported = |log: &mut Subscriber<EventTopic>| {
+            std::iter::from_fn(|| log.next().unwrap())
+                .filter(|e| e.source == event::SOURCE_ATTITUDE)
+                .map(|e| (event::name(e.kind), e.value, e.header.tick))
+                .collect::<Vec<_>>()
+        };
+        // A stale input mid-flight (a killed plant says nothing): reported, its age in ms.
+        attitude.transition(stale, event::INPUT_IMU, 7);
+        attitude.transition(Some(Transition::CameBack), event::INPUT_IMU, 8);
+        assert_eq!(
+            reported(&mut log),
+            [("input_stale", 5.023, 7), ("input_back", 0.0, 8)]
+        );
+        // Another process's end is not the flight's; the plant's is: nothing after it.
+        position.emit(event::FLIGHT_ENDED, event::SOURCE_POSITION, 15.0, 9);
+        attitude.transition(stale, event::INPUT_IMU, 9);
+        plant.emit(event::FLIGHT_ENDED, event::SOURCE_PLANT, 15.0, 60_000);
+        attitude.transition(Some(Transition::CameBack), event::INPUT_IMU, 10);
+        attitude.transition(stale, event::INPUT_IMU, 60_000);
+        assert_eq!(reported(&mut log), [("input_stale", 5.023, 9)]);
+        drop((log, attitude, plant, position, ipc));
+        uav_runtime::ipc::teardown(&run);
+    }
 
     #[test]
     fn a_divergence_survives_the_trip_through_an_event() {

@@ -199,6 +199,11 @@ pub mod event {
     /// The plant cut its actuators (`plant.actuator_loss = "cut"`): zero thrust and torque;
     /// the value is the age of the last command (ms).
     pub const ACTUATORS_CUT: u32 = 22;
+    /// The plant has flown the last tick of its `--duration`: the flight is over, and the
+    /// inputs the plant fed go stale because it ended, not because it failed (the consumers
+    /// report no stale input after it). The tick is the last one flown, the value its
+    /// simulated time (s).
+    pub const FLIGHT_ENDED: u32 = 23;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -240,6 +245,7 @@ pub mod event {
             DESCENT => "descent",
             MOTORS_OFF => "motors_off",
             ACTUATORS_CUT => "actuators_cut",
+            FLIGHT_ENDED => "flight_ended",
             _ => "unknown",
         }
     }

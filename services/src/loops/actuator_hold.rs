@@ -139,7 +139,7 @@ impl ActuatorIn {
         }
         if changes.cut {
             let age_ms = match fresh {
-                Freshness::Stale { age_ns, .. } => age_ns as f64 * 1e-6,
+                Freshness::Stale { age_ns, .. } => crate::loops::process::ns_to_ms(age_ns),
                 _ => 0.0,
             };
             events.emit(event::ACTUATORS_CUT, subject, age_ms, tick);

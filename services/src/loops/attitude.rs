@@ -216,7 +216,9 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
     let timeout = |ms| realtime.then(|| ms_to_ns(ms));
-    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?.of_instance(s.instance);
+    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?
+        .of_instance(s.instance)
+        .quiet_after_the_flight(&s.ipc)?;
     events.emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0);
     let wakeup = if realtime {
         Wakeup::Silent

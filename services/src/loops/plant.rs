@@ -47,7 +47,7 @@ use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
-use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
+use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, ns_to_ms, start};
 use crate::loops::timing_files::Rejected;
 use crate::loops::validate::{self, Limits, Rules};
 
@@ -198,7 +198,7 @@ impl PlantLoop {
         self.offset = Some(offset);
         if let Some(p) = self.resume.take() {
             // How long the world stood still.
-            let down_ms = now_ns().saturating_sub(p.saved_ns) as f64 * 1e-6;
+            let down_ms = ns_to_ms(now_ns().saturating_sub(p.saved_ns));
             let source = event::SOURCE_PLANT;
             io.events
                 .emit(event::RESUMED_FROM_SAVED, source, down_ms, self.tick);
@@ -210,6 +210,20 @@ impl PlantLoop {
     fn more(&self) -> bool {
         self.last_tick.is_none_or(|last| self.tick <= last)
     }
+
+    /// Whether the flight goes on; at its end the plant says so (`flight_ended`), so that the
+    /// controllers take their inputs going stale for the end they are.
+    fn goes_on(&self, io: &mut Io) -> bool {
+        let more = self.more();
+        if !more {
+            // The last tick flown, and its simulated time.
+            let last = self.tick.saturating_sub(1);
+            let t_s = self.rates.tick_time_s(last);
+            io.events
+                .emit(event::FLIGHT_ENDED, event::SOURCE_PLANT, t_s, last);
+        }
+        more
+    }
 }
 
 impl Process for PlantLoop {
@@ -220,7 +234,7 @@ impl Process for PlantLoop {
             return Ok(true); // not yet on the plant's phase
         };
         let caught_up = self.catch_up(io, offset, release.index)?;
-        if !self.more() {
+        if !self.goes_on(io) {
             // A stall spanned the end of the flight: it ended while catching up.
             io.cycle_done(now_ns(), caught_up);
             return Ok(false);
@@ -231,7 +245,7 @@ impl Process for PlantLoop {
         let rows = caught_up + self.log_and_step(io, release.release_ns)?;
         io.overrun();
         io.cycle_done(now_ns(), rows);
-        Ok(self.more())
+        Ok(self.goes_on(io))
     }
 
     fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
@@ -259,7 +273,7 @@ impl Process for PlantLoop {
         let rows = self.log_and_step(io, now)?;
         io.overrun();
         io.cycle_done(now_ns(), rows);
-        Ok(self.more())
+        Ok(self.goes_on(io))
     }
 
     fn rejected(&self) -> Rejected {

@@ -27,7 +27,7 @@ use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::lockstep_wait::wait_for;
 use crate::loops::messages;
-use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
+use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, ns_to_ms, start};
 use crate::loops::timing_files::Rejected;
 use crate::loops::validate::{self, Rules};
 
@@ -57,7 +57,7 @@ impl PositionLoop {
     /// Returns their age in ms if it did.
     fn resume(&mut self, now: u64) -> Option<f64> {
         let saved = self.store.as_ref()?.read();
-        let age_ms = now.saturating_sub(saved.sample_ns) as f64 * 1e-6;
+        let age_ms = ns_to_ms(now.saturating_sub(saved.sample_ns));
         if saved.valid != 1 || age_ms > self.config.position.resume_max_age_ms {
             return None;
         }
@@ -170,7 +170,9 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let cfg = s.config.clone();
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?.of_instance(s.instance);
+    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?
+        .of_instance(s.instance)
+        .quiet_after_the_flight(&s.ipc)?;
     let timeout = realtime.then(|| ms_to_ns(cfg.position.camera_timeout_ms));
     let period_ns = 1_000_000_000 / u64::from(rates.position_hz);
     let first_release_ns = s.t0_ns + cfg.position.phase_us * 1000;

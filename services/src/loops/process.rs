@@ -181,6 +181,12 @@ pub fn ms_to_ns(ms: f64) -> u64 {
     (ms * 1e6).round() as u64
 }
 
+/// Nanoseconds as milliseconds, for an event's value: a division, correctly rounded, so that
+/// 5 023 000 ns is 5.023 in `events.csv` (`* 1e-6` would write 5.0230000000000005).
+pub fn ns_to_ms(ns: u64) -> f64 {
+    ns as f64 / 1e6
+}
+
 /// The `[testing]` overrun of a loop: busy-waits inside every `every`-th
 /// cycle so that the cycle misses its deadline (and, when long enough, the
 /// next releases are skipped).

@@ -188,9 +188,10 @@ impl SetpointGuard {
                 };
             }
             Freshness::Fresh(sp) => (sp.header, None),
-            Freshness::Stale { last, age_ns } => {
-                (last.header, self.advance(t_s, age_ns as f64 * 1e-6))
-            }
+            Freshness::Stale { last, age_ns } => (
+                last.header,
+                self.advance(t_s, crate::loops::process::ns_to_ms(age_ns)),
+            ),
             // No setpoint yet (the position loop not up, or the first camera sample lost):
             // the level hold, no stage.
             Freshness::Missing => (uav_msgs::Header::default(), None),

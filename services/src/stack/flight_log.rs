@@ -109,10 +109,20 @@ pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
     push_int(out, m.setpoint_failsafe);
 }
 
-/// An `events.csv` row.
+/// An `events.csv` row, for a person as much as for a reader: `t` in seconds since the time
+/// origin with nine decimals (exact: formatted from the integer nanoseconds), the value as
+/// [`push_value`] writes it.
 pub fn format_event(out: &mut String, m: &Event, t0_ns: u64) {
     out.clear();
-    push(out, (m.header.sample_ns as f64 - t0_ns as f64) * 1e-9);
+    let since = i128::from(m.header.sample_ns) - i128::from(t0_ns);
+    let sign = if since < 0 { "-" } else { "" };
+    let ns = since.unsigned_abs();
+    let _ = write!(
+        out,
+        "{sign}{}.{:09}",
+        ns / 1_000_000_000,
+        ns % 1_000_000_000
+    );
     push_int(out, m.header.sample_ns);
     push_int(out, m.header.tick);
     let _ = write!(
@@ -122,14 +132,26 @@ pub fn format_event(out: &mut String, m: &Event, t0_ns: u64) {
         event::name(m.kind),
         event::party(m.subject)
     );
-    push(out, m.value);
+    out.push(',');
+    push_value(out, m.value);
+}
+
+/// An event's value in plain decimals, shortest round-trip (a pid or a count reads `29422`,
+/// an age `5.023`; read back, the same bits); only a magnitude no person reads in decimals (a
+/// diverged state's `1e308`, below 1e-6) and non-finite values keep Rust's `e` form.
+fn push_value(out: &mut String, v: f64) {
+    let _ = if v == 0.0 || (v.is_finite() && (1e-6..1e15).contains(&v.abs())) {
+        write!(out, "{v}")
+    } else {
+        write!(out, "{v:e}")
+    };
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use uav_msgs::Header;
-    use uav_report::run_files::{ActuatorRow, TruthRow};
+    use uav_report::run_files::{ActuatorRow, EventRow, TruthRow};
 
     fn rates() -> Rates {
         Rates {
@@ -201,5 +223,68 @@ mod tests {
             ),
             (10.1, act.torque_nm, 3920, true)
         );
+    }
+
+    #[test]
+    fn event_rows_read_in_plain_decimals_and_back_to_the_same_values() {
+        let t0_ns = 10_000_000_000;
+        let event = |sample_ns, kind, value| Event {
+            header: Header {
+                sample_ns,
+                tick: 24_016,
+                ..Header::default()
+            },
+            kind,
+            source: event::SOURCE_SUPERVISOR,
+            subject: event::SOURCE_PLANT,
+            value,
+            ..Event::default()
+        };
+        let mut row = String::new();
+        let mut rows = Vec::new();
+        for (sample_ns, kind, value, text) in [
+            (
+                16_004_065_281,
+                event::KILL_SENT,
+                29422.0,
+                "6.004065281,16004065281,24016,supervisor,kill_sent,plant,29422",
+            ),
+            (
+                16_009_000_001,
+                event::PROCESS_EXITED,
+                -9.0,
+                "6.009000001,16009000001,24016,supervisor,process_exited,plant,-9",
+            ),
+            (
+                9_700_000_000,
+                event::INPUT_STALE,
+                5.023,
+                "-0.300000000,9700000000,24016,supervisor,input_stale,plant,5.023",
+            ),
+            (
+                10_000_000_000,
+                event::DIVERGED,
+                1e308,
+                "0.000000000,10000000000,24016,supervisor,diverged,plant,1e308",
+            ),
+            (
+                10_000_000_000,
+                event::DIVERGED,
+                f64::NAN,
+                "0.000000000,10000000000,24016,supervisor,diverged,plant,NaN",
+            ),
+        ] {
+            format_event(&mut row, &event(sample_ns, kind, value), t0_ns);
+            assert_eq!(row, text);
+            rows.push((row.clone(), sample_ns, value));
+        }
+        let all: Vec<String> = rows.iter().map(|r| r.0.clone()).collect();
+        let back = EventRow::read_all(&file("events.csv", EVENT_COLUMNS, &all.join("\n"))).unwrap();
+        for (e, (_, sample_ns, value)) in back.iter().zip(&rows) {
+            let since_ns = *sample_ns as f64 - t0_ns as f64;
+            assert_eq!((e.t_s * 1e9).round(), since_ns, "{e:?}");
+            assert_eq!(e.wall_ns, *sample_ns);
+            assert_eq!(e.value.to_bits(), value.to_bits(), "{e:?}");
+        }
     }
 }

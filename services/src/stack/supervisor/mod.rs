@@ -42,7 +42,7 @@ use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested
 
 use crate::error::{CommandError, io_context, status};
 use crate::events::{self, Events};
-use crate::loops::process::Mode;
+use crate::loops::process::{Mode, ns_to_ms};
 use crate::loops::validate::{Limits, Rules};
 use crate::loops::{plant, position};
 use crate::stack::recorder::{Recorder, RecorderStats, position_error_m};
@@ -914,7 +914,7 @@ fn watch(
         let now = Instant::now();
         for p in procs.iter_mut() {
             if let Pulse::Hung(quiet) = p.pulse(now, hang_timeout(p.name)) {
-                let quiet_ms = quiet.as_secs_f64() * 1e3;
+                let quiet_ms = ns_to_ms(quiet.as_nanos() as u64);
                 keeper.emit(event::HANG_DETECTED, p.source(), quiet_ms);
                 signal(p, libc::SIGKILL);
                 // judged once: the exit follows
