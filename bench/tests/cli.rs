@@ -55,6 +55,47 @@ fn help_names(bin: &str, flags: &[&str], about: &str) {
     );
 }
 
+/// The part of `--help` about `flag`: from its line to the next flag's.
+fn section<'a>(text: &'a str, flag: &str) -> &'a str {
+    let start = text
+        .find(&format!("      {flag} "))
+        .or_else(|| text.find(&format!("      {flag}\n")))
+        .unwrap_or_else(|| panic!("no {flag} in:\n{text}"));
+    let rest = &text[start + 6..];
+    let end = rest
+        .match_indices("\n  ")
+        .find(|(i, _)| {
+            let line = rest[i + 1..].trim_start();
+            line.starts_with("--") || line.starts_with("-h")
+        })
+        .map_or(rest.len(), |(i, _)| i);
+    &rest[..end]
+}
+
+/// `--help` states each flag's default: `(flag, default)`.
+fn help_states_defaults(bin: &str, defaults: &[(&str, &str)]) {
+    let out = run(bin, &["--help"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    for (flag, default) in defaults {
+        let s = section(&text, flag);
+        assert!(
+            s.contains(&format!("[default: {default}]")),
+            "{bin} --help: {flag} does not state its default {default}:\n{s}"
+        );
+    }
+}
+
+/// `args` is refused with status 2 and the rule, in words.
+fn refused_with(bin: &str, args: &[&str], rule: &str) {
+    let out = run(bin, args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{bin} {args:?}: {err}");
+    assert!(
+        err.contains(rule),
+        "{bin} {args:?} does not say `{rule}`: {err}"
+    );
+}
+
 /// `args` is refused with status 2 (a usage error) and a line naming `flag`.
 fn refused(bin: &str, args: &[&str], flag: &str) {
     let out = run(bin, args);
@@ -152,7 +193,7 @@ fn transport_help_names_every_flag() {
             "- off:",
             "- on:",
             "--fifo <PRIO>",
-            "--results <DIR>",
+            "--out <DIR>",
         ],
         "One-way latency",
     );
@@ -165,4 +206,70 @@ fn transport_refuses_bad_values_naming_the_flag() {
     refused(TRANSPORT, &["--dma", "maybe"], "--dma");
     refused(TRANSPORT, &["--warmup", "many"], "--warmup");
     refused(TRANSPORT, &["--fifo"], "--fifo");
+}
+
+#[test]
+fn every_bench_help_states_the_defaults() {
+    help_states_defaults(
+        STACK,
+        &[
+            ("--seconds", "10"),
+            ("--out", "results"),
+            ("--fifo", "50"),
+            ("--load-core", "0"),
+            ("--cyclictest", "both"),
+            ("--priority-order", "both"),
+            ("--pairs", "3"),
+            ("--only", "all"),
+        ],
+    );
+    help_states_defaults(
+        CHAOS,
+        &[
+            ("--kills", "200"),
+            ("--seed", "1"),
+            ("--per-run", "20"),
+            ("--gap-s", "1.5"),
+            ("--fifo", "0"),
+            ("--freezes", "0"),
+            ("--out", "results"),
+        ],
+    );
+    help_states_defaults(
+        TRANSPORT,
+        &[
+            ("--samples", "20000"),
+            ("--warmup", "1000"),
+            ("--interval-us", "500"),
+            ("--dma", "both"),
+            ("--out", "results"),
+        ],
+    );
+}
+
+#[test]
+fn the_benches_name_their_output_folder_alike_and_say_where_the_report_goes() {
+    for (bin, dir) in [(STACK, "stack"), (CHAOS, "chaos"), (TRANSPORT, "transport")] {
+        let out = run(bin, &["--help"]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        let s = section(&text, "--out");
+        assert!(s.contains(&format!("DIR/{dir}")), "{bin}: {s}");
+    }
+}
+
+#[test]
+fn a_refused_value_is_refused_with_its_rule() {
+    refused_with(TRANSPORT, &["--samples", "0"], "must be at least 1");
+    refused_with(
+        TRANSPORT,
+        &["--samples", "x"],
+        "a whole number of at least 1",
+    );
+    refused_with(TRANSPORT, &["--fifo", "100"], "from 1 to 99");
+    refused_with(TRANSPORT, &["--interval-us", "2000000"], "at most 1000000");
+    refused_with(CHAOS, &["--kills", "0"], "must be at least 1");
+    refused_with(CHAOS, &["--fifo", "100"], "from 1 to 99, or 0");
+    refused_with(CHAOS, &["--gap-s", "0.5"], "at least 0.51");
+    refused_with(STACK, &["--fifo", "0"], "from 1 to 99");
+    refused_with(STACK, &["--seconds", "0.5"], "at least 1");
 }

@@ -22,6 +22,7 @@ use std::time::Instant;
 
 use clap::{CommandFactory, Parser};
 use serde_json::{Value, json};
+use uav_bench::args::{at_least_one, fifo_priority_or_0};
 use uav_bench::stackbench::{self as sb, num};
 use uav_config::Config;
 use uav_report::run_files::{FaultReport, Summary};
@@ -55,15 +56,13 @@ const FLIGHT_PARTS: usize = 5;
 #[command(name = "chaos", args_override_self = true)]
 struct Args {
     /// SIGKILLs over the whole soak (at least 1).
-    #[arg(long, value_name = "N", default_value_t = 200,
-          value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, value_name = "N", default_value_t = 200, value_parser = at_least_one::<u32>)]
     kills: u32,
     /// Seed of the first run's kill schedule; run i uses seed S + i.
     #[arg(long, value_name = "S", default_value_t = 1)]
     seed: u64,
     /// SIGKILLs per run of `uav-stack run` (at least 1); the last run takes what is left.
-    #[arg(long, value_name = "K", default_value_t = 20,
-          value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, value_name = "K", default_value_t = 20, value_parser = at_least_one::<u32>)]
     per_run: u32,
     /// Mean time between two kills of a run, in seconds (at least 0.51: the supervisor keeps
     /// kills 0.5 s apart).
@@ -78,15 +77,15 @@ struct Args {
     config: Option<PathBuf>,
     /// SCHED_FIFO priority of the stack's loops, written as `[realtime] fifo_priority`
     /// (1..=99); 0 leaves the configuration's.
-    #[arg(long, value_name = "PRIO", default_value_t = 0,
-          value_parser = clap::value_parser!(i32).range(0..=99))]
+    #[arg(long, value_name = "PRIO", default_value_t = 0, value_parser = fifo_priority_or_0)]
     fifo: i32,
     /// Freezes per run besides its kills (`uav-stack run --chaos-freezes F`: SIGSTOPs of 1 s,
     /// each a hang the watchdog must find, kill and restart); each run is then 1.5 s longer per
     /// fault (the supervisor spaces faults 1.5 s apart when some are freezes). 0: kills only.
     #[arg(long, value_name = "F", default_value_t = 0)]
     freezes: u32,
-    /// Results directory: the report goes to DIR/chaos.
+    /// Results directory: the report goes to DIR/chaos (report.md, report.json), each run's
+    /// directory to DIR/chaos/runs.
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
 }

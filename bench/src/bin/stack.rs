@@ -37,6 +37,7 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
+use uav_bench::args::fifo_priority;
 use uav_bench::stackbench::{
     self as sb, Cyclic, CyclicStats, Figure, MAX, P50, P99, P99_9, metric, us,
 };
@@ -74,13 +75,13 @@ struct Cli {
     /// Length of each `uav-stack run` and each cyclictest run, in seconds (at least 1).
     #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = seconds)]
     seconds: f64,
-    /// Results directory: the report goes to DIR/stack.
+    /// Results directory: the report goes to DIR/stack (report.md, report.json, the plots), each
+    /// run's directory to DIR/stack/runs.
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
     /// SCHED_FIFO priority of the FIFO conditions, for the stack's loops and cyclictest
     /// (1..=99); those conditions run only if root or `ulimit -r` allows it.
-    #[arg(long, value_name = "PRIO", default_value_t = 50,
-          value_parser = clap::value_parser!(i32).range(1..=99))]
+    #[arg(long, value_name = "PRIO", default_value_t = 50, value_parser = fifo_priority)]
     fifo: i32,
     /// The core the one-core load runs on (the both-cores load takes cores 0 and 1).
     #[arg(long, value_name = "N", default_value_t = 0)]

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! cargo run --release -p uav-bench --bin transport -- [--samples 20000] [--warmup 1000]
-//!     [--interval-us 500] [--dma both|off|on] [--fifo PRIO] [--results results]
+//!     [--interval-us 500] [--dma both|off|on] [--fifo PRIO] [--out results]
 //! ```
 //!
 //! Two **processes**, as in the stack: this one pinned to core 0 and a child (this binary
@@ -21,7 +21,7 @@
 //! With `--dma both` every transport runs twice: once as the machine is, once with
 //! `/dev/cpu_dma_latency` held at 0 (idle CPUs poll instead of halting, as cyclictest does).
 //!
-//! Writes `<results>/transport/report.md`, `report.json` and `percentiles.<condition>.png|svg`.
+//! Writes `<out>/transport/report.md`, `report.json` and `percentiles.<condition>.png|svg`.
 
 use std::ffi::OsString;
 use std::io::{BufRead, BufReader, Read, Write};
@@ -33,6 +33,7 @@ use std::time::Duration;
 use clap::Parser;
 use hdrhistogram::Histogram;
 use serde_json::{Value, json};
+use uav_bench::args::{at_least_one, fifo_priority};
 use uav_msgs::{Actuator, ActuatorTopic, Imu, ImuTopic};
 use uav_report::latency::Percentiles;
 use uav_runtime::clock::{now_ns, sleep_until_ns};
@@ -57,32 +58,31 @@ const REPLY_TIMEOUT: Duration = Duration::from_millis(200);
 /// on loopback and a pair of FIFOs (pipes), each with blocking reads. With `--dma both` every
 /// transport runs twice: once as the machine is, once with /dev/cpu_dma_latency held at 0.
 ///
-/// Writes <results>/transport/report.md, report.json and percentiles.<condition>.png|svg.
+/// Writes <out>/transport/report.md, report.json and percentiles.<condition>.png|svg.
 #[derive(Debug, Clone, Parser)]
 #[command(name = "transport", args_override_self = true)]
 struct Cli {
     /// Pings measured per transport and condition, after the warm-up (at least 1).
-    #[arg(long, value_name = "N", default_value_t = 20_000,
-          value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", default_value_t = 20_000, value_parser = at_least_one::<u64>)]
     samples: u64,
-    /// Pings sent before the measured ones and not counted.
+    /// Pings sent before the measured ones and not counted (0 or more).
     #[arg(long, value_name = "N", default_value_t = 1_000)]
     warmup: u64,
-    /// Time between two pings, in microseconds (at least 1).
-    #[arg(long, value_name = "U", default_value_t = 500,
-          value_parser = clap::value_parser!(u64).range(1..=u64::MAX / 1000))]
+    /// Time between two pings, in microseconds (1 to 1 000 000).
+    #[arg(long, value_name = "U", default_value_t = 500, value_parser = interval_us)]
     interval_us: u64,
     /// With /dev/cpu_dma_latency held at 0, without, or both (each transport runs once per
     /// condition).
     #[arg(long, value_enum, default_value_t = DmaConditions::Both)]
     dma: DmaConditions,
-    /// SCHED_FIFO priority of both processes (default: SCHED_OTHER); needs root or an rtprio
-    /// limit, the report says whether it was applied.
-    #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(i32).range(0..))]
+    /// SCHED_FIFO priority of both processes (1..=99; default: none, SCHED_OTHER); needs root or
+    /// an rtprio limit, the report says whether it was applied.
+    #[arg(long, value_name = "PRIO", value_parser = fifo_priority)]
     fifo: Option<i32>,
-    /// Results directory: the report goes to DIR/transport.
-    #[arg(long, value_name = "DIR", default_value = "results")]
-    results: PathBuf,
+    /// Results directory: the report goes to DIR/transport (report.md, report.json, the plots).
+    /// `--results`, its old name, still works.
+    #[arg(long, alias = "results", value_name = "DIR", default_value = "results")]
+    out: PathBuf,
     /// Internal: be the child end of transport KIND.
     #[arg(long, value_name = "KIND", hide = true)]
     child: Option<String>,
@@ -95,6 +95,14 @@ struct Cli {
     /// Internal: the parent's UDP port.
     #[arg(long, value_name = "PORT", hide = true, default_value_t = 0)]
     port: u16,
+}
+
+/// `--interval-us`: 1 to 1 000 000 microseconds.
+fn interval_us(v: &str) -> Result<u64, String> {
+    match at_least_one::<u64>(v)? {
+        u if u <= 1_000_000 => Ok(u),
+        _ => Err("must be at most 1000000 (one second)".into()),
+    }
 }
 
 /// The `/dev/cpu_dma_latency` conditions of a run.
@@ -117,7 +125,7 @@ struct Args {
     /// The conditions in order: `false` not holding `/dev/cpu_dma_latency`, `true` holding it.
     dma: Vec<bool>,
     fifo: Option<i32>,
-    results: PathBuf,
+    out: PathBuf,
     child: Option<String>,
     dir: PathBuf,
     run: String,
@@ -136,7 +144,7 @@ impl From<Cli> for Args {
                 DmaConditions::On => vec![true],
             },
             fifo: c.fifo,
-            results: c.results,
+            out: c.out,
             child: c.child,
             dir: c.dir.unwrap_or_default(),
             run: c.run.unwrap_or_default(),
@@ -774,7 +782,7 @@ fn main() {
         ),
     };
 
-    let out = a.results.join("transport");
+    let out = a.out.join("transport");
     std::fs::create_dir_all(&out).expect("results dir");
     let mut md = String::new();
     md.push_str("# Transport: one-way latency of our messages\n\n");
@@ -941,7 +949,10 @@ mod tests {
             (20_000, 1_000, 500_000)
         );
         assert_eq!(a.dma, vec![false, true]);
-        assert_eq!((a.fifo, a.results), (None, PathBuf::from("results")));
+        assert_eq!((a.fifo, a.out), (None, PathBuf::from("results")));
+        // the old name of the output folder still works
+        let old = Args::from(Cli::try_parse_from(["transport", "--results", "r"]).unwrap());
+        assert_eq!(old.out, PathBuf::from("r"));
         assert!(a.child.is_none());
     }
 }
