@@ -1,8 +1,8 @@
-//! `uav-stack analyze | sim | config` through the real binary.
+//! `uav-stack analyze | sim | config` through the real binary, and every binary's `--help`.
 
 mod common;
 
-use common::{reference, run_ok, uav_stack};
+use common::{bin_dir, reference, run_ok, uav_stack};
 
 use std::path::PathBuf;
 
@@ -214,5 +214,167 @@ fn help_explains_every_flag() {
     let text = String::from_utf8(out.stdout).unwrap();
     for flag in ["--config", "--duration", "--out"] {
         assert!(text.contains(flag), "{text}");
+    }
+}
+
+/// The part of a `--help` about `flag`: from its line to the next flag's.
+fn flag_help<'a>(text: &'a str, flag: &str) -> &'a str {
+    let start = [" ", "\n"]
+        .iter()
+        .find_map(|end| text.find(&format!("      {flag}{end}")))
+        .unwrap_or_else(|| panic!("no {flag} in:\n{text}"));
+    let rest = &text[start + 6..];
+    let end = rest
+        .match_indices("\n  ")
+        .find(|(i, _)| {
+            // the next flag's line: indented at most 6 (a value list is indented more)
+            let line = &rest[i + 1..];
+            let body = line.trim_start_matches(' ');
+            line.len() - body.len() <= 6 && body.starts_with('-')
+        })
+        .map_or(rest.len(), |(i, _)| i);
+    &rest[..end]
+}
+
+/// A binary, its command (if any) and what its help says of each flag: `(flag, words)`.
+type HelpCase<'a> = (&'a str, &'a [&'a str], &'a [(&'a str, &'a str)]);
+
+/// Every binary's `--help` (and each `uav-stack` command's) exits 0, explains each flag in a
+/// line of its own and states its default where it has one, as clap's `[default: ...]` or in
+/// words.
+#[test]
+fn every_binary_explains_its_flags_with_their_defaults() {
+    let process = [
+        ("--config", "the defaults"),
+        ("--run-id", "[default: manual]"),
+        ("--mode", "[default: realtime]"),
+        ("--t0-ns", "default: now + 0.5 s"),
+        ("--out", "default: none"),
+        ("--duration", "default: run until stopped"),
+        ("--instance", "[default: 0]"),
+    ];
+    let cases: &[HelpCase] = &[
+        ("uav-stack", &[], &[]),
+        (
+            "uav-stack",
+            &["analyze"],
+            &[("--config", "every key has a default"), ("--json", "JSON")],
+        ),
+        (
+            "uav-stack",
+            &["certify"],
+            &[
+                ("--config", "every key has a default"),
+                ("--attitude-delay-ms", "default:"),
+                ("--position-delay-ms", "default:"),
+                (
+                    "--failsafe-timeout-ms",
+                    "default attitude.setpoint_timeout_ms",
+                ),
+                ("--sweep-duration", "[default: 120]"),
+                ("--stack-duration", "[default: 10]"),
+            ],
+        ),
+        (
+            "uav-stack",
+            &["sim"],
+            &[("--duration", "[default: 20]"), ("--out", "default: none")],
+        ),
+        (
+            "uav-stack",
+            &["run"],
+            &[
+                ("--mode", "[default: realtime]"),
+                ("--duration", "[default: 15]"),
+                ("--out", "default runs/"),
+                ("--run-id", "default: a unique one"),
+                ("--timeout", "default: 30 + 10 x"),
+                ("--kill", "repeatable"),
+                ("--freeze", "repeatable"),
+                ("--chaos", "default: none"),
+                ("--chaos-freezes", "default: none"),
+                ("--seed", "[default: 1]"),
+            ],
+        ),
+        (
+            "uav-stack",
+            &["clean"],
+            &[("--run-id", "default: every run")],
+        ),
+        ("uav-stack", &["config"], &[("--config", "the defaults")]),
+        ("uav-plant", &[], &process),
+        ("uav-position", &[], &process),
+        ("uav-attitude", &[], &process),
+        (
+            "uav-fixture-inject",
+            &[],
+            &[
+                ("--run-id", "Run id"),
+                ("--topic", "imu"),
+                ("--count", "[default: 10]"),
+                ("--period-ms", "[default: 10]"),
+                ("--seed", "[default: 1]"),
+                ("--linger-ms", "[default: 500]"),
+            ],
+        ),
+        (
+            "uav-fixture-mismatch",
+            &[],
+            &[("--run-id", "Run id"), ("--variant", "layout")],
+        ),
+    ];
+    for (bin, command, flags) in cases {
+        let out = std::process::Command::new(bin_dir().join(bin))
+            .args(*command)
+            .arg("--help")
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{bin} {command:?} --help: {text}"
+        );
+        for (flag, says) in *flags {
+            let help = flag_help(&text, flag);
+            assert!(
+                help.contains(says),
+                "{bin} {command:?} {flag} does not say `{says}`:\n{help}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_value_out_of_range_is_refused_with_its_rule() {
+    for (bin, args, rule) in [
+        (
+            "uav-stack",
+            &["run", "--duration=-1"][..],
+            "--duration -1: must be a number of seconds > 0",
+        ),
+        (
+            "uav-stack",
+            &["run", "--timeout=-1"][..],
+            "--timeout -1: must be a number of seconds > 0",
+        ),
+        (
+            "uav-stack",
+            &["sim", "--duration=0"][..],
+            "--duration 0: must be a number of seconds > 0",
+        ),
+        (
+            "uav-plant",
+            &["--duration=-1", "--run-id", "refused"][..],
+            "--duration -1: must be a number of seconds > 0",
+        ),
+    ] {
+        let out = std::process::Command::new(bin_dir().join(bin))
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{bin} {args:?}: {err}");
+        assert!(err.contains(rule), "{bin} {args:?}: {err}");
     }
 }

@@ -65,8 +65,10 @@ fn section<'a>(text: &'a str, flag: &str) -> &'a str {
     let end = rest
         .match_indices("\n  ")
         .find(|(i, _)| {
-            let line = rest[i + 1..].trim_start();
-            line.starts_with("--") || line.starts_with("-h")
+            // the next flag's line: indented at most 6 (a value list is indented more)
+            let line = &rest[i + 1..];
+            let body = line.trim_start_matches(' ');
+            line.len() - body.len() <= 6 && body.starts_with('-')
         })
         .map_or(rest.len(), |(i, _)| i);
     &rest[..end]

@@ -40,10 +40,11 @@ enum Command {
         /// TOML configuration; every key has a default.
         #[arg(long, value_name = "F")]
         config: Option<PathBuf>,
-        /// Simulated time in seconds.
+        /// Simulated time in seconds (> 0).
         #[arg(long, value_name = "S", default_value_t = 20.0)]
         duration: f64,
-        /// Write the trajectory as CSV (reference column names) to this file.
+        /// Write the trajectory as CSV (reference column names) to this file; default: none
+        /// (the summary is printed either way).
         #[arg(long, value_name = "F.csv")]
         out: Option<PathBuf>,
     },
@@ -57,20 +58,23 @@ enum Command {
         /// for the commands of its last outputs (equals `sim` to the last bit).
         #[arg(long, value_enum, default_value = "realtime")]
         mode: Mode,
-        /// Simulated time in seconds.
+        /// Simulated time in seconds (> 0).
         #[arg(long, value_name = "S", default_value_t = 15.0)]
         duration: f64,
         /// Run directory (default runs/<UTC time>-<run id>).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
-        /// Run id: iceoryx2 prefix and root of this stack (default: unique).
+        /// Run id: iceoryx2 prefix and root of this stack, 1 to about 16 of [A-Za-z0-9_-] (the
+        /// limit follows from the length of your iceoryx2 root, and the error says it); default:
+        /// a unique one.
         #[arg(long, value_name = "ID")]
         run_id: Option<String>,
-        /// Fail if the run takes longer than this (wall-clock seconds).
+        /// Fail if the run takes longer than this (wall-clock seconds, > 0); default: 30 + 10 x
+        /// the duration.
         #[arg(long, value_name = "S")]
         timeout: Option<f64>,
         /// SIGKILL process NAME (plant, position, attitude) TIME seconds after
-        /// the start; repeatable.
+        /// the start (TIME >= 0; real time only); repeatable.
         #[arg(long, value_name = "NAME@TIME")]
         kill: Vec<String>,
         /// SIGSTOP process NAME TIME seconds after the start, SIGCONT it DURATION
@@ -78,11 +82,12 @@ enum Command {
         /// longer than its hang timeout); repeatable, e.g. attitude@5:1.
         #[arg(long, value_name = "NAME@TIME:DURATION")]
         freeze: Vec<String>,
-        /// N SIGKILLs of random processes at random times (real time only).
+        /// N SIGKILLs of random processes at random times between 2 s after the start and 2 s
+        /// before the end, at least 0.5 s apart (real time only); default: none.
         #[arg(long, value_name = "N")]
         chaos: Option<u32>,
         /// N freezes of 1 s of random processes at random times, among the --chaos
-        /// faults (each a hang for the watchdog).
+        /// faults (each a hang for the watchdog; faults then 1.5 s apart); default: none.
         #[arg(long, value_name = "N")]
         chaos_freezes: Option<u32>,
         /// Seed of the --chaos schedule (the same seed gives the same kills).

@@ -293,6 +293,13 @@ pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
 }
 
 fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
+    if let Some(d) = args.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(CommandError::Failed(format!(
+            "--duration {d}: must be a number of seconds > 0"
+        )));
+    }
     let s = start("plant", args)?;
     let cfg = &s.config;
     let rates = cfg.rates();

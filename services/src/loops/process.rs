@@ -33,23 +33,28 @@ pub enum Mode {
 /// Command line of `uav-plant`, `uav-position` and `uav-attitude`.
 #[derive(Debug, Clone, Args)]
 pub struct ProcessArgs {
-    /// TOML configuration (the same file for every process of a stack).
+    /// TOML configuration (the same file for every process of a stack); without it, the
+    /// defaults (`uav-stack config` prints them).
     #[arg(long, value_name = "F")]
     pub config: Option<PathBuf>,
     /// Run id: the iceoryx2 prefix and root of this stack (1 to about 16 of [A-Za-z0-9_-]; the
     /// limit follows from the length of your iceoryx2 root, and the error says it).
     #[arg(long, value_name = "ID", default_value = "manual")]
     pub run_id: String,
+    /// How the stack advances: every process on its own clock, or the plant waiting for the
+    /// commands of its last outputs (the same for every process of a stack).
     #[arg(long, value_enum, default_value = "realtime")]
     pub mode: Mode,
     /// CLOCK_MONOTONIC time (ns) of physics tick 0, shared by the stack; default: now + 0.5 s.
     #[arg(long, value_name = "NS")]
     pub t0_ns: Option<u64>,
-    /// Directory to keep this process's statistics (`<name>.stats.json`) and latency files in,
-    /// updated every second while it runs.
+    /// Directory to keep this process's statistics (`<name>.stats.json`) and latency files
+    /// (`.latency.json`, `.hlog`, `.hgrm`) in, updated every second while it runs; default: none
+    /// (its end line is printed either way). The flight log and summary.json are written only by
+    /// `uav-stack run`.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Plant only: stop after this simulated time (s); default: run until stopped.
+    /// Plant only: stop after this simulated time (s, > 0); default: run until stopped.
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
     /// Which start of this process this is (the supervisor counts from 0 and adds one per

@@ -62,10 +62,12 @@ pub struct CertifyArgs {
     /// Skip the lockstep runs of the real stack.
     #[arg(long)]
     pub no_stack: bool,
-    /// Attitude-loop delay (IMU sample to command applied), ms.
+    /// Attitude-loop delay (IMU sample to command applied), ms; default: from --run's
+    /// `end_to_end_imu` p99.9, else the loop's `phase_us` plus one physics step.
     #[arg(long, value_name = "MS")]
     pub attitude_delay_ms: Option<f64>,
-    /// Position-loop delay (camera sample to setpoint available), ms.
+    /// Position-loop delay (camera sample to setpoint available), ms; default: from --run's
+    /// `input_age_camera` p99.9, else the loop's `phase_us` plus one physics step.
     #[arg(long, value_name = "MS")]
     pub position_delay_ms: Option<f64>,
     /// Failsafe timeout of a stale setpoint (default attitude.setpoint_timeout_ms).

@@ -403,6 +403,13 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
             opts.duration_s
         )));
     }
+    if let Some(t) = opts.timeout_s
+        && !(t.is_finite() && t > 0.0)
+    {
+        return Err(CommandError::Failed(format!(
+            "--timeout {t}: must be a number of seconds > 0"
+        )));
+    }
     if opts.mode == Mode::Lockstep && !(opts.kills.is_empty() && opts.freezes.is_empty()) {
         return Err(CommandError::Failed(
             "--kill, --freeze and --chaos need --mode realtime (lockstep is the deterministic mode: it does not restart processes)".into(),
