@@ -42,8 +42,9 @@ impl Events {
     /// its `diverged` or `crashed`), a change of freshness is the end of the flight, not a
     /// fault, and is not reported. So a normal end (the plant stops first, and the attitude
     /// loop's IMU goes stale before the supervisor stops it) writes no `input_stale`, and a
-    /// killed plant, which says nothing, still does. The topic is read only when a change
-    /// is to be reported.
+    /// killed plant, which says nothing, still does. The topic is read at every poll of an
+    /// input (an empty receive, as a rule): a subscriber first read only at the end missed the
+    /// plant's event in some runs here.
     pub fn quiet_after_the_flight(mut self, ipc: &Ipc) -> Result<Self, IpcError> {
         self.flight_end = Some(ipc.subscriber::<EventTopic>()?);
         Ok(self)
@@ -103,7 +104,7 @@ impl Events {
 
     /// Reports a freshness change of input `subject` (ages in ms), unless the flight is over.
     pub fn transition(&mut self, t: Option<Transition>, subject: u32, tick: u64) {
-        if t.is_some() && self.flight_is_over() {
+        if self.flight_is_over() {
             return;
         }
         match t {
