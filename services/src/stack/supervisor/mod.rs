@@ -43,7 +43,7 @@ use uav_runtime::shutdown::{PARENT_PID_ENV, install_stop_handler, stop_requested
 
 use crate::error::{CommandError, io_context, status};
 use crate::events::{self, Events};
-use crate::loops::process::Mode;
+use crate::loops::process::{Mode, ns_to_ms};
 use crate::loops::validate::{Limits, Rules};
 use crate::loops::{plant, position};
 use crate::stack::recorder::{Recorder, RecorderStats, position_error_m};
@@ -402,6 +402,13 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
         return Err(CommandError::Failed(format!(
             "--duration {}: must be a number of seconds > 0",
             opts.duration_s
+        )));
+    }
+    if let Some(t) = opts.timeout_s
+        && !(t.is_finite() && t > 0.0)
+    {
+        return Err(CommandError::Failed(format!(
+            "--timeout {t}: must be a number of seconds > 0"
         )));
     }
     if opts.mode == Mode::Lockstep && !(opts.kills.is_empty() && opts.freezes.is_empty()) {
@@ -986,7 +993,7 @@ fn watch(
         let now = Instant::now();
         for p in procs.iter_mut() {
             if let Pulse::Hung(quiet) = p.pulse(now, hang_timeout(p.name)) {
-                let quiet_ms = quiet.as_secs_f64() * 1e3;
+                let quiet_ms = ns_to_ms(quiet.as_nanos() as u64);
                 keeper.emit(event::HANG_DETECTED, p.source(), quiet_ms);
                 signal(p, libc::SIGKILL);
                 // judged once: the exit follows
