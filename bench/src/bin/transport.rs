@@ -233,7 +233,7 @@ impl Ping for IoxPing {
             }
             if let Some(m) = self.rx.latest().expect("receive") {
                 let t = now_ns();
-                if m.header.seq == seq {
+                if m.header.tick == seq {
                     return Some((m, t));
                 }
             } else if self.listener.is_none() {
@@ -343,7 +343,7 @@ impl<R: ReadMsg, W: WriteMsg> Ping for Bytes<R, W> {
             let n = self.r.read_msg(&mut self.buf)?;
             let t = now_ns();
             if let Some(m) = from_bytes::<Actuator>(&self.buf[..n])
-                && m.header.seq == seq
+                && m.header.tick == seq
             {
                 return Some((m, t));
             }
@@ -452,11 +452,11 @@ fn child_main(a: &Args, kind: &str) {
         _ => panic!("unknown transport {kind}"),
     };
     while let Some((m, t)) = pong.recv() {
-        if m.header.seq == u64::MAX {
+        if m.header.tick == u64::MAX {
             break;
         }
         let mut reply = Actuator::default();
-        reply.header.seq = m.header.seq;
+        reply.header.tick = m.header.tick;
         reply.header.sample_ns = t;
         pong.send(reply);
     }
@@ -625,7 +625,10 @@ fn measure(a: &Args, kind: &'static str, dma: bool) -> Measured {
     for i in 0..total {
         sleep_until_ns(t0 + i * a.interval_ns, 30_000);
         let mut msg = Imu::default();
-        msg.header.seq = i;
+        // The ping's number goes in `tick`: iceoryx2's publisher stamps `seq` with its own
+        // count, which a pong that missed the first pings (sent before it connected) would
+        // answer out of step.
+        msg.header.tick = i;
         let sent = ping.send(msg);
         let Some((reply, t)) = ping.recv(i) else {
             m.lost += (i >= a.warmup) as u64;
@@ -643,7 +646,7 @@ fn measure(a: &Args, kind: &'static str, dma: bool) -> Measured {
         latency::record_clamped(&mut m.rtt_half, t.saturating_sub(sent) / 2);
     }
     let mut stop = Imu::default();
-    stop.header.seq = u64::MAX;
+    stop.header.tick = u64::MAX;
     ping.send(stop);
     drop(ping);
     let deadline = now_ns() + 2_000_000_000;
