@@ -2,7 +2,10 @@
 
 mod common;
 
+#[path = "support/help_text.rs"]
+mod help_text;
 use common::{bin_dir, reference, run_ok, uav_stack};
+use help_text::flag_help;
 
 use std::path::PathBuf;
 
@@ -215,25 +218,6 @@ fn help_explains_every_flag() {
     for flag in ["--config", "--duration", "--out"] {
         assert!(text.contains(flag), "{text}");
     }
-}
-
-/// The part of a `--help` about `flag`: from its line to the next flag's.
-fn flag_help<'a>(text: &'a str, flag: &str) -> &'a str {
-    let start = [" ", "\n"]
-        .iter()
-        .find_map(|end| text.find(&format!("      {flag}{end}")))
-        .unwrap_or_else(|| panic!("no {flag} in:\n{text}"));
-    let rest = &text[start + 6..];
-    let end = rest
-        .match_indices("\n  ")
-        .find(|(i, _)| {
-            // the next flag's line: indented at most 6 (a value list is indented more)
-            let line = &rest[i + 1..];
-            let body = line.trim_start_matches(' ');
-            line.len() - body.len() <= 6 && body.starts_with('-')
-        })
-        .map_or(rest.len(), |(i, _)| i);
-    &rest[..end]
 }
 
 /// A binary, its command (if any) and what its help says of each flag: `(flag, words)`.

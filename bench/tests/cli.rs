@@ -4,6 +4,9 @@
 //! arguments are parsed. Each run is bounded, so a binary that wrongly accepted its arguments
 //! (and started measuring) fails the test in seconds instead of loading the machine.
 
+#[path = "../../tests/support/help_text.rs"]
+mod help_text;
+use help_text::flag_help as section;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -53,25 +56,6 @@ fn help_names(bin: &str, flags: &[&str], about: &str) {
         text.contains(about),
         "{bin} --help lacks `{about}`:\n{text}"
     );
-}
-
-/// The part of `--help` about `flag`: from its line to the next flag's.
-fn section<'a>(text: &'a str, flag: &str) -> &'a str {
-    let start = text
-        .find(&format!("      {flag} "))
-        .or_else(|| text.find(&format!("      {flag}\n")))
-        .unwrap_or_else(|| panic!("no {flag} in:\n{text}"));
-    let rest = &text[start + 6..];
-    let end = rest
-        .match_indices("\n  ")
-        .find(|(i, _)| {
-            // the next flag's line: indented at most 6 (a value list is indented more)
-            let line = &rest[i + 1..];
-            let body = line.trim_start_matches(' ');
-            line.len() - body.len() <= 6 && body.starts_with('-')
-        })
-        .map_or(rest.len(), |(i, _)| i);
-    &rest[..end]
 }
 
 /// `--help` states each flag's default: `(flag, default)`.
