@@ -132,13 +132,14 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
             published: k + 1,
             ..CycleCounts::default()
         };
-        let rejected = || {
-            [
+        let figures = || {
+            let rejected = [
                 Some(("imu", imu.rejected)),
                 Some(("setpoint", setpoint.rejected)),
-            ]
+            ];
+            (counts, rejected)
         };
-        files.maybe_hand_off(&mut timer, counts, rejected, clock0 + k * 1_000_000);
+        files.maybe_hand_off(&mut timer, figures, clock0 + k * 1_000_000);
     };
     for k in 0..200 {
         cycle(k);
@@ -164,8 +165,9 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
     files.finish(&mut timer, counts, [None, None]).unwrap();
     let log = std::fs::read_to_string(dir.join("attitude.attitude.execution.hlog")).unwrap();
     let intervals = uav_report::latency::intervals_of(&log).unwrap();
-    // Five hand-offs were due and one more at the end; a writer still busy with the one
-    // before makes the loop try again on later cycles, so fewer may have happened.
+    // Five hand-offs were due and one more at the end. The first two always happen (two empty
+    // snapshots wait in the channel from the start) and so does the last (`finish` waits for
+    // one); a writer still busy makes the loop try the others again on later cycles.
     assert!(intervals.len() >= 3, "{} intervals", intervals.len());
     let n: u64 = intervals.iter().map(|(_, _, h)| h.len()).sum();
     assert_eq!(n, 5_200);

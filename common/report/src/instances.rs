@@ -14,6 +14,7 @@ use std::io;
 use std::path::{Path, PathBuf};
 
 use hdrhistogram::Histogram;
+use uav_runtime::latency::new_histogram;
 
 use crate::latency::{Percentiles, metric_stem, process_json_path, sum_of_intervals, to_hgrm};
 use crate::run_files::{
@@ -69,6 +70,15 @@ fn interval_logs(dir: &Path, process: &str) -> io::Result<BTreeMap<(String, Stri
     Ok(out)
 }
 
+/// A run file an instance may not have written yet (killed before): `None` if it is not there,
+/// an error if it is there and unreadable.
+fn read_if_written<T: serde::de::DeserializeOwned>(path: &Path) -> io::Result<Option<T>> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    Ok(Some(read_json(path)?))
+}
+
 /// The sum of several instances' counts; the first and last cycle the earliest and latest.
 fn sum_counts(all: &[CycleCounts]) -> CycleCounts {
     let mut c = CycleCounts::default();
@@ -98,16 +108,9 @@ pub fn merge_process(run_dir: &Path, process: &str, count: u32) -> io::Result<Me
     let mut logs: BTreeMap<(String, String), (Histogram<u64>, String, String)> = BTreeMap::new();
     for n in 0..count {
         let dir = instance_dir(run_dir, process, n);
-        let stats: Option<ProcessStats> = match read_json(&stats_path(&dir, process)) {
-            Ok(s) => Some(s),
-            Err(_) if !stats_path(&dir, process).exists() => None,
-            Err(e) => return Err(e.into()),
-        };
-        let report = match read_json::<ProcessLatencyReport>(&process_json_path(&dir, process)) {
-            Ok(r) => r.loops.into_iter().next(),
-            Err(_) if !process_json_path(&dir, process).exists() => None,
-            Err(e) => return Err(e.into()),
-        };
+        let stats: Option<ProcessStats> = read_if_written(&stats_path(&dir, process))?;
+        let report = read_if_written::<ProcessLatencyReport>(&process_json_path(&dir, process))?
+            .and_then(|r| r.loops.into_iter().next());
         let mut samples = BTreeMap::new();
         if dir.exists() {
             for (key, path) in interval_logs(&dir, process)? {
@@ -121,7 +124,7 @@ pub fn merge_process(run_dir: &Path, process: &str, count: u32) -> io::Result<Me
                         .filter(|l| l.starts_with('#'))
                         .map(|l| format!("{l}\n"))
                         .collect();
-                    (crate::latency::merge([]), String::new(), header)
+                    (new_histogram(), String::new(), header)
                 });
                 entry
                     .0

@@ -539,13 +539,19 @@ pub struct LoopDeadline {
 }
 
 impl LoopDeadline {
-    /// Misses in % of the releases (0 with no release).
+    /// Misses in % of the releases (see [`miss_percent`]).
     pub fn miss_percent(&self) -> f64 {
-        if self.releases == 0 {
-            0.0
-        } else {
-            100.0 * self.misses as f64 / self.releases as f64
-        }
+        miss_percent(self.misses, self.releases)
+    }
+}
+
+/// `misses` in % of `releases` (0 with no release): the one figure latency.md, the verdict and
+/// a process's end line give.
+pub fn miss_percent(misses: u64, releases: u64) -> f64 {
+    if releases == 0 {
+        0.0
+    } else {
+        100.0 * misses as f64 / releases as f64
     }
 }
 

@@ -249,11 +249,7 @@ impl Driver {
     pub fn end_line(&self) -> String {
         let (c, t) = (self.stats.counts, &self.timer);
         let releases = t.cycles() + t.skipped();
-        let share = if releases > 0 {
-            100.0 * t.misses() as f64 / releases as f64
-        } else {
-            0.0
-        };
+        let share = uav_report::latency::miss_percent(t.misses(), releases);
         format!(
             "{}: {} Hz configured, {:.2} Hz measured; {} cycles, {} skipped releases, \
              {} deadline misses of {releases} releases ({share:.2} %, deadline {} us)",
@@ -274,11 +270,14 @@ impl Driver {
     ) -> Result<(), CommandError> {
         while !stop_requested() {
             if let Some(f) = files.as_deref_mut() {
-                let counts = CycleCounts {
-                    events_failed: self.events.failed(),
-                    ..self.stats.counts
+                let figures = || {
+                    let counts = CycleCounts {
+                        events_failed: self.events.failed(),
+                        ..self.stats.counts
+                    };
+                    (counts, process.rejected())
                 };
-                f.maybe_hand_off(&mut self.timer, counts, || process.rejected(), now_ns());
+                f.maybe_hand_off(&mut self.timer, figures, now_ns());
             }
             let mut io = Io {
                 events: &mut self.events,

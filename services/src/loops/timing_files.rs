@@ -108,14 +108,13 @@ impl TimingFiles {
     }
 
     /// Once a cycle: when an interval has passed since the last hand-off, hands the interval
-    /// and the counters to the writer if it has a snapshot free (else tries next cycle).
-    /// Never allocates, never blocks.
+    /// and the counters (`figures`, asked for only then) to the writer if it has a snapshot
+    /// free (else tries next cycle). Never allocates, never blocks.
     #[inline]
     pub fn maybe_hand_off(
         &mut self,
         timer: &mut LoopTimer,
-        counts: CycleCounts,
-        rejected: impl FnOnce() -> Rejected,
+        figures: impl FnOnce() -> (CycleCounts, Rejected),
         now: u64,
     ) {
         if now < self.next_ns {
@@ -125,8 +124,7 @@ impl TimingFiles {
             return;
         };
         timer.take_interval(&mut snap.interval, now);
-        snap.counts = counts;
-        snap.rejected = rejected();
+        (snap.counts, snap.rejected) = figures();
         if let Some(tx) = &self.filled {
             // Full or gone: the writer failed, which `finish` reports.
             let _ = tx.try_send(snap);

@@ -99,18 +99,13 @@ fn process_summary(
         })
         .collect();
     let stats = merged.stats;
-    let configured = match p.name {
-        "plant" => config.plant.physics_hz,
-        "position" => config.position.rate_hz,
-        _ => config.attitude.rate_hz,
-    };
     Ok(ProcessSummary {
         releases: sum_releases(instances.iter().filter_map(|i| i.releases)),
         name: stats.name,
         pid: stats.pid,
         cycles: stats.counts.cycles,
         rate_hz: stats.rate_hz,
-        configured_rate_hz: configured,
+        configured_rate_hz: config.rate_hz(p.name),
         skipped_releases: stats.counts.skipped_releases,
         published: stats.counts.published,
         rejected: stats.rejected,

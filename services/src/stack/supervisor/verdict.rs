@@ -21,11 +21,7 @@ pub fn of(s: &Summary, config: &Config, pre: &Preflight) -> Verdict {
                 process: p.name.clone(),
                 misses,
                 releases,
-                miss_percent: if releases > 0 {
-                    100.0 * misses as f64 / releases as f64
-                } else {
-                    0.0
-                },
+                miss_percent: uav_report::latency::miss_percent(misses, releases),
                 deadline_us: config.deadline_ns(&p.name) as f64 / 1e3,
                 longest_miss_run: response.map_or(0, |m| m.longest_miss_run),
             }
