@@ -18,6 +18,7 @@ pub mod desired_attitude;
 pub mod desired_rate;
 pub mod envelope;
 pub mod ground;
+pub mod jitter;
 pub mod lanes;
 pub mod linear;
 pub mod lyapunov;

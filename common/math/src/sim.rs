@@ -24,6 +24,7 @@ use nalgebra::{Matrix4, Vector3};
 use crate::attitude::AttitudeController;
 use crate::envelope::{self, Divergence};
 use crate::ground::{Contact, Crash};
+use crate::jitter::{Channel, CommandDelays, DelayLine};
 use crate::params::{AttitudeGains, PositionGains, Vehicle};
 use crate::plant::{ActuatorCommand, RigidBodyState};
 use crate::position::{AttitudeSetpoint, PositionController, VirtualState};
@@ -116,9 +117,41 @@ pub struct Simulation {
     setpoint: AttitudeSetpoint,
     command: ActuatorCommand,
     crashed: Option<Crash>,
+    /// The tick of the IMU sample in `imu`.
+    imu_tick: u64,
+    /// With delays (the jitter simulation), the commands in flight.
+    delayed: Option<Box<Delayed>>,
+}
+
+/// The jitter simulation's delay lines ([`crate::jitter`]).
+struct Delayed {
+    delays: CommandDelays,
+    setpoints: DelayLine<AttitudeSetpoint>,
+    commands: DelayLine<ActuatorCommand>,
 }
 
 impl Simulation {
+    /// The closed loop with every setpoint and command delayed as `delays` draws them: a
+    /// command computed from the sample at tick `s` takes effect at tick
+    /// `max(now, s + drawn delay)`, the newest arrived winning. With zero delays this is
+    /// [`Simulation::new`]'s flight to the last bit.
+    pub fn with_delays(setup: SimSetup, delays: CommandDelays) -> Self {
+        let mut sim = Self::new(setup);
+        sim.delayed = Some(Box::new(Delayed {
+            delays,
+            setpoints: DelayLine::new(),
+            commands: DelayLine::new(),
+        }));
+        sim
+    }
+
+    /// Setpoints and commands that arrived after a newer one (the jitter simulation).
+    pub fn dropped_commands(&self) -> (u64, u64) {
+        self.delayed
+            .as_ref()
+            .map_or((0, 0), |d| (d.setpoints.dropped(), d.commands.dropped()))
+    }
+
     pub fn new(setup: SimSetup) -> Self {
         let s = setup.initial;
         let world = World::new(setup.vehicle, setup.scenario.clone());
@@ -148,6 +181,8 @@ impl Simulation {
             setpoint: level_hold,
             command: ActuatorCommand::default(),
             crashed: None,
+            imu_tick: 0,
+            delayed: None,
         }
     }
 
@@ -196,6 +231,7 @@ impl Simulation {
         let on = |hz: u32| k.is_multiple_of(rates.divisor(hz));
         if on(rates.imu_hz) {
             self.imu = self.world.imu(&self.state, k);
+            self.imu_tick = k;
         }
         let mut camera_lost = false;
         if on(rates.camera_hz) {
@@ -217,18 +253,40 @@ impl Simulation {
                 self.position =
                     PositionController::new(self.setup.position, self.setup.vehicle, first_error);
             }
-            self.setpoint = self
+            let setpoint = self
                 .position
                 .update_toward(self.camera, reference.as_ref(), dt);
             self.last_position_tick = Some(k);
+            match self.delayed.as_deref_mut() {
+                None => self.setpoint = setpoint,
+                Some(d) => d.setpoints.send(
+                    self.camera_tick,
+                    k.max(self.camera_tick + d.delays.ticks(Channel::Position, self.camera_tick)),
+                    setpoint,
+                ),
+            }
+        }
+        if let Some(setpoint) = self.delayed.as_deref_mut().and_then(|d| d.setpoints.deliver(k)) {
+            self.setpoint = setpoint;
         }
         if on(rates.attitude_hz) {
-            self.command = ActuatorCommand {
+            let command = ActuatorCommand {
                 thrust_n: self.setpoint.thrust_n,
                 torque_nm: self
                     .attitude
                     .torque_nm(&self.setpoint.rd, &self.imu.0, &self.imu.1),
             };
+            match self.delayed.as_deref_mut() {
+                None => self.command = command,
+                Some(d) => d.commands.send(
+                    self.imu_tick,
+                    k.max(self.imu_tick + d.delays.ticks(Channel::Attitude, self.imu_tick)),
+                    command,
+                ),
+            }
+        }
+        if let Some(command) = self.delayed.as_deref_mut().and_then(|d| d.commands.deliver(k)) {
+            self.command = command;
         }
         let t_s = rates.tick_time_s(k);
         let row = on(rates.log_hz).then(|| SimRow {
