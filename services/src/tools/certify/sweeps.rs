@@ -1,0 +1,121 @@
+//! The empirical boundaries: bisections on `eps` with the nonlinear single-process simulation of
+//! the paper's flight (no mission, wind, noise or limits) at the configured rates, no delay.
+//!
+//! * **converges** (asymptotic): over the flight, the peak position error of the last quarter is
+//!   below that of the third quarter (the error envelope decays), and the flight never leaves
+//!   the sane envelope (`uav_math::envelope`);
+//! * **settles**: the position error stays below a band (1 mm) over the last seconds (10 s) of
+//!   the flight (120 s), and the flight never leaves the sane envelope.
+
+use uav_math::sim::{SimSetup, Simulation};
+
+/// The paper's flight of `setup` at `eps`: its scenario removed.
+pub fn paper_flight(setup: &SimSetup, eps: f64) -> SimSetup {
+    let mut s = setup.clone();
+    s.attitude.eps = eps;
+    s.scenario = Default::default();
+    s
+}
+
+/// The settle test's parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settle {
+    pub band_m: f64,
+    pub window_s: f64,
+    pub duration_s: f64,
+}
+
+/// The peak position error of the third and last quarters of `duration_s`, the peak over the
+/// last `window_s`, and whether the flight stayed inside the sane envelope.
+struct Envelope {
+    third: f64,
+    last: f64,
+    window: f64,
+    sane: bool,
+}
+
+fn fly(setup: &SimSetup, duration_s: f64, window_s: f64) -> Envelope {
+    let physics_hz = f64::from(setup.rates.physics_hz);
+    let ticks = (duration_s * physics_hz) as u64;
+    let window_from = ((duration_s - window_s).max(0.0) * physics_hz) as u64;
+    let mut sim = Simulation::new(setup.clone());
+    let mut e = Envelope {
+        third: 0.0,
+        last: 0.0,
+        window: 0.0,
+        sane: true,
+    };
+    for k in 0..ticks {
+        sim.step();
+        if sim.check().is_err() {
+            e.sane = false;
+            return e;
+        }
+        let err = sim.state().pos_m.norm();
+        if 4 * k >= 3 * ticks {
+            e.last = e.last.max(err);
+        } else if 2 * k >= ticks {
+            e.third = e.third.max(err);
+        }
+        if k >= window_from {
+            e.window = e.window.max(err);
+        }
+    }
+    e
+}
+
+/// `eps` converges (see the module docs).
+pub fn converges(setup: &SimSetup, eps: f64, duration_s: f64) -> bool {
+    let e = fly(&paper_flight(setup, eps), duration_s, 0.0);
+    e.sane && e.last < e.third
+}
+
+/// `eps` settles (see the module docs).
+pub fn settles(setup: &SimSetup, eps: f64, settle: &Settle) -> bool {
+    let e = fly(&paper_flight(setup, eps), settle.duration_s, settle.window_s);
+    e.sane && e.window < settle.band_m
+}
+
+/// Bisection precision of the boundaries (relative).
+const PRECISION: f64 = 0.005;
+/// The lower end is an instability of the fast attitude loop, plain within 30 s; the upper end
+/// is a slow oscillation of the position loop and needs the whole duration.
+const LOWER_SWEEP_S: f64 = 30.0;
+
+/// One end of the set where `ok` holds, from `start` (which must satisfy it): grow (shrink)
+/// `eps` by `factor` until `ok` fails, then bisect to 0.5 %; `None` past `limit`.
+pub fn edge(ok: impl Fn(f64) -> bool, start: f64, factor: f64, limit: f64) -> Option<f64> {
+    let (mut good, mut bad) = (start, start * factor);
+    while ok(bad) {
+        good = bad;
+        bad *= factor;
+        if (factor > 1.0 && bad > limit) || (factor < 1.0 && bad < limit) {
+            return None;
+        }
+    }
+    while (bad / good - 1.0).abs() > PRECISION {
+        let mid = (good * bad).sqrt();
+        if ok(mid) {
+            good = mid;
+        } else {
+            bad = mid;
+        }
+    }
+    Some(good)
+}
+
+/// The lower end of the empirical (converging) window from a converging `start`.
+pub fn converging_lower_end(setup: &SimSetup, start: f64, duration_s: f64) -> Option<f64> {
+    let d = duration_s.min(LOWER_SWEEP_S);
+    edge(|e| converges(setup, e, d), start, 1.0 / 1.5, 1e-6)
+}
+
+/// `empirical_boundary_eps`: the upper end of the converging window from a converging `start`.
+pub fn converging_boundary(setup: &SimSetup, start: f64, duration_s: f64) -> Option<f64> {
+    edge(|e| converges(setup, e, duration_s), start, 1.5, 1e2)
+}
+
+/// `empirical_settle_boundary_eps`: the largest `eps` that settles, from a settling `start`.
+pub fn settle_boundary(setup: &SimSetup, start: f64, settle: &Settle) -> Option<f64> {
+    edge(|e| settles(setup, e, settle), start, 1.25, 1e2)
+}
