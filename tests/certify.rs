@@ -1,15 +1,19 @@
 //! `uav-stack certify` through the real binary: the sampled-data boundary
-//! against the continuous one, the empirical sweep, the window against
-//! delays and rates, the verdict, and a lockstep run of a configuration
+//! against the continuous one, the empirical boundaries (the settle boundary
+//! against the independent reference's), the window against delays and rates,
+//! delays from a run's histograms, the jitter simulation, the verdict's three
+//! levels on constructed histograms, and a lockstep run of a configuration
 //! outside the window.
 
 mod common;
 
-use common::{Summary, run_files, run_ok, uav_stack};
+use common::{run_ok, uav_stack};
 
 use std::path::{Path, PathBuf};
+use std::time::{Duration, SystemTime};
 
 use serde_json::Value;
+use uav_report::latency::IntervalLogFile;
 
 fn scratch(name: &str) -> PathBuf {
     common::scratch("certify", name)
@@ -43,7 +47,7 @@ const FAST: &str = "\
 [attitude]\nrate_hz = 5000\nphase_us = 20\neps = 1.0\n";
 
 #[test]
-fn at_high_rates_the_sampled_and_the_empirical_boundaries_find_the_continuous_one() {
+fn at_high_rates_the_boundaries_find_the_continuous_one_and_the_reference_settle_boundary() {
     let cfg = write_config("fast.toml", FAST);
     let v = certify_json(
         &[
@@ -53,7 +57,7 @@ fn at_high_rates_the_sampled_and_the_empirical_boundaries_find_the_continuous_on
             "--position-delay-ms",
             "0",
             "--sweep-duration",
-            "80",
+            "120",
         ],
         Some(&cfg),
     );
@@ -69,6 +73,21 @@ fn at_high_rates_the_sampled_and_the_empirical_boundaries_find_the_continuous_on
         (emp / cont - 1.0).abs() < 0.05,
         "empirical {emp} vs continuous {cont}"
     );
+    // The settle boundary against the independent reference's (continuous model).
+    let reference: Value = serde_json::from_str(
+        &std::fs::read_to_string(common::reference("case1-settle-boundary.json")).unwrap(),
+    )
+    .unwrap();
+    let theirs = reference["settle_boundary_eps"].as_f64().unwrap();
+    assert_eq!(v["settle"]["band_m"], reference["settle_band_m"]);
+    assert_eq!(v["settle"]["window_s"].as_f64(), Some(10.0));
+    assert_eq!(v["settle"]["duration_s"].as_f64(), Some(120.0));
+    let settle = v["empirical_settle_boundary_eps"].as_f64().unwrap();
+    assert!(
+        (settle / theirs - 1.0).abs() < 0.05,
+        "settle boundary {settle} vs the reference's {theirs}"
+    );
+    assert!(settle < emp, "settling is stricter: {settle} vs {emp}");
 }
 
 #[test]
@@ -82,21 +101,45 @@ fn the_default_configuration_is_certified_and_the_report_has_every_key() {
         "empirical_boundary_eps",
         "delay_margin_ms",
         "stale_setpoint_hold_ms",
+        "levels",
+        "jitter",
+        "definitions",
         "verdict",
     ] {
         assert!(v.get(key).is_some_and(|x| !x.is_null()), "{key}: {v:#}");
     }
+    assert!(v.get("empirical_settle_boundary_eps").is_some(), "{v:#}");
     let eps_star = v["eps_star"].as_f64().unwrap();
     assert!((eps_star / 4.9648e-4 - 1.0).abs() < 1e-3, "{eps_star}");
     let (lo, hi) = window(&v, "sampled_window_eps");
     assert!(lo < 0.1 && 0.1 < hi, "{lo} {hi}");
-    assert_eq!(v["verdict"]["eps_inside_window"], true);
-    assert_eq!(v["verdict"]["certified"], true, "{:#}", v["verdict"]);
+    assert_eq!(v["verdict"]["level"], "certified", "{:#}", v["verdict"]);
+    assert_eq!(v["verdict"]["certified"], true);
     assert!(
         v["verdict"]["text"]
             .as_str()
             .unwrap()
             .starts_with("CERTIFIED:")
+    );
+    // Without --run the delays are the configured defaults, constant: one window check (p99.9
+    // and max are the same delay), one jitter run, and the scope says so.
+    let checks: Vec<&str> = v["verdict"]["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(checks, ["window", "jitter", "stale_hold"]);
+    let scope = v["verdict"]["scope"].as_str().unwrap();
+    assert!(scope.contains("configured default delays"), "{scope}");
+    assert!(scope.contains("no run measured"), "{scope}");
+    assert_eq!(v["jitter"]["count"], 1);
+    assert_eq!(v["jitter"]["converged"], 1);
+    assert!(
+        v["definitions"]["delay margin"]
+            .as_str()
+            .unwrap()
+            .contains("on top of the delay used")
     );
     for l in ["attitude", "position"] {
         assert!(v["delay_margin_ms"][l].as_f64().unwrap() > 0.0, "{l}");
@@ -108,7 +151,13 @@ fn the_default_configuration_is_certified_and_the_report_has_every_key() {
     let out = run_ok(uav_stack().args(["certify", "--no-stack", "--sweep-duration", "20"]));
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("verdict: CERTIFIED:"), "{text}");
-    assert!(text.contains("sampled window, with the delays"), "{text}");
+    assert!(text.contains("sampled window at the constant delays"), "{text}");
+    assert!(text.contains("[pass] window"), "{text}");
+    assert!(
+        text.contains("delay margin: the extra delay a loop tolerates on top of the delay used"),
+        "{text}"
+    );
+    assert!(text.contains("empirical settle boundary:"), "{text}");
 }
 
 #[test]
@@ -129,7 +178,7 @@ fn a_configuration_outside_the_window_is_refused_and_does_not_converge_in_lockst
     );
     let (lo, _) = window(&v, "sampled_window_eps");
     assert!(0.004 < lo, "{lo}");
-    assert_eq!(v["verdict"]["eps_inside_window"], false);
+    assert_eq!(v["verdict"]["level"], "not_certified");
     assert_eq!(v["verdict"]["certified"], false);
     assert!(
         v["verdict"]["text"]
@@ -192,93 +241,111 @@ fn the_window_shrinks_as_delay_grows_and_as_the_attitude_rate_falls() {
     assert!(ws.0 > w0.0 && ws.1 / ws.0 < w0.1 / w0.0, "{ws:?} vs {w0:?}");
 }
 
-/// A `summary.json` of a run that measured only `(process, metric, p99.9 ns)`.
-fn summary_with_latency(p99_9: &[(&str, &str, u64)]) -> Summary {
-    let mut latency = run_files::LatencyBlock::default();
-    for &(process, metric, p99_9_ns) in p99_9 {
-        let figures = run_files::MetricSummary {
-            p: uav_report::latency::Percentiles {
-                n: 1000,
-                p50_ns: p99_9_ns / 2,
-                p90_ns: p99_9_ns / 2,
-                p99_ns: p99_9_ns,
-                p99_9_ns,
-                p99_99_ns: p99_9_ns,
-                max_ns: p99_9_ns,
-            },
-            samples_above: Default::default(),
-            misses: 0,
-            longest_miss_run: 0,
-        };
-        latency
-            .0
-            .entry(process.to_string())
-            .or_default()
-            .insert(metric.to_string(), figures);
+/// A run directory holding only the two histograms certify reads, written as the loops write
+/// them (interval logs, one interval per second): each of `intervals` seconds holds the
+/// `(delay ns, count)` samples given for it.
+fn run_with_delays(
+    name: &str,
+    attitude: &[(u64, u64)],
+    position: &[(u64, u64)],
+    intervals: u64,
+) -> PathBuf {
+    let dir = scratch(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    for (stem, samples) in [
+        ("plant.plant.end_to_end_imu", attitude),
+        ("position.position.input_age_camera", position),
+    ] {
+        let mut log = IntervalLogFile::create(
+            &dir.join(format!("{stem}.hlog")),
+            stem,
+            SystemTime::UNIX_EPOCH,
+        )
+        .unwrap();
+        for i in 0..intervals {
+            let mut h = uav_runtime::latency::new_histogram();
+            for &(ns, n) in samples {
+                h.record_n(ns, n).unwrap();
+            }
+            log.append(&h, Duration::from_secs(i), Duration::from_secs(1))
+                .unwrap();
+        }
     }
-    Summary {
-        run_id: "fixture".into(),
-        mode: run_files::RunMode::Realtime,
-        duration_s: 20.0,
-        wall_s: 20.0,
-        speed_x_real_time: 1.0,
-        final_position_error_m: 0.01,
-        max_tilt_deg: 8.0,
-        thrust_min_n: 9.0,
-        thrust_max_n: 11.0,
-        processes: Vec::new(),
-        restarts: 0,
-        realtime_refused: Vec::new(),
-        kills: Vec::new(),
-        freezes: Vec::new(),
-        faults: Vec::new(),
-        recorder: run_files::RecorderCounts::default(),
-        config: run_files::SummaryConfig {
-            eps: 0.1,
-            position_trigger: uav_config::Trigger::Timer,
-            attitude_trigger: uav_config::Trigger::Timer,
-        },
-        diverged: None,
-        crashed: None,
-        baseline_deviation_m: None,
-        failsafe_stages: Vec::new(),
-        latency,
-        plots: Vec::new(),
-        verdict: Default::default(),
-    }
+    dir
+}
+
+/// certify --run DIR, quick: no lockstep runs, 20 s sweeps, a 5 s settle window.
+fn certify_run(dir: &Path, extra: &[&str]) -> Value {
+    let mut args = vec![
+        "--no-stack",
+        "--sweep-duration",
+        "20",
+        "--settle-window-s",
+        "5",
+        "--run",
+        dir.to_str().unwrap(),
+    ];
+    args.extend(extra);
+    certify_json(&args, None)
+}
+
+fn check(v: &Value, name: &str) -> bool {
+    v["verdict"]["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == name)
+        .unwrap_or_else(|| panic!("no check {name}: {:#}", v["verdict"]))["passed"]
+        .as_bool()
+        .unwrap()
 }
 
 #[test]
-fn measured_latencies_come_from_the_run_directory_or_a_clear_error() {
-    let dir = scratch("run-with-latency");
-    std::fs::create_dir_all(&dir).unwrap();
-    run_files::write_json(
-        &run_files::summary_path(&dir),
-        &summary_with_latency(&[
-            ("plant", "end_to_end_imu", 700_000),
-            ("position", "input_age_camera", 2_500_000),
-        ]),
-    )
-    .unwrap();
-    let v = certify_json(
-        &[
-            "--no-stack",
-            "--sweep-duration",
-            "10",
-            "--run",
-            dir.to_str().unwrap(),
-        ],
-        None,
+fn delays_come_from_the_run_histograms_at_p50_p99_9_and_max_or_a_clear_error() {
+    // Attitude: 999 samples a second at 0.3 ms, one at 2 ms; position: all at 2.5 ms.
+    let dir = run_with_delays(
+        "run-with-latency",
+        &[(300_000, 999), (2_000_000, 1)],
+        &[(2_500_000, 50)],
+        4,
     );
-    assert_eq!(v["delay_ms"]["attitude"].as_f64(), Some(0.7));
-    assert_eq!(v["delay_ms"]["position"].as_f64(), Some(2.5));
+    let v = certify_run(&dir, &[]);
+    let att = &v["delays"]["attitude"];
+    assert_eq!(att["samples"], 4000);
+    assert_eq!(att["intervals"], 4);
+    let close = |x: &Value, want: f64| (x.as_f64().unwrap() / want - 1.0).abs() < 2e-3;
+    assert!(close(&att["p50_ms"], 0.3), "{att}");
+    assert!(close(&att["p99_9_ms"], 0.3), "{att}");
+    assert!(close(&att["max_ms"], 2.0), "{att}");
+    assert!(
+        att["source"]
+            .as_str()
+            .unwrap()
+            .contains("plant.plant.end_to_end_imu.hlog")
+    );
+    assert!(close(&v["delays"]["position"]["max_ms"], 2.5));
+    let levels: Vec<&str> = v["levels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["level"].as_str().unwrap())
+        .collect();
+    assert_eq!(levels, ["p50", "p99.9", "max"]);
+    // The window at max is narrower at its lower end than at p99.9 (more attitude delay).
+    let lo = |i: usize| v["levels"][i]["sampled_window_eps"][0].as_f64().unwrap();
+    assert!(lo(2) > lo(1), "{:#}", v["levels"]);
+    // Several seeded runs and the burst run; the scope names the files.
+    assert_eq!(v["jitter"]["count"], 9);
+    let scope = v["verdict"]["scope"].as_str().unwrap();
+    assert!(scope.contains("measured: position.position.input_age_camera.hlog"), "{scope}");
+    // A flag overrides one loop's histogram with a constant.
+    let v = certify_run(&dir, &["--attitude-delay-ms", "0.7"]);
+    assert_eq!(v["delays"]["attitude"]["max_ms"].as_f64(), Some(0.7));
+    assert!(close(&v["delays"]["position"]["p99_9_ms"], 2.5));
+
     let bare = scratch("run-without-latency");
     std::fs::create_dir_all(&bare).unwrap();
-    std::fs::write(
-        bare.join("summary.json"),
-        r#"{"final_position_error_m": 0.01}"#,
-    )
-    .unwrap();
     let out = uav_stack()
         .args(["certify", "--no-stack", "--run"])
         .arg(&bare)
@@ -286,9 +353,109 @@ fn measured_latencies_come_from_the_run_directory_or_a_clear_error() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("latency.plant.end_to_end_imu.p99_9_ns"),
-        "{err}"
-    );
+    assert!(err.contains("plant.plant.end_to_end_imu.hlog"), "{err}");
     assert!(err.contains("--attitude-delay-ms"), "{err}");
+}
+
+#[test]
+fn the_verdict_has_three_levels_on_constructed_histograms() {
+    // Inside at p99.9, but one attitude command in a thousand 30 ms late: beyond the attitude
+    // loop's delay margin (about 7 ms at eps 0.1): conditional, and the check says which.
+    let tail = run_with_delays(
+        "run-tail-outside",
+        &[(400_000, 999), (30_000_000, 1)],
+        &[(650_000, 50)],
+        10,
+    );
+    let v = certify_run(&tail, &[]);
+    let margin = v["levels"][1]["delay_margin_ms"]["attitude"].as_f64().unwrap();
+    assert!(0.4 + margin < 30.0, "{margin}");
+    assert_eq!(v["verdict"]["level"], "conditional", "{:#}", v["verdict"]);
+    assert_eq!(v["verdict"]["certified"], false);
+    assert!(check(&v, "window_p99_9"));
+    assert!(!check(&v, "window_max"));
+    assert!(
+        v["verdict"]["text"]
+            .as_str()
+            .unwrap()
+            .starts_with("CONDITIONAL:")
+    );
+    // Every delay inside the margins, and every jitter run converges: certified.
+    let inside = run_with_delays(
+        "run-inside",
+        &[(400_000, 990), (1_500_000, 10)],
+        &[(650_000, 45), (5_000_000, 5)],
+        10,
+    );
+    let v = certify_run(&inside, &[]);
+    assert_eq!(v["verdict"]["level"], "certified", "{:#}", v["verdict"]);
+    assert_eq!(v["verdict"]["certified"], true);
+    assert!(check(&v, "window_max") && check(&v, "jitter"));
+    assert_eq!(v["jitter"]["converged"], v["jitter"]["count"]);
+    // Outside at p99.9 (every attitude command 10 ms late): not certified, and the jitter
+    // simulation does not converge either.
+    let outside = run_with_delays("run-outside", &[(10_000_000, 1000)], &[(650_000, 50)], 10);
+    let v = certify_run(&outside, &[]);
+    assert_eq!(v["verdict"]["level"], "not_certified", "{:#}", v["verdict"]);
+    assert!(!check(&v, "window_p99_9"));
+    assert_eq!(v["jitter"]["converged"], 0, "{:#}", v["jitter"]);
+}
+
+#[test]
+fn the_jitter_simulation_with_zero_delays_is_sim() {
+    // Every delay 1 ns (the histograms' least value): 0 physics ticks.
+    let dir = run_with_delays("run-zero", &[(1, 1000)], &[(1, 50)], 3);
+    let v = certify_run(&dir, &[]);
+    let csv = scratch("zero-sim.csv");
+    run_ok(uav_stack().args(["sim", "--duration", "20", "--out"]).arg(&csv));
+    let rows = common::Csv::read(&csv);
+    let last = |col: &str| *rows.f64s(col).last().unwrap();
+    let sim_final = nalgebra::Vector3::new(last("x"), last("y"), last("z")).norm();
+    let runs = v["jitter"]["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 9);
+    for r in runs {
+        assert_eq!(
+            r["final_position_error_m"].as_f64(),
+            Some(sim_final),
+            "{r:#}"
+        );
+        assert_eq!(r["dropped_commands"], 0);
+    }
+}
+
+#[test]
+fn with_a_scenario_the_jitter_runs_are_judged_against_the_flight_without_delays() {
+    let cfg = write_config(
+        "gusty.toml",
+        include_str!("../scenarios/gusty-hover.toml"),
+    );
+    let v = certify_json(
+        &["--no-stack", "--sweep-duration", "20", "--settle-window-s", "5"],
+        Some(&cfg),
+    );
+    let j = &v["jitter"];
+    assert_eq!(j["scenario"], true);
+    assert_eq!(j["scenario_bound_m"].as_f64(), Some(0.05));
+    let dev = j["runs"][0]["max_deviation_m"].as_f64().unwrap();
+    // The default delays move the flight, a little.
+    assert!(dev > 0.0 && dev < 0.05, "{dev}");
+    assert_eq!(j["converged"], 1);
+    let scope = v["verdict"]["scope"].as_str().unwrap();
+    assert!(scope.contains("does not cover") || scope.contains("not the scenario"), "{scope}");
+    // A tighter bound than the deviation fails the check: conditional.
+    let tight = format!("{}", dev / 2.0);
+    let v = certify_json(
+        &[
+            "--no-stack",
+            "--sweep-duration",
+            "20",
+            "--settle-window-s",
+            "5",
+            "--scenario-bound-m",
+            &tight,
+        ],
+        Some(&cfg),
+    );
+    assert_eq!(v["jitter"]["converged"], 0);
+    assert_eq!(v["verdict"]["level"], "conditional");
 }

@@ -120,12 +120,6 @@ impl CertifyArgs {
         if let Some(ms) = self.failsafe_timeout_ms {
             positive("--failsafe-timeout-ms", ms)?;
         }
-        if self.settle_window_s >= self.sweep_duration {
-            return Err(CommandError::Failed(format!(
-                "--settle-window-s {}: must be shorter than --sweep-duration {}",
-                self.settle_window_s, self.sweep_duration
-            )));
-        }
         if self.jitter_runs == 0 {
             return Err(CommandError::Failed("--jitter-runs 0: must be at least 1".into()));
         }
@@ -177,6 +171,8 @@ pub struct Certificate {
     pub empirical: (Option<f64>, Option<f64>),
     pub settle_boundary: Option<f64>,
     pub settle: Settle,
+    /// `false` when the sweep duration is not longer than the settle window.
+    pub settle_computed: bool,
     pub sweep_duration_s: f64,
     pub judge: Judge,
     /// The configuration has a scenario (mission, wind, noise, limits, ground).
@@ -421,7 +417,11 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
     // Then every other part.
     let middle = no_delay.map(|w| (w.lo * w.hi).sqrt());
     let converging_start = if starts_converging { Some(eps) } else { middle };
-    let settling_start = if starts_settling {
+    // The settle boundary needs a flight longer than its window.
+    let settle_computed = settle.window_s < settle.duration_s;
+    let settling_start = if !settle_computed {
+        None
+    } else if starts_settling {
         Some(eps)
     } else {
         middle.filter(|&m| sweeps::settles(&setup, m, &settle))
@@ -543,6 +543,7 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
         empirical: (lower, upper),
         settle_boundary,
         settle,
+        settle_computed,
         sweep_duration_s: args.sweep_duration,
         judge,
         jitter,

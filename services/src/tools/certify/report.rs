@@ -319,6 +319,7 @@ pub fn to_json(c: &Certificate) -> Value {
             "band_m": c.settle.band_m,
             "window_s": c.settle.window_s,
             "duration_s": c.settle.duration_s,
+            "computed": c.settle_computed,
         },
         "definitions": DEFINITIONS.iter().map(|(k, d)| ((*k).to_string(), json!(d))).collect::<serde_json::Map<_, _>>(),
         "rates_hz": {
@@ -475,7 +476,14 @@ pub fn to_text(c: &Certificate) -> String {
             c.settle.band_m * 1e3,
             c.settle.window_s
         ),
-        opt(c.settle_boundary),
+        if c.settle_computed {
+            opt(c.settle_boundary)
+        } else {
+            format!(
+                "not computed: the sweep duration {} s is not longer than the settle window",
+                c.sweep_duration_s
+            )
+        },
     );
     for (name, b) in [
         ("empirical boundary / eps*", c.empirical.1),
