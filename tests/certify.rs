@@ -151,7 +151,10 @@ fn the_default_configuration_is_certified_and_the_report_has_every_key() {
     let out = run_ok(uav_stack().args(["certify", "--no-stack", "--sweep-duration", "20"]));
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("verdict: CERTIFIED:"), "{text}");
-    assert!(text.contains("sampled window at the constant delays"), "{text}");
+    assert!(
+        text.contains("sampled window at the constant delays"),
+        "{text}"
+    );
     assert!(text.contains("[pass] window"), "{text}");
     assert!(
         text.contains("delay margin: the extra delay a loop tolerates on top of the delay used"),
@@ -338,7 +341,10 @@ fn delays_come_from_the_run_histograms_at_p50_p99_9_and_max_or_a_clear_error() {
     // Several seeded runs and the burst run; the scope names the files.
     assert_eq!(v["jitter"]["count"], 9);
     let scope = v["verdict"]["scope"].as_str().unwrap();
-    assert!(scope.contains("measured: position.position.input_age_camera.hlog"), "{scope}");
+    assert!(
+        scope.contains("measured: position.position.input_age_camera.hlog"),
+        "{scope}"
+    );
     // A flag overrides one loop's histogram with a constant.
     let v = certify_run(&dir, &["--attitude-delay-ms", "0.7"]);
     assert_eq!(v["delays"]["attitude"]["max_ms"].as_f64(), Some(0.7));
@@ -368,7 +374,9 @@ fn the_verdict_has_three_levels_on_constructed_histograms() {
         10,
     );
     let v = certify_run(&tail, &[]);
-    let margin = v["levels"][1]["delay_margin_ms"]["attitude"].as_f64().unwrap();
+    let margin = v["levels"][1]["delay_margin_ms"]["attitude"]
+        .as_f64()
+        .unwrap();
     assert!(0.4 + margin < 30.0, "{margin}");
     assert_eq!(v["verdict"]["level"], "conditional", "{:#}", v["verdict"]);
     assert_eq!(v["verdict"]["certified"], false);
@@ -407,7 +415,11 @@ fn the_jitter_simulation_with_zero_delays_is_sim() {
     let dir = run_with_delays("run-zero", &[(1, 1000)], &[(1, 50)], 3);
     let v = certify_run(&dir, &[]);
     let csv = scratch("zero-sim.csv");
-    run_ok(uav_stack().args(["sim", "--duration", "20", "--out"]).arg(&csv));
+    run_ok(
+        uav_stack()
+            .args(["sim", "--duration", "20", "--out"])
+            .arg(&csv),
+    );
     let rows = common::Csv::read(&csv);
     let last = |col: &str| *rows.f64s(col).last().unwrap();
     let sim_final = nalgebra::Vector3::new(last("x"), last("y"), last("z")).norm();
@@ -425,12 +437,15 @@ fn the_jitter_simulation_with_zero_delays_is_sim() {
 
 #[test]
 fn with_a_scenario_the_jitter_runs_are_judged_against_the_flight_without_delays() {
-    let cfg = write_config(
-        "gusty.toml",
-        include_str!("../scenarios/gusty-hover.toml"),
-    );
+    let cfg = write_config("gusty.toml", include_str!("../scenarios/gusty-hover.toml"));
     let v = certify_json(
-        &["--no-stack", "--sweep-duration", "20", "--settle-window-s", "5"],
+        &[
+            "--no-stack",
+            "--sweep-duration",
+            "20",
+            "--settle-window-s",
+            "5",
+        ],
         Some(&cfg),
     );
     let j = &v["jitter"];
@@ -441,7 +456,10 @@ fn with_a_scenario_the_jitter_runs_are_judged_against_the_flight_without_delays(
     assert!(dev > 0.0 && dev < 0.05, "{dev}");
     assert_eq!(j["converged"], 1);
     let scope = v["verdict"]["scope"].as_str().unwrap();
-    assert!(scope.contains("does not cover") || scope.contains("not the scenario"), "{scope}");
+    assert!(
+        scope.contains("does not cover") || scope.contains("not the scenario"),
+        "{scope}"
+    );
     // A tighter bound than the deviation fails the check: conditional.
     let tight = format!("{}", dev / 2.0);
     let v = certify_json(
@@ -458,4 +476,52 @@ fn with_a_scenario_the_jitter_runs_are_judged_against_the_flight_without_delays(
     );
     assert_eq!(v["jitter"]["converged"], 0);
     assert_eq!(v["verdict"]["level"], "conditional");
+}
+
+#[test]
+fn a_run_reports_its_delays_against_the_margins_certify_computes() {
+    let dir = scratch("margins-run");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = run_ok(
+        uav_stack()
+            .args(["run", "--duration", "2", "--out"])
+            .arg(&dir),
+    );
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let margins = s["verdict"]["stability"]["delay_margins"]
+        .as_array()
+        .unwrap();
+    let c = certify_json(&["--no-stack", "--sweep-duration", "10"], None);
+    for (loop_name, metric) in [
+        ("attitude", "plant.end_to_end_imu"),
+        ("position", "position.input_age_camera"),
+    ] {
+        let m = margins
+            .iter()
+            .find(|m| m["loop_name"] == loop_name)
+            .unwrap_or_else(|| panic!("{loop_name}: {margins:#?}"));
+        assert_eq!(m["metric"], metric);
+        // The same analysis as certify's at the configured default delays.
+        let used = c["delay_ms"][loop_name].as_f64().unwrap();
+        let margin = c["delay_margin_ms"][loop_name].as_f64().unwrap();
+        assert_eq!(m["delay_used_ms"].as_f64(), Some(used));
+        let tolerated = m["tolerated_ms"].as_f64().unwrap();
+        assert!((tolerated - (used + margin)).abs() < 1e-9, "{m:#}");
+        // The accounting: the samples are the histogram's, the tail flag follows the max.
+        let (process, name) = metric.split_once('.').unwrap();
+        assert_eq!(m["samples"], s["latency"][process][name]["n"], "{m:#}");
+        let over = m["over"].as_u64().unwrap();
+        assert!(over <= m["samples"].as_u64().unwrap());
+        let inside = m["max_ms"].as_f64().unwrap() <= tolerated;
+        assert_eq!(m["tail_inside"].as_bool(), Some(inside));
+        assert_eq!(inside, over == 0, "{m:#}");
+    }
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("stability margin, attitude loop: "), "{text}");
+    let md = std::fs::read_to_string(dir.join("latency.md")).unwrap();
+    assert!(
+        md.contains("## Delays against the stability margin"),
+        "{md}"
+    );
 }

@@ -208,11 +208,8 @@ mod tests {
     #[test]
     fn draws_cover_the_distribution_in_proportion() {
         let d = DelayDistribution::from_counts([(0, 900), (10, 100)]).unwrap();
-        let delays = CommandDelays::new(
-            DelaySchedule::Drawn(d.clone()),
-            DelaySchedule::Drawn(d),
-            7,
-        );
+        let delays =
+            CommandDelays::new(DelaySchedule::Drawn(d.clone()), DelaySchedule::Drawn(d), 7);
         let late = (0..100_000)
             .filter(|&k| delays.ticks(Channel::Attitude, k) == 10)
             .count();

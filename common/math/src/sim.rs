@@ -266,7 +266,11 @@ impl Simulation {
                 ),
             }
         }
-        if let Some(setpoint) = self.delayed.as_deref_mut().and_then(|d| d.setpoints.deliver(k)) {
+        if let Some(setpoint) = self
+            .delayed
+            .as_deref_mut()
+            .and_then(|d| d.setpoints.deliver(k))
+        {
             self.setpoint = setpoint;
         }
         if on(rates.attitude_hz) {
@@ -285,7 +289,11 @@ impl Simulation {
                 ),
             }
         }
-        if let Some(command) = self.delayed.as_deref_mut().and_then(|d| d.commands.deliver(k)) {
+        if let Some(command) = self
+            .delayed
+            .as_deref_mut()
+            .and_then(|d| d.commands.deliver(k))
+        {
             self.command = command;
         }
         let t_s = rates.tick_time_s(k);

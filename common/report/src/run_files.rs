@@ -246,6 +246,34 @@ pub struct StabilityVerdict {
     pub attitude_delay_ms: f64,
     #[serde(deserialize_with = "nan_if_null")]
     pub position_delay_ms: f64,
+    /// Each controller loop's measured delays against the delay it tolerates at `eps`.
+    #[serde(default)]
+    pub delay_margins: Vec<DelayMarginVerdict>,
+}
+
+/// One controller loop's delays against its stability margin: the largest delay the sampled
+/// loop tolerates at the configured `eps` (the default delay plus the delay margin, the other
+/// loop at its default delay), and how many of the run's measured delays exceeded it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DelayMarginVerdict {
+    /// `attitude` or `position`.
+    pub loop_name: String,
+    /// The histogram measured: `plant.end_to_end_imu` or `position.input_age_camera`.
+    pub metric: String,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub delay_used_ms: f64,
+    /// `null`: beyond the margin search's cap (the loop tolerates more than it checks).
+    #[serde(deserialize_with = "opt_f64")]
+    pub margin_ms: Option<f64>,
+    #[serde(deserialize_with = "opt_f64")]
+    pub tolerated_ms: Option<f64>,
+    pub samples: u64,
+    /// Delays longer than `tolerated_ms`.
+    pub over: u64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub max_ms: f64,
+    /// The run's largest delay was within `tolerated_ms`.
+    pub tail_inside: bool,
 }
 
 impl Summary {

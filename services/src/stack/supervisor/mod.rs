@@ -811,8 +811,13 @@ fn write_report(
         dir.display()
     )))?;
     summary.latency = latency;
+    let delay_margins = verdict::delay_margins(dir, preflight);
     let md = dir.join("latency.md");
     let mut text = std::fs::read_to_string(&md).unwrap_or_default();
+    text.push_str(&verdict::delay_margin_markdown(
+        &delay_margins,
+        config.attitude.eps,
+    ));
     text.push_str(&summary::instances_markdown(&summary.processes));
     std::fs::write(&md, text).map_err(io_context(format!("cannot write {}", md.display())))?;
     let marks = flight_marks(&summary.faults, &summary.freezes, &truth, t0_ns);
@@ -828,6 +833,7 @@ fn write_report(
         })
         .collect();
     summary.verdict = verdict::of(&summary, config, preflight);
+    summary.verdict.stability.delay_margins = delay_margins;
     let path = run_files::summary_path(dir);
     run_files::write_json(&path, &summary)
         .map_err(io_context(format!("cannot write {}", path.display())))?;

@@ -1,8 +1,13 @@
 //! The verdict of a flight (`summary.json` `verdict` and the last lines of the report): the
 //! run's own figures judged by `[verdict]` and by the pre-flight stability check.
 
+use std::path::Path;
+
 use uav_config::Config;
-use uav_report::run_files::{DeadlineVerdict, FaultsVerdict, StabilityVerdict, Summary, Verdict};
+use uav_report::latency::{metric_stem, sum_of_intervals};
+use uav_report::run_files::{
+    DeadlineVerdict, DelayMarginVerdict, FaultsVerdict, StabilityVerdict, Summary, Verdict,
+};
 
 use crate::tools::certify::Preflight;
 
@@ -52,8 +57,108 @@ pub fn of(s: &Summary, config: &Config, pre: &Preflight) -> Verdict {
             window_hi: pre.window.as_ref().map(|w| w.hi),
             attitude_delay_ms: pre.attitude_delay_ms,
             position_delay_ms: pre.position_delay_ms,
+            delay_margins: Vec::new(),
         },
     }
+}
+
+/// Each controller loop's measured delays in the run directory `dir` against the delay the
+/// pre-flight analysis says it tolerates (see [`DelayMarginVerdict`]); a loop whose histogram
+/// is missing or empty is left out.
+pub fn delay_margins(dir: &Path, pre: &Preflight) -> Vec<DelayMarginVerdict> {
+    [
+        (
+            "attitude",
+            "plant",
+            "end_to_end_imu",
+            pre.attitude_delay_ms,
+            pre.attitude_tolerated_ms,
+        ),
+        (
+            "position",
+            "position",
+            "input_age_camera",
+            pre.position_delay_ms,
+            pre.position_tolerated_ms,
+        ),
+    ]
+    .into_iter()
+    .filter_map(|(loop_name, process, metric, used, tolerated)| {
+        let file = dir.join(format!("{}.hlog", metric_stem(process, process, metric)));
+        let h = sum_of_intervals(&std::fs::read_to_string(file).ok()?).ok()?;
+        if h.is_empty() {
+            return None;
+        }
+        let max_ms = h.max() as f64 / 1e6;
+        let over = tolerated.map_or(0, |t| {
+            let ns = (t * 1e6) as u64;
+            h.len() - h.count_between(0, ns)
+        });
+        Some(DelayMarginVerdict {
+            loop_name: loop_name.into(),
+            metric: format!("{process}.{metric}"),
+            delay_used_ms: used,
+            margin_ms: tolerated.map(|t| t - used),
+            tolerated_ms: tolerated,
+            samples: h.len(),
+            over,
+            max_ms,
+            tail_inside: tolerated.is_none_or(|t| max_ms <= t),
+        })
+    })
+    .collect()
+}
+
+/// The delay-margin lines of the report and of `latency.md`.
+pub fn delay_margin_lines(margins: &[DelayMarginVerdict]) -> Vec<String> {
+    margins
+        .iter()
+        .map(|m| {
+            let tolerated = m
+                .tolerated_ms
+                .map_or("more than the analysis checks".to_string(), |t| {
+                    format!("{t:.3} ms")
+                });
+            format!(
+                "{} loop: {} of {} delays ({}) over the {tolerated} it tolerates; max {:.3} ms, \
+                 tail {}",
+                m.loop_name,
+                m.over,
+                m.samples,
+                m.metric,
+                m.max_ms,
+                if m.tail_inside { "inside" } else { "OUTSIDE" }
+            )
+        })
+        .collect()
+}
+
+/// `latency.md`'s section on the delays that matter to stability.
+pub fn delay_margin_markdown(margins: &[DelayMarginVerdict], eps: f64) -> String {
+    if margins.is_empty() {
+        return String::new();
+    }
+    let mut out = format!(
+        "\n## Delays against the stability margin\n\nThe largest delay each controller loop \
+         tolerates at eps {eps} (the sampled-loop analysis of this configuration: the default \
+         delay plus the delay margin, the other loop at its default delay; `uav-stack certify` \
+         for the full check), and the run's delays over it.\n\n\
+         | loop | delay | tolerated (ms) | over | samples | max (ms) | tail |\n\
+         |---|---|---:|---:|---:|---:|---|\n"
+    );
+    for m in margins {
+        out.push_str(&format!(
+            "| {} | `{}` | {} | {} | {} | {:.3} | {} |\n",
+            m.loop_name,
+            m.metric,
+            m.tolerated_ms.map_or("> cap".into(), |t| format!("{t:.3}")),
+            m.over,
+            m.samples,
+            m.max_ms,
+            if m.tail_inside { "inside" } else { "outside" }
+        ));
+    }
+    out
 }
 
 /// A length for a person: millimetres under a metre, else metres.
@@ -119,12 +224,58 @@ pub fn text(v: &Verdict, lockstep: bool) -> String {
             "OUTSIDE"
         }
     ));
+    for line in delay_margin_lines(&st.delay_margins) {
+        out.push_str(&format!("  stability margin, {line}\n"));
+    }
     out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn delays_over_the_tolerated_delay_are_counted_from_the_run_histograms() {
+        let dir = uav_runtime::scratch_path("verdict-margins");
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut h = uav_runtime::latency::new_histogram();
+        h.record_n(300_000, 990).unwrap();
+        h.record_n(9_000_000, 10).unwrap();
+        let stem = metric_stem("plant", "plant", "end_to_end_imu");
+        let text =
+            uav_report::latency::to_interval_log(&h, &stem, std::time::Duration::from_secs(1))
+                .unwrap();
+        std::fs::write(dir.join(format!("{stem}.hlog")), text).unwrap();
+        let pre = Preflight {
+            eps: 0.1,
+            window: None,
+            inside: true,
+            attitude_delay_ms: 0.4,
+            position_delay_ms: 0.65,
+            attitude_tolerated_ms: Some(7.7),
+            position_tolerated_ms: Some(300.0),
+        };
+        // No position histogram: that loop is left out.
+        let m = delay_margins(&dir, &pre);
+        assert_eq!(m.len(), 1);
+        assert_eq!(
+            (m[0].loop_name.as_str(), m[0].samples, m[0].over),
+            ("attitude", 1000, 10)
+        );
+        assert!(!m[0].tail_inside);
+        assert!((m[0].margin_ms.unwrap() - 7.3).abs() < 1e-9);
+        let lines = delay_margin_lines(&m);
+        assert!(lines[0].contains("10 of 1000 delays"), "{lines:?}");
+        assert!(lines[0].contains("tail OUTSIDE"), "{lines:?}");
+        let tolerant = Preflight {
+            attitude_tolerated_ms: None,
+            ..pre
+        };
+        let m = delay_margins(&dir, &tolerant);
+        assert_eq!((m[0].over, m[0].tail_inside), (0, true));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn the_text_says_what_held_and_what_did_not() {

@@ -164,10 +164,7 @@ fn ms_to_ticks(ms: f64, physics_hz: u32) -> u64 {
 fn distribution(h: &Histogram<u64>, physics_hz: u32) -> DelayDistribution {
     DelayDistribution::from_counts(h.iter_recorded().map(|v| {
         let ns = h.median_equivalent(v.value_iterated_to());
-        (
-            ms_to_ticks(ns as f64 / 1e6, physics_hz),
-            v.count_at_value(),
-        )
+        (ms_to_ticks(ns as f64 / 1e6, physics_hz), v.count_at_value())
     }))
     .expect("a histogram with samples")
 }
@@ -185,7 +182,10 @@ impl Delays {
     pub fn configured_defaults(config: &Config) -> Self {
         let physics_ms = 1e3 / f64::from(config.plant.physics_hz);
         let default = |phase_us: u64| {
-            LoopDelays::constant(phase_us as f64 / 1e3 + physics_ms, Origin::ConfiguredDefault)
+            LoopDelays::constant(
+                phase_us as f64 / 1e3 + physics_ms,
+                Origin::ConfiguredDefault,
+            )
         };
         Self {
             attitude: default(config.attitude.phase_us),

@@ -121,7 +121,9 @@ impl CertifyArgs {
             positive("--failsafe-timeout-ms", ms)?;
         }
         if self.jitter_runs == 0 {
-            return Err(CommandError::Failed("--jitter-runs 0: must be at least 1".into()));
+            return Err(CommandError::Failed(
+                "--jitter-runs 0: must be at least 1".into(),
+            ));
         }
         if self.jobs == Some(0) {
             return Err(CommandError::Failed("--jobs 0: must be at least 1".into()));
@@ -223,7 +225,11 @@ fn search_at(eps: f64) -> WindowSearch {
 
 /// Each loop's delay margin at `eps`, ms: `(attitude, position)`.
 fn margins_ms(model: &SampledModel, eps: f64, timing: &Timing) -> (Option<f64>, Option<f64>) {
-    let margin = |which, max| model.delay_margin_s(eps, timing, which, max).map(|s| s * 1e3);
+    let margin = |which, max| {
+        model
+            .delay_margin_s(eps, timing, which, max)
+            .map(|s| s * 1e3)
+    };
     (
         margin(Loop::Attitude, MAX_EXTRA_DELAY_S.1),
         margin(Loop::Position, MAX_EXTRA_DELAY_S.0),
@@ -434,7 +440,12 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
             duration_s: args.sweep_duration,
         }
     };
-    let plans = jitter_runs::plan(&delays, config.plant.physics_hz, args.jitter_runs, args.seed);
+    let plans = jitter_runs::plan(
+        &delays,
+        config.plant.physics_hz,
+        args.jitter_runs,
+        args.seed,
+    );
     let mut second = Vec::new();
     if let Some(start) = converging_start {
         second.push(Job::UpperBoundary(start));

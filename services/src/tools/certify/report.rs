@@ -222,7 +222,11 @@ pub fn verdict(c: &Certificate) -> Verdict {
     } else {
         scope.push_str(" of the paper's flight");
     }
-    let failed: Vec<&str> = checks.iter().filter(|c| !c.passed).map(|c| c.name).collect();
+    let failed: Vec<&str> = checks
+        .iter()
+        .filter(|c| !c.passed)
+        .map(|c| c.name)
+        .collect();
     let text = format!(
         "{}: {}{}",
         level.heading(),
@@ -416,7 +420,10 @@ pub fn to_text(c: &Certificate) -> String {
         "continuous hover linearisation stable up to",
         opt(c.continuous_boundary_eps),
     );
-    for (name, l) in [("attitude", &c.delays.attitude), ("position", &c.delays.position)] {
+    for (name, l) in [
+        ("attitude", &c.delays.attitude),
+        ("position", &c.delays.position),
+    ] {
         line(
             &format!("{name} delay p50 / p99.9 / max"),
             format!(
@@ -464,10 +471,7 @@ pub fn to_text(c: &Certificate) -> String {
         ),
     );
     line(
-        &format!(
-            "empirical window (sim, {} s per point)",
-            c.sweep_duration_s
-        ),
+        &format!("empirical window (sim, {} s per point)", c.sweep_duration_s),
         format!("[{}, {}]", opt(c.empirical.0), opt(c.empirical.1)),
     );
     line(
@@ -511,7 +515,8 @@ pub fn to_text(c: &Certificate) -> String {
                     ", {} settle",
                     c.jitter.iter().filter(|r| r.settled == Some(true)).count()
                 ),
-                Judge::Scenario { bound_m, .. } => format!(" (within {bound_m} m of the flight without delays)"),
+                Judge::Scenario { bound_m, .. } =>
+                    format!(" (within {bound_m} m of the flight without delays)"),
             },
             worst(c, |r| r.final_error_m),
             worst(c, |r| r.max_tilt_deg)
@@ -520,7 +525,9 @@ pub fn to_text(c: &Certificate) -> String {
     for r in c.jitter.iter().filter(|r| !r.converged) {
         line(
             &format!("  jitter run {}", r.label),
-            r.ended.clone().unwrap_or_else(|| "does not converge".into()),
+            r.ended
+                .clone()
+                .unwrap_or_else(|| "does not converge".into()),
         );
     }
     for p in &c.stack {

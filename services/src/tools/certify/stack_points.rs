@@ -164,7 +164,9 @@ mod tests {
 
     #[test]
     fn the_envelope_test_compares_the_last_quarter_with_the_third() {
-        let decaying: Vec<(f64, f64)> = (0..100).map(|i| (i as f64 / 10.0, 1.0 / (1.0 + i as f64))).collect();
+        let decaying: Vec<(f64, f64)> = (0..100)
+            .map(|i| (i as f64 / 10.0, 1.0 / (1.0 + i as f64)))
+            .collect();
         assert!(envelope_decays(&decaying, 10.0));
         let growing: Vec<(f64, f64)> = (0..100).map(|i| (i as f64 / 10.0, i as f64)).collect();
         assert!(!envelope_decays(&growing, 10.0));
