@@ -355,7 +355,10 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
         timing_of(config).with_delays(pos / 1e3, att / 1e3)
     };
     let settle = args.settle();
+    // The configured flight (for the jitter runs) and the paper's (for the boundaries and the
+    // stale hold).
     let setup = config.sim_setup();
+    let paper = sweeps::paper_setup(config);
 
     // First the windows (and whether the sweeps can start at eps), side by side.
     enum First {
@@ -399,9 +402,9 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
         }
         First::NoDelay => FirstOut::NoDelay(model.window(&timing_of(config), &search_at(eps))),
         First::Converges => {
-            FirstOut::Converges(sweeps::converges(&setup, eps, args.sweep_duration))
+            FirstOut::Converges(sweeps::converges(&paper, eps, args.sweep_duration))
         }
-        First::Settles => FirstOut::Settles(sweeps::settles(&setup, eps, &settle)),
+        First::Settles => FirstOut::Settles(sweeps::settles(&paper, eps, &settle)),
     }) {
         match out {
             FirstOut::Level(l) => levels.push(l),
@@ -430,7 +433,7 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
     } else if starts_settling {
         Some(eps)
     } else {
-        middle.filter(|&m| sweeps::settles(&setup, m, &settle))
+        middle.filter(|&m| sweeps::settles(&paper, m, &settle))
     };
     let judge = if setup.scenario == Default::default() {
         Judge::Paper(settle)
@@ -470,18 +473,18 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
     second.push(Job::Stale);
     let p99_9 = timing_at(Level::P99_9);
     let stale_inside = model.stable(eps, &p99_9);
-    let init = config.initial_state();
+    let init = paper.initial;
     let outcomes = par_map(&second, jobs, |job| match job {
         Job::UpperBoundary(start) => Outcome::Edge(sweeps::converging_boundary(
-            &setup,
+            &paper,
             *start,
             args.sweep_duration,
         )),
         Job::SettleBoundary(start) => {
-            Outcome::Edge(sweeps::settle_boundary(&setup, *start, &settle))
+            Outcome::Edge(sweeps::settle_boundary(&paper, *start, &settle))
         }
         Job::LowerEnd(start) => Outcome::Edge(sweeps::converging_lower_end(
-            &setup,
+            &paper,
             *start,
             args.sweep_duration,
         )),

@@ -216,8 +216,9 @@ pub fn verdict(c: &Certificate) -> Verdict {
     );
     if c.scenario {
         scope.push_str(
-            " of the configured scenario (mission, wind, noise, limits): the linear analysis \
-             covers the paper's flight only, not the scenario",
+            " of the configured scenario (mission, wind, noise, limits); the linear analysis \
+             does not cover the scenario: the windows, the boundaries and the stale hold are \
+             those of the paper's flight (no scenario, from the default configuration's start)",
         );
     } else {
         scope.push_str(" of the paper's flight");

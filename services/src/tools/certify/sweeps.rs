@@ -1,5 +1,6 @@
 //! The empirical boundaries: bisections on `eps` with the nonlinear single-process simulation of
-//! the paper's flight (no mission, wind, noise or limits) at the configured rates, no delay.
+//! the paper's flight ([`paper_setup`]: no mission, wind, noise or limits) at the configured
+//! rates, no delay.
 //!
 //! * **converges** (asymptotic): over the flight, the peak position error of the last quarter is
 //!   below that of the third quarter (the error envelope decays), and the flight never leaves
@@ -7,13 +8,24 @@
 //! * **settles**: the position error stays below a band (1 mm) over the last seconds (10 s) of
 //!   the flight (120 s), and the flight never leaves the sane envelope.
 
+use uav_config::Config;
 use uav_math::sim::{SimSetup, Simulation};
 
-/// The paper's flight of `setup` at `eps`: its scenario removed.
-pub fn paper_flight(setup: &SimSetup, eps: f64) -> SimSetup {
+/// The paper's flight of a configuration: its vehicle, gains and rates without its scenario;
+/// with a scenario, from the default configuration's start (a scenario's flight may start at
+/// its set point, with no error to decay).
+pub fn paper_setup(config: &Config) -> SimSetup {
+    let mut s = config.sim_setup();
+    if s.scenario != Default::default() {
+        s.scenario = Default::default();
+        s.initial = Config::default().initial_state();
+    }
+    s
+}
+
+fn at_eps(setup: &SimSetup, eps: f64) -> SimSetup {
     let mut s = setup.clone();
     s.attitude.eps = eps;
-    s.scenario = Default::default();
     s
 }
 
@@ -66,14 +78,14 @@ fn fly(setup: &SimSetup, duration_s: f64, window_s: f64) -> Envelope {
 
 /// `eps` converges (see the module docs).
 pub fn converges(setup: &SimSetup, eps: f64, duration_s: f64) -> bool {
-    let e = fly(&paper_flight(setup, eps), duration_s, 0.0);
+    let e = fly(&at_eps(setup, eps), duration_s, 0.0);
     e.sane && e.last < e.third
 }
 
 /// `eps` settles (see the module docs).
 pub fn settles(setup: &SimSetup, eps: f64, settle: &Settle) -> bool {
     let e = fly(
-        &paper_flight(setup, eps),
+        &at_eps(setup, eps),
         settle.duration_s,
         settle.window_s,
     );
