@@ -51,7 +51,7 @@ impl Events {
     }
 
     /// Whether the plant has said the flight is over (reads what arrived since the last call).
-    fn flight_is_over(&mut self) -> bool {
+    pub fn flight_is_over(&mut self) -> bool {
         if let Some(sub) = &mut self.flight_end {
             while let Ok(Some(e)) = sub.next() {
                 let ends = matches!(

@@ -147,9 +147,16 @@ impl Io<'_> {
     }
 
     /// An output was published with `sent`; `ages` are (input index, sample time of the input
-    /// it was computed from).
+    /// it was computed from). Once the plant has said the flight is over, the ages are not
+    /// recorded: the plant applies nothing more, and a loop still running on its last sample
+    /// until the supervisor stops it would record its growing age as a delay of the flight.
     pub fn published(&mut self, sent: &Header, ages: &[(usize, u64)]) {
         self.timer.on_publish(sent.publish_ns);
+        let ages = if self.events.flight_is_over() {
+            &[]
+        } else {
+            ages
+        };
         for &(input, sample_ns) in ages {
             self.timer
                 .record_input_age(input, sent.publish_ns.saturating_sub(sample_ns));
