@@ -520,8 +520,14 @@ fn a_run_reports_its_delays_against_the_margins_certify_computes() {
     // No age is recorded after the flight: the position loop runs at most one cycle per camera
     // sample of the 2 s flight (it kept cycling on the last one until the supervisor stopped
     // it, and recorded those growing ages as delays).
-    let position = margins.iter().find(|m| m["loop_name"] == "position").unwrap();
-    assert!(position["samples"].as_u64().unwrap() <= 2 * 50 + 1, "{position:#}");
+    let position = margins
+        .iter()
+        .find(|m| m["loop_name"] == "position")
+        .unwrap();
+    assert!(
+        position["samples"].as_u64().unwrap() <= 2 * 50 + 1,
+        "{position:#}"
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("stability margin, attitude loop: "), "{text}");
     let md = std::fs::read_to_string(dir.join("latency.md")).unwrap();

@@ -265,6 +265,9 @@ pub struct DelayMarginVerdict {
     /// `null`: beyond the margin search's cap (the loop tolerates more than it checks).
     #[serde(deserialize_with = "opt_f64")]
     pub margin_ms: Option<f64>,
+    /// The largest extra delay the margin search checks.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub margin_cap_ms: f64,
     #[serde(deserialize_with = "opt_f64")]
     pub tolerated_ms: Option<f64>,
     pub samples: u64,

@@ -73,6 +73,7 @@ pub fn delay_margins(dir: &Path, pre: &Preflight) -> Vec<DelayMarginVerdict> {
             "end_to_end_imu",
             pre.attitude_delay_ms,
             pre.attitude_tolerated_ms,
+            pre.attitude_margin_cap_ms,
         ),
         (
             "position",
@@ -80,10 +81,11 @@ pub fn delay_margins(dir: &Path, pre: &Preflight) -> Vec<DelayMarginVerdict> {
             "input_age_camera",
             pre.position_delay_ms,
             pre.position_tolerated_ms,
+            pre.position_margin_cap_ms,
         ),
     ]
     .into_iter()
-    .filter_map(|(loop_name, process, metric, used, tolerated)| {
+    .filter_map(|(loop_name, process, metric, used, tolerated, cap)| {
         let file = dir.join(format!("{}.hlog", metric_stem(process, process, metric)));
         let h = sum_of_intervals(&std::fs::read_to_string(file).ok()?).ok()?;
         if h.is_empty() {
@@ -99,6 +101,7 @@ pub fn delay_margins(dir: &Path, pre: &Preflight) -> Vec<DelayMarginVerdict> {
             metric: format!("{process}.{metric}"),
             delay_used_ms: used,
             margin_ms: tolerated.map(|t| t - used),
+            margin_cap_ms: cap,
             tolerated_ms: tolerated,
             samples: h.len(),
             over,
@@ -109,18 +112,13 @@ pub fn delay_margins(dir: &Path, pre: &Preflight) -> Vec<DelayMarginVerdict> {
     .collect()
 }
 
-/// The delay-margin lines of the report and of `latency.md`.
+/// The delay-margin lines of the report.
 pub fn delay_margin_lines(margins: &[DelayMarginVerdict]) -> Vec<String> {
     margins
         .iter()
-        .map(|m| {
-            let tolerated = m
-                .tolerated_ms
-                .map_or("more than the analysis checks".to_string(), |t| {
-                    format!("{t:.3} ms")
-                });
-            format!(
-                "{} loop: {} of {} delays ({}) over the {tolerated} it tolerates; max {:.3} ms, \
+        .map(|m| match m.tolerated_ms {
+            Some(t) => format!(
+                "{} loop: {} of {} delays ({}) over the {t:.3} ms it tolerates; max {:.3} ms, \
                  tail {}",
                 m.loop_name,
                 m.over,
@@ -128,7 +126,16 @@ pub fn delay_margin_lines(margins: &[DelayMarginVerdict]) -> Vec<String> {
                 m.metric,
                 m.max_ms,
                 if m.tail_inside { "inside" } else { "OUTSIDE" }
-            )
+            ),
+            None => format!(
+                "{} loop: it tolerates more than the {:.3} ms the analysis \
+                 checks; {} delays ({}), max {:.3} ms",
+                m.loop_name,
+                m.delay_used_ms + m.margin_cap_ms,
+                m.samples,
+                m.metric,
+                m.max_ms
+            ),
         })
         .collect()
 }
@@ -151,7 +158,10 @@ pub fn delay_margin_markdown(margins: &[DelayMarginVerdict], eps: f64) -> String
             "| {} | `{}` | {} | {} | {} | {:.3} | {} |\n",
             m.loop_name,
             m.metric,
-            m.tolerated_ms.map_or("> cap".into(), |t| format!("{t:.3}")),
+            m.tolerated_ms.map_or(
+                format!("> {:.3}", m.delay_used_ms + m.margin_cap_ms),
+                |t| format!("{t:.3}")
+            ),
             m.over,
             m.samples,
             m.max_ms,
@@ -255,6 +265,8 @@ mod tests {
             position_delay_ms: 0.65,
             attitude_tolerated_ms: Some(7.7),
             position_tolerated_ms: Some(300.0),
+            attitude_margin_cap_ms: 40.0,
+            position_margin_cap_ms: 800.0,
         };
         // No position histogram: that loop is left out.
         let m = delay_margins(&dir, &pre);

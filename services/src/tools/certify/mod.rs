@@ -148,7 +148,7 @@ pub struct LevelWindow {
     pub position_delay_ms: f64,
     pub window: Option<Window>,
     pub inside: bool,
-    /// `(attitude, position)`, ms; `None`: beyond the search's cap ([`MAX_EXTRA_DELAY_S`]);
+    /// `(attitude, position)`, ms; `None`: beyond the search's cap ([`margin_caps_s`]);
     /// `Some(0.0)` when unstable already.
     pub margin_ms: (Option<f64>, Option<f64>),
 }
@@ -223,16 +223,32 @@ fn search_at(eps: f64) -> WindowSearch {
     }
 }
 
-/// Each loop's delay margin at `eps`, ms: `(attitude, position)`.
+/// The delay-margin search's cap in periods of the loop: each period of delay is a slot of the
+/// sampled model's state, and at 5 kHz the seconds of [`MAX_EXTRA_DELAY_S`] would be thousands
+/// of slots (minutes of eigenvalues before every run).
+pub const MAX_EXTRA_DELAY_PERIODS: f64 = 40.0;
+
+/// The delay-margin search's cap of each loop, s: `(attitude, position)`.
+pub fn margin_caps_s(timing: &Timing) -> (f64, f64) {
+    let periods = |hz: u32| MAX_EXTRA_DELAY_PERIODS / f64::from(hz);
+    (
+        MAX_EXTRA_DELAY_S.1.min(periods(timing.attitude_hz)),
+        MAX_EXTRA_DELAY_S.0.min(periods(timing.position_hz)),
+    )
+}
+
+/// Each loop's delay margin at `eps`, ms: `(attitude, position)`; `None` beyond its cap
+/// ([`margin_caps_s`]).
 fn margins_ms(model: &SampledModel, eps: f64, timing: &Timing) -> (Option<f64>, Option<f64>) {
     let margin = |which, max| {
         model
             .delay_margin_s(eps, timing, which, max)
             .map(|s| s * 1e3)
     };
+    let (attitude_cap, position_cap) = margin_caps_s(timing);
     (
-        margin(Loop::Attitude, MAX_EXTRA_DELAY_S.1),
-        margin(Loop::Position, MAX_EXTRA_DELAY_S.0),
+        margin(Loop::Attitude, attitude_cap),
+        margin(Loop::Position, position_cap),
     )
 }
 
@@ -251,6 +267,9 @@ pub struct Preflight {
     /// `None` beyond the margin search's cap.
     pub attitude_tolerated_ms: Option<f64>,
     pub position_tolerated_ms: Option<f64>,
+    /// The margin search's caps ([`margin_caps_s`]), ms.
+    pub attitude_margin_cap_ms: f64,
+    pub position_margin_cap_ms: f64,
 }
 
 pub fn preflight(config: &Config) -> Preflight {
@@ -267,6 +286,8 @@ pub fn preflight(config: &Config) -> Preflight {
         position_delay_ms: d.position.p50_ms,
         attitude_tolerated_ms: att.map(|m| d.attitude.p50_ms + m),
         position_tolerated_ms: pos.map(|m| d.position.p50_ms + m),
+        attitude_margin_cap_ms: margin_caps_s(&timing).0 * 1e3,
+        position_margin_cap_ms: margin_caps_s(&timing).1 * 1e3,
     }
 }
 

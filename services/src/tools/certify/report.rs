@@ -19,7 +19,7 @@ use uav_math::sampled::{Window, WindowSearch};
 
 use super::delays::{Level, LoopDelays};
 use super::jitter_runs::Judge;
-use super::{Certificate, MAX_EXTRA_DELAY_S, STALE_BOUND_M};
+use super::{Certificate, STALE_BOUND_M};
 use crate::error::{CommandError, io_context};
 
 /// One sentence per term of the report.
@@ -353,6 +353,10 @@ pub fn to_json(c: &Certificate) -> Value {
             "attitude": p99_9.margin_ms.0,
             "position": p99_9.margin_ms.1,
         },
+        "delay_margin_cap_ms": {
+            "attitude": super::margin_caps_s(&c.timing).0 * 1e3,
+            "position": super::margin_caps_s(&c.timing).1 * 1e3,
+        },
         "stale_setpoint_hold_ms": c.stale_hold_ms,
         "stale_setpoint_hold_capped": c.stale_hold_capped,
         "stale_setpoint_bound_m": STALE_BOUND_M,
@@ -401,8 +405,8 @@ fn win(w: &Option<Window>) -> String {
     })
 }
 
-fn margin(x: Option<f64>, max_s: f64) -> String {
-    x.map_or(format!("> {} ms", max_s * 1e3), |x| format!("{x:.3} ms"))
+fn margin(x: Option<f64>, cap_s: f64) -> String {
+    x.map_or(format!("> {:.3} ms", cap_s * 1e3), |x| format!("{x:.3} ms"))
 }
 
 pub fn to_text(c: &Certificate) -> String {
@@ -446,6 +450,7 @@ pub fn to_text(c: &Certificate) -> String {
     } else {
         &c.levels[..]
     };
+    let caps = super::margin_caps_s(&c.timing);
     for l in levels {
         line(
             &if c.delays.constant() {
@@ -456,8 +461,8 @@ pub fn to_text(c: &Certificate) -> String {
             format!(
                 "{}; delay margin {} attitude, {} position",
                 win(&l.window),
-                margin(l.margin_ms.0, MAX_EXTRA_DELAY_S.1),
-                margin(l.margin_ms.1, MAX_EXTRA_DELAY_S.0)
+                margin(l.margin_ms.0, caps.0),
+                margin(l.margin_ms.1, caps.1)
             ),
         );
     }

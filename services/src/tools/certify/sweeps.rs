@@ -84,11 +84,7 @@ pub fn converges(setup: &SimSetup, eps: f64, duration_s: f64) -> bool {
 
 /// `eps` settles (see the module docs).
 pub fn settles(setup: &SimSetup, eps: f64, settle: &Settle) -> bool {
-    let e = fly(
-        &at_eps(setup, eps),
-        settle.duration_s,
-        settle.window_s,
-    );
+    let e = fly(&at_eps(setup, eps), settle.duration_s, settle.window_s);
     e.sane && e.window < settle.band_m
 }
 
