@@ -97,6 +97,80 @@ fn lockstep_run_equals_sim_from_a_30_degree_attitude_error() {
 }
 
 #[test]
+fn lockstep_with_all_three_processes_on_one_core_equals_sim_to_the_last_bit() {
+    // Every wait of the polling handoff then yields the core to the process it waits for.
+    let run = Run::new("one");
+    let cfg = run.config(
+        "one-core.toml",
+        "[cores]\nplant = 0\nposition = 0\nattitude = 0\n",
+    );
+    lockstep_equals_sim(&run, Some(&cfg), "4");
+    let c = run.effective_config();
+    assert_eq!(
+        (c.cores.plant, c.cores.position, c.cores.attitude),
+        (0, 0, 0)
+    );
+    assert_eq!(c.lockstep.handoff, uav_config::Handoff::Poll);
+}
+
+#[test]
+fn lockstep_with_the_blocking_handoff_equals_sim_to_the_last_bit() {
+    let run = Run::new("blk");
+    let cfg = run.config("block.toml", "[lockstep]\nhandoff = \"block\"\n");
+    lockstep_equals_sim(&run, Some(&cfg), "4");
+    assert_eq!(
+        run.effective_config().lockstep.handoff,
+        uav_config::Handoff::Block
+    );
+}
+
+#[test]
+fn a_lockstep_run_whose_controller_is_sigkilled_ends_with_a_clear_error_not_a_spin() {
+    for (name, tag) in [("attitude", "kat"), ("position", "kpo")] {
+        let run = Run::new(tag);
+        // Long enough to be killed mid-flight; the supervisor's own bound is 60 s.
+        let mut child = run
+            .run_cmd(&[
+                "--mode",
+                "lockstep",
+                "--duration",
+                "36000",
+                "--timeout",
+                "60",
+            ])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        let pid = wait_for_process(&run.id, name);
+        std::thread::sleep(Duration::from_millis(300));
+        // SAFETY: a process of our own test's stack.
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+        // The others wait for it: they must notice the stop, not poll forever.
+        let t0 = std::time::Instant::now();
+        while child.try_wait().unwrap().is_none() {
+            if t0.elapsed() > Duration::from_secs(30) {
+                let _ = child.kill();
+                panic!("{name} killed: the lockstep run did not end within 30 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{name}: {stderr}");
+        assert!(
+            stderr.contains(&format!("uav-{name} stopped (signal: 9 (SIGKILL))")),
+            "{name}: {stderr}"
+        );
+        // Nothing of the stack lives on.
+        for p in stack_pids(&run.id) {
+            assert!(!alive(p), "{name} killed: process {p} outlived the run");
+        }
+        run.assert_nothing_left();
+    }
+}
+
+#[test]
 fn two_stacks_at_once_do_not_interfere() {
     let (a, b) = (Run::new("twoa"), Run::new("twob"));
     let cfg_b = b.config("tilted.toml", &rotated_start_toml(20.0, [0.0, 1.0, 0.0]));

@@ -334,16 +334,22 @@ pub fn spawn_quiet(cmd: &mut Command) -> std::process::Child {
 }
 
 /// Starts a stack that flies (lockstep) until it is stopped, at most 60 s,
-/// output discarded; returns once its three processes are up.
+/// output discarded; returns once its three processes are up. It flies with the blocking
+/// handoff, at its old pace (600 simulated seconds take about a minute), so that it is still
+/// flying when the test acts on it, and its flight log stays small.
 pub fn start_background_stack(run: &Run) -> std::process::Child {
-    let child = spawn_quiet(&mut run.run_cmd(&[
+    let config = run.config("background.toml", "[lockstep]\nhandoff = \"block\"\n");
+    let mut cmd = run.run_cmd(&[
         "--mode",
         "lockstep",
         "--duration",
         "600",
         "--timeout",
         "60",
-    ]));
+        "--config",
+    ]);
+    cmd.arg(config);
+    let child = spawn_quiet(&mut cmd);
     wait_for_stack(&run.id);
     child
 }

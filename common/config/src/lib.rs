@@ -173,6 +173,36 @@ pub struct TestingSection {
     pub overrun_every: u64,
 }
 
+/// How a lockstep process waits for the sample it needs (README "The lockstep handoff").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Handoff {
+    /// Poll the subscriber for up to `poll_us`, then block on the topic's event; no polling
+    /// where a process the answer needs shares the waiting process's core.
+    Poll,
+    /// Block on the topic's event at once (an iceoryx2 notification: a Unix datagram and a
+    /// sleeping process waking up).
+    Block,
+}
+
+/// The lockstep handoff between the processes (`--mode lockstep` only).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LockstepSection {
+    pub handoff: Handoff,
+    /// `handoff = "poll"`: how long a wait polls before it blocks (µs).
+    pub poll_us: u64,
+}
+
+impl Default for LockstepSection {
+    fn default() -> Self {
+        Self {
+            handoff: Handoff::Poll,
+            poll_us: 50,
+        }
+    }
+}
+
 /// What the supervisor does when a process dies.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -299,6 +329,7 @@ pub struct Config {
     pub supervisor: SupervisorSection,
     pub verdict: VerdictSection,
     pub testing: TestingSection,
+    pub lockstep: LockstepSection,
     pub mission: MissionSection,
     pub wind: WindSection,
     pub sensors: SensorsSection,
@@ -883,6 +914,14 @@ impl Config {
                  three rates gets fifo_priority - 2), or 0 (off)",
             ));
         }
+        let poll = self.lockstep.poll_us;
+        if self.lockstep.handoff == Handoff::Poll && !(1..=1000).contains(&poll) {
+            return Err(ConfigError::new(
+                "lockstep.poll_us",
+                poll,
+                "must be from 1 to 1000 (us) with handoff = \"poll\" (a wait blocks after it)",
+            ));
+        }
         if u128::from(self.realtime.spin_us) * 1000 * u128::from(a.rate_hz) >= 1_000_000_000 {
             return Err(ConfigError::new(
                 "realtime.spin_us",
@@ -1159,6 +1198,31 @@ mod tests {
             assert_eq!(e.key, key, "{text}: {e}");
             assert!(!e.to_string().contains('\n'));
         }
+    }
+
+    #[test]
+    fn the_lockstep_handoff_polls_by_default_blocks_on_request_and_bounds_its_poll() {
+        let d = Config::default().lockstep;
+        assert_eq!((d.handoff, d.poll_us), (Handoff::Poll, 50));
+        let c = Config::from_toml("[lockstep]\nhandoff = \"block\"\npoll_us = 0\n").unwrap();
+        assert_eq!(
+            c.lockstep.handoff,
+            Handoff::Block,
+            "poll_us is not used then"
+        );
+        for (text, key) in [
+            ("[lockstep]\npoll_us = 0", "lockstep.poll_us"),
+            ("[lockstep]\npoll_us = 1001", "lockstep.poll_us"),
+            ("[lockstep]\nhandoff = \"spin\"", "lockstep.handoff"),
+        ] {
+            let e = err(text);
+            assert_eq!(e.key, key, "{text}: {e}");
+        }
+        assert_eq!(
+            err("[lockstep]\npoll_us = 5000").to_string(),
+            "invalid config: `lockstep.poll_us` = 5000: must be from 1 to 1000 (us) with \
+             handoff = \"poll\" (a wait blocks after it)"
+        );
     }
 
     #[test]

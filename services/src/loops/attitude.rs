@@ -23,7 +23,7 @@ use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
-use crate::loops::lockstep_wait::wait_for;
+use crate::loops::lockstep_wait::{Handoff, Wait, wait_for};
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::setpoint_guard::{DescentLaw, SetpointGuard};
@@ -89,6 +89,9 @@ struct Lockstep {
     position_div: u64,
     /// Which camera samples the plant loses (no setpoint comes from those ticks).
     scenario: uav_math::world::Scenario,
+    /// How the waits for the IMU (the plant answers) and the setpoint (the position loop) wait.
+    wait_imu: Wait,
+    wait_setpoint: Wait,
 }
 
 impl AttitudeLoop {
@@ -165,7 +168,8 @@ impl Process for AttitudeLoop {
         let (div, last) = (ls.attitude_div, self.last_imu_tick);
         let fresh = |m: &Imu| m.header.tick.is_multiple_of(div) && Some(m.header.tick) != last;
         let valid = |m: &Imu| Rules::Lockstep.imu(m);
-        let Some(m) = wait_for(&mut self.imu, &ls.imu, valid, fresh, &[&self.out])? else {
+        let how = ls.wait_imu;
+        let Some(m) = wait_for(&mut self.imu, &ls.imu, valid, fresh, &[&self.out], how)? else {
             return Ok(false);
         };
         let tick = m.header.tick;
@@ -180,6 +184,7 @@ impl Process for AttitudeLoop {
                 |sp| Rules::Lockstep.setpoint(sp),
                 |sp| sp.header.tick == tick,
                 &[&self.out],
+                ls.wait_setpoint,
             )?;
             match answer {
                 Some(sp) => self.setpoint.set(sp),
@@ -245,6 +250,8 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             attitude_div: rates.divisor(rates.attitude_hz),
             position_div: rates.divisor(rates.position_hz),
             scenario: cfg.scenario(),
+            wait_imu: Wait::needing(&Handoff::of(cfg, "attitude"), &["plant"]),
+            wait_setpoint: Wait::needing(&Handoff::of(cfg, "attitude"), &["position"]),
         })
     };
     let mut attitude = AttitudeLoop {

@@ -343,7 +343,7 @@ mod tests {
     use uav_runtime::ipc::{Ipc, Publisher, Wakeup, teardown};
 
     use super::*;
-    use crate::loops::lockstep_wait::wait_for;
+    use crate::loops::lockstep_wait::{Wait, wait_for};
 
     /// A run of its own, torn down even when the test fails.
     struct Run(String);
@@ -408,7 +408,15 @@ mod tests {
 
         fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
             let listener = self.lockstep.as_ref().unwrap();
-            let Some(m) = wait_for(&mut self.imu, listener, |_| true, |_| true, &[])? else {
+            let Some(m) = wait_for(
+                &mut self.imu,
+                listener,
+                |_| true,
+                |_| true,
+                &[],
+                Wait::BLOCK,
+            )?
+            else {
                 return Ok(false);
             };
             io.step_started();

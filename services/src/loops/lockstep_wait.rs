@@ -1,8 +1,28 @@
-//! Waiting for a particular sample on a topic (lockstep), without spinning
-//! and without missing a sample that arrived before the wait began; every
-//! sample waited through is validated, and a malformed one counted.
+//! Waiting for a particular sample on a topic (lockstep), without missing a sample that arrived
+//! before the wait began; every sample waited through is validated, and a malformed one counted.
+//!
+//! **The handoff** (`[lockstep] handoff`, README "The lockstep handoff"). A lockstep process
+//! spends most of its life waiting for its producer's answer, and an answer that wakes a
+//! blocked process costs an iceoryx2 notification (a Unix datagram) and a sleeping process
+//! waking up: about 35 µs here, two per attitude cycle (`handoff = "block"`, the old way). With
+//! `handoff = "poll"` a wait first polls the subscriber (shared memory: a few atomic loads) for
+//! up to `poll_us`, and blocks on the event only after that, so an answer computed on the other
+//! core in a few microseconds is taken without a wake-up (and, since the waiter no longer
+//! consumes the notification, iceoryx2's notifier skips its datagram: one is pending already).
+//! Where a process that the answer needs may run on the waiting process's own core (pinned to
+//! it, or nothing pinned), the poll yields the core between looks (`sched_yield`) so that it
+//! runs; elsewhere it spins. A yield hands the core over only to a process of the same or a
+//! higher priority, so a polling loop at `SCHED_FIFO` would keep the lower-priority position
+//! loop, and every normal process (the supervisor's recorder), off its core for the whole
+//! poll: lockstep processes that poll do not ask for `SCHED_FIFO` ([`crate::loops::process`]).
+//! The poll is bounded, so a producer that died leaves its consumer blocked on the event as
+//! before, beating its heartbeat and looking at the stop flag every [`WAIT_SLICE`]. Which
+//! sample is taken does not depend on how the wait waited: lockstep stays equal to `sim` to
+//! the last bit either way.
 
+use uav_config::{Config, Handoff as HandoffKind};
 use uav_msgs::Topic;
+use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat;
 use uav_runtime::ipc::{IpcError, Listener, Publisher};
 use uav_runtime::shutdown::stop_requested;
@@ -21,23 +41,118 @@ impl<T: Topic> Reconnect for Publisher<T> {
     }
 }
 
+/// How one process's lockstep waits wait: the configured handoff, and where the processes are.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Handoff {
+    /// 0: block at once (`handoff = "block"`).
+    poll_ns: u64,
+    /// The core of each process, if the processes are pinned (`plant`, `position`, `attitude`).
+    cores: Option<[usize; 3]>,
+    /// This process's index in `cores`.
+    me: usize,
+}
+
+fn index(name: &str) -> usize {
+    match name {
+        "plant" => 0,
+        "position" => 1,
+        _ => 2,
+    }
+}
+
+impl Handoff {
+    /// The handoff of process `me` (`plant`, `position` or `attitude`) in `config`.
+    pub fn of(config: &Config, me: &str) -> Handoff {
+        let c = &config.cores;
+        Handoff {
+            poll_ns: match config.lockstep.handoff {
+                HandoffKind::Poll => config.lockstep.poll_us * 1000,
+                HandoffKind::Block => 0,
+            },
+            cores: config
+                .realtime
+                .pin_cores
+                .then_some([c.plant, c.position, c.attitude]),
+            me: index(me),
+        }
+    }
+
+    /// Whether one of the processes `needs` may run on this process's core: it is pinned to
+    /// it, or nothing is pinned.
+    fn shares_core(&self, needs: &[&str]) -> bool {
+        self.cores
+            .is_none_or(|cores| needs.iter().any(|n| cores[index(n)] == cores[self.me]))
+    }
+}
+
+/// How one wait waits: poll for `poll_ns` (0: not at all), yielding the core between looks or
+/// spinning, then block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Wait {
+    pub poll_ns: u64,
+    pub yields: bool,
+}
+
+impl Wait {
+    /// Block at once (the old handoff).
+    pub const BLOCK: Wait = Wait {
+        poll_ns: 0,
+        yields: false,
+    };
+
+    /// The wait of `handoff` for an answer that needs the processes `needs` to run: the
+    /// configured poll, spinning if they all run on other cores, else yielding the core
+    /// between looks so that they run on it.
+    pub fn needing(handoff: &Handoff, needs: &[&str]) -> Wait {
+        Wait {
+            poll_ns: handoff.poll_ns,
+            yields: handoff.poll_ns > 0 && handoff.shares_core(needs),
+        }
+    }
+}
+
+/// Polls `input`'s subscriber until a sample is queued (true) or `until_ns` passes (false).
+fn poll_until<T: Topic>(
+    input: &mut Input<T>,
+    until_ns: u64,
+    yields: bool,
+) -> Result<bool, IpcError> {
+    loop {
+        if input.subscriber().has_samples()? {
+            return Ok(true);
+        }
+        if now_ns() >= until_ns {
+            return Ok(false);
+        }
+        if yields {
+            // SAFETY: sched_yield has no preconditions.
+            unsafe { libc::sched_yield() };
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
 /// Blocks until a sample on `input` satisfies `wanted` and `valid` ([`Input::take_answer`]:
 /// every queued sample is checked, a rejected one counted in the input's `rejected`, as real
-/// time counts them, and never taken, except the producer's own, which `sim` would apply),
-/// woken by the topic's events; `Ok(None)` once a stop is requested. `valid` is the lockstep
-/// rule set ([`crate::loops::validate::Rules::Lockstep`]), which a sample computed from a
-/// state inside the sane envelope always satisfies. Between wake-ups the caller's own
-/// `publishers` hand their last sample to consumers that connected late (iceoryx2 delivers
-/// history only on a send or an explicit connection update), so a process that starts late
-/// never deadlocks a lockstep stack. Every wake-up (at least every [`WAIT_SLICE`]) beats the
-/// heartbeat: waiting for one's turn is not a hang.
+/// time counts them, and never taken, except the producer's own, which `sim` would apply);
+/// `Ok(None)` once a stop is requested. `valid` is the lockstep rule set
+/// ([`crate::loops::validate::Rules::Lockstep`]), which a sample computed from a state inside
+/// the sane envelope always satisfies. `how` first polls the subscriber for a bounded time
+/// (see the module's doc), then the wait blocks, woken by the topic's events. Between
+/// wake-ups the caller's own `publishers` hand their last sample to consumers that connected
+/// late (iceoryx2 delivers history only on a send or an explicit connection update), so a
+/// process that starts late never deadlocks a lockstep stack. Every wake-up (at least every
+/// [`WAIT_SLICE`]) beats the heartbeat: waiting for one's turn is not a hang.
 pub fn wait_for<T: Topic>(
     input: &mut Input<T>,
     listener: &Listener<T>,
     valid: impl Fn(&T::Msg) -> bool,
     wanted: impl Fn(&T::Msg) -> bool,
     publishers: &[&dyn Reconnect],
+    how: Wait,
 ) -> Result<Option<T::Msg>, IpcError> {
+    let mut polling = (how.poll_ns > 0).then(|| now_ns() + how.poll_ns);
     loop {
         heartbeat::beat();
         if let Some(m) = input.take_answer(&valid, &wanted)? {
@@ -45,6 +160,12 @@ pub fn wait_for<T: Topic>(
         }
         if stop_requested() {
             return Ok(None);
+        }
+        if let Some(until_ns) = polling {
+            if poll_until(input, until_ns, how.yields)? {
+                continue; // a sample came: is it the answer?
+            }
+            polling = None; // the poll is over: block from now on
         }
         if !listener.wait(WAIT_SLICE)? {
             for p in publishers {
@@ -96,7 +217,63 @@ mod tests {
 
     #[test]
     fn a_foreign_malformed_sample_is_rejected_counted_and_the_wait_goes_on_for_the_producers() {
-        let run = Run::new("ls");
+        foreign_malformed_samples_are_waited_through(Wait::BLOCK, "ls");
+    }
+
+    #[test]
+    fn a_polling_wait_takes_the_same_samples_and_blocks_once_its_poll_is_over() {
+        // A poll of 20 ms: the first answer comes while it polls, the second after it ended.
+        let poll = Wait {
+            poll_ns: 20_000_000,
+            yields: false,
+        };
+        foreign_malformed_samples_are_waited_through(poll, "lp");
+        let poll = Wait {
+            poll_ns: 20_000_000,
+            yields: true,
+        };
+        foreign_malformed_samples_are_waited_through(poll, "ly");
+    }
+
+    #[test]
+    fn a_wait_spins_across_cores_and_yields_where_a_process_it_needs_shares_its_core() {
+        let config = |toml: &str| Config::from_toml(toml).unwrap();
+        let default = config("");
+        let spin = Wait {
+            poll_ns: 50_000,
+            yields: false,
+        };
+        let yields = Wait {
+            poll_ns: 50_000,
+            yields: true,
+        };
+        // Plant and position on core 0, attitude on core 1.
+        let plant = Handoff::of(&default, "plant");
+        assert_eq!(Wait::needing(&plant, &["attitude"]), spin);
+        assert_eq!(Wait::needing(&plant, &["attitude", "position"]), yields);
+        let attitude = Handoff::of(&default, "attitude");
+        assert_eq!(Wait::needing(&attitude, &["plant"]), spin);
+        assert_eq!(Wait::needing(&attitude, &["position"]), spin);
+        let position = Handoff::of(&default, "position");
+        assert_eq!(Wait::needing(&position, &["plant", "attitude"]), yields);
+        // Unpinned, any process may share the core.
+        let unpinned = config("[realtime]\npin_cores = false\n");
+        assert_eq!(
+            Wait::needing(&Handoff::of(&unpinned, "attitude"), &["plant"]),
+            yields
+        );
+        // The old handoff blocks at once, whatever the cores.
+        let block = config("[lockstep]\nhandoff = \"block\"\n");
+        for (me, needs) in [("plant", "attitude"), ("position", "plant")] {
+            assert_eq!(
+                Wait::needing(&Handoff::of(&block, me), &[needs]),
+                Wait::BLOCK
+            );
+        }
+    }
+
+    fn foreign_malformed_samples_are_waited_through(how: Wait, tag: &str) {
+        let run = Run::new(tag);
         let ipc = Ipc::new(&run.0, "plant").unwrap();
         let mut input = Input::new(ipc.subscriber::<ActuatorTopic>().unwrap(), None);
         let listener = ipc.listener::<ActuatorTopic>().unwrap();
@@ -118,9 +295,23 @@ mod tests {
             std::thread::sleep(Duration::from_millis(100));
             producer.send(command(4, 9.0)).unwrap();
         });
-        let first = wait_for(&mut input, &listener, valid, |a| a.header.tick == 0, &[]);
+        let first = wait_for(
+            &mut input,
+            &listener,
+            valid,
+            |a| a.header.tick == 0,
+            &[],
+            how,
+        );
         assert_eq!(first.unwrap().map(|a| a.thrust_n), Some(9.81));
-        let second = wait_for(&mut input, &listener, valid, |a| a.header.tick == 4, &[]);
+        let second = wait_for(
+            &mut input,
+            &listener,
+            valid,
+            |a| a.header.tick == 4,
+            &[],
+            how,
+        );
         senders.join().unwrap();
         // Not the first malformed sample of tick 4: the producer's, once it came.
         assert_eq!(second.unwrap().map(|a| a.thrust_n), Some(9.0));
@@ -136,11 +327,25 @@ mod tests {
         let valid = |a: &Actuator| Rules::Lockstep.actuator(a);
         let mut producer = ipc.publisher::<ActuatorTopic>(Wakeup::Notify).unwrap();
         producer.send(command(0, 9.81)).unwrap();
-        let first = wait_for(&mut input, &listener, valid, |a| a.header.tick == 0, &[]);
+        let first = wait_for(
+            &mut input,
+            &listener,
+            valid,
+            |a| a.header.tick == 0,
+            &[],
+            Wait::BLOCK,
+        );
         assert!(first.unwrap().is_some());
         // The law overflowed: sim applies the infinite thrust, and so does lockstep.
         producer.send(command(4, f64::INFINITY)).unwrap();
-        let second = wait_for(&mut input, &listener, valid, |a| a.header.tick == 4, &[]);
+        let second = wait_for(
+            &mut input,
+            &listener,
+            valid,
+            |a| a.header.tick == 4,
+            &[],
+            Wait::BLOCK,
+        );
         assert_eq!(second.unwrap().map(|a| a.thrust_n), Some(f64::INFINITY));
         assert_eq!(input.rejected, 0);
     }

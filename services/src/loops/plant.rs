@@ -45,7 +45,7 @@ use crate::events::Events;
 use crate::loops::actuator_hold::{ActuatorIn, CommandHold, Loss};
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::Input;
-use crate::loops::lockstep_wait::wait_for;
+use crate::loops::lockstep_wait::{Handoff, Wait, wait_for};
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, ns_to_ms, start};
 use crate::loops::timing_files::Rejected;
@@ -94,6 +94,12 @@ struct PlantLoop {
     resume: Option<PlantSaved>,
     /// Lockstep: the actuator's wake-ups.
     lockstep: Option<Listener<ActuatorTopic>>,
+    /// Lockstep: how the wait for a command waits, on an attitude tick (the attitude loop
+    /// answers) and on a tick whose camera sample the position loop answers first.
+    wait_attitude: Wait,
+    wait_position: Wait,
+    /// Physics ticks per position tick.
+    position_div: u64,
 }
 
 impl PlantLoop {
@@ -106,9 +112,11 @@ impl PlantLoop {
         })
     }
 
-    /// The sensors of this tick, on their ticks (a lost camera sample is not sent).
-    fn sense(&mut self, sample_ns: u64) -> Result<(), IpcError> {
+    /// The sensors of this tick, on their ticks (a lost camera sample is not sent). Returns
+    /// whether a camera sample was sent.
+    fn sense(&mut self, sample_ns: u64) -> Result<bool, IpcError> {
         let tick = self.tick;
+        let mut camera = false;
         if tick.is_multiple_of(self.imu_div) {
             let measured = self.world.imu(&self.state, tick);
             self.imu_pub
@@ -119,8 +127,9 @@ impl PlantLoop {
         {
             self.camera_pub
                 .send(messages::camera(&pos, tick, sample_ns))?;
+            camera = true;
         }
-        Ok(())
+        Ok(camera)
     }
 
     /// The truth row of this tick (on its ticks, stamped `sample_ns`), one physics step, the
@@ -253,17 +262,24 @@ impl Process for PlantLoop {
         io.step_started();
         io.released_by(now);
         self.within(io)?;
-        self.sense(now)?;
+        let camera = self.sense(now)?;
         if self.tick.is_multiple_of(self.attitude_div) {
-            // The command computed from this tick's samples.
+            // The command computed from this tick's samples (and from the setpoint of its
+            // camera sample, on a position tick).
             let listener = self.lockstep.as_ref().expect("lockstep listens");
             let tick = self.tick;
+            let how = if camera && tick.is_multiple_of(self.position_div) {
+                self.wait_position
+            } else {
+                self.wait_attitude
+            };
             let answer = wait_for(
                 &mut self.actuator.input,
                 listener,
                 |a| Rules::Lockstep.actuator(a),
                 |a| a.header.tick == tick,
                 &[&self.imu_pub, &self.camera_pub],
+                how,
             )?;
             match answer {
                 Some(a) => self.cmd = messages::command(&a),
@@ -344,6 +360,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         )));
     }
     let world = World::new(cfg.vehicle(), cfg.scenario());
+    let handoff = Handoff::of(cfg, "plant");
     let (state, cmd) = resume.as_ref().map_or_else(
         || (world.start(cfg.initial_state()), hover),
         messages::restored,
@@ -394,6 +411,9 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         lockstep: (!realtime)
             .then(|| s.ipc.listener::<ActuatorTopic>())
             .transpose()?,
+        wait_attitude: Wait::needing(&handoff, &["attitude"]),
+        wait_position: Wait::needing(&handoff, &["attitude", "position"]),
+        position_div: div(rates.position_hz),
     };
     let schedule = if realtime {
         let spin_ns = cfg.realtime.spin_us * 1000;

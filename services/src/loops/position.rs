@@ -25,7 +25,7 @@ use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
-use crate::loops::lockstep_wait::wait_for;
+use crate::loops::lockstep_wait::{Handoff, Wait, wait_for};
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, ns_to_ms, start};
 use crate::loops::timing_files::Rejected;
@@ -50,6 +50,8 @@ struct PositionLoop {
     div: u64,
     /// Lockstep: the camera's wake-ups.
     lockstep: Option<Listener<CameraTopic>>,
+    /// How the lockstep wait for the camera waits.
+    wait: Wait,
 }
 
 impl PositionLoop {
@@ -147,7 +149,9 @@ impl Process for PositionLoop {
         let (div, last) = (self.div, self.last_tick);
         let fresh = |c: &Camera| c.header.tick.is_multiple_of(div) && Some(c.header.tick) != last;
         let valid = |c: &Camera| Rules::Lockstep.camera(c);
-        let Some(cam) = wait_for(&mut self.camera, listener, valid, fresh, &[&self.out])? else {
+        let how = self.wait;
+        let Some(cam) = wait_for(&mut self.camera, listener, valid, fresh, &[&self.out], how)?
+        else {
             return Ok(false);
         };
         io.step_started();
@@ -210,6 +214,9 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         lockstep: (!realtime)
             .then(|| s.ipc.listener::<CameraTopic>())
             .transpose()?,
+        // The camera sample comes after the plant has flown a position period, which needs
+        // the attitude loop's commands too.
+        wait: Wait::needing(&Handoff::of(&cfg, "position"), &["plant", "attitude"]),
     };
     let resumed = position.resume(now_ns());
     let (kind, value) = resumed.map_or((event::FRESH_START, 0.0), |age| {

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
-use uav_config::Config;
+use uav_config::{Config, Handoff};
 use uav_report::run_files;
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat::{self, Heartbeat};
@@ -107,16 +107,30 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         (false, Err(LockError::Io(e))) => return Err(e.into()),
     };
     let rt = &config.realtime;
+    let fifo = Some(config.fifo_priority_of(name) as i32).filter(|p| *p > 0);
+    // A polling lockstep loop at SCHED_FIFO would keep every normal process off its core for
+    // as long as it polls (the supervisor's recorder lost 90 % of the commands so, here):
+    // lockstep is not on the clock, so its polling loops stay at the normal scheduler.
+    let polls = args.mode == Mode::Lockstep && config.lockstep.handoff == Handoff::Poll;
     let request = RtRequest {
         core: rt.pin_cores.then(|| core_of(&config, name)),
         mlockall: rt.mlockall,
-        fifo_priority: Some(config.fifo_priority_of(name) as i32).filter(|p| *p > 0),
+        fifo_priority: fifo.filter(|_| !polls),
         timer_slack_ns: (rt.timer_slack_ns > 0).then_some(rt.timer_slack_ns),
     };
-    let rt_lines = apply_and_log(&request)
+    let mut rt_lines: Vec<String> = apply_and_log(&request)
         .iter()
         .map(|o| format!("{name}: {o}"))
         .collect();
+    if let (Some(p), true) = (fifo, polls) {
+        let line = format!(
+            "rt: SCHED_FIFO {p} not asked for: lockstep with [lockstep] handoff = \"poll\" runs \
+             at the normal scheduler (a polling loop at SCHED_FIFO starves the normal processes \
+             of its core)"
+        );
+        eprintln!("{line}");
+        rt_lines.push(format!("{name}: {line}"));
+    }
     let ipc = Ipc::new(&args.run_id, name)?;
     // The watchdog's view of this process: beaten by the driver from its first cycle on.
     let hb = Heartbeat::open_or_create(&args.run_id, name)
