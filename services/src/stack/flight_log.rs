@@ -2,13 +2,16 @@
 //! the multi-process stack so that their files can be compared line by
 //! line. Column names follow the reference trajectory
 //! (`tests/reference/case1-eps0.1-continuous.csv`); numbers are written in
-//! Rust's shortest round-trip form, so a value read back is the same bits.
+//! Rust's shortest round-trip form (`{:e}`, by [`float_text`], which writes the same text
+//! faster), so a value read back is the same bits.
 
 use std::fmt::Write as _;
 
 use nalgebra::{Matrix3, Vector3};
 use uav_math::sim::Rates;
 use uav_msgs::{Actuator, AttitudeSetpoint, Event, Truth, event};
+
+use crate::stack::float_text;
 /// The columns of each file, with their readers' types, in `uav_report::run_files`: the
 /// combined log (`sim` CSV, [`COLUMNS`]), `truth.csv`, `setpoint.csv`, `actuator.csv`,
 /// `events.csv`.
@@ -30,11 +33,12 @@ pub struct Row<'a> {
     pub torque_nm: &'a Vector3<f64>,
 }
 
+/// A number after a comma (none first): `{:e}`'s text, written by [`float_text::push_exp`].
 fn push(out: &mut String, v: f64) {
     if !out.is_empty() {
         out.push(',');
     }
-    let _ = write!(out, "{v:e}");
+    float_text::push_exp(out, v);
 }
 
 /// Formats a row (no newline) into `out`, which is cleared first.
@@ -58,7 +62,8 @@ fn push_all(out: &mut String, values: &[f64]) {
 }
 
 fn push_int(out: &mut String, v: u64) {
-    let _ = write!(out, ",{v}");
+    out.push(',');
+    float_text::push_u64(out, v);
 }
 
 /// The bookkeeping columns `tick, seq, sample_ns, publish_ns`.
