@@ -96,6 +96,52 @@ fn refused(bin: &str, args: &[&str], flag: &str) {
 const STACK: &str = env!("CARGO_BIN_EXE_stack");
 const CHAOS: &str = env!("CARGO_BIN_EXE_chaos");
 const TRANSPORT: &str = env!("CARGO_BIN_EXE_transport");
+const SPEED: &str = env!("CARGO_BIN_EXE_speed");
+
+#[test]
+fn speed_help_names_every_flag_and_states_its_defaults() {
+    help_names(
+        SPEED,
+        &[
+            "--reps <N>",
+            "--sim-s <S>",
+            "--lockstep-s <S>",
+            "--scenario <FILE>",
+            "--out <DIR>",
+        ],
+        "Faster than real time, side by side",
+    );
+    help_states_defaults(
+        SPEED,
+        &[
+            ("--reps", "5"),
+            ("--sim-s", "60"),
+            ("--lockstep-s", "20"),
+            ("--scenario", "scenarios/square-wind.toml"),
+            ("--out", "results"),
+        ],
+    );
+    let out = run(SPEED, &["--help"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(section(&text, "--out").contains("DIR/speed"), "{text}");
+}
+
+#[test]
+fn speed_refuses_bad_values_with_their_rule() {
+    refused_with(SPEED, &["--reps", "0"], "must be at least 1");
+    refused_with(
+        SPEED,
+        &["--lockstep-s", "x"],
+        "a whole number of at least 1",
+    );
+    refused_with(SPEED, &["--sim-s", "0"], "must be at least 1");
+    refused(
+        SPEED,
+        &["--scenario", "/nonexistent/scenario.toml"],
+        "--scenario",
+    );
+    refused(SPEED, &["--bogus"], "--bogus");
+}
 
 #[test]
 fn stack_help_names_every_flag() {

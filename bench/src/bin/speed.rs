@@ -1,0 +1,432 @@
+//! Faster than real time, side by side: the physics and laws alone (the floor), `uav-stack sim`
+//! without and with its CSV, and `uav-stack run --mode lockstep` with the blocking and the
+//! polling handoff, on two cores and on one, for the default configuration and a waypoint
+//! scenario.
+//!
+//! ```text
+//! cargo build --release && cargo run --release -p uav-bench --bin speed -- [--reps 5]
+//!     [--sim-s 60] [--lockstep-s 20] [--scenario scenarios/square-wind.toml] [--out results]
+//! ```
+//!
+//! Writes `<out>/speed/report.md` and `report.json`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use clap::Parser;
+use serde_json::{Value, json};
+use uav_bench::args::at_least_one;
+use uav_bench::stackbench as sb;
+use uav_config::{Config, Handoff};
+use uav_math::sim::Simulation;
+
+/// Faster than real time, side by side: the floor (the world stepped and the laws called in
+/// this process, no logging: what `sim` costs at the least), `uav-stack sim` without and with
+/// `--out F.csv`, and `uav-stack run --mode lockstep` with `[lockstep] handoff = "block"` and
+/// `"poll"`, on the configured cores and with all three processes on core 0; each for the
+/// default configuration and for --scenario. Every command is timed whole, as a user waits for
+/// it (process start, the analysis, the CSV, the supervisor's recorder and report). The cases
+/// run interleaved, --reps times, and the report gives the median wall time of each, its
+/// multiple of real time, its cost per simulated second over the floor's, and the machine's
+/// load average and core count. Needs the stack's binaries next to this one (`cargo build
+/// --release` first).
+///
+/// Writes <out>/speed/report.md and report.json; the runs' directories are removed.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "speed", args_override_self = true)]
+struct Args {
+    /// Repetitions of every case (at least 1); the report gives medians.
+    #[arg(long, value_name = "N", default_value_t = 5, value_parser = at_least_one::<u32>)]
+    reps: u32,
+    /// Simulated seconds of the floor and of `sim` (at least 1).
+    #[arg(long, value_name = "S", default_value_t = 60, value_parser = at_least_one::<u32>)]
+    sim_s: u32,
+    /// Simulated seconds of each lockstep run (at least 1).
+    #[arg(long, value_name = "S", default_value_t = 20, value_parser = at_least_one::<u32>)]
+    lockstep_s: u32,
+    /// The second configuration flown (a waypoint mission).
+    #[arg(
+        long,
+        value_name = "FILE",
+        default_value = "scenarios/square-wind.toml",
+        value_parser = scenario
+    )]
+    scenario: PathBuf,
+    /// Results directory: the report goes to DIR/speed (report.md, report.json).
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    out: PathBuf,
+}
+
+/// `--scenario`: a configuration the stack accepts, in lockstep too; a relative path that is
+/// not found here is looked for in the workspace this bench was built from.
+fn scenario(v: &str) -> Result<PathBuf, String> {
+    let mut p = PathBuf::from(v);
+    let in_workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(&p);
+    if p.is_relative() && !p.exists() && in_workspace.exists() {
+        p = in_workspace;
+    }
+    let c = Config::load(Some(&p)).map_err(|e| e.to_string())?;
+    c.validate_lockstep().map_err(|e| e.to_string())?;
+    Ok(p)
+}
+
+/// One thing timed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Case {
+    Floor,
+    Sim,
+    SimCsv,
+    LockstepBlock,
+    LockstepPoll,
+    OneCoreBlock,
+    OneCorePoll,
+}
+
+const CASES: [Case; 7] = [
+    Case::Floor,
+    Case::Sim,
+    Case::SimCsv,
+    Case::LockstepBlock,
+    Case::LockstepPoll,
+    Case::OneCoreBlock,
+    Case::OneCorePoll,
+];
+
+impl Case {
+    fn name(self) -> &'static str {
+        match self {
+            Case::Floor => "floor: physics + laws in-process",
+            Case::Sim => "uav-stack sim",
+            Case::SimCsv => "uav-stack sim --out F.csv",
+            Case::LockstepBlock => "lockstep, handoff block",
+            Case::LockstepPoll => "lockstep, handoff poll",
+            Case::OneCoreBlock => "lockstep on one core, block",
+            Case::OneCorePoll => "lockstep on one core, poll",
+        }
+    }
+
+    fn key(self) -> &'static str {
+        match self {
+            Case::Floor => "floor",
+            Case::Sim => "sim",
+            Case::SimCsv => "sim_csv",
+            Case::LockstepBlock => "lockstep_block",
+            Case::LockstepPoll => "lockstep_poll",
+            Case::OneCoreBlock => "one_core_block",
+            Case::OneCorePoll => "one_core_poll",
+        }
+    }
+
+    fn lockstep(self) -> Option<(Handoff, bool)> {
+        match self {
+            Case::LockstepBlock => Some((Handoff::Block, false)),
+            Case::LockstepPoll => Some((Handoff::Poll, false)),
+            Case::OneCoreBlock => Some((Handoff::Block, true)),
+            Case::OneCorePoll => Some((Handoff::Poll, true)),
+            _ => None,
+        }
+    }
+}
+
+/// One configuration flown: its name, its file, and the derived lockstep files.
+struct Flown {
+    name: String,
+    config: Config,
+    file: PathBuf,
+}
+
+/// The times of one case: wall (s) per repetition, and the lockstep flight alone (the
+/// supervisor's `wall_s`, without start-up and report).
+#[derive(Default, Clone)]
+struct Times {
+    wall_s: Vec<f64>,
+    flight_s: Vec<f64>,
+    failures: Vec<String>,
+}
+
+/// The floor: `seconds` of the closed loop stepped in this process (the envelope checked,
+/// every log row made and dropped).
+fn floor(config: &Config, seconds: u32) -> f64 {
+    let mut sim = Simulation::new(config.sim_setup());
+    let rates = config.rates();
+    let last = u64::from(seconds) * u64::from(rates.physics_hz);
+    let t0 = Instant::now();
+    for _ in 0..=last {
+        if sim.check().is_err() {
+            break;
+        }
+        std::hint::black_box(sim.step());
+    }
+    t0.elapsed().as_secs_f64()
+}
+
+/// Runs `cmd`, timing it; `Err` with the status and last line of stderr unless it exits 0.
+fn timed(cmd: &mut Command) -> Result<f64, String> {
+    let t0 = Instant::now();
+    let out = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .output()
+        .map_err(|e| e.to_string())?;
+    let wall = t0.elapsed().as_secs_f64();
+    if out.status.success() {
+        Ok(wall)
+    } else {
+        let err = String::from_utf8_lossy(&out.stderr);
+        Err(format!(
+            "{}: {}",
+            out.status,
+            err.lines().last().unwrap_or("")
+        ))
+    }
+}
+
+/// The configuration of a lockstep case, written next to the runs.
+fn lockstep_config(base: &Config, handoff: Handoff, one_core: bool) -> Config {
+    let mut c = base.clone();
+    c.lockstep.handoff = handoff;
+    if one_core {
+        c.cores.plant = 0;
+        c.cores.position = 0;
+        c.cores.attitude = 0;
+    }
+    c
+}
+
+fn run_case(
+    stack: &Path,
+    a: &Args,
+    work: &Path,
+    flown: &Flown,
+    case: Case,
+    rep: u32,
+) -> Result<(f64, Option<f64>), String> {
+    let seconds = |s: u32| s.to_string();
+    match case {
+        Case::Floor => Ok((floor(&flown.config, a.sim_s), None)),
+        Case::Sim | Case::SimCsv => {
+            let mut cmd = Command::new(stack);
+            cmd.args(["sim", "--duration", &seconds(a.sim_s), "--config"])
+                .arg(&flown.file);
+            let csv = work.join(format!("{}-{rep}.csv", flown.name));
+            if case == Case::SimCsv {
+                cmd.arg("--out").arg(&csv);
+            }
+            let wall = timed(&mut cmd);
+            let _ = std::fs::remove_file(&csv);
+            wall.map(|w| (w, None))
+        }
+        _ => {
+            let (handoff, one_core) = case.lockstep().expect("a lockstep case");
+            let file = work.join(format!("{}-{}.toml", flown.name, case.key()));
+            let toml = lockstep_config(&flown.config, handoff, one_core).to_toml();
+            std::fs::write(&file, toml).map_err(|e| e.to_string())?;
+            let dir = work.join(format!("{}-{}-{rep}", flown.name, case.key()));
+            let mut cmd = Command::new(stack);
+            cmd.args(["run", "--mode", "lockstep", "--duration"])
+                .arg(seconds(a.lockstep_s))
+                .arg("--config")
+                .arg(&file)
+                .arg("--out")
+                .arg(&dir);
+            let wall = timed(&mut cmd);
+            let flight = sb::read_summary(&dir).ok().map(|s| s.wall_s);
+            let _ = std::fs::remove_dir_all(&dir);
+            wall.map(|w| (w, flight))
+        }
+    }
+}
+
+fn median(v: &[f64]) -> Option<f64> {
+    sb::median(v)
+}
+
+fn main() {
+    let a = Args::parse();
+    let stack = match sb::find_stack() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("speed: {e}");
+            std::process::exit(1);
+        }
+    };
+    let out = a.out.join("speed");
+    let work = out.join("work");
+    std::fs::create_dir_all(&work).expect("the output directory");
+    let default_file = work.join("default.toml");
+    std::fs::write(&default_file, Config::default().to_toml()).expect("default.toml");
+    let scenario_config = Config::load(Some(&a.scenario)).expect("checked while parsing");
+    let flown = [
+        Flown {
+            name: "default".into(),
+            config: Config::default(),
+            file: default_file,
+        },
+        Flown {
+            name: a
+                .scenario
+                .file_stem()
+                .map_or("scenario".into(), |s| s.to_string_lossy().to_string()),
+            config: scenario_config,
+            file: a.scenario.clone(),
+        },
+    ];
+    let load_before = sb::loadavg();
+    let machine = sb::machine();
+    let mut times = vec![vec![Times::default(); CASES.len()]; flown.len()];
+    let started = Instant::now();
+    for rep in 0..a.reps {
+        eprintln!(
+            "speed: repetition {} of {} (load {})",
+            rep + 1,
+            a.reps,
+            sb::loadavg()
+        );
+        for (f, fl) in flown.iter().enumerate() {
+            for (c, case) in CASES.iter().enumerate() {
+                let t = &mut times[f][c];
+                match run_case(&stack, &a, &work, fl, *case, rep) {
+                    Ok((wall, flight)) => {
+                        t.wall_s.push(wall);
+                        t.flight_s.extend(flight);
+                    }
+                    Err(e) => {
+                        eprintln!("speed: {} {}: {e}", fl.name, case.name());
+                        t.failures.push(e);
+                    }
+                }
+            }
+        }
+    }
+    let load_after = sb::loadavg();
+    let _ = std::fs::remove_dir_all(&work);
+    let (md, report) = report(&a, &flown, &times, (&load_before, &load_after), &machine);
+    let md = format!(
+        "{md}\n{} repetitions in {:.0} s.\n",
+        a.reps,
+        started.elapsed().as_secs_f64()
+    );
+    uav_bench::write_report(&out, &md, &report);
+}
+
+/// Simulated seconds of a case.
+fn simulated_s(a: &Args, case: Case) -> f64 {
+    f64::from(if case.lockstep().is_some() {
+        a.lockstep_s
+    } else {
+        a.sim_s
+    })
+}
+
+fn report(
+    a: &Args,
+    flown: &[Flown],
+    times: &[Vec<Times>],
+    (load_before, load_after): (&str, &str),
+    machine: &Value,
+) -> (String, Value) {
+    let mut md = String::from("# Speed: × real time, side by side\n\n");
+    md.push_str(&format!(
+        "Load average {load_before} before, {load_after} after; nproc {}. Medians of {} \
+         interleaved repetitions; the floor and `sim` fly {} s, lockstep {} s. \"Cost\" is wall \
+         time per simulated second over the floor's (1.0 = the physics and laws alone).\n\n",
+        machine["nproc"], a.reps, a.sim_s, a.lockstep_s
+    ));
+    md.push_str(&sb::machine_markdown(machine));
+    let mut configs = Vec::new();
+    for (f, fl) in flown.iter().enumerate() {
+        md.push_str(&format!(
+            "\n## {}\n\n| what | wall (s) | × real time | cost over the floor | lockstep flight alone (s) | failed |\n|---|---:|---:|---:|---:|---:|\n",
+            fl.name
+        ));
+        let per_s = |c: usize| median(&times[f][c].wall_s).map(|w| w / simulated_s(a, CASES[c]));
+        let floor_per_s = per_s(0);
+        let mut cases = serde_json::Map::new();
+        for (c, case) in CASES.iter().enumerate() {
+            let t = &times[f][c];
+            let wall = median(&t.wall_s);
+            let x_rt = wall.map(|w| simulated_s(a, *case) / w);
+            let cost = per_s(c).zip(floor_per_s).map(|(p, f)| p / f);
+            let flight = median(&t.flight_s);
+            md.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} |\n",
+                case.name(),
+                sb::num(wall, 3),
+                sb::num(x_rt, 0),
+                sb::num(cost, 2),
+                sb::num(flight, 3),
+                t.failures.len()
+            ));
+            cases.insert(
+                case.key().into(),
+                json!({
+                    "wall_s": t.wall_s,
+                    "median_wall_s": wall,
+                    "x_real_time": x_rt,
+                    "cost_over_floor": cost,
+                    "flight_s": t.flight_s,
+                    "failures": t.failures,
+                }),
+            );
+        }
+        let x = |c: Case| {
+            let i = CASES.iter().position(|k| *k == c).expect("a case");
+            median(&times[f][i].wall_s).map(|w| simulated_s(a, c) / w)
+        };
+        let poll = x(Case::LockstepPoll);
+        let of_sim = poll.zip(x(Case::Sim)).map(|(l, s)| l / s);
+        let csv_cost = per_s(2).zip(floor_per_s).map(|(p, f)| p / f);
+        md.push_str(&format!(
+            "\nGoals: lockstep (poll) {}× real time (goal ≥ 100×), {} of `sim`'s speed (goal ≥ \
+             0.33), poll over block {}×; `sim --out` {}× the floor (goal ≤ 1.5).\n",
+            sb::num(poll, 0),
+            sb::num(of_sim, 2),
+            sb::num(poll.zip(x(Case::LockstepBlock)).map(|(p, b)| p / b), 2),
+            sb::num(csv_cost, 2),
+        ));
+        configs.push(json!({
+            "name": fl.name,
+            "file": fl.file.display().to_string(),
+            "cases": cases,
+            "lockstep_poll_of_sim_speed": of_sim,
+            "sim_csv_over_floor": csv_cost,
+        }));
+    }
+    let report = json!({
+        "reps": a.reps,
+        "sim_s": a.sim_s,
+        "lockstep_s": a.lockstep_s,
+        "loadavg_before": load_before,
+        "loadavg_after": load_after,
+        "machine": machine,
+        "configs": configs,
+    });
+    (md, report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_well_formed() {
+        Args::command().debug_assert();
+    }
+
+    #[test]
+    fn a_lockstep_case_sets_the_handoff_and_the_cores_only() {
+        let d = Config::default();
+        let c = lockstep_config(&d, Handoff::Block, true);
+        assert_eq!(c.lockstep.handoff, Handoff::Block);
+        assert_eq!(
+            (c.cores.plant, c.cores.position, c.cores.attitude),
+            (0, 0, 0)
+        );
+        assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
+        let p = lockstep_config(&d, Handoff::Poll, false);
+        assert_eq!(p, d);
+    }
+}
