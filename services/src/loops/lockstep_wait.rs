@@ -9,12 +9,13 @@
 //! up to `poll_us`, and blocks on the event only after that, so an answer computed on the other
 //! core in a few microseconds is taken without a wake-up (and, since the waiter no longer
 //! consumes the notification, iceoryx2's notifier skips its datagram: one is pending already).
-//! Where a process that the answer needs may run on the waiting process's own core (pinned to
-//! it, or nothing pinned), the poll yields the core between looks (`sched_yield`) so that it
-//! runs; elsewhere it spins. A yield hands the core over only to a process of the same or a
-//! higher priority, so a polling loop at `SCHED_FIFO` would keep the lower-priority position
-//! loop, and every normal process (the supervisor's recorder), off its core for the whole
-//! poll: lockstep processes that poll do not ask for `SCHED_FIFO` ([`crate::loops::process`]).
+//! Where a process that the answer needs is pinned to the waiting process's own core (`[cores]`:
+//! the plant and the position loop share core 0 by default) the wait blocks at once, so that
+//! it runs. A spinning loop at `SCHED_FIFO` would keep every lower-priority and normal process
+//! (the supervisor's recorder) off its core for the whole poll, and `sched_yield` hands the
+//! core only to a process of the same or a higher priority: lockstep processes that poll do
+//! not ask for `SCHED_FIFO` ([`crate::loops::process`]). Unpinned, the placement is the
+//! kernel's: the poll spins, bounded, and the kernel preempts it for a waiting process.
 //! The poll is bounded, so a producer that died leaves its consumer blocked on the event as
 //! before, beating its heartbeat and looking at the stop flag every [`WAIT_SLICE`]. Which
 //! sample is taken does not depend on how the wait waited: lockstep stays equal to `sim` to
@@ -77,11 +78,10 @@ impl Handoff {
         }
     }
 
-    /// Whether one of the processes `needs` may run on this process's core: it is pinned to
-    /// it, or nothing is pinned.
+    /// Whether one of the processes `needs` is pinned to this process's core.
     fn shares_core(&self, needs: &[&str]) -> bool {
         self.cores
-            .is_none_or(|cores| needs.iter().any(|n| cores[index(n)] == cores[self.me]))
+            .is_some_and(|cores| needs.iter().any(|n| cores[index(n)] == cores[self.me]))
     }
 }
 
@@ -101,12 +101,18 @@ impl Wait {
     };
 
     /// The wait of `handoff` for an answer that needs the processes `needs` to run: the
-    /// configured poll, spinning if they all run on other cores, else yielding the core
-    /// between looks so that they run on it.
+    /// configured poll, spinning, unless one of them is pinned to this process's core: then
+    /// it blocks at once and lets that one run. (A poll that yields the core between looks
+    /// measured faster on one core, but under the EEVDF scheduler every `sched_yield` pushes
+    /// the yielder's deadline a slice later, and with other load on the core a yielding plant
+    /// went 1.4 s without running: the watchdog killed it.)
     pub fn needing(handoff: &Handoff, needs: &[&str]) -> Wait {
+        if handoff.shares_core(needs) {
+            return Wait::BLOCK;
+        }
         Wait {
             poll_ns: handoff.poll_ns,
-            yields: handoff.poll_ns > 0 && handoff.shares_core(needs),
+            yields: false,
         }
     }
 }
@@ -236,35 +242,37 @@ mod tests {
     }
 
     #[test]
-    fn a_wait_spins_across_cores_and_yields_where_a_process_it_needs_shares_its_core() {
+    fn a_wait_spins_across_cores_and_blocks_where_a_process_it_needs_shares_its_core() {
         let config = |toml: &str| Config::from_toml(toml).unwrap();
         let default = config("");
         let spin = Wait {
             poll_ns: 50_000,
             yields: false,
         };
-        let yields = Wait {
-            poll_ns: 50_000,
-            yields: true,
-        };
         // Plant and position on core 0, attitude on core 1.
         let plant = Handoff::of(&default, "plant");
         assert_eq!(Wait::needing(&plant, &["attitude"]), spin);
-        assert_eq!(Wait::needing(&plant, &["attitude", "position"]), yields);
+        assert_eq!(
+            Wait::needing(&plant, &["attitude", "position"]),
+            Wait::BLOCK
+        );
         let attitude = Handoff::of(&default, "attitude");
         assert_eq!(Wait::needing(&attitude, &["plant"]), spin);
         assert_eq!(Wait::needing(&attitude, &["position"]), spin);
         let position = Handoff::of(&default, "position");
-        assert_eq!(Wait::needing(&position, &["plant", "attitude"]), yields);
-        // Unpinned, any process may share the core.
+        assert_eq!(
+            Wait::needing(&position, &["plant", "attitude"]),
+            Wait::BLOCK
+        );
+        // Unpinned: the kernel places them, the poll is bounded.
         let unpinned = config("[realtime]\npin_cores = false\n");
         assert_eq!(
             Wait::needing(&Handoff::of(&unpinned, "attitude"), &["plant"]),
-            yields
+            spin
         );
         // The old handoff blocks at once, whatever the cores.
         let block = config("[lockstep]\nhandoff = \"block\"\n");
-        for (me, needs) in [("plant", "attitude"), ("position", "plant")] {
+        for (me, needs) in [("plant", "attitude"), ("attitude", "plant")] {
             assert_eq!(
                 Wait::needing(&Handoff::of(&block, me), &[needs]),
                 Wait::BLOCK

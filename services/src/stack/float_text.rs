@@ -29,7 +29,7 @@ pub fn push_exp(out: &mut String, v: f64) {
     }
     let a = v.abs();
     // Normal and below 2^49 (a NaN fails both comparisons).
-    if a >= f64::MIN_POSITIVE && a < FAST_BELOW {
+    if (f64::MIN_POSITIVE..FAST_BELOW).contains(&a) {
         let mut buffer = zmij::Buffer::new();
         if let Some(d) = Decimal::parse(buffer.format_finite(a).as_bytes())
             && !is_tie(a, &d)
@@ -266,9 +266,9 @@ mod tests {
     fn exact_ties_are_rounded_up_as_rust_rounds_them() {
         // Each is exactly halfway between two shortest candidates.
         for v in [
-            9_437_588_399_173.812_5,
-            22_978_727_526_528.062_5,
-            98_913_496_990_413.125,
+            9_437_588_399_173.0 + 0.8125,
+            22_978_727_526_528.0 + 0.0625,
+            98_913_496_990_413.0 + 0.125,
             1.0 + 2f64.powi(-17),
             -(1.0 + 2f64.powi(-17)),
             3.0 + 2f64.powi(-16),
