@@ -14,7 +14,8 @@
 //! it runs. A spinning loop at `SCHED_FIFO` would keep every lower-priority and normal process
 //! (the supervisor's recorder) off its core for the whole poll, and `sched_yield` hands the
 //! core only to a process of the same or a higher priority: lockstep processes that poll do
-//! not ask for `SCHED_FIFO` ([`crate::loops::process`]). Unpinned, the placement is the
+//! not ask for `SCHED_FIFO` ([`crate::loops::process`]; one whose every wait blocks, such as
+//! the position loop, or all three on one core, keeps it). Unpinned, the placement is the
 //! kernel's: the poll spins, bounded, and the kernel preempts it for a waiting process.
 //! The poll is bounded, so a producer that died leaves its consumer blocked on the event as
 //! before, beating its heartbeat and looking at the stop flag every [`WAIT_SLICE`]. Which
@@ -76,6 +77,22 @@ impl Handoff {
                 .then_some([c.plant, c.position, c.attitude]),
             me: index(me),
         }
+    }
+
+    /// Whether any of the lockstep waits of this process polls: the plant's for a command
+    /// (the attitude loop answers, on a position tick after the position loop), the attitude
+    /// loop's for the IMU (the plant) and the setpoint (the position loop), the position loop's
+    /// for the camera (the plant, which needs the attitude loop). A process whose every wait
+    /// blocks keeps its `SCHED_FIFO` priority.
+    pub fn polls(&self) -> bool {
+        let waits: &[&[&str]] = match self.me {
+            0 => &[&["attitude"], &["attitude", "position"]],
+            1 => &[&["plant", "attitude"]],
+            _ => &[&["plant"], &["position"]],
+        };
+        waits
+            .iter()
+            .any(|needs| Wait::needing(self, needs).poll_ns > 0)
     }
 
     /// Whether one of the processes `needs` is pinned to this process's core.
@@ -270,6 +287,11 @@ mod tests {
             Wait::needing(&Handoff::of(&unpinned, "attitude"), &["plant"]),
             spin
         );
+        assert!(plant.polls() && attitude.polls() && !position.polls());
+        let one_core = config("[cores]\nplant = 0\nposition = 0\nattitude = 0\n");
+        for me in ["plant", "position", "attitude"] {
+            assert!(!Handoff::of(&one_core, me).polls(), "{me} on one core");
+        }
         // The old handoff blocks at once, whatever the cores.
         let block = config("[lockstep]\nhandoff = \"block\"\n");
         for (me, needs) in [("plant", "attitude"), ("attitude", "plant")] {

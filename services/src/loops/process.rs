@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
-use uav_config::{Config, Handoff};
+use uav_config::Config;
 use uav_report::run_files;
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat::{self, Heartbeat};
@@ -18,6 +18,7 @@ use uav_runtime::run_root::{LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, install_stop_handler};
 
 use crate::error::CommandError;
+use crate::loops::lockstep_wait::Handoff;
 
 /// How the stack advances (README "The multi-process stack").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -110,8 +111,9 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     let fifo = Some(config.fifo_priority_of(name) as i32).filter(|p| *p > 0);
     // A polling lockstep loop at SCHED_FIFO would keep every normal process off its core for
     // as long as it polls (the supervisor's recorder lost 90 % of the commands so, here):
-    // lockstep is not on the clock, so its polling loops stay at the normal scheduler.
-    let polls = args.mode == Mode::Lockstep && config.lockstep.handoff == Handoff::Poll;
+    // lockstep is not on the clock, so its polling loops stay at the normal scheduler (a
+    // process whose every wait blocks keeps its priority).
+    let polls = args.mode == Mode::Lockstep && Handoff::of(&config, name).polls();
     let request = RtRequest {
         core: rt.pin_cores.then(|| core_of(&config, name)),
         mlockall: rt.mlockall,
@@ -124,9 +126,9 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         .collect();
     if let (Some(p), true) = (fifo, polls) {
         let line = format!(
-            "rt: SCHED_FIFO {p} not asked for: lockstep with [lockstep] handoff = \"poll\" runs \
-             at the normal scheduler (a polling loop at SCHED_FIFO starves the normal processes \
-             of its core)"
+            "rt: SCHED_FIFO {p} not asked for: this process polls in lockstep ([lockstep] handoff \
+             = \"poll\") and runs at the normal scheduler (a polling loop at SCHED_FIFO starves \
+             the normal processes of its core)"
         );
         eprintln!("{line}");
         rt_lines.push(format!("{name}: {line}"));
