@@ -98,7 +98,8 @@ fn lockstep_run_equals_sim_from_a_30_degree_attitude_error() {
 
 #[test]
 fn lockstep_with_all_three_processes_on_one_core_equals_sim_to_the_last_bit() {
-    // Every wait of the polling handoff then yields the core to the process it waits for.
+    // There every wait blocks (each producer shares the core) and the processes keep
+    // SCHED_FIFO where allowed: the old handoff, reached through the new rules.
     let run = Run::new("one");
     let cfg = run.config(
         "one-core.toml",
