@@ -18,6 +18,7 @@ use uav_runtime::run_root::{LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, install_stop_handler};
 
 use crate::error::CommandError;
+use crate::loops::lockstep_wait::Handoff;
 
 /// How the stack advances (README "The multi-process stack").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -107,16 +108,31 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         (false, Err(LockError::Io(e))) => return Err(e.into()),
     };
     let rt = &config.realtime;
+    let fifo = Some(config.fifo_priority_of(name) as i32).filter(|p| *p > 0);
+    // A polling lockstep loop at SCHED_FIFO would keep every normal process off its core for
+    // as long as it polls (the supervisor's recorder lost 90 % of the commands so, here):
+    // lockstep is not on the clock, so its polling loops stay at the normal scheduler (a
+    // process whose every wait blocks keeps its priority).
+    let polls = args.mode == Mode::Lockstep && Handoff::of(&config, name).polls();
     let request = RtRequest {
         core: rt.pin_cores.then(|| core_of(&config, name)),
         mlockall: rt.mlockall,
-        fifo_priority: Some(config.fifo_priority_of(name) as i32).filter(|p| *p > 0),
+        fifo_priority: fifo.filter(|_| !polls),
         timer_slack_ns: (rt.timer_slack_ns > 0).then_some(rt.timer_slack_ns),
     };
-    let rt_lines = apply_and_log(&request)
+    let mut rt_lines: Vec<String> = apply_and_log(&request)
         .iter()
         .map(|o| format!("{name}: {o}"))
         .collect();
+    if let (Some(p), true) = (fifo, polls) {
+        let line = format!(
+            "rt: SCHED_FIFO {p} not asked for: this process polls in lockstep ([lockstep] handoff \
+             = \"poll\") and runs at the normal scheduler (a polling loop at SCHED_FIFO starves \
+             the normal processes of its core)"
+        );
+        eprintln!("{line}");
+        rt_lines.push(format!("{name}: {line}"));
+    }
     let ipc = Ipc::new(&args.run_id, name)?;
     // The watchdog's view of this process: beaten by the driver from its first cycle on.
     let hb = Heartbeat::open_or_create(&args.run_id, name)
