@@ -102,20 +102,15 @@ impl Handoff {
     }
 }
 
-/// How one wait waits: poll for `poll_ns` (0: not at all), yielding the core between looks or
-/// spinning, then block.
+/// How one wait waits: spin on the subscriber for `poll_ns` (0: not at all), then block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Wait {
     pub poll_ns: u64,
-    pub yields: bool,
 }
 
 impl Wait {
     /// Block at once (the old handoff).
-    pub const BLOCK: Wait = Wait {
-        poll_ns: 0,
-        yields: false,
-    };
+    pub const BLOCK: Wait = Wait { poll_ns: 0 };
 
     /// The wait of `handoff` for an answer that needs the processes `needs` to run: the
     /// configured poll, spinning, unless one of them is pinned to this process's core: then
@@ -129,17 +124,12 @@ impl Wait {
         }
         Wait {
             poll_ns: handoff.poll_ns,
-            yields: false,
         }
     }
 }
 
 /// Polls `input`'s subscriber until a sample is queued (true) or `until_ns` passes (false).
-fn poll_until<T: Topic>(
-    input: &mut Input<T>,
-    until_ns: u64,
-    yields: bool,
-) -> Result<bool, IpcError> {
+fn poll_until<T: Topic>(input: &mut Input<T>, until_ns: u64) -> Result<bool, IpcError> {
     loop {
         if input.subscriber().has_samples()? {
             return Ok(true);
@@ -147,12 +137,7 @@ fn poll_until<T: Topic>(
         if now_ns() >= until_ns {
             return Ok(false);
         }
-        if yields {
-            // SAFETY: sched_yield has no preconditions.
-            unsafe { libc::sched_yield() };
-        } else {
-            std::hint::spin_loop();
-        }
+        std::hint::spin_loop();
     }
 }
 
@@ -185,7 +170,7 @@ pub fn wait_for<T: Topic>(
             return Ok(None);
         }
         if let Some(until_ns) = polling {
-            if poll_until(input, until_ns, how.yields)? {
+            if poll_until(input, until_ns)? {
                 continue; // a sample came: is it the answer?
             }
             polling = None; // the poll is over: block from now on
@@ -248,24 +233,15 @@ mod tests {
         // A poll of 20 ms: the first answer comes while it polls, the second after it ended.
         let poll = Wait {
             poll_ns: 20_000_000,
-            yields: false,
         };
         foreign_malformed_samples_are_waited_through(poll, "lp");
-        let poll = Wait {
-            poll_ns: 20_000_000,
-            yields: true,
-        };
-        foreign_malformed_samples_are_waited_through(poll, "ly");
     }
 
     #[test]
     fn a_wait_spins_across_cores_and_blocks_where_a_process_it_needs_shares_its_core() {
         let config = |toml: &str| Config::from_toml(toml).unwrap();
         let default = config("");
-        let spin = Wait {
-            poll_ns: 50_000,
-            yields: false,
-        };
+        let spin = Wait { poll_ns: 50_000 };
         // Plant and position on core 0, attitude on core 1.
         let plant = Handoff::of(&default, "plant");
         assert_eq!(Wait::needing(&plant, &["attitude"]), spin);
