@@ -53,6 +53,10 @@ struct Args {
         value_parser = scenario
     )]
     scenario: PathBuf,
+    /// Repetitions of `uav-stack certify` on the default configuration with --jobs 1 and with
+    /// --jobs 2, interleaved (0: skip that section).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    certify_reps: u32,
     /// Results directory: the report goes to DIR/speed (report.md, report.json).
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
@@ -300,15 +304,90 @@ fn main() {
             }
         }
     }
+    let certify = certify_jobs(&stack, &flown[0].file, a.certify_reps);
     let load_after = sb::loadavg();
     let _ = std::fs::remove_dir_all(&work);
-    let (md, report) = report(&a, &flown, &times, (&load_before, &load_after), &machine);
+    let (md, mut report) = report(&a, &flown, &times, (&load_before, &load_after), &machine);
     let md = format!(
-        "{md}\n{} repetitions in {:.0} s.\n",
+        "{md}{}\n{} repetitions in {:.0} s.\n",
+        certify.0,
         a.reps,
         started.elapsed().as_secs_f64()
     );
+    report["certify"] = certify.1;
     uav_bench::write_report(&out, &md, &report);
+}
+
+/// `uav-stack certify --json` of `config` with `--jobs 1` and `--jobs 2`, `reps` times each,
+/// interleaved: the same work sequentially and on both cores (the two reports must be equal but
+/// for their `jobs`). Returns the report's section and its JSON.
+fn certify_jobs(stack: &Path, config: &Path, reps: u32) -> (String, Value) {
+    if reps == 0 {
+        return (String::new(), Value::Null);
+    }
+    let mut walls: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut outputs: [Option<Value>; 2] = [None, None];
+    let mut failures = Vec::new();
+    for rep in 0..reps {
+        for (i, jobs) in ["1", "2"].iter().enumerate() {
+            eprintln!(
+                "speed: certify --jobs {jobs}, repetition {} of {reps}",
+                rep + 1
+            );
+            let t0 = Instant::now();
+            let out = Command::new(stack)
+                .args(["certify", "--json", "--jobs", jobs, "--config"])
+                .arg(config)
+                .stdin(Stdio::null())
+                .output();
+            let wall = t0.elapsed().as_secs_f64();
+            match out {
+                Ok(o) if o.status.success() => {
+                    walls[i].push(wall);
+                    let mut v: Value = serde_json::from_slice(&o.stdout).unwrap_or(Value::Null);
+                    v["jobs"] = Value::Null;
+                    outputs[i] = Some(v);
+                }
+                Ok(o) => failures.push(format!(
+                    "--jobs {jobs}: {}: {}",
+                    o.status,
+                    String::from_utf8_lossy(&o.stderr)
+                        .lines()
+                        .last()
+                        .unwrap_or("")
+                )),
+                Err(e) => failures.push(format!("--jobs {jobs}: {e}")),
+            }
+        }
+    }
+    let same = outputs[0].is_some() && outputs[0] == outputs[1];
+    let (one, two) = (median(&walls[0]), median(&walls[1]));
+    let speedup = one.zip(two).map(|(a, b)| a / b);
+    let md = format!(
+        "\n## certify on the default configuration\n\n\
+         | what | wall (s), median of {reps} |\n\
+         |---|---:|\n\
+         | `certify --jobs 1` (sequential) | {} |\n\
+         | `certify --jobs 2` (both cores) | {} |\n\n\
+         --jobs 2 is {}× faster (goal ≥ 1.6×); the two reports are {}.{}\n",
+        sb::num(one, 2),
+        sb::num(two, 2),
+        sb::num(speedup, 2),
+        if same { "equal" } else { "NOT equal" },
+        if failures.is_empty() {
+            String::new()
+        } else {
+            format!(" Failures: {}.", failures.join("; "))
+        }
+    );
+    let json = json!({
+        "wall_s_jobs_1": walls[0],
+        "wall_s_jobs_2": walls[1],
+        "speedup": speedup,
+        "reports_equal": same,
+        "failures": failures,
+    });
+    (md, json)
 }
 
 /// Simulated seconds of a case.
