@@ -119,15 +119,15 @@ pub fn edge(ok: impl Fn(f64) -> bool, start: f64, factor: f64, limit: f64) -> Op
 /// The lower end of the empirical (converging) window from a converging `start`.
 pub fn converging_lower_end(setup: &SimSetup, start: f64, duration_s: f64) -> Option<f64> {
     let d = duration_s.min(LOWER_SWEEP_S);
-    edge(|e| converges(setup, e, d), start, 1.0 / 1.5, 1e-6)
+    edge(|e| converges(setup, e, d), start, 0.5, 1e-6)
 }
 
 /// `empirical_boundary_eps`: the upper end of the converging window from a converging `start`.
 pub fn converging_boundary(setup: &SimSetup, start: f64, duration_s: f64) -> Option<f64> {
-    edge(|e| converges(setup, e, duration_s), start, 1.5, 1e2)
+    edge(|e| converges(setup, e, duration_s), start, 2.0, 1e2)
 }
 
 /// `empirical_settle_boundary_eps`: the largest `eps` that settles, from a settling `start`.
 pub fn settle_boundary(setup: &SimSetup, start: f64, settle: &Settle) -> Option<f64> {
-    edge(|e| settles(setup, e, settle), start, 1.25, 1e2)
+    edge(|e| settles(setup, e, settle), start, 2.0, 1e2)
 }
