@@ -224,6 +224,20 @@ pub struct SupervisorSection {
     pub attitude_hang_timeout_ms: f64,
 }
 
+/// What the supervisor's recorder writes into the run directory besides the CSVs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecorderSection {
+    /// `flight.mcap`, the MCAP flight log (for Foxglove and PlotJuggler); on by default.
+    pub mcap: bool,
+}
+
+impl Default for RecorderSection {
+    fn default() -> Self {
+        Self { mcap: true }
+    }
+}
+
 /// What the end-of-run verdict judges a flight by (`summary.json` `verdict`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -327,6 +341,7 @@ pub struct Config {
     pub cores: CoresSection,
     pub realtime: RealtimeSection,
     pub supervisor: SupervisorSection,
+    pub recorder: RecorderSection,
     pub verdict: VerdictSection,
     pub testing: TestingSection,
     pub lockstep: LockstepSection,
@@ -1106,6 +1121,30 @@ mod tests {
         }
         let ok = Config::from_toml("[supervisor]\nattitude_hang_timeout_ms = 40\n").unwrap();
         ok.validate().unwrap();
+    }
+
+    #[test]
+    fn the_mcap_log_is_on_by_default_and_a_switch_that_is_not_a_boolean_is_refused() {
+        assert!(Config::default().recorder.mcap);
+        assert!(
+            !Config::from_toml("[recorder]\nmcap = false\n")
+                .unwrap()
+                .recorder
+                .mcap
+        );
+        for text in ["mcap = \"no\"", "mcap = 0"] {
+            let e = Config::from_toml(&format!("[recorder]\n{text}\n"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("`recorder.mcap`") && e.contains("must be a boolean"),
+                "{text}: {e}"
+            );
+        }
+        let e = Config::from_toml("[recorder]\nmcpa = true\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("recorder.mcpa"), "{e}");
     }
 
     #[test]

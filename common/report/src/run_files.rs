@@ -378,6 +378,16 @@ pub struct RecorderCounts {
     /// on it, in the order of its first sample: each start of the producer (a restarted
     /// process is a new publisher with the next instance), and any foreign publisher.
     pub instances: BTreeMap<String, Vec<InstanceCounts>>,
+    /// Messages written to `flight.mcap`, per channel (`/imu`, `/camera`, `/setpoint`,
+    /// `/actuator`, `/truth`, `/events`, `/tf`, `/pose`); empty with `[recorder] mcap = false`.
+    #[serde(default)]
+    pub mcap_messages: BTreeMap<String, u64>,
+    /// IMU and camera samples missing from their sequences (received for the MCAP log only,
+    /// counted as the other topics' `lost`); 0 with `[recorder] mcap = false`.
+    #[serde(default)]
+    pub imu_lost: u64,
+    #[serde(default)]
+    pub camera_lost: u64,
 }
 
 /// What the recorder received from one publisher of a topic (one instance of its producer,

@@ -1,10 +1,11 @@
 //! The multi-process stack around the loops: the supervisor that starts, watches, kills and
 //! restarts them ([`supervisor`]), the recorder of the flight log ([`recorder`],
-//! [`flight_log`], its numbers written by [`float_text`]) and its loss accounting
-//! ([`sequence_gaps`]).
+//! [`flight_log`], its numbers written by [`float_text`]; the MCAP file [`mcap_log`]) and its
+//! loss accounting ([`sequence_gaps`]).
 
 pub mod flight_log;
 pub mod float_text;
+pub mod mcap_log;
 pub mod recorder;
 pub mod sequence_gaps;
 pub mod supervisor;

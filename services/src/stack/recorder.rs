@@ -5,7 +5,9 @@
 //! instance ([`SequenceGaps`]), never hidden. A setpoint or actuator command
 //! that its consumer's validator rejects (a second publisher's malformed
 //! sample) is counted as malformed and not written: the CSVs hold what the
-//! controllers sent.
+//! controllers sent. With `[recorder] mcap` (the default) it also writes
+//! `flight.mcap` ([`McapLog`]): the same samples, and the IMU and camera samples, which have
+//! no CSV.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -19,14 +21,15 @@ use nalgebra::Vector3;
 use uav_math::sim::Rates;
 use uav_math::world::Scenario;
 use uav_msgs::{
-    Actuator, ActuatorTopic, AttitudeSetpoint, Event, EventTopic, Message, SetpointTopic, Topic,
-    Truth, TruthTopic,
+    Actuator, ActuatorTopic, AttitudeSetpoint, CameraTopic, Event, EventTopic, ImuTopic, Message,
+    SetpointTopic, Topic, Truth, TruthTopic,
 };
 use uav_report::run_files::RecorderCounts;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
 use crate::loops::validate::Rules;
 use crate::stack::flight_log::{self, TRUTH_COLUMNS};
+use crate::stack::mcap_log::{McapLog, McapLogError};
 use crate::stack::sequence_gaps::{Origin, SequenceGaps};
 
 /// What the recorder has seen so far (shared with the live status line).
@@ -61,6 +64,8 @@ pub enum RecorderError {
     NotStarted,
     #[error("the recorder thread panicked")]
     Panicked,
+    #[error("{0}")]
+    Mcap(#[from] McapLogError),
 }
 
 fn file_error(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> RecorderError {
@@ -133,6 +138,44 @@ impl<T: Topic> Table<T> {
     }
 }
 
+/// A topic that has no CSV (the IMU and the camera samples, for the MCAP log only): its
+/// subscriber and its sequence bookkeeping.
+struct Feed<T: Topic> {
+    sub: Subscriber<T>,
+    gaps: SequenceGaps,
+}
+
+impl<T: Topic> Feed<T> {
+    fn open(ipc: &Ipc) -> Result<Self, RecorderError> {
+        Ok(Self {
+            sub: ipc.recorder::<T>()?,
+            gaps: SequenceGaps::default(),
+        })
+    }
+
+    /// Hands every queued sample to `f`; returns the samples lost from the sequences.
+    fn drain(&mut self, mut f: impl FnMut(&T::Msg)) -> Result<u64, RecorderError> {
+        let mut lost = 0;
+        while let Some((m, publisher)) = self.sub.next_with_origin()? {
+            let h = m.header();
+            let origin = Origin {
+                publisher,
+                instance: h.instance,
+            };
+            lost += self.gaps.record(origin, h.seq, true);
+            f(&m);
+        }
+        Ok(lost)
+    }
+}
+
+/// What the recorder writes besides the CSVs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecorderOptions {
+    /// `flight.mcap` too (`[recorder] mcap`).
+    pub mcap: bool,
+}
+
 /// A running recorder.
 pub struct Recorder {
     stop: Arc<AtomicBool>,
@@ -148,8 +191,8 @@ impl Recorder {
         run_id: &str,
         dir: &Path,
         (rates, rules): (Rates, Rules),
-        eps: f64,
-        t0_ns: u64,
+        (eps, t0_ns): (f64, u64),
+        options: RecorderOptions,
     ) -> Result<Recorder, RecorderError> {
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Mutex::new(RecorderStats {
@@ -167,6 +210,7 @@ impl Recorder {
                     &run_id,
                     &dir,
                     (rates, rules, eps, t0_ns),
+                    options,
                     &stop2,
                     &stats2,
                     ready_tx,
@@ -202,6 +246,7 @@ fn record(
     run_id: &str,
     dir: &Path,
     (rates, rules, eps, t0_ns): (Rates, Rules, f64, u64),
+    options: RecorderOptions,
     stop: &AtomicBool,
     stats: &Mutex<RecorderStats>,
     ready: mpsc::Sender<Result<(), RecorderError>>,
@@ -214,9 +259,19 @@ fn record(
         let actuator =
             Table::<ActuatorTopic>::open(&ipc, dir, "actuator.csv", flight_log::ACTUATOR_COLUMNS)?;
         let events = Table::<EventTopic>::open(&ipc, dir, "events.csv", flight_log::EVENT_COLUMNS)?;
-        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events))
+        let mcap = if options.mcap {
+            let log = McapLog::create(dir, run_id, rates, t0_ns)?;
+            Some((
+                log,
+                Feed::<ImuTopic>::open(&ipc)?,
+                Feed::<CameraTopic>::open(&ipc)?,
+            ))
+        } else {
+            None
+        };
+        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events, mcap))
     })();
-    let (_ipc, mut truth, mut setpoint, mut actuator, mut events) = match opened {
+    let (_ipc, mut truth, mut setpoint, mut actuator, mut events, mut mcap) = match opened {
         Ok(t) => {
             let _ = ready.send(Ok(()));
             t
@@ -244,6 +299,9 @@ fn record(
                         &uav_math::so3::from_row_major(&m.r),
                     ));
                     s.last_truth = Some(*m);
+                    if let Some((log, ..)) = &mut mcap {
+                        log.truth(m);
+                    }
                 },
             )?;
         s.counts.truth_lost += d.lost;
@@ -251,7 +309,12 @@ fn record(
         let d = setpoint.drain(
             &mut line,
             |m| rules.setpoint(m),
-            |m: &AttitudeSetpoint, line| flight_log::format_setpoint(line, m, &rates),
+            |m: &AttitudeSetpoint, line| {
+                flight_log::format_setpoint(line, m, &rates);
+                if let Some((log, ..)) = &mut mcap {
+                    log.setpoint(m);
+                }
+            },
         )?;
         s.counts.setpoint_lost += d.lost;
         s.counts.setpoint_rows += d.written;
@@ -263,6 +326,9 @@ fn record(
                 flight_log::format_actuator(line, m, &rates);
                 s.thrust_min_n = s.thrust_min_n.min(m.thrust_n);
                 s.thrust_max_n = s.thrust_max_n.max(m.thrust_n);
+                if let Some((log, ..)) = &mut mcap {
+                    log.actuator(m);
+                }
             },
         )?;
         s.counts.actuator_lost += d.lost;
@@ -275,8 +341,17 @@ fn record(
             |m: &Event, line| {
                 flight_log::format_event(line, m, t0_ns);
                 all_events.push(*m);
+                if let Some((log, ..)) = &mut mcap {
+                    log.event(m);
+                }
             },
         )?;
+        if let Some((log, imu, camera)) = &mut mcap {
+            s.counts.imu_lost += imu.drain(|m| log.imu(m))?;
+            s.counts.camera_lost += camera.drain(|m| log.camera(m))?;
+            log.tick()?;
+            s.counts.mcap_messages = log.counts();
+        }
         s.counts.instances = [
             ("truth", truth.gaps.counts()),
             ("setpoint", setpoint.gaps.counts()),
@@ -287,6 +362,10 @@ fn record(
         .collect();
         *stats.lock().expect("recorder stats") = s.clone();
         if stopping {
+            if let Some((log, ..)) = mcap {
+                s.counts.mcap_messages = log.finish()?;
+                *stats.lock().expect("recorder stats") = s;
+            }
             return Ok(all_events);
         }
         // Queues hold 2 s of every topic: a 2 ms drain period is ample.

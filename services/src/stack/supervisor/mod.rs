@@ -46,7 +46,7 @@ use crate::events::{self, Events};
 use crate::loops::process::{Mode, ns_to_ms};
 use crate::loops::validate::{Limits, Rules};
 use crate::loops::{plant, position};
-use crate::stack::recorder::{Recorder, RecorderStats, position_error_m};
+use crate::stack::recorder::{Recorder, RecorderOptions, RecorderStats, position_error_m};
 
 /// Options of `uav-stack run`.
 #[derive(Debug, Clone)]
@@ -662,7 +662,15 @@ fn fly(
     } else {
         Rules::Lockstep
     };
-    let recorder = Recorder::start(run_id, dir, (rates, rules), config.attitude.eps, t0_ns)?;
+    let recorder = Recorder::start(
+        run_id,
+        dir,
+        (rates, rules),
+        (config.attitude.eps, t0_ns),
+        RecorderOptions {
+            mcap: config.recorder.mcap,
+        },
+    )?;
     let mut keeper = Keeper::new(run_id, realtime)?;
     let launch = Launch {
         dir,

@@ -1,0 +1,738 @@
+//! The MCAP flight log (`flight.mcap`), written by the recorder beside its CSVs: one channel
+//! per topic, JSON messages with JSON Schema schemas, and the vehicle's pose with Foxglove's
+//! well-known schemas so that its 3D panel shows the flight.
+//!
+//! * Every message's log time is the sample time of its header (`sample_ns`,
+//!   `CLOCK_MONOTONIC`), its publish time the header's `publish_ns`; the payload keeps the
+//!   whole header (`seq`, `instance`, `tick`, both times) and the simulated time `t_s` of its
+//!   tick. Log times are kept non-decreasing per channel: a message that arrives with a sample
+//!   time before its channel's previous one (only events do, as several processes publish
+//!   them) is logged at the previous one's log time; its own time stays in the payload.
+//! * Non-finite numbers (a diverged state) are written as JSON `null`.
+//! * Chunks are uncompressed and built in memory (the writer does not seek), each written
+//!   whole when closed: at least every [`CHUNK_INTERVAL`] of wall time, or at 1 MiB. So the file
+//!   of a killed supervisor ends with whole chunks, readable by a streaming reader up to the
+//!   last one (no summary, no footer); only the messages of the open chunk are lost.
+//!
+//! **Frames.** Ours is NED-like: inertial e3 points down, `R` maps body to inertial (README,
+//! "Conventions"). Foxglove's world is z-up. The map is the fixed rotation of pi about x,
+//! `M = diag(1, -1, -1)`, applied to the inertial frame and to the body frame alike:
+//! positions `(x, y, z) -> (x, -y, -z)`, rotations `R -> M R M`, which is the rotation by
+//! the same angle about the mapped axis, so the quaternion `(w, x, y, z) -> (w, x, -y, -z)`.
+//! The body frame shown is then x forward, y left, z up (hover is upright, thrust along +z).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{WriteOptions, Writer};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
+use serde::Serialize;
+use serde_json::{Value, json};
+use uav_math::sim::Rates;
+use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Event, Header, Imu, Truth, event};
+
+/// A chunk is closed once it is this old (wall time), checked at every drain of the recorder
+/// (every 2 ms): well within 100 ms even when the recorder thread is preempted for tens of ms.
+pub const CHUNK_INTERVAL: Duration = Duration::from_millis(50);
+
+/// The file's name in the run directory.
+pub const FILE_NAME: &str = "flight.mcap";
+
+/// The frame the vehicle's pose is given in, and the vehicle's own frame (Foxglove side).
+pub const WORLD_FRAME: &str = "world";
+pub const BODY_FRAME: &str = "uav";
+
+/// The channels, in the order they are created (their topic names).
+pub const CHANNELS: [&str; 8] = [
+    "/imu",
+    "/camera",
+    "/setpoint",
+    "/actuator",
+    "/truth",
+    "/events",
+    "/tf",
+    "/pose",
+];
+
+#[derive(Clone, Copy)]
+enum Ch {
+    Imu,
+    Camera,
+    Setpoint,
+    Actuator,
+    Truth,
+    Events,
+    Tf,
+    Pose,
+}
+
+/// Why the MCAP log could not be written.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("cannot write {path}: {detail}")]
+pub struct McapLogError {
+    pub path: String,
+    pub detail: String,
+}
+
+/// Maps a position of our inertial frame (e3 down) to Foxglove's z-up world: a rotation of pi
+/// about x, `(x, y, z) -> (x, -y, -z)`.
+pub fn position_to_z_up(p: [f64; 3]) -> [f64; 3] {
+    [p[0], -p[1], -p[2]]
+}
+
+/// Maps a rotation body to inertial (row-major, ours) to Foxglove's frames (`M R M`, both frames
+/// rotated by pi about x), as a unit quaternion `[x, y, z, w]`.
+pub fn rotation_to_z_up(r: &[f64; 9]) -> [f64; 4] {
+    let m = Matrix3::from_row_slice(r);
+    // The nearest rotation: a logged R is orthonormal to rounding, not exactly.
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m));
+    // Rotation by theta about u maps to the rotation by theta about M u: (w, x, -y, -z).
+    [q.i, -q.j, -q.k, q.w]
+}
+
+/// The header fields every payload carries.
+#[derive(Serialize)]
+struct Head {
+    t_s: f64,
+    tick: u64,
+    seq: u64,
+    instance: u64,
+    sample_ns: u64,
+    publish_ns: u64,
+}
+
+fn head(h: &Header, rates: &Rates) -> Head {
+    Head {
+        t_s: rates.tick_time_s(h.tick),
+        tick: h.tick,
+        seq: h.seq,
+        instance: h.instance,
+        sample_ns: h.sample_ns,
+        publish_ns: h.publish_ns,
+    }
+}
+
+#[derive(Serialize)]
+struct ImuMsg<'a> {
+    #[serde(flatten)]
+    head: Head,
+    r: &'a [f64; 9],
+    omega_rad_s: &'a [f64; 3],
+}
+
+#[derive(Serialize)]
+struct CameraMsg<'a> {
+    #[serde(flatten)]
+    head: Head,
+    pos_m: &'a [f64; 3],
+}
+
+#[derive(Serialize)]
+struct SetpointMsg<'a> {
+    #[serde(flatten)]
+    head: Head,
+    rd: &'a [f64; 9],
+    thrust_n: f64,
+    q_m: &'a [f64; 3],
+    w_m: &'a [f64; 3],
+}
+
+#[derive(Serialize)]
+struct ActuatorMsg<'a> {
+    #[serde(flatten)]
+    head: Head,
+    thrust_n: f64,
+    torque_nm: &'a [f64; 3],
+    setpoint_tick: u64,
+    setpoint_sample_ns: u64,
+    setpoint_failsafe: bool,
+}
+
+#[derive(Serialize)]
+struct TruthMsg<'a> {
+    #[serde(flatten)]
+    head: Head,
+    pos_m: &'a [f64; 3],
+    vel_m_s: &'a [f64; 3],
+    r: &'a [f64; 9],
+    omega_rad_s: &'a [f64; 3],
+    thrust_n: f64,
+    torque_nm: &'a [f64; 3],
+    tilt_deg: f64,
+}
+
+#[derive(Serialize)]
+struct EventMsg {
+    /// Seconds since the run's time origin (as `events.csv`'s `t`).
+    t_s: f64,
+    sample_ns: u64,
+    tick: u64,
+    source: &'static str,
+    kind: &'static str,
+    subject: &'static str,
+    value: f64,
+}
+
+#[derive(Serialize)]
+struct Time {
+    sec: u64,
+    nsec: u64,
+}
+
+fn time(ns: u64) -> Time {
+    Time {
+        sec: ns / 1_000_000_000,
+        nsec: ns % 1_000_000_000,
+    }
+}
+
+#[derive(Serialize)]
+struct Xyz {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+#[derive(Serialize)]
+struct Quat {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+/// `foxglove.FrameTransform`.
+#[derive(Serialize)]
+struct FrameTransform {
+    timestamp: Time,
+    parent_frame_id: &'static str,
+    child_frame_id: &'static str,
+    translation: Xyz,
+    rotation: Quat,
+}
+
+#[derive(Serialize)]
+struct Pose {
+    position: Xyz,
+    orientation: Quat,
+}
+
+/// `foxglove.PoseInFrame`.
+#[derive(Serialize)]
+struct PoseInFrame {
+    timestamp: Time,
+    frame_id: &'static str,
+    pose: Pose,
+}
+
+fn number() -> Value {
+    json!({"type": ["number", "null"]})
+}
+fn integer() -> Value {
+    json!({"type": "integer", "minimum": 0})
+}
+fn vector(n: usize, what: &str) -> Value {
+    json!({"type": "array", "items": {"type": ["number", "null"]}, "minItems": n, "maxItems": n,
+           "description": what})
+}
+
+/// A JSON Schema of an object with these properties, every one required.
+fn object(title: &str, description: &str, props: Vec<(&str, Value)>) -> Value {
+    let required: Vec<&str> = props.iter().map(|(k, _)| *k).collect();
+    let properties: serde_json::Map<String, Value> =
+        props.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": required,
+    })
+}
+
+fn header_props() -> Vec<(&'static str, Value)> {
+    vec![
+        (
+            "t_s",
+            json!({"type": "number", "description": "simulated time of `tick` (s)"}),
+        ),
+        (
+            "tick",
+            json!({"type": "integer", "minimum": 0, "description": "physics tick of the sensor sample"}),
+        ),
+        (
+            "seq",
+            json!({"type": "integer", "minimum": 0, "description": "per-publisher sequence number, from 0"}),
+        ),
+        (
+            "instance",
+            json!({"type": "integer", "minimum": 0, "description": "start of the publishing process (0 first)"}),
+        ),
+        (
+            "sample_ns",
+            json!({"type": "integer", "minimum": 0, "description": "sensor sample time, CLOCK_MONOTONIC ns (the log time)"}),
+        ),
+        (
+            "publish_ns",
+            json!({"type": "integer", "minimum": 0, "description": "publish time, CLOCK_MONOTONIC ns"}),
+        ),
+    ]
+}
+
+fn with_header(extra: Vec<(&'static str, Value)>) -> Vec<(&'static str, Value)> {
+    let mut p = header_props();
+    p.extend(extra);
+    p
+}
+
+fn xyz() -> Value {
+    json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"},
+           "z": {"type": "number"}}, "required": ["x", "y", "z"]})
+}
+fn quat() -> Value {
+    json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"},
+           "z": {"type": "number"}, "w": {"type": "number"}}, "required": ["x", "y", "z", "w"]})
+}
+fn timestamp() -> Value {
+    json!({"type": "object", "properties": {"sec": integer(),
+           "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+           "required": ["sec", "nsec"]})
+}
+
+/// `(topic, schema name, schema)` of every channel, in [`CHANNELS`] order.
+fn schemas() -> Vec<(&'static str, &'static str, Value)> {
+    let rot = || vector(9, "rotation body to inertial, row-major, inertial e3 down");
+    let v3 = |what: &str| vector(3, what);
+    vec![
+        (
+            "/imu",
+            "uav_rt.Imu",
+            object(
+                "uav_rt.Imu",
+                "attitude measurement (IMU rate)",
+                with_header(vec![
+                    ("r", rot()),
+                    (
+                        "omega_rad_s",
+                        v3("body angular velocity (rad/s), body frame"),
+                    ),
+                ]),
+            ),
+        ),
+        (
+            "/camera",
+            "uav_rt.Camera",
+            object(
+                "uav_rt.Camera",
+                "position measurement (camera rate)",
+                with_header(vec![("pos_m", v3("inertial position (m), e3 down"))]),
+            ),
+        ),
+        (
+            "/setpoint",
+            "uav_rt.AttitudeSetpoint",
+            object(
+                "uav_rt.AttitudeSetpoint",
+                "position loop output: desired attitude and thrust",
+                with_header(vec![
+                    (
+                        "rd",
+                        vector(9, "desired rotation body to inertial, row-major"),
+                    ),
+                    ("thrust_n", number()),
+                    ("q_m", v3("virtual state q (m)")),
+                    ("w_m", v3("virtual state w (m)")),
+                ]),
+            ),
+        ),
+        (
+            "/actuator",
+            "uav_rt.Actuator",
+            object(
+                "uav_rt.Actuator",
+                "attitude loop output, applied by the plant",
+                with_header(vec![
+                    ("thrust_n", number()),
+                    ("torque_nm", v3("body torque (N m)")),
+                    ("setpoint_tick", integer()),
+                    ("setpoint_sample_ns", integer()),
+                    ("setpoint_failsafe", json!({"type": "boolean"})),
+                ]),
+            ),
+        ),
+        (
+            "/truth",
+            "uav_rt.Truth",
+            object(
+                "uav_rt.Truth",
+                "the plant's full state (truth rate)",
+                with_header(vec![
+                    ("pos_m", v3("inertial position (m), e3 down")),
+                    ("vel_m_s", v3("inertial velocity (m/s)")),
+                    ("r", rot()),
+                    ("omega_rad_s", v3("body angular velocity (rad/s)")),
+                    ("thrust_n", number()),
+                    ("torque_nm", v3("torque applied (N m)")),
+                    ("tilt_deg", number()),
+                ]),
+            ),
+        ),
+        (
+            "/events",
+            "uav_rt.Event",
+            object(
+                "uav_rt.Event",
+                "something that happened in the stack (events.csv)",
+                vec![
+                    (
+                        "t_s",
+                        json!({"type": "number", "description": "seconds since the run's time origin"}),
+                    ),
+                    ("sample_ns", integer()),
+                    ("tick", integer()),
+                    ("source", json!({"type": "string"})),
+                    ("kind", json!({"type": "string"})),
+                    ("subject", json!({"type": "string"})),
+                    ("value", number()),
+                ],
+            ),
+        ),
+        (
+            "/tf",
+            "foxglove.FrameTransform",
+            object(
+                "foxglove.FrameTransform",
+                "the vehicle's frame in the z-up world (pi about x from ours)",
+                vec![
+                    ("timestamp", timestamp()),
+                    ("parent_frame_id", json!({"type": "string"})),
+                    ("child_frame_id", json!({"type": "string"})),
+                    ("translation", xyz()),
+                    ("rotation", quat()),
+                ],
+            ),
+        ),
+        (
+            "/pose",
+            "foxglove.PoseInFrame",
+            object(
+                "foxglove.PoseInFrame",
+                "the vehicle's pose in the z-up world (pi about x from ours)",
+                vec![
+                    ("timestamp", timestamp()),
+                    ("frame_id", json!({"type": "string"})),
+                    (
+                        "pose",
+                        json!({"type": "object", "properties": {"position": xyz(), "orientation": quat()},
+                            "required": ["position", "orientation"]}),
+                    ),
+                ],
+            ),
+        ),
+    ]
+}
+
+/// The MCAP writer of one run.
+pub struct McapLog {
+    writer: Writer<BufWriter<File>>,
+    path: PathBuf,
+    rates: Rates,
+    t0_ns: u64,
+    ids: [u16; CHANNELS.len()],
+    counts: [u64; CHANNELS.len()],
+    last_log_ns: [u64; CHANNELS.len()],
+    buf: Vec<u8>,
+    chunk_opened: Instant,
+    /// The first write error: later writes are skipped and [`McapLog::tick`] returns it.
+    failed: Option<String>,
+}
+
+impl McapLog {
+    /// Creates `dir/flight.mcap` with its schemas, channels and the run's metadata.
+    pub fn create(
+        dir: &Path,
+        run_id: &str,
+        rates: Rates,
+        t0_ns: u64,
+    ) -> Result<McapLog, McapLogError> {
+        let path = dir.join(FILE_NAME);
+        let fail = |e: &dyn std::fmt::Display| McapLogError {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        };
+        let file = File::create(&path).map_err(|e| fail(&e))?;
+        let mut writer = WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(format!("uav-rt {}", env!("CARGO_PKG_VERSION")))
+            .chunk_size(Some(WriteOptions::DEFAULT_CHUNK_SIZE))
+            // Chunks are built in memory and written whole: a kill leaves no half chunk.
+            .disable_seeking(true)
+            .create(BufWriter::with_capacity(1 << 16, file))
+            .map_err(|e| fail(&e))?;
+        let mut ids = [0; CHANNELS.len()];
+        for (i, (topic, name, schema)) in schemas().into_iter().enumerate() {
+            debug_assert_eq!(topic, CHANNELS[i]);
+            let data = serde_json::to_vec(&schema).expect("a schema serialises");
+            let schema_id = writer
+                .add_schema(name, "jsonschema", &data)
+                .map_err(|e| fail(&e))?;
+            ids[i] = writer
+                .add_channel(schema_id, topic, "json", &BTreeMap::new())
+                .map_err(|e| fail(&e))?;
+        }
+        let metadata = BTreeMap::from([
+            ("run_id".to_string(), run_id.to_string()),
+            ("t0_ns".to_string(), t0_ns.to_string()),
+            ("physics_hz".to_string(), rates.physics_hz.to_string()),
+            (
+                "log_time".to_string(),
+                "sample time, CLOCK_MONOTONIC ns".to_string(),
+            ),
+            (
+                "frames".to_string(),
+                "ours: inertial e3 down, R body to inertial; /tf and /pose: z-up world, \
+                 rotated by pi about x: (x, y, z) -> (x, -y, -z), quaternion (w, x, y, z) -> \
+                 (w, x, -y, -z)"
+                    .to_string(),
+            ),
+        ]);
+        writer
+            .write_metadata(&Metadata {
+                name: "uav-rt".to_string(),
+                metadata,
+            })
+            .map_err(|e| fail(&e))?;
+        Ok(McapLog {
+            writer,
+            path,
+            rates,
+            t0_ns,
+            ids,
+            counts: [0; CHANNELS.len()],
+            last_log_ns: [0; CHANNELS.len()],
+            buf: Vec::with_capacity(1024),
+            chunk_opened: Instant::now(),
+            failed: None,
+        })
+    }
+
+    fn put(&mut self, ch: Ch, sample_ns: u64, publish_ns: u64, msg: &impl Serialize) {
+        if self.failed.is_some() {
+            return;
+        }
+        let i = ch as usize;
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, msg).expect("a message serialises");
+        let log_time = sample_ns.max(self.last_log_ns[i]);
+        self.last_log_ns[i] = log_time;
+        let header = MessageHeader {
+            channel_id: self.ids[i],
+            sequence: self.counts[i] as u32,
+            log_time,
+            publish_time: publish_ns,
+        };
+        match self.writer.write_to_known_channel(&header, &self.buf) {
+            Ok(()) => self.counts[i] += 1,
+            Err(e) => self.failed = Some(e.to_string()),
+        }
+    }
+
+    pub fn imu(&mut self, m: &Imu) {
+        let msg = ImuMsg {
+            head: head(&m.header, &self.rates),
+            r: &m.r,
+            omega_rad_s: &m.omega_rad_s,
+        };
+        self.put(Ch::Imu, m.header.sample_ns, m.header.publish_ns, &msg);
+    }
+
+    pub fn camera(&mut self, m: &Camera) {
+        let msg = CameraMsg {
+            head: head(&m.header, &self.rates),
+            pos_m: &m.pos_m,
+        };
+        self.put(Ch::Camera, m.header.sample_ns, m.header.publish_ns, &msg);
+    }
+
+    pub fn setpoint(&mut self, m: &AttitudeSetpoint) {
+        let msg = SetpointMsg {
+            head: head(&m.header, &self.rates),
+            rd: &m.rd,
+            thrust_n: m.thrust_n,
+            q_m: &m.q_m,
+            w_m: &m.w_m,
+        };
+        self.put(Ch::Setpoint, m.header.sample_ns, m.header.publish_ns, &msg);
+    }
+
+    pub fn actuator(&mut self, m: &Actuator) {
+        let msg = ActuatorMsg {
+            head: head(&m.header, &self.rates),
+            thrust_n: m.thrust_n,
+            torque_nm: &m.torque_nm,
+            setpoint_tick: m.setpoint_tick,
+            setpoint_sample_ns: m.setpoint_sample_ns,
+            setpoint_failsafe: m.setpoint_failsafe != 0,
+        };
+        self.put(Ch::Actuator, m.header.sample_ns, m.header.publish_ns, &msg);
+    }
+
+    /// A truth sample: on `/truth`, and the vehicle's pose on `/tf` and `/pose`.
+    pub fn truth(&mut self, m: &Truth) {
+        let h = &m.header;
+        let msg = TruthMsg {
+            head: head(h, &self.rates),
+            pos_m: &m.pos_m,
+            vel_m_s: &m.vel_m_s,
+            r: &m.r,
+            omega_rad_s: &m.omega_rad_s,
+            thrust_n: m.thrust_n,
+            torque_nm: &m.torque_nm,
+            tilt_deg: uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(&m.r)),
+        };
+        self.put(Ch::Truth, h.sample_ns, h.publish_ns, &msg);
+        let [x, y, z] = position_to_z_up(m.pos_m);
+        let [qx, qy, qz, qw] = rotation_to_z_up(&m.r);
+        let tf = FrameTransform {
+            timestamp: time(h.sample_ns),
+            parent_frame_id: WORLD_FRAME,
+            child_frame_id: BODY_FRAME,
+            translation: Xyz { x, y, z },
+            rotation: Quat {
+                x: qx,
+                y: qy,
+                z: qz,
+                w: qw,
+            },
+        };
+        self.put(Ch::Tf, h.sample_ns, h.publish_ns, &tf);
+        let pose = PoseInFrame {
+            timestamp: time(h.sample_ns),
+            frame_id: WORLD_FRAME,
+            pose: Pose {
+                position: tf.translation,
+                orientation: tf.rotation,
+            },
+        };
+        self.put(Ch::Pose, h.sample_ns, h.publish_ns, &pose);
+    }
+
+    pub fn event(&mut self, m: &Event) {
+        let h = &m.header;
+        let msg = EventMsg {
+            t_s: (i128::from(h.sample_ns) - i128::from(self.t0_ns)) as f64 * 1e-9,
+            sample_ns: h.sample_ns,
+            tick: h.tick,
+            source: event::party(m.source),
+            kind: event::name(m.kind),
+            subject: event::party(m.subject),
+            value: m.value,
+        };
+        self.put(Ch::Events, h.sample_ns, h.publish_ns, &msg);
+    }
+
+    /// Closes the open chunk (and writes it to the file) if it is [`CHUNK_INTERVAL`] old;
+    /// returns the first write error, if any.
+    pub fn tick(&mut self) -> Result<(), McapLogError> {
+        if self.failed.is_none() && self.chunk_opened.elapsed() >= CHUNK_INTERVAL {
+            if let Err(e) = self.writer.flush() {
+                self.failed = Some(e.to_string());
+            }
+            self.chunk_opened = Instant::now();
+        }
+        match &self.failed {
+            None => Ok(()),
+            Some(detail) => Err(McapLogError {
+                path: self.path.display().to_string(),
+                detail: detail.clone(),
+            }),
+        }
+    }
+
+    /// Messages written per channel, by topic.
+    pub fn counts(&self) -> BTreeMap<String, u64> {
+        CHANNELS
+            .iter()
+            .zip(self.counts)
+            .map(|(t, n)| (t.to_string(), n))
+            .collect()
+    }
+
+    /// Closes the last chunk and writes the summary and the footer.
+    pub fn finish(mut self) -> Result<BTreeMap<String, u64>, McapLogError> {
+        self.tick()?;
+        let fail = |e: &dyn std::fmt::Display| McapLogError {
+            path: self.path.display().to_string(),
+            detail: e.to_string(),
+        };
+        self.writer.finish().map_err(|e| fail(&e))?;
+        let counts = self.counts();
+        let mut out = self.writer.into_inner();
+        std::io::Write::flush(&mut out).map_err(|e| fail(&e))?;
+        Ok(counts)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// Our frame to Foxglove's: `M = diag(1, -1, -1)`.
+    fn m() -> Matrix3<f64> {
+        Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0))
+    }
+
+    #[test]
+    fn a_point_below_the_origin_is_above_it_in_the_z_up_world() {
+        // 2 m north, 3 m east, 5 m up (z = -5 with e3 down)
+        assert_eq!(position_to_z_up([2.0, 3.0, -5.0]), [2.0, -3.0, 5.0]);
+        // gravity (+g e3 ours) points down in the z-up world
+        assert_eq!(position_to_z_up([0.0, 0.0, 9.81]), [0.0, 0.0, -9.81]);
+    }
+
+    #[test]
+    fn a_rotation_maps_to_m_r_m_and_its_quaternion_flips_y_and_z() {
+        // roll 0.35, pitch -0.1, yaw 0.5 rad, ours
+        let r = Rotation3::from_euler_angles(0.35, -0.1, 0.5);
+        let rm = *r.matrix();
+        let row_major: Vec<f64> = (0..3)
+            .flat_map(|i| (0..3).map(move |j| rm[(i, j)]))
+            .collect();
+        let q = rotation_to_z_up(&row_major.try_into().unwrap());
+        let shown =
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
+        let expected = m() * rm * m();
+        assert!((shown.to_rotation_matrix().matrix() - expected).norm() < 1e-12);
+        // a body point maps consistently: M (R b) = (M R M) (M b)
+        let b = Vector3::new(0.3, -0.2, 1.0);
+        let world_ours = rm * b;
+        let world_shown = shown * (m() * b);
+        assert!((m() * world_ours - world_shown).norm() < 1e-12);
+        // hover (R = I) is upright, and the thrust -T R e3 (ours: up) is +z in the z-up world
+        let level = rotation_to_z_up(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(level, [0.0, 0.0, 0.0, 1.0]);
+        let thrust_ours = -(rm * Vector3::z()) * 9.81;
+        let thrust_shown = shown * Vector3::z() * 9.81;
+        assert!((m() * thrust_ours - thrust_shown).norm() < 1e-12);
+    }
+
+    #[test]
+    fn every_schema_is_an_object_schema_naming_every_field() {
+        for (topic, name, s) in schemas() {
+            assert_eq!(s["title"], name, "{topic}");
+            assert_eq!(s["type"], "object");
+            assert_eq!(
+                s["required"].as_array().unwrap().len(),
+                s["properties"].as_object().unwrap().len()
+            );
+        }
+        assert_eq!(schemas().len(), CHANNELS.len());
+    }
+}
