@@ -255,6 +255,25 @@ fn an_overrunning_loop_counts_its_misses_and_skipped_releases() {
 /// "Faults" sections document them, read as untyped JSON: a key renamed on both
 /// sides of `uav_report::run_files` (writer and readers) still fails here.
 #[test]
+fn with_the_plot_font_missing_a_run_says_so_once_and_draws_its_pngs_in_the_bitmap_font() {
+    let run = Run::new("nofont");
+    let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "1"]);
+    cmd.env("UAV_RT_PLOT_FONT", "/nonexistent/uav-rt/NoSuchFont.ttf");
+    let out = run_bounded(&mut cmd, Duration::from_secs(60));
+    assert_success(&out, "run");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let said = stderr
+        .lines()
+        .filter(|l| l.starts_with("UAV_RT_PLOT_FONT: /nonexistent/uav-rt/NoSuchFont.ttf"))
+        .count();
+    assert_eq!(said, 1, "{stderr}");
+    for png in ["flight.png", "latency.response.png"] {
+        let bytes = std::fs::read(run.out(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
+        assert_eq!(&bytes[1..4], b"PNG", "{png}");
+    }
+}
+
+#[test]
 fn summary_json_has_every_key_the_readme_documents() {
     let run = Run::new("keys");
     let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "1"]);
@@ -299,6 +318,9 @@ fn summary_json_has_every_key_the_readme_documents() {
         "truth_lost",
         "setpoint_lost",
         "actuator_lost",
+        "mcap_messages",
+        "imu_lost",
+        "camera_lost",
     ] {
         has(&s["recorder"], key, "recorder");
     }

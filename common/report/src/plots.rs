@@ -1,14 +1,18 @@
 //! Plots of a run and of the benchmarks, with `plotters`, needing no system library.
 //!
 //! * `.svg` files: plotters' SVG backend; text is SVG `<text>`, the viewer picks the font.
-//! * `.png` files: plotters' bitmap backend. Its text rendering would need the `ttf` feature
-//!   (font-kit, which needs fontconfig and freetype) or `ab_glyph` plus a font file; neither is on
-//!   a bare Debian machine. So the PNG backend here is wrapped in [`LabelledBitmap`], which draws
-//!   every label with the public-domain 8x8 bitmap font of the `font8x8` crate (ASCII and
-//!   Latin-1, so `µs` and `°` draw). Labels are blocky but readable, and nothing is loaded at run
-//!   time. plotters sizes legend boxes and label areas with its own estimate of a font's width
-//!   (0.455 px per px of font size and character), so glyphs are scaled to that: font size 18
-//!   draws 8 px glyphs, 36 draws 16 px; every plot here uses those two sizes.
+//! * `.png` files: plotters' bitmap backend, wrapped in [`LabelledBitmap`], which draws every
+//!   label itself: with a TrueType font found at run time ([`label_font`]: `$UAV_RT_PLOT_FONT`,
+//!   else DejaVu Sans of Debian's `fonts-dejavu-core`), rasterised by `ab_glyph` (pure Rust,
+//!   anti-aliased, any character the font has: `µs`, `ε`, `°`); and where no font file is there,
+//!   with the public-domain 8x8 bitmap font of the `font8x8` crate (ASCII and Latin-1, so `µs`
+//!   and `°` draw, `ε` does not). (plotters' own `ab_glyph` feature is not used: it replaces the
+//!   text layout of every backend, the SVG one included, with a font that must be registered,
+//!   so without a font file every plot would fail.) plotters sizes legend boxes and label areas
+//!   with its own estimate of a font's width (0.455 px per px of font size and character): the
+//!   bitmap glyphs are scaled to that (font size 18 draws 8 px glyphs, 36 draws 16 px; every plot
+//!   here uses those two sizes), and DejaVu Sans at a pixel height of the font size is about as
+//!   wide (0.47 px per px on average).
 //!
 //! The format follows the extension of the path given.
 //!
@@ -28,7 +32,9 @@
 use std::collections::BTreeMap;
 use std::io;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
+use ab_glyph::{Font, FontVec, PxScale, ScaleFont};
 use hdrhistogram::Histogram;
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
@@ -41,6 +47,41 @@ use plotters_backend::{
 
 use crate::{latency, run_files};
 
+/// The environment variable that names the PNG labels' font file (TrueType or OpenType).
+pub const FONT_ENV: &str = "UAV_RT_PLOT_FONT";
+
+/// Where Debian's `fonts-dejavu-core` puts DejaVu Sans, the labels' font when
+/// [`FONT_ENV`] is not set.
+pub const DEFAULT_FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+
+/// The font file `path` names (or [`DEFAULT_FONT`] without one), loaded; why not, if it cannot
+/// be read or is not a font.
+pub fn load_font(path: Option<&Path>) -> Result<FontVec, String> {
+    let path = path.unwrap_or(Path::new(DEFAULT_FONT));
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    FontVec::try_from_vec(bytes).map_err(|e| format!("{}: not a font: {e}", path.display()))
+}
+
+/// The PNG labels' font, loaded once per process: the file `$UAV_RT_PLOT_FONT` names, else
+/// [`DEFAULT_FONT`]; `None` (the bitmap font) if that file is not there. A font named by the
+/// variable that cannot be loaded is said once on stderr.
+pub fn label_font() -> Option<&'static FontVec> {
+    static FONT: OnceLock<Option<FontVec>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        let named = std::env::var_os(FONT_ENV).filter(|v| !v.is_empty());
+        match load_font(named.as_deref().map(Path::new)) {
+            Ok(font) => Some(font),
+            Err(why) => {
+                if named.is_some() {
+                    eprintln!("{FONT_ENV}: {why}: the PNG labels use the 8x8 bitmap font");
+                }
+                None
+            }
+        }
+    })
+    .as_ref()
+}
+
 /// Size of every plot (px).
 pub const PLOT_SIZE: (u32, u32) = (1000, 640);
 
@@ -48,16 +89,33 @@ fn err(e: impl std::fmt::Display) -> io::Error {
     io::Error::other(e.to_string())
 }
 
-/// plotters' bitmap backend with text drawn from the `font8x8` bitmap font (see the module
-/// documentation). Every other primitive is the bitmap backend's own.
+/// plotters' bitmap backend with text drawn from a TrueType font, or from the `font8x8` bitmap
+/// font without one (see the module documentation). Every other primitive is the bitmap
+/// backend's own.
 pub struct LabelledBitmap<'a> {
     inner: BitMapBackend<'a>,
+    font: Option<&'a FontVec>,
 }
 
 impl<'a> LabelledBitmap<'a> {
+    /// With the [`label_font`], if there is one.
     pub fn new(path: &'a Path, size: (u32, u32)) -> Self {
+        Self::with_font(path, size, label_font())
+    }
+
+    /// With `font`, or the bitmap font for `None`.
+    pub fn with_font(path: &'a Path, size: (u32, u32), font: Option<&'a FontVec>) -> Self {
         LabelledBitmap {
             inner: BitMapBackend::new(path, size),
+            font,
+        }
+    }
+
+    /// Into an RGB buffer of `size` (3 bytes a pixel) instead of a file.
+    pub fn with_buffer(buf: &'a mut [u8], size: (u32, u32), font: Option<&'a FontVec>) -> Self {
+        LabelledBitmap {
+            inner: BitMapBackend::with_buffer(buf, size),
+            font,
         }
     }
 
@@ -154,6 +212,10 @@ impl DrawingBackend for LabelledBitmap<'_> {
         text: &str,
         style: &TStyle,
     ) -> Result<(u32, u32), DrawingErrorKind<Self::ErrorType>> {
+        if let Some(font) = self.font {
+            let (w, h, _) = outline_layout(font, style.size(), text);
+            return Ok((w.ceil() as u32, h.ceil() as u32));
+        }
         let s = Self::scale(style.size()) as u32;
         Ok((text.chars().count() as u32 * 8 * s, 8 * s))
     }
@@ -167,6 +229,9 @@ impl DrawingBackend for LabelledBitmap<'_> {
         let color = style.color();
         if color.alpha == 0.0 {
             return Ok(());
+        }
+        if let Some(font) = self.font {
+            return self.draw_outlined(font, text, style, pos);
         }
         let s = Self::scale(style.size());
         let (w, h) = (text.chars().count() as i32 * 8 * s, 8 * s);
@@ -202,6 +267,81 @@ impl DrawingBackend for LabelledBitmap<'_> {
     }
 }
 
+/// Width, height (ascent minus descent) and ascent in px of `text` in `font` at a pixel height
+/// of `size`.
+fn outline_layout(font: &FontVec, size: f64, text: &str) -> (f32, f32, f32) {
+    let f = font.as_scaled(PxScale::from(size as f32));
+    let mut width = 0.0;
+    let mut prev = None;
+    for ch in text.chars() {
+        let id = f.glyph_id(ch);
+        if let Some(p) = prev {
+            width += f.kern(p, id);
+        }
+        width += f.h_advance(id);
+        prev = Some(id);
+    }
+    (width, f.ascent() - f.descent(), f.ascent())
+}
+
+impl LabelledBitmap<'_> {
+    /// `text` in `font`, anti-aliased (each pixel's coverage scales the colour's alpha), placed
+    /// by the style's anchor and turned by its transform as the bitmap font is.
+    fn draw_outlined<TStyle: BackendTextStyle>(
+        &mut self,
+        font: &FontVec,
+        text: &str,
+        style: &TStyle,
+        pos: BackendCoord,
+    ) -> Result<(), DrawingErrorKind<<Self as DrawingBackend>::ErrorType>> {
+        let color = style.color();
+        let (w, h, ascent) = outline_layout(font, style.size(), text);
+        let dx = match style.anchor().h_pos {
+            HPos::Left => 0.0,
+            HPos::Right => -w,
+            HPos::Center => -w / 2.0,
+        };
+        let top = match style.anchor().v_pos {
+            VPos::Top => 0.0,
+            VPos::Center => -h / 2.0,
+            VPos::Bottom => -h,
+        };
+        let t: FontTransform = style.transform();
+        let scale = PxScale::from(style.size() as f32);
+        let f = font.as_scaled(scale);
+        let mut x = dx;
+        let mut prev = None;
+        for ch in text.chars() {
+            let id = f.glyph_id(ch);
+            if let Some(p) = prev {
+                x += f.kern(p, id);
+            }
+            prev = Some(id);
+            let glyph = id.with_scale_and_position(scale, ab_glyph::point(x, top + ascent));
+            x += f.h_advance(id);
+            let Some(outlined) = font.outline_glyph(glyph) else {
+                continue; // a space
+            };
+            let min = outlined.px_bounds().min;
+            let mut pixels = Vec::new();
+            outlined.draw(|gx, gy, coverage| {
+                if coverage > 0.0 {
+                    pixels.push((min.x as i32 + gx as i32, min.y as i32 + gy as i32, coverage));
+                }
+            });
+            for (px, py, coverage) in pixels {
+                let (tx, ty) = t.transform(px, py);
+                let c = BackendColor {
+                    alpha: color.alpha * f64::from(coverage.min(1.0)),
+                    rgb: color.rgb,
+                };
+                self.inner.draw_pixel((pos.0 + tx, pos.1 + ty), c)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 fn is_svg(path: &Path) -> bool {
     path.extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("svg"))
@@ -219,6 +359,16 @@ fn render_to(path: &Path, r: &impl Render) -> io::Result<()> {
 }
 
 fn render_sized(path: &Path, size: (u32, u32), r: &impl Render) -> io::Result<()> {
+    render_with_font(path, size, label_font(), r)
+}
+
+/// As [`render_sized`], a PNG's labels in `font` (the bitmap font for `None`).
+fn render_with_font(
+    path: &Path,
+    size: (u32, u32),
+    font: Option<&FontVec>,
+    r: &impl Render,
+) -> io::Result<()> {
     if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(d)?;
     }
@@ -227,7 +377,7 @@ fn render_sized(path: &Path, size: (u32, u32), r: &impl Render) -> io::Result<()
         r.render(&area)?;
         area.present().map_err(err)
     } else {
-        let area = LabelledBitmap::new(path, size).into_drawing_area();
+        let area = LabelledBitmap::with_font(path, size, font).into_drawing_area();
         r.render(&area)?;
         area.present().map_err(err)
     }
@@ -974,6 +1124,114 @@ mod tests {
         }
         assert_ne!(glyph('µ'), glyph('?'));
         assert_ne!(glyph('°'), glyph('?'));
+    }
+
+    /// DejaVu Sans, which `.ci/run` installs (`fonts-dejavu-core`); without it the test says
+    /// so and passes, unless `CI` is set.
+    fn dejavu(test: &str) -> Option<FontVec> {
+        match load_font(None) {
+            Ok(f) => Some(f),
+            Err(why) => {
+                assert!(std::env::var_os("CI").is_none(), "{test}: under CI: {why}");
+                eprintln!("SKIPPED {test}: {why} (apt-get install fonts-dejavu-core)");
+                None
+            }
+        }
+    }
+
+    /// `text` drawn at (20, 10), anchored top left, into a white 400x60 image: its RGB bytes.
+    fn drawn(font: Option<&FontVec>, text: &str) -> Vec<u8> {
+        let (w, h) = (400, 60);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        {
+            let mut b = LabelledBitmap::with_buffer(&mut buf, (w, h), font);
+            let style = TextStyle::from(("sans-serif", TITLE).into_font()).color(&BLACK);
+            b.draw_text(text, &style, (20, 10)).unwrap();
+            b.present().unwrap();
+        }
+        buf
+    }
+
+    fn inked(buf: &[u8], w: usize) -> Vec<(usize, usize)> {
+        buf.chunks(3)
+            .enumerate()
+            .filter(|(_, px)| px.iter().any(|c| *c < 250))
+            .map(|(i, _)| (i % w, i / w))
+            .collect()
+    }
+
+    #[test]
+    fn a_real_font_draws_mu_and_epsilon_where_the_bitmap_font_draws_a_question_mark() {
+        let Some(font) = dejavu("a_real_font_draws_mu_and_epsilon") else {
+            return;
+        };
+        for ch in ['µ', 'ε', '°'] {
+            assert_ne!(font.glyph_id(ch).0, 0, "DejaVu Sans has no {ch}");
+        }
+        // In the real font, `ε` and `µ` are glyphs of their own; in the bitmap one `ε` is `?`.
+        let q = drawn(Some(&font), "?");
+        assert_ne!(drawn(Some(&font), "ε"), q);
+        assert_ne!(drawn(Some(&font), "µ"), q);
+        assert_eq!(drawn(None, "ε"), drawn(None, "?"));
+        // A label is drawn where its box says, anti-aliased (grey edges), not in the bitmap's
+        // blocks.
+        let text = "eps ε = 0.1, response (µs)";
+        let buf = drawn(Some(&font), text);
+        let ink = inked(&buf, 400);
+        assert!(ink.len() > 200, "{} pixels drawn", ink.len());
+        let mut one = [0; 3];
+        let b = LabelledBitmap::with_buffer(&mut one, (1, 1), Some(&font));
+        let style = TextStyle::from(("sans-serif", TITLE).into_font());
+        let (tw, th) = b.estimate_text_size(text, &style).unwrap();
+        for (x, y) in &ink {
+            assert!(
+                (19..=21 + tw as usize).contains(x) && (9..=11 + th as usize).contains(y),
+                "({x}, {y}) outside the {tw}x{th} box"
+            );
+        }
+        assert!(
+            buf.chunks(3).any(|px| px[0] > 30 && px[0] < 220),
+            "no grey edge"
+        );
+        assert_ne!(buf, drawn(None, text));
+    }
+
+    #[test]
+    fn without_its_font_file_a_plot_falls_back_to_the_bitmap_font_and_is_still_written() {
+        let missing = Path::new("/nonexistent/uav-rt/NoSuchFont.ttf");
+        let why = load_font(Some(missing))
+            .map(|_| ())
+            .expect_err("a missing file is no font");
+        assert!(why.contains("NoSuchFont.ttf"), "{why}");
+        let not_a_font = tmp("notafont").join("font.ttf");
+        std::fs::write(&not_a_font, b"not a font").unwrap();
+        assert!(
+            load_font(Some(&not_a_font))
+                .unwrap_err()
+                .contains("not a font")
+        );
+        let d = tmp("fallback");
+        let mut h = uav_runtime::latency::new_histogram();
+        for i in 1..2000u64 {
+            h.record(1000 + i * 7).unwrap();
+        }
+        let curves = vec![("attitude".to_string(), &h)];
+        let plot = PercentilePlot {
+            title: "Response time at ε = 0.1",
+            y_desc: "Response time (µs)",
+            curves: &curves,
+            deadlines: &[("attitude".to_string(), 1000.0)],
+        };
+        render_with_font(&d.join("bitmap.png"), PLOT_SIZE, None, &plot).unwrap();
+        let png = std::fs::read(d.join("bitmap.png")).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+        if let Some(font) = dejavu("without_its_font_file_a_plot_falls_back") {
+            render_with_font(&d.join("font.png"), PLOT_SIZE, Some(&font), &plot).unwrap();
+            assert_ne!(std::fs::read(d.join("font.png")).unwrap(), png);
+        }
+        if std::env::var_os("UAV_KEEP_PLOTS").is_none() {
+            std::fs::remove_dir_all(&d).unwrap();
+        }
     }
 
     #[test]
