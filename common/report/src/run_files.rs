@@ -388,6 +388,10 @@ pub struct RecorderCounts {
     pub imu_lost: u64,
     #[serde(default)]
     pub camera_lost: u64,
+    /// CPU time (user and system) of the recorder thread over the run, in µs: what the flight
+    /// log costs the supervisor (compare runs with `[recorder] mcap` on and off).
+    #[serde(default)]
+    pub thread_cpu_us: u64,
 }
 
 /// What the recorder received from one publisher of a topic (one instance of its producer,

@@ -352,6 +352,7 @@ fn record(
             log.tick()?;
             s.counts.mcap_messages = log.counts();
         }
+        s.counts.thread_cpu_us = thread_cpu_us();
         s.counts.instances = [
             ("truth", truth.gaps.counts()),
             ("setpoint", setpoint.gaps.counts()),
@@ -364,6 +365,7 @@ fn record(
         if stopping {
             if let Some((log, ..)) = mcap {
                 s.counts.mcap_messages = log.finish()?;
+                s.counts.thread_cpu_us = thread_cpu_us();
                 *stats.lock().expect("recorder stats") = s;
             }
             return Ok(all_events);
@@ -371,6 +373,20 @@ fn record(
         // Queues hold 2 s of every topic: a 2 ms drain period is ample.
         std::thread::sleep(Duration::from_millis(2));
     }
+}
+
+/// CPU time of the calling thread (user and system), in µs.
+fn thread_cpu_us() -> u64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the timespec it is given.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    if rc != 0 {
+        return 0;
+    }
+    t.tv_sec as u64 * 1_000_000 + t.tv_nsec as u64 / 1000
 }
 
 /// Position error of a truth sample: its distance from the set point at its time (the
