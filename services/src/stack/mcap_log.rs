@@ -6,8 +6,10 @@
 //!   `CLOCK_MONOTONIC`), its publish time the header's `publish_ns`; the payload keeps the
 //!   whole header (`seq`, `instance`, `tick`, both times) and the simulated time `t_s` of its
 //!   tick. Log times are kept non-decreasing per channel: a message that arrives with a sample
-//!   time before its channel's previous one (only events do, as several processes publish
-//!   them) is logged at the previous one's log time; its own time stays in the payload.
+//!   time before its channel's previous one (events do, as several processes publish them;
+//!   so may a restarted process's first samples, read before its dead predecessor's last ones
+//!   from another publisher) is logged at the previous one's log time; its own time stays in
+//!   the payload.
 //! * Non-finite numbers (a diverged state) are written as JSON `null`.
 //! * Chunks are uncompressed and built in memory (the writer does not seek), each written
 //!   whole when closed: at least every [`CHUNK_INTERVAL`] of wall time, or at 1 MiB. So the file
