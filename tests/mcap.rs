@@ -183,6 +183,10 @@ fn a_runs_mcap_has_one_message_per_csv_row_parsable_schemas_and_monotonic_times(
         assert_eq!(count(&read, topic), *n, "{topic}: summary.json");
     }
     assert_eq!(rec.mcap_messages.len(), 8);
+    assert_eq!(
+        rec.mcap_dropped, 0,
+        "the writer thread fell behind a 3 s flight"
+    );
     // The stream reader reads the whole file too, to its footer.
     let streamed = read_mcap(&python, &file, "stream");
     assert_eq!(streamed["complete"], true, "{streamed:#}");

@@ -388,10 +388,18 @@ pub struct RecorderCounts {
     pub imu_lost: u64,
     #[serde(default)]
     pub camera_lost: u64,
+    /// Samples left out of `flight.mcap` because its writer thread fell far behind the
+    /// recorder (0 unless the host starved it for seconds).
+    #[serde(default)]
+    pub mcap_dropped: u64,
     /// CPU time (user and system) of the recorder thread over the run, in µs: what the flight
     /// log costs the supervisor (compare runs with `[recorder] mcap` on and off).
     #[serde(default)]
     pub thread_cpu_us: u64,
+    /// CPU time of the MCAP log's writer thread over the run, in µs (0 without it): with
+    /// `thread_cpu_us`, what the flight log costs.
+    #[serde(default)]
+    pub mcap_thread_cpu_us: u64,
 }
 
 /// What the recorder received from one publisher of a topic (one instance of its producer,

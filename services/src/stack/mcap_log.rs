@@ -11,6 +11,12 @@
 //!   from another publisher) is logged at the previous one's log time; its own time stays in
 //!   the payload.
 //! * Non-finite numbers (a diverged state) are written as JSON `null`.
+//! * It runs on a thread of its own ([`McapThread`]): the recorder copies each drain's samples
+//!   out of shared memory and hands them over, so that formatting and writing never delay the
+//!   drains that keep the recorder's queues from overflowing (a lockstep flight at many times
+//!   real time, beside `SCHED_FIFO` processes, leaves the recorder little CPU). If the writer
+//!   falls [`MAX_BACKLOG`] samples behind, a drain's samples are dropped from the MCAP log and
+//!   counted (`mcap_dropped`), never hidden.
 //! * Chunks are uncompressed and built in memory (the writer does not seek), each written
 //!   whole when closed: at least every [`CHUNK_INTERVAL`] of wall time, or at 1 MiB. So the file
 //!   of a killed supervisor ends with whole chunks, readable by a streaming reader up to the
@@ -27,6 +33,10 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use mcap::records::{MessageHeader, Metadata};
@@ -40,6 +50,11 @@ use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Event, Header, Imu, Truth, ev
 /// A chunk is closed once it is this old (wall time), checked at every drain of the recorder
 /// (every 2 ms): well within 100 ms even when the recorder thread is preempted for tens of ms.
 pub const CHUNK_INTERVAL: Duration = Duration::from_millis(50);
+
+/// Samples handed to the writer thread and not yet written past which a drain's samples are
+/// dropped from the MCAP log (and counted): about 3 s of every topic of a 1 kHz flight, some
+/// 60 MB.
+pub const MAX_BACKLOG: u64 = 300_000;
 
 /// The file's name in the run directory.
 pub const FILE_NAME: &str = "flight.mcap";
@@ -678,6 +693,129 @@ impl McapLog {
         let mut out = self.writer.into_inner();
         std::io::Write::flush(&mut out).map_err(|e| fail(&e))?;
         Ok(counts)
+    }
+}
+
+/// One sample for the MCAP log, copied out of shared memory.
+#[derive(Debug, Clone, Copy)]
+pub enum Sample {
+    Imu(Imu),
+    Camera(Camera),
+    Setpoint(AttitudeSetpoint),
+    Actuator(Actuator),
+    Truth(Truth),
+    Event(Event),
+}
+
+impl McapLog {
+    fn sample(&mut self, s: &Sample) {
+        match s {
+            Sample::Imu(m) => self.imu(m),
+            Sample::Camera(m) => self.camera(m),
+            Sample::Setpoint(m) => self.setpoint(m),
+            Sample::Actuator(m) => self.actuator(m),
+            Sample::Truth(m) => self.truth(m),
+            Sample::Event(m) => self.event(m),
+        }
+    }
+}
+
+/// What the MCAP log wrote: messages per channel, and the samples dropped because the writer
+/// fell [`MAX_BACKLOG`] behind.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct McapCounts {
+    pub messages: BTreeMap<String, u64>,
+    pub dropped: u64,
+    /// CPU time of the writer thread (user and system), µs.
+    pub thread_cpu_us: u64,
+}
+
+/// The [`McapLog`] on a thread of its own, fed a batch of samples per drain of the recorder.
+pub struct McapThread {
+    tx: Option<mpsc::Sender<Vec<Sample>>>,
+    backlog: Arc<AtomicU64>,
+    dropped: u64,
+    thread: JoinHandle<Result<(BTreeMap<String, u64>, u64), McapLogError>>,
+}
+
+impl McapThread {
+    /// Creates the file (see [`McapLog::create`]) and starts its writer thread.
+    pub fn start(
+        dir: &Path,
+        run_id: &str,
+        rates: Rates,
+        t0_ns: u64,
+    ) -> Result<McapThread, McapLogError> {
+        let mut log = McapLog::create(dir, run_id, rates, t0_ns)?;
+        let (tx, rx) = mpsc::channel::<Vec<Sample>>();
+        let backlog = Arc::new(AtomicU64::new(0));
+        let pending = backlog.clone();
+        let path = log.path.display().to_string();
+        let thread = std::thread::Builder::new()
+            .name("mcap".into())
+            .spawn(move || {
+                loop {
+                    match rx.recv_timeout(CHUNK_INTERVAL / 2) {
+                        Ok(batch) => {
+                            batch.iter().for_each(|s| log.sample(s));
+                            pending.fetch_sub(batch.len() as u64, Ordering::Relaxed);
+                        }
+                        Err(mpsc::RecvTimeoutError::Timeout) => {}
+                        Err(mpsc::RecvTimeoutError::Disconnected) => {
+                            let counts = log.finish()?;
+                            return Ok((counts, crate::stack::recorder::thread_cpu_us()));
+                        }
+                    }
+                    log.tick()?;
+                }
+            })
+            .map_err(|e| McapLogError {
+                path,
+                detail: format!("cannot start its writer thread: {e}"),
+            })?;
+        Ok(McapThread {
+            tx: Some(tx),
+            backlog,
+            dropped: 0,
+            thread,
+        })
+    }
+
+    /// Hands a drain's samples to the writer (never blocks); drops and counts them if the
+    /// writer is [`MAX_BACKLOG`] behind or has stopped (its error comes with [`Self::finish`]).
+    pub fn send(&mut self, batch: Vec<Sample>) {
+        if batch.is_empty() {
+            return;
+        }
+        let n = batch.len() as u64;
+        let behind = self.backlog.load(Ordering::Relaxed) >= MAX_BACKLOG;
+        let sent = !behind
+            && self.tx.as_ref().is_some_and(|tx| {
+                self.backlog.fetch_add(n, Ordering::Relaxed);
+                tx.send(batch).is_ok()
+            });
+        if !sent {
+            self.dropped += n;
+        }
+    }
+
+    /// Samples dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// Writes what was handed over, closes the file (summary and footer) and returns its counts.
+    pub fn finish(mut self) -> Result<McapCounts, McapLogError> {
+        drop(self.tx.take());
+        let (messages, thread_cpu_us) = self.thread.join().map_err(|_| McapLogError {
+            path: FILE_NAME.to_string(),
+            detail: "its writer thread panicked".to_string(),
+        })??;
+        Ok(McapCounts {
+            messages,
+            dropped: self.dropped,
+            thread_cpu_us,
+        })
     }
 }
 

@@ -29,7 +29,7 @@ use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
 use crate::loops::validate::Rules;
 use crate::stack::flight_log::{self, TRUTH_COLUMNS};
-use crate::stack::mcap_log::{McapLog, McapLogError};
+use crate::stack::mcap_log::{McapLogError, McapThread, Sample};
 use crate::stack::sequence_gaps::{Origin, SequenceGaps};
 
 /// What the recorder has seen so far (shared with the live status line).
@@ -260,7 +260,7 @@ fn record(
             Table::<ActuatorTopic>::open(&ipc, dir, "actuator.csv", flight_log::ACTUATOR_COLUMNS)?;
         let events = Table::<EventTopic>::open(&ipc, dir, "events.csv", flight_log::EVENT_COLUMNS)?;
         let mcap = if options.mcap {
-            let log = McapLog::create(dir, run_id, rates, t0_ns)?;
+            let log = McapThread::start(dir, run_id, rates, t0_ns)?;
             Some((
                 log,
                 Feed::<ImuTopic>::open(&ipc)?,
@@ -282,6 +282,8 @@ fn record(
         }
     };
     let mut line = String::with_capacity(1024);
+    // The samples of one drain for the MCAP log, handed to its writer thread.
+    let mut batch: Vec<Sample> = Vec::new();
     let mut all_events = Vec::new();
     // The thread's own figures; the shared copy is replaced after each drain.
     let mut s = stats.lock().expect("recorder stats").clone();
@@ -299,8 +301,8 @@ fn record(
                         &uav_math::so3::from_row_major(&m.r),
                     ));
                     s.last_truth = Some(*m);
-                    if let Some((log, ..)) = &mut mcap {
-                        log.truth(m);
+                    if mcap.is_some() {
+                        batch.push(Sample::Truth(*m));
                     }
                 },
             )?;
@@ -311,8 +313,8 @@ fn record(
             |m| rules.setpoint(m),
             |m: &AttitudeSetpoint, line| {
                 flight_log::format_setpoint(line, m, &rates);
-                if let Some((log, ..)) = &mut mcap {
-                    log.setpoint(m);
+                if mcap.is_some() {
+                    batch.push(Sample::Setpoint(*m));
                 }
             },
         )?;
@@ -326,8 +328,8 @@ fn record(
                 flight_log::format_actuator(line, m, &rates);
                 s.thrust_min_n = s.thrust_min_n.min(m.thrust_n);
                 s.thrust_max_n = s.thrust_max_n.max(m.thrust_n);
-                if let Some((log, ..)) = &mut mcap {
-                    log.actuator(m);
+                if mcap.is_some() {
+                    batch.push(Sample::Actuator(*m));
                 }
             },
         )?;
@@ -341,16 +343,16 @@ fn record(
             |m: &Event, line| {
                 flight_log::format_event(line, m, t0_ns);
                 all_events.push(*m);
-                if let Some((log, ..)) = &mut mcap {
-                    log.event(m);
+                if mcap.is_some() {
+                    batch.push(Sample::Event(*m));
                 }
             },
         )?;
         if let Some((log, imu, camera)) = &mut mcap {
-            s.counts.imu_lost += imu.drain(|m| log.imu(m))?;
-            s.counts.camera_lost += camera.drain(|m| log.camera(m))?;
-            log.tick()?;
-            s.counts.mcap_messages = log.counts();
+            s.counts.imu_lost += imu.drain(|m| batch.push(Sample::Imu(*m)))?;
+            s.counts.camera_lost += camera.drain(|m| batch.push(Sample::Camera(*m)))?;
+            log.send(std::mem::take(&mut batch));
+            s.counts.mcap_dropped = log.dropped();
         }
         s.counts.thread_cpu_us = thread_cpu_us();
         s.counts.instances = [
@@ -364,7 +366,10 @@ fn record(
         *stats.lock().expect("recorder stats") = s.clone();
         if stopping {
             if let Some((log, ..)) = mcap {
-                s.counts.mcap_messages = log.finish()?;
+                let written = log.finish()?;
+                s.counts.mcap_messages = written.messages;
+                s.counts.mcap_dropped = written.dropped;
+                s.counts.mcap_thread_cpu_us = written.thread_cpu_us;
                 s.counts.thread_cpu_us = thread_cpu_us();
                 *stats.lock().expect("recorder stats") = s;
             }
@@ -376,7 +381,7 @@ fn record(
 }
 
 /// CPU time of the calling thread (user and system), in µs.
-fn thread_cpu_us() -> u64 {
+pub(crate) fn thread_cpu_us() -> u64 {
     let mut t = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
