@@ -730,12 +730,15 @@ pub struct McapCounts {
     pub thread_cpu_us: u64,
 }
 
+/// What the writer thread ends with: messages per channel and its CPU time (µs).
+type Written = Result<(BTreeMap<String, u64>, u64), McapLogError>;
+
 /// The [`McapLog`] on a thread of its own, fed a batch of samples per drain of the recorder.
 pub struct McapThread {
     tx: Option<mpsc::Sender<Vec<Sample>>>,
     backlog: Arc<AtomicU64>,
     dropped: u64,
-    thread: JoinHandle<Result<(BTreeMap<String, u64>, u64), McapLogError>>,
+    thread: JoinHandle<Written>,
 }
 
 impl McapThread {
