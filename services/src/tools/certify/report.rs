@@ -613,8 +613,8 @@ pub fn plot(c: &Certificate, path: &Path) -> Result<(), CommandError> {
     });
     marks_plot(
         path,
-        "eps: certificate, boundaries, sampled window",
-        "eps (log scale)",
+        "ε: certificate, boundaries, sampled window",
+        "ε (log scale)",
         &marks,
         band.as_ref(),
     )
