@@ -4,12 +4,14 @@
 use std::path::Path;
 
 use uav_config::Config;
-use uav_report::latency::{metric_stem, sum_of_intervals};
+use uav_report::latency::sum_of_intervals;
 use uav_report::run_files::{
     DeadlineVerdict, DelayMarginVerdict, FaultsVerdict, StabilityVerdict, Summary, Verdict,
 };
 
-use crate::tools::certify::Preflight;
+use crate::tools::certify::{
+    ATTITUDE_DELAY_METRIC, POSITION_DELAY_METRIC, Preflight, delay_histogram_file,
+};
 
 /// Judges the run summarised in `s` (its faults, latency and processes filled in).
 pub fn of(s: &Summary, config: &Config, pre: &Preflight) -> Verdict {
@@ -69,24 +71,23 @@ pub fn delay_margins(dir: &Path, pre: &Preflight) -> Vec<DelayMarginVerdict> {
     [
         (
             "attitude",
-            "plant",
-            "end_to_end_imu",
+            ATTITUDE_DELAY_METRIC,
             pre.attitude_delay_ms,
             pre.attitude_tolerated_ms,
             pre.attitude_margin_cap_ms,
         ),
         (
             "position",
-            "position",
-            "input_age_camera",
+            POSITION_DELAY_METRIC,
             pre.position_delay_ms,
             pre.position_tolerated_ms,
             pre.position_margin_cap_ms,
         ),
     ]
     .into_iter()
-    .filter_map(|(loop_name, process, metric, used, tolerated, cap)| {
-        let file = dir.join(format!("{}.hlog", metric_stem(process, process, metric)));
+    .filter_map(|(loop_name, which, used, tolerated, cap)| {
+        let (process, metric) = which;
+        let file = dir.join(delay_histogram_file(which));
         let h = sum_of_intervals(&std::fs::read_to_string(file).ok()?).ok()?;
         if h.is_empty() {
             return None;
@@ -252,11 +253,14 @@ mod tests {
         let mut h = uav_runtime::latency::new_histogram();
         h.record_n(300_000, 990).unwrap();
         h.record_n(9_000_000, 10).unwrap();
-        let stem = metric_stem("plant", "plant", "end_to_end_imu");
-        let text =
-            uav_report::latency::to_interval_log(&h, &stem, std::time::Duration::from_secs(1))
-                .unwrap();
-        std::fs::write(dir.join(format!("{stem}.hlog")), text).unwrap();
+        let file = delay_histogram_file(ATTITUDE_DELAY_METRIC);
+        let text = uav_report::latency::to_interval_log(
+            &h,
+            file.trim_end_matches(".hlog"),
+            std::time::Duration::from_secs(1),
+        )
+        .unwrap();
+        std::fs::write(dir.join(file), text).unwrap();
         let pre = Preflight {
             eps: 0.1,
             window: None,

@@ -17,6 +17,16 @@ use uav_report::latency::{Percentiles, intervals_of, metric_stem, sum_of_interva
 
 use crate::error::CommandError;
 
+/// The histogram that measures the attitude loop's delay, `(process, metric)`.
+pub const ATTITUDE_DELAY_METRIC: (&str, &str) = ("plant", "end_to_end_imu");
+/// The histogram that measures the position loop's delay, `(process, metric)`.
+pub const POSITION_DELAY_METRIC: (&str, &str) = ("position", "input_age_camera");
+
+/// The interval log of a delay histogram in a run directory.
+pub fn delay_histogram_file((process, metric): (&str, &str)) -> String {
+    format!("{}.hlog", metric_stem(process, process, metric))
+}
+
 /// Where a loop's delays come from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Origin {
@@ -202,8 +212,9 @@ impl Delays {
     ) -> Result<Self, CommandError> {
         let mut d = Self::configured_defaults(config);
         if let Some(dir) = run {
-            let read = |process: &str, metric: &str, flag: &str| {
-                let file = format!("{}.hlog", metric_stem(process, process, metric));
+            let read = |which: (&str, &str), flag: &str| {
+                let (_, metric) = which;
+                let file = delay_histogram_file(which);
                 let path = dir.join(&file);
                 std::fs::read_to_string(&path)
                     .map_err(|e| e.to_string())
@@ -217,10 +228,10 @@ impl Delays {
                     })
             };
             if attitude_ms.is_none() {
-                d.attitude = read("plant", "end_to_end_imu", "--attitude-delay-ms")?;
+                d.attitude = read(ATTITUDE_DELAY_METRIC, "--attitude-delay-ms")?;
             }
             if position_ms.is_none() {
-                d.position = read("position", "input_age_camera", "--position-delay-ms")?;
+                d.position = read(POSITION_DELAY_METRIC, "--position-delay-ms")?;
             }
         }
         for (slot, flag, given) in [

@@ -36,7 +36,10 @@ use uav_math::sampled::{LinearState, Loop, SampledModel, Timing, Window, WindowS
 
 use crate::error::CommandError;
 
-pub use delays::{Delays, Level, LoopDelays, Origin};
+pub use delays::{
+    ATTITUDE_DELAY_METRIC, Delays, Level, LoopDelays, Origin, POSITION_DELAY_METRIC,
+    delay_histogram_file,
+};
 pub use jitter_runs::{JitterRun, Judge};
 pub use report::{Check, Verdict, VerdictLevel, plot, to_json, to_text, verdict};
 pub use stack_points::StackPoint;
