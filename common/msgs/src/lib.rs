@@ -204,6 +204,12 @@ pub mod event {
     /// report no stale input after it). The tick is the last one flown, the value its
     /// simulated time (s).
     pub const FLIGHT_ENDED: u32 = 23;
+    /// A live parameter (`uav-stack param set`) took effect: the subject is the key
+    /// ([`PARAM_POSITION_KX`] ...), the value its new value, the tick that of the first input
+    /// sample computed with it. A process applies a change only between two input samples,
+    /// never between two computations on the same sample: every output computed from a sample
+    /// of tick `>= tick` uses the new value, every one from an earlier sample the old one.
+    pub const PARAM_SET: u32 = 24;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -220,6 +226,12 @@ pub mod event {
     pub const STATE_SPEED: u32 = 22;
     pub const STATE_ROTATION: u32 = 23;
     pub const STATE_BODY_RATE: u32 = 24;
+
+    /// The live parameters a [`PARAM_SET`] event is about (the keys of the configuration).
+    pub const PARAM_POSITION_KX: u32 = 31;
+    pub const PARAM_POSITION_KV: u32 = 32;
+    pub const PARAM_ATTITUDE_L: u32 = 33;
+    pub const PARAM_ATTITUDE_EPS: u32 = 34;
 
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -246,6 +258,7 @@ pub mod event {
             MOTORS_OFF => "motors_off",
             ACTUATORS_CUT => "actuators_cut",
             FLIGHT_ENDED => "flight_ended",
+            PARAM_SET => "param_set",
             _ => "unknown",
         }
     }
@@ -265,6 +278,10 @@ pub mod event {
             STATE_SPEED => "state_speed",
             STATE_ROTATION => "state_rotation",
             STATE_BODY_RATE => "state_body_rate",
+            PARAM_POSITION_KX => "position.kx",
+            PARAM_POSITION_KV => "position.kv",
+            PARAM_ATTITUDE_L => "attitude.l",
+            PARAM_ATTITUDE_EPS => "attitude.eps",
             _ => "-",
         }
     }

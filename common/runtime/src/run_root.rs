@@ -333,6 +333,46 @@ impl RunLock {
     pub fn shared(run_id: &str) -> Result<RunLock, LockError> {
         Self::take(run_id, false)
     }
+
+    /// Writes `text` (what the run is: its directory, its supervisor) into the lock file, for
+    /// [`live_runs`] to read; the exclusive holder only.
+    pub fn describe(&self, text: &str) -> io::Result<()> {
+        use std::io::Write;
+        if !self.exclusive {
+            return Err(io::Error::other("only the supervisor's lock describes its run"));
+        }
+        let mut f = &self._held;
+        f.set_len(0)?;
+        f.write_all(text.as_bytes())?;
+        f.sync_data()
+    }
+}
+
+/// The runs of this user that are alive (their lock is held), each with the text its holder
+/// wrote with [`RunLock::describe`] (empty for processes started by hand, or a supervisor
+/// that has not written it yet). Only reads: takes no lock and removes nothing.
+pub fn live_runs() -> Vec<(String, String)> {
+    let base = base_dir();
+    if !base_is_ours(&base) {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for id in runs_of_user() {
+        let Ok(file) = File::open(lock_path(&base, &id)) else {
+            continue;
+        };
+        // A test: an exclusive lock we can take is one nobody holds (released at once).
+        // SAFETY: flock on an open file descriptor.
+        let free = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
+        if free {
+            // SAFETY: as above; closing would release it too.
+            unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_UN) };
+            continue;
+        }
+        let text = fs::read_to_string(lock_path(&base, &id)).unwrap_or_default();
+        out.push((id, text));
+    }
+    out
 }
 
 impl Drop for RunLock {
@@ -462,5 +502,28 @@ mod tests {
         assert!(cleaned.runs.is_empty());
         assert!(marker(&live).exists());
         let _ = fs::remove_file(marker(&live));
+    }
+
+    #[test]
+    fn a_live_run_is_listed_with_its_description_and_a_dead_one_is_not() {
+        let live = format!("li{}", std::process::id());
+        let hold = RunLock::exclusive(&live).unwrap();
+        hold.describe("{\"run_dir\": \"/x\"}").unwrap();
+        let found = live_runs();
+        let mine = found.iter().find(|(id, _)| *id == live);
+        assert_eq!(mine.map(|(_, t)| t.as_str()), Some("{\"run_dir\": \"/x\"}"));
+        // a shared holder cannot describe the run
+        drop(hold);
+        assert!(!live_runs().iter().any(|(id, _)| *id == live));
+        let shared = RunLock::shared(&live).unwrap();
+        assert!(shared.describe("x").is_err());
+        // held by hand, with no description: listed, empty
+        let found = live_runs();
+        assert_eq!(
+            found.iter().find(|(id, _)| *id == live).map(|(_, t)| t.as_str()),
+            Some("")
+        );
+        drop(shared);
+        let _ = fs::remove_file(lock_path(&base_dir(), &live));
     }
 }

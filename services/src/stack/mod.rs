@@ -1,11 +1,12 @@
 //! The multi-process stack around the loops: the supervisor that starts, watches, kills and
 //! restarts them ([`supervisor`]), the recorder of the flight log ([`recorder`],
 //! [`flight_log`], its numbers written by [`float_text`]; the MCAP file [`mcap_log`]) and its
-//! loss accounting ([`sequence_gaps`]).
+//! loss accounting ([`sequence_gaps`]); what a live run says about itself ([`run_info`]).
 
 pub mod flight_log;
 pub mod float_text;
 pub mod mcap_log;
 pub mod recorder;
+pub mod run_info;
 pub mod sequence_gaps;
 pub mod supervisor;

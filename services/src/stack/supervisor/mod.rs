@@ -418,7 +418,7 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
     }
     let run_id = opts.run_id.clone().unwrap_or_else(new_run_id);
     // Held until the run's files are gone: no cleaner touches a live run.
-    let _claim = claim_run_id(&run_id)?;
+    let claim = claim_run_id(&run_id)?;
     let dir = opts
         .out
         .clone()
@@ -427,6 +427,16 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
         .map_err(io_context(format!("cannot create {}", dir.display())))?;
     std::fs::write(dir.join("config.toml"), config.to_toml())
         .map_err(io_context("cannot write config.toml"))?;
+    let run_dir = std::fs::canonicalize(&dir)
+        .map_err(io_context(format!("cannot resolve {}", dir.display())))?;
+    crate::stack::run_info::RunInfo {
+        run_id: run_id.clone(),
+        run_dir,
+        supervisor_pid: std::process::id(),
+        mode: opts.mode,
+        duration_s: opts.duration_s,
+    }
+    .publish(&claim)?;
     install_stop_handler();
 
     let mut result = fly(&config, opts, &run_id, &dir);
