@@ -14,6 +14,7 @@ use uav_math::params::{AnalysisParams, AttitudeGains, PositionGains, Vehicle};
 use uav_math::plant::RigidBodyState;
 use uav_math::sim::{Rates, SimSetup};
 
+pub mod live;
 mod scenario;
 pub use scenario::{ActuatorsSection, GroundSection, MissionSection, SensorsSection, WindSection};
 

@@ -232,6 +232,14 @@ pub mod event {
     pub const PARAM_POSITION_KV: u32 = 32;
     pub const PARAM_ATTITUDE_L: u32 = 33;
     pub const PARAM_ATTITUDE_EPS: u32 = 34;
+    pub const PARAM_POSITION_K1: u32 = 35;
+    pub const PARAM_ATTITUDE_L1: u32 = 36;
+    pub const PARAM_ATTITUDE_L2: u32 = 37;
+
+    /// The subject code of live key `key` (`attitude.l` ...): [`party`] read backwards.
+    pub fn param_code(key: &str) -> Option<u32> {
+        (PARAM_POSITION_KX..=PARAM_ATTITUDE_L2).find(|c| party(*c) == key)
+    }
 
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -282,6 +290,9 @@ pub mod event {
             PARAM_POSITION_KV => "position.kv",
             PARAM_ATTITUDE_L => "attitude.l",
             PARAM_ATTITUDE_EPS => "attitude.eps",
+            PARAM_POSITION_K1 => "position.k1",
+            PARAM_ATTITUDE_L1 => "attitude.l1",
+            PARAM_ATTITUDE_L2 => "attitude.l2",
             _ => "-",
         }
     }
@@ -417,6 +428,100 @@ pub const EVENT_QOS: Qos = Qos {
     max_subscribers: 8,
     max_nodes: 24,
 };
+
+/// A request of `uav-stack param` to the process that owns a live key (its request-response
+/// service [`param_service`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::ParamRequest")]
+pub struct ParamRequest {
+    /// [`param::GET`] or [`param::SET`].
+    pub op: u32,
+    /// The key, as an [`event`] subject code ([`event::param_code`]).
+    pub key: u32,
+    /// The new value ([`param::SET`]).
+    pub value: f64,
+}
+
+/// The owner's answer to a [`ParamRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::ParamReply")]
+pub struct ParamReply {
+    /// [`param::OK`] or [`param::REFUSED`].
+    pub status: u32,
+    pub key: u32,
+    /// The key's value now (a set: the value it will take from the next input sample on).
+    pub value: f64,
+    /// Why a request was refused (UTF-8, NUL-padded).
+    pub reason: [u8; param::REASON_LEN],
+}
+
+impl Default for ParamReply {
+    fn default() -> Self {
+        Self {
+            status: 0,
+            key: 0,
+            value: 0.0,
+            reason: [0; param::REASON_LEN],
+        }
+    }
+}
+
+impl ParamReply {
+    /// The reason, as text.
+    pub fn reason(&self) -> String {
+        let end = self
+            .reason
+            .iter()
+            .position(|b| *b == 0)
+            .unwrap_or(self.reason.len());
+        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+    }
+
+    /// A refusal of `key` for `why` (cut to [`param::REASON_LEN`] bytes on a char boundary).
+    pub fn refused(key: u32, value: f64, why: &str) -> Self {
+        let mut r = Self {
+            status: param::REFUSED,
+            key,
+            value,
+            ..Self::default()
+        };
+        let mut n = why.len().min(param::REASON_LEN);
+        while !why.is_char_boundary(n) {
+            n -= 1;
+        }
+        r.reason[..n].copy_from_slice(&why.as_bytes()[..n]);
+        r
+    }
+}
+
+/// The live values an owner has applied (`uav-stack param set`), kept in a state store that
+/// outlives it, so that a restarted owner flies on with them rather than with its file's.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::ParamsSaved")]
+pub struct ParamsSaved {
+    /// Bit `i`: `values[i]` was set (the index of the key among the live keys).
+    pub set_mask: u64,
+    pub values: [f64; param::MAX_KEYS],
+}
+
+/// Codes of [`ParamRequest`] and [`ParamReply`].
+pub mod param {
+    pub const GET: u32 = 1;
+    pub const SET: u32 = 2;
+    pub const OK: u32 = 0;
+    pub const REFUSED: u32 = 1;
+    pub const REASON_LEN: usize = 240;
+    /// Live keys a [`super::ParamsSaved`] has room for.
+    pub const MAX_KEYS: usize = 8;
+}
+
+/// The request-response service of live keys owned by process `owner`.
+pub fn param_service(owner: &str) -> String {
+    format!("param_{owner}")
+}
 
 /// A topic: one publish-subscribe service plus an event service of the same name.
 pub trait Topic: 'static {

@@ -94,6 +94,8 @@ enum Command {
         #[arg(long, value_name = "S", default_value_t = 1)]
         seed: u64,
     },
+    /// The live parameters of a running stack: list, get, set (the gains and eps).
+    Param(uav_services::tools::param::ParamArgs),
     /// Remove what crashed runs left in /dev/shm and the iceoryx2 root.
     Clean {
         /// Only this run (default: every run with no live process).
@@ -161,6 +163,7 @@ fn run(cli: Cli) -> Result<String, CommandError> {
                 freezes: faults.freezes,
             })
         }
+        Command::Param(args) => uav_services::tools::param::run(&args),
         Command::Clean { run_id } => uav_services::stack::supervisor::clean(run_id.as_deref()),
         Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
     }

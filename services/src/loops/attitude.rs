@@ -23,6 +23,7 @@ use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
+use crate::loops::live_params::LiveParams;
 use crate::loops::lockstep_wait::{Handoff, Wait, wait_for};
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
@@ -67,6 +68,9 @@ const SETPOINT: usize = 1;
 
 /// The attitude loop's inputs, law, failsafe and output.
 struct AttitudeLoop {
+    /// The configuration flown, with the live changes applied so far.
+    config: uav_config::Config,
+    params: LiveParams,
     ctl: AttitudeController,
     limits: Limits,
     imu: Input<ImuTopic>,
@@ -118,6 +122,15 @@ impl AttitudeLoop {
         Ok(())
     }
 
+    /// At the new IMU sample of `tick`: applies the live changes waiting, rebuilding the law.
+    fn apply_params(&mut self, io: &mut Io, tick: u64) -> Result<(), IpcError> {
+        if self.params.apply(&mut self.config, io.events, tick)? {
+            self.ctl =
+                AttitudeController::new(self.config.attitude_gains(), &self.config.vehicle());
+        }
+        Ok(())
+    }
+
     /// Tells the failsafe about the plant's touchdowns reported since the last cycle.
     fn read_touchdowns(&mut self) -> Result<(), IpcError> {
         let Some(sub) = &mut self.events_in else {
@@ -134,6 +147,7 @@ impl AttitudeLoop {
 
 impl Process for AttitudeLoop {
     fn cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        self.params.serve()?;
         let tick = self.last_imu_tick.unwrap_or(0);
         let imu = io.poll(&mut self.imu, validate::imu, event::INPUT_IMU, tick)?;
         let limits = self.limits;
@@ -146,11 +160,15 @@ impl Process for AttitudeLoop {
         let Freshness::Fresh(m) = imu else {
             return Ok(true); // no attitude measurement: publish nothing, wait
         };
-        if self.event_trigger && self.last_imu_tick == Some(m.header.tick) {
+        let new_sample = self.last_imu_tick != Some(m.header.tick);
+        if self.event_trigger && !new_sample {
             return Ok(true); // woken without a new sample
         }
         self.last_imu_tick = Some(m.header.tick);
         io.released_by(m.header.publish_ns);
+        if new_sample {
+            self.apply_params(io, m.header.tick)?;
+        }
         self.read_touchdowns()?;
         let c = self.guard.choose(setpoint, m.header.tick);
         if let Some((kind, value)) = c.change {
@@ -164,6 +182,7 @@ impl Process for AttitudeLoop {
     }
 
     fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        self.params.serve()?;
         let ls = self.lockstep.as_ref().expect("lockstep listens");
         let (div, last) = (ls.attitude_div, self.last_imu_tick);
         let fresh = |m: &Imu| m.header.tick.is_multiple_of(div) && Some(m.header.tick) != last;
@@ -191,6 +210,7 @@ impl Process for AttitudeLoop {
                 None => return Ok(false),
             }
         }
+        self.apply_params(io, tick)?;
         match self.setpoint.last().copied() {
             Some(sp) => self.answer(io, &m, &messages::setpoint(&sp), Some(&sp.header), false)?,
             None => {
@@ -255,6 +275,8 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         })
     };
     let mut attitude = AttitudeLoop {
+        config: cfg.clone(),
+        params: LiveParams::open(&s.ipc, "attitude", cfg, realtime)?,
         ctl: AttitudeController::new(cfg.attitude_gains(), &cfg.vehicle()),
         limits: Limits::for_vehicle(&cfg.vehicle()),
         imu: Input::new(

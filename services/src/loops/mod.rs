@@ -3,13 +3,14 @@
 //! failsafes ([`actuator_hold`]: the plant's hold, then `hold`, `cut` or `hover`;
 //! [`setpoint_guard`]: the attitude loop's level hold, descent, motors off); and what they share: the loop itself ([`driver`]), start-up and
 //! statistics ([`process`]), an input's freshness ([`freshness`]), sample checks
-//! ([`validate`]), the lockstep handoff ([`lockstep_wait`]) and the conversions between wire
+//! ([`validate`]), the lockstep handoff ([`lockstep_wait`]), the live parameters ([`live_params`]) and the conversions between wire
 //! messages and math types ([`messages`]).
 
 pub mod actuator_hold;
 pub mod attitude;
 pub mod driver;
 pub mod freshness;
+pub mod live_params;
 pub mod lockstep_wait;
 pub mod messages;
 pub mod plant;

@@ -25,6 +25,7 @@ use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
+use crate::loops::live_params::LiveParams;
 use crate::loops::lockstep_wait::{Handoff, Wait, wait_for};
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, ns_to_ms, start};
@@ -36,7 +37,9 @@ pub const STATE_STORE: &str = "position-state";
 
 /// The controller, what it last consumed, and where it saves its state.
 struct PositionLoop {
+    /// The configuration flown, with the live changes applied so far.
     config: Config,
+    params: LiveParams,
     rates: Rates,
     scenario: Scenario,
     controller: Option<PositionController>,
@@ -84,6 +87,16 @@ impl PositionLoop {
     /// The law on camera sample `cam`, published: `dt` from the sample ticks (0 for the
     /// first, which starts the virtual states as Proposition 1 does).
     fn compute(&mut self, io: &mut Io, cam: &Camera) -> Result<(), IpcError> {
+        if Some(cam.header.tick) != self.last_tick
+            && self
+                .params
+                .apply(&mut self.config, io.events, cam.header.tick)?
+            && let Some(ctl) = &mut self.controller
+        {
+            // New gains, the same virtual states.
+            let (g, veh) = (self.config.position_gains(), self.config.vehicle());
+            *ctl = PositionController::resume(g, veh, *ctl.state());
+        }
         let pos = Vector3::from(cam.pos_m);
         let dt = self.last_tick.map_or(0.0, |last| {
             self.rates.ticks_to_s(cam.header.tick.saturating_sub(last))
@@ -122,6 +135,7 @@ impl PositionLoop {
 
 impl Process for PositionLoop {
     fn cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        self.params.serve()?;
         let tick = self.last_tick.unwrap_or(0);
         let fresh = io.poll(
             &mut self.camera,
@@ -144,6 +158,7 @@ impl Process for PositionLoop {
     }
 
     fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        self.params.serve()?;
         // Every camera sample that falls on a position tick.
         let listener = self.lockstep.as_ref().expect("lockstep listens");
         let (div, last) = (self.div, self.last_tick);
@@ -199,6 +214,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         .transpose()?;
     let mut position = PositionLoop {
         config: cfg.clone(),
+        params: LiveParams::open(&s.ipc, "position", &cfg, realtime)?,
         rates,
         scenario: cfg.scenario(),
         controller: None,

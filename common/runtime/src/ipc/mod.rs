@@ -36,9 +36,11 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use uav_msgs::{Qos, Topic};
 
 mod ports;
+mod request_response;
 mod state_store;
 
 pub use ports::{Listener, Publisher, Subscriber};
+pub use request_response::{Client, Server};
 pub use state_store::{STATE_SLOTS, StateStore};
 
 use crate::run_root::restrict_to_owner;

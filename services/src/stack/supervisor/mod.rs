@@ -33,7 +33,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use uav_config::Config;
-use uav_msgs::{PlantSaved, PositionSaved, event};
+use uav_msgs::{ParamsSaved, PlantSaved, PositionSaved, event};
 use uav_report::run_files::{self, Crashed, CrashedAt, Diverged, DivergedAt, TruthRow};
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat::Heartbeat;
@@ -45,7 +45,7 @@ use crate::error::{CommandError, io_context, status};
 use crate::events::{self, Events};
 use crate::loops::process::{Mode, ns_to_ms};
 use crate::loops::validate::{Limits, Rules};
-use crate::loops::{plant, position};
+use crate::loops::{live_params, plant, position};
 use crate::stack::recorder::{Recorder, RecorderOptions, RecorderStats, position_error_m};
 
 /// Options of `uav-stack run`.
@@ -464,6 +464,8 @@ struct Keeper {
     events: Events,
     position_store: Option<StateStore<PositionSaved>>,
     plant_store: Option<StateStore<PlantSaved>>,
+    /// The live values each controller applied (`uav-stack param`), for its successor.
+    param_stores: Vec<(&'static str, StateStore<ParamsSaved>)>,
 }
 
 impl Keeper {
@@ -476,6 +478,7 @@ impl Keeper {
             events,
             position_store: None,
             plant_store: None,
+            param_stores: Vec::new(),
         };
         if realtime {
             k.position_store = Some(
@@ -486,6 +489,15 @@ impl Keeper {
                 StateStore::open_or_create(&k.ipc, plant::STATE_STORE, PlantSaved::default())
                     .map_err(err)?,
             );
+            for owner in ["position", "attitude"] {
+                let store = StateStore::open_or_create(
+                    &k.ipc,
+                    &live_params::store_name(owner),
+                    ParamsSaved::default(),
+                )
+                .map_err(err)?;
+                k.param_stores.push((owner, store));
+            }
         }
         Ok(k)
     }
@@ -518,6 +530,13 @@ impl Keeper {
                 }
             }
             _ => {}
+        }
+        if let Some(i) = self.param_stores.iter().position(|(o, _)| *o == name) {
+            let (owner, old) = self.param_stores.swap_remove(i);
+            let v = old.read();
+            drop(old);
+            let store = StateStore::open_or_create(&self.ipc, &live_params::store_name(owner), v)?;
+            self.param_stores.push((owner, store));
         }
         Ok(())
     }

@@ -1,0 +1,157 @@
+//! `uav-stack param` against a real stack flying in real time: a live key set mid-flight is
+//! applied by its owner at an input sample that the event log names, `get` reads it back, a
+//! restarted owner flies on with it; a key fixed for the run, a value against the rules and an
+//! `eps` outside the stability window are refused with the reason, and nothing changes.
+
+mod common;
+
+use std::process::{Child, Output};
+use std::time::{Duration, Instant};
+
+use common::*;
+
+fn param(run: &Run, args: &[&str]) -> Output {
+    let mut cmd = uav_stack();
+    cmd.arg("param")
+        .args(args.iter().take(1))
+        .args(["--run-id", &run.id]);
+    cmd.args(&args[1..]);
+    run_bounded(&mut cmd, Duration::from_secs(60))
+}
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// `param get KEY` as a number.
+fn get(run: &Run, key: &str) -> f64 {
+    let out = param(run, &["get", key]);
+    assert_success(&out, "param get");
+    let s = String::from_utf8_lossy(&out.stdout);
+    let v = s.split('=').nth(1).unwrap_or_else(|| panic!("{s}"));
+    v.trim().parse().unwrap_or_else(|_| panic!("{s}"))
+}
+
+fn refused(out: &Output, why: &str) {
+    assert_eq!(out.status.code(), Some(2), "{}", text(out));
+    assert!(text(out).contains(why), "{}", text(out));
+}
+
+/// The `param_set` rows of the run's event log: (tick, source, key, value).
+fn param_events(run: &Run) -> Vec<(u64, String, String, f64)> {
+    let events = Csv::read(&run.out("events.csv"));
+    let (tick, source, kind, subject, value) = (
+        events.col("tick"),
+        events.col("source"),
+        events.col("kind"),
+        events.col("subject"),
+        events.col("value"),
+    );
+    events
+        .rows
+        .iter()
+        .filter(|r| r[kind] == "param_set")
+        .map(|r| {
+            (
+                r[tick].parse().unwrap(),
+                r[source].clone(),
+                r[subject].clone(),
+                r[value].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+fn wait_ended(mut child: Child) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            return st;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "the stack did not end"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_live_key_set_mid_flight_is_applied_at_a_logged_sample_and_survives_a_restart_of_its_owner() {
+    let _rt = realtime_lock();
+    let run = Run::new("pset");
+    let child = spawn_quiet(&mut run.run_cmd(&["--duration", "10", "--kill", "attitude@6"]));
+    wait_for_stack(&run.id);
+    assert_eq!(get(&run, "attitude.l"), 10.0);
+    let list = param(&run, &["list"]);
+    assert_success(&list, "param list");
+    for key in ["position.kx", "position.kv", "attitude.l", "attitude.eps"] {
+        assert!(text(&list).contains(key), "{}", text(&list));
+    }
+
+    // Refused, with the reason, and nothing changes.
+    refused(
+        &param(&run, &["set", "plant.physics_hz", "1000"]),
+        "cannot change in flight",
+    );
+    refused(&param(&run, &["set", "attitude.nope", "1"]), "no such key");
+    refused(
+        &param(&run, &["set", "position.kx", "-1"]),
+        "must be a finite number > 0",
+    );
+    refused(
+        &param(&run, &["set", "attitude.l", "ten"]),
+        "must be a number",
+    );
+    let eps = param(&run, &["set", "attitude.eps", "5"]);
+    refused(&eps, "outside the stability window");
+    assert!(text(&eps).contains("--force"), "{}", text(&eps));
+    assert_eq!(get(&run, "attitude.eps"), 0.1, "a refused eps is not sent");
+    assert_eq!(get(&run, "position.kx"), 1.0);
+
+    let set = param(&run, &["set", "attitude.l", "12"]);
+    assert_success(&set, "param set attitude.l 12");
+    assert_eq!(get(&run, "attitude.l"), 12.0);
+    let ended = wait_ended(child);
+    assert!(ended.success(), "the flight: {ended}");
+
+    // Applied at one IMU sample by the first instance, and again at the first sample of the
+    // instance restarted after the kill at 6 s (which found the value in its store).
+    let events = param_events(&run);
+    let rates = run.effective_config().rates();
+    let kill_tick = (6.0 * rates.physics_hz as f64) as u64;
+    let att: Vec<_> = events.iter().filter(|e| e.2 == "attitude.l").collect();
+    assert_eq!(att.len(), 2, "{events:?}");
+    assert!(
+        att.iter().all(|e| e.1 == "attitude" && e.3 == 12.0),
+        "{events:?}"
+    );
+    assert!(
+        att[0].0 < kill_tick && att[1].0 > kill_tick,
+        "{events:?} (kill at tick {kill_tick})"
+    );
+    let divisor = rates.divisor(rates.attitude_hz);
+    assert!(
+        att.iter().all(|e| e.0 % divisor == 0),
+        "at IMU samples: {events:?}"
+    );
+    assert!(
+        events.iter().all(|e| e.2 == "attitude.l"),
+        "nothing else was set: {events:?}"
+    );
+    let s = run.summary();
+    assert!(s.restarts >= 1, "the attitude loop was restarted");
+    run.assert_nothing_left();
+}
+
+#[test]
+fn param_without_a_running_stack_says_so() {
+    let run = Run::new("pnone");
+    let out = param(&run, &["get", "attitude.l"]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    assert!(text(&out).contains(&run.id), "{}", text(&out));
+}
