@@ -1,6 +1,6 @@
 //! The attitude loop's steady-state cycle allocates nothing of its own after
 //! its warm-up: real iceoryx2 ports (IMU and setpoint in, actuator out),
-//! input validation and age checks, the law (35), the timing histograms and
+//! input validation and age checks, the poll of its live-parameter server, the law (35), the timing histograms and
 //! their hand-off to the writer thread of the loop's files (every 1000 cycles
 //! here, on a clock that advances 1 ms per cycle). A counting global allocator
 //! (this test binary only) sees every allocation of the loop's thread; the
@@ -22,7 +22,9 @@ use uav_report::run_files::CycleCounts;
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, Wakeup};
 use uav_runtime::latency::LoopTimer;
+use uav_services::events::Events;
 use uav_services::loops::freshness::{Freshness, Input};
+use uav_services::loops::live_params::LiveParams;
 use uav_services::loops::timing_files::TimingFiles;
 use uav_services::loops::validate::{self, Limits};
 
@@ -49,7 +51,11 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
     let mut imu = Input::new(consumer.subscriber::<ImuTopic>().unwrap(), timeout_ns);
     let mut setpoint = Input::new(consumer.subscriber::<SetpointTopic>().unwrap(), timeout_ns);
     let mut out = consumer.publisher::<ActuatorTopic>(Wakeup::Silent).unwrap();
-    let ctl = AttitudeController::new(config.attitude_gains(), &config.vehicle());
+    let mut ctl = AttitudeController::new(config.attitude_gains(), &config.vehicle());
+    // The live parameters, polled every cycle as in uav-attitude (no request comes).
+    let mut flown = config.clone();
+    let mut params = LiveParams::open(&consumer, "attitude", &config, true).unwrap();
+    let mut events = Events::new(&consumer, uav_msgs::event::SOURCE_ATTITUDE).unwrap();
     let limits = Limits::for_vehicle(&config.vehicle());
     let mut timer = LoopTimer::new("attitude", 1_000_000, None, &["imu", "setpoint"], &[]);
     let mut applied = 0u64;
@@ -92,6 +98,7 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
             sends.set(sends.get() + 1);
         }
         // The consumer's cycle, as in uav-attitude.
+        params.serve().unwrap();
         timer.on_release(now, now_ns(), 0);
         imu.poll(validate::imu).unwrap();
         setpoint.poll(|sp| validate::setpoint(sp, &limits)).unwrap();
@@ -102,6 +109,9 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
         let (Freshness::Fresh(sp), _) = setpoint.check(t) else {
             panic!("setpoint not fresh")
         };
+        if params.apply(&mut flown, &mut events, k).unwrap() {
+            ctl = AttitudeController::new(flown.attitude_gains(), &flown.vehicle());
+        }
         let rd = uav_math::so3::from_row_major(&sp.rd);
         let r = uav_math::so3::from_row_major(&m.r);
         let torque = ctl.torque_nm(&rd, &r, &Vector3::from(m.omega_rad_s));
