@@ -130,6 +130,36 @@ struct Delayed {
     commands: DelayLine<ActuatorCommand>,
 }
 
+/// Hands `computed` (if the loop computed something at tick `k`, from its input sample of
+/// `sample_tick`) to `slot`, what the next stage uses: at once without simulated delays; with
+/// them, through its delay line (it arrives at `max(k, sample_tick + delay)`), which then
+/// delivers whatever is due at `k`.
+fn hand_over<T: Copy>(
+    slot: &mut T,
+    line: Option<(&mut DelayLine<T>, &CommandDelays)>,
+    channel: Channel,
+    sample_tick: u64,
+    k: u64,
+    computed: Option<T>,
+) {
+    match line {
+        None => {
+            if let Some(v) = computed {
+                *slot = v;
+            }
+        }
+        Some((line, delays)) => {
+            if let Some(v) = computed {
+                let arrival = k.max(sample_tick + delays.ticks(channel, sample_tick));
+                line.send(sample_tick, arrival, v);
+            }
+            if let Some(v) = line.deliver(k) {
+                *slot = v;
+            }
+        }
+    }
+}
+
 impl Simulation {
     /// The closed loop with every setpoint and command delayed as `delays` draws them: a
     /// command computed from the sample at tick `s` takes effect at tick
@@ -240,7 +270,7 @@ impl Simulation {
                 None => camera_lost = true,
             }
         }
-        if on(rates.position_hz) && !camera_lost {
+        let setpoint = (on(rates.position_hz) && !camera_lost).then(|| {
             let dt = self
                 .last_position_tick
                 .map_or(0.0, |last| rates.ticks_to_s(k - last));
@@ -253,49 +283,36 @@ impl Simulation {
                 self.position =
                     PositionController::new(self.setup.position, self.setup.vehicle, first_error);
             }
-            let setpoint = self
-                .position
-                .update_toward(self.camera, reference.as_ref(), dt);
             self.last_position_tick = Some(k);
-            match self.delayed.as_deref_mut() {
-                None => self.setpoint = setpoint,
-                Some(d) => d.setpoints.send(
-                    self.camera_tick,
-                    k.max(self.camera_tick + d.delays.ticks(Channel::Position, self.camera_tick)),
-                    setpoint,
-                ),
-            }
-        }
-        if let Some(setpoint) = self
-            .delayed
-            .as_deref_mut()
-            .and_then(|d| d.setpoints.deliver(k))
-        {
-            self.setpoint = setpoint;
-        }
-        if on(rates.attitude_hz) {
-            let command = ActuatorCommand {
-                thrust_n: self.setpoint.thrust_n,
-                torque_nm: self
-                    .attitude
-                    .torque_nm(&self.setpoint.rd, &self.imu.0, &self.imu.1),
-            };
-            match self.delayed.as_deref_mut() {
-                None => self.command = command,
-                Some(d) => d.commands.send(
-                    self.imu_tick,
-                    k.max(self.imu_tick + d.delays.ticks(Channel::Attitude, self.imu_tick)),
-                    command,
-                ),
-            }
-        }
-        if let Some(command) = self
-            .delayed
-            .as_deref_mut()
-            .and_then(|d| d.commands.deliver(k))
-        {
-            self.command = command;
-        }
+            self.position
+                .update_toward(self.camera, reference.as_ref(), dt)
+        });
+        let d = self.delayed.as_deref_mut();
+        let line = d.map(|d| (&mut d.setpoints, &d.delays));
+        hand_over(
+            &mut self.setpoint,
+            line,
+            Channel::Position,
+            self.camera_tick,
+            k,
+            setpoint,
+        );
+        let command = on(rates.attitude_hz).then(|| ActuatorCommand {
+            thrust_n: self.setpoint.thrust_n,
+            torque_nm: self
+                .attitude
+                .torque_nm(&self.setpoint.rd, &self.imu.0, &self.imu.1),
+        });
+        let d = self.delayed.as_deref_mut();
+        let line = d.map(|d| (&mut d.commands, &d.delays));
+        hand_over(
+            &mut self.command,
+            line,
+            Channel::Attitude,
+            self.imu_tick,
+            k,
+            command,
+        );
         let t_s = rates.tick_time_s(k);
         let row = on(rates.log_hz).then(|| SimRow {
             tick: k,

@@ -17,7 +17,7 @@ use uav_math::sim::{SimSetup, Simulation};
 use uav_math::so3::tilt_deg;
 
 use super::delays::Delays;
-use super::sweeps::Settle;
+use super::sweeps::{ErrorPeaks, Settle};
 
 /// How the runs are judged.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -97,14 +97,14 @@ pub fn fly(setup: &SimSetup, plan: &Plan, judge: &Judge) -> JitterRun {
         Judge::Scenario { .. } => Some(Simulation::new(setup.clone()).run(duration_s).rows),
         Judge::Paper(_) => None,
     };
-    let physics_hz = f64::from(setup.rates.physics_hz);
-    let ticks = (duration_s * physics_hz).round() as u64;
-    let window_from = match judge {
-        Judge::Paper(s) => ((duration_s - s.window_s).max(0.0) * physics_hz) as u64,
-        Judge::Scenario { .. } => ticks,
+    let ticks = (duration_s * f64::from(setup.rates.physics_hz)).round() as u64;
+    let window_s = match judge {
+        Judge::Paper(s) => s.window_s,
+        Judge::Scenario { .. } => 0.0,
     };
+    let mut peaks = ErrorPeaks::new(duration_s, window_s);
     let mut sim = Simulation::with_delays(setup.clone(), plan.delays.clone());
-    let (mut third, mut last, mut window, mut tilt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let mut tilt = 0.0f64;
     let (mut deviation, mut row_index) = (0.0f64, 0usize);
     let mut ended = None;
     let mut final_error = f64::NAN;
@@ -126,14 +126,7 @@ pub fn fly(setup: &SimSetup, plan: &Plan, judge: &Judge) -> JitterRun {
             .map_or(nalgebra::Vector3::zeros(), |r| r.pos_m);
         let error = (state.pos_m - reference).norm();
         tilt = tilt.max(tilt_deg(&state.r));
-        if 4 * k >= 3 * ticks {
-            last = last.max(error);
-        } else if 2 * k >= ticks {
-            third = third.max(error);
-        }
-        if k >= window_from {
-            window = window.max(error);
-        }
+        peaks.add(t_s, error);
         if let Some(row) = &row {
             final_error = row.position_error_m();
         }
@@ -146,7 +139,11 @@ pub fn fly(setup: &SimSetup, plan: &Plan, judge: &Judge) -> JitterRun {
     }
     let ok = ended.is_none();
     let (converged, settled, max_deviation_m) = match judge {
-        Judge::Paper(s) => (ok && last < third, Some(ok && window < s.band_m), None),
+        Judge::Paper(s) => (
+            ok && peaks.decays(),
+            Some(ok && peaks.window_peak() < s.band_m),
+            None,
+        ),
         Judge::Scenario { bound_m, .. } => (ok && deviation <= *bound_m, None, Some(deviation)),
     };
     JitterRun {

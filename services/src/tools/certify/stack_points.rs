@@ -13,6 +13,7 @@ use uav_config::Config;
 use uav_math::sim::Simulation;
 use uav_report::run_files::{self, TruthPoint};
 
+use super::sweeps::ErrorPeaks;
 use crate::error::{CommandError, io_context, status};
 
 /// One lockstep point.
@@ -31,19 +32,13 @@ pub struct StackPoint {
     pub in_sampled_window: bool,
 }
 
-/// The error envelope of `errors` (in time order) decays: the last quarter's peak below the
-/// third's.
+/// The error envelope of `errors` (time, error) decays ([`ErrorPeaks::decays`]).
 fn envelope_decays(errors: &[(f64, f64)], duration_s: f64) -> bool {
-    let peak = |from: f64, to: f64| {
-        errors
-            .iter()
-            .filter(|(t, _)| *t >= from && *t < to)
-            .map(|(_, e)| *e)
-            .fold(f64::NAN, f64::max)
-    };
-    let third = peak(0.5 * duration_s, 0.75 * duration_s);
-    let last = peak(0.75 * duration_s, f64::INFINITY);
-    last < third
+    let mut peaks = ErrorPeaks::new(duration_s, 0.0);
+    for &(t, e) in errors {
+        peaks.add(t, e);
+    }
+    peaks.decays()
 }
 
 /// How a lockstep run of the stack ended.

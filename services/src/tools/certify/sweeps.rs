@@ -37,55 +37,76 @@ pub struct Settle {
     pub duration_s: f64,
 }
 
-/// The peak position error of the third and last quarters of `duration_s`, the peak over the
-/// last `window_s`, and whether the flight stayed inside the sane envelope.
-struct Envelope {
+/// The peaks of the position error over the third and the last quarter of a flight of
+/// `duration_s` and over its last `window_s`: the envelope test ("the last quarter's peak below
+/// the third's", [`ErrorPeaks::decays`]) and the settle test of every certify flight, the
+/// sweeps', the jitter runs' and the lockstep points', in one place.
+pub struct ErrorPeaks {
+    duration_s: f64,
+    window_from_s: f64,
     third: f64,
     last: f64,
     window: f64,
-    sane: bool,
 }
 
-fn fly(setup: &SimSetup, duration_s: f64, window_s: f64) -> Envelope {
-    let physics_hz = f64::from(setup.rates.physics_hz);
-    let ticks = (duration_s * physics_hz) as u64;
-    let window_from = ((duration_s - window_s).max(0.0) * physics_hz) as u64;
-    let mut sim = Simulation::new(setup.clone());
-    let mut e = Envelope {
-        third: 0.0,
-        last: 0.0,
-        window: 0.0,
-        sane: true,
-    };
-    for k in 0..ticks {
-        sim.step();
-        if sim.check().is_err() {
-            e.sane = false;
-            return e;
-        }
-        let err = sim.state().pos_m.norm();
-        if 4 * k >= 3 * ticks {
-            e.last = e.last.max(err);
-        } else if 2 * k >= ticks {
-            e.third = e.third.max(err);
-        }
-        if k >= window_from {
-            e.window = e.window.max(err);
+impl ErrorPeaks {
+    pub fn new(duration_s: f64, window_s: f64) -> Self {
+        Self {
+            duration_s,
+            window_from_s: (duration_s - window_s).max(0.0),
+            third: f64::NAN,
+            last: f64::NAN,
+            window: f64::NAN,
         }
     }
-    e
+
+    /// The error `error_m` at time `t_s` of the flight.
+    pub fn add(&mut self, t_s: f64, error_m: f64) {
+        if t_s >= 0.75 * self.duration_s {
+            self.last = self.last.max(error_m);
+        } else if t_s >= 0.5 * self.duration_s {
+            self.third = self.third.max(error_m);
+        }
+        if t_s >= self.window_from_s {
+            self.window = self.window.max(error_m);
+        }
+    }
+
+    /// The error envelope decays: the last quarter's peak below the third's (false if either
+    /// quarter saw no error).
+    pub fn decays(&self) -> bool {
+        self.last < self.third
+    }
+
+    /// The peak over the last `window_s` (NaN if none was seen).
+    pub fn window_peak(&self) -> f64 {
+        self.window
+    }
+}
+
+/// The error peaks of a flight of `setup` for `duration_s`; `None` if it left the sane
+/// envelope.
+fn fly(setup: &SimSetup, duration_s: f64, window_s: f64) -> Option<ErrorPeaks> {
+    let ticks = (duration_s * f64::from(setup.rates.physics_hz)) as u64;
+    let mut sim = Simulation::new(setup.clone());
+    let mut peaks = ErrorPeaks::new(duration_s, window_s);
+    for k in 0..ticks {
+        sim.step();
+        sim.check().ok()?;
+        peaks.add(setup.rates.tick_time_s(k), sim.state().pos_m.norm());
+    }
+    Some(peaks)
 }
 
 /// `eps` converges (see the module docs).
 pub fn converges(setup: &SimSetup, eps: f64, duration_s: f64) -> bool {
-    let e = fly(&at_eps(setup, eps), duration_s, 0.0);
-    e.sane && e.last < e.third
+    fly(&at_eps(setup, eps), duration_s, 0.0).is_some_and(|p| p.decays())
 }
 
 /// `eps` settles (see the module docs).
 pub fn settles(setup: &SimSetup, eps: f64, settle: &Settle) -> bool {
-    let e = fly(&at_eps(setup, eps), settle.duration_s, settle.window_s);
-    e.sane && e.window < settle.band_m
+    fly(&at_eps(setup, eps), settle.duration_s, settle.window_s)
+        .is_some_and(|p| p.window_peak() < settle.band_m)
 }
 
 /// Bisection precision of the boundaries (relative).
