@@ -134,6 +134,38 @@ fn map(fd: libc::c_int) -> io::Result<*const AtomicU64> {
     Ok(p as *const AtomicU64)
 }
 
+/// Another process's heartbeat mapped read-only (`O_RDONLY`, `PROT_READ`), for a viewer
+/// (`uav-stack top`) that must never disturb it: it creates nothing and can change nothing.
+pub struct HeartbeatReader {
+    segment: crate::shm::Segment,
+}
+
+impl HeartbeatReader {
+    /// Maps `process`'s heartbeat of run `run_id` read-only; an error while it does not exist
+    /// (or is not an owner-only segment of ours).
+    pub fn open(run_id: &str, process: &str) -> Result<Self, crate::shm::SegmentOpenError> {
+        let name = shm_name(run_id, process);
+        crate::shm::Segment::open(&name, SIZE, crate::shm::Access::ReadOnly)
+            .map(|segment| HeartbeatReader { segment })
+    }
+
+    fn word(&self, i: usize) -> &AtomicU64 {
+        // SAFETY: `i < WORDS`, inside the live mapping of `SIZE` bytes, 8-aligned (page); only
+        // loaded from.
+        unsafe { &*(self.segment.as_ptr() as *const AtomicU64).add(i) }
+    }
+
+    /// Beats so far.
+    pub fn count(&self) -> u64 {
+        self.word(0).load(Ordering::Acquire)
+    }
+
+    /// Whether the process said its loop has ended.
+    pub fn is_stopping(&self) -> bool {
+        self.word(1).load(Ordering::Acquire) != 0
+    }
+}
+
 /// This process's heartbeat, once installed (a leaked [`Heartbeat`], alive for the process).
 static OWN: AtomicPtr<Heartbeat> = AtomicPtr::new(std::ptr::null_mut());
 
@@ -186,6 +218,10 @@ mod tests {
         assert_eq!(reader.count(), 3);
         writer.set_stopping(true);
         assert!(reader.is_stopping());
+        // A read-only reader sees the same words.
+        let viewer = HeartbeatReader::open(&run, "plant").unwrap();
+        assert_eq!((viewer.count(), viewer.is_stopping()), (3, true));
+        assert!(HeartbeatReader::open(&run, "nobody").is_err());
         // Another process's heartbeat is another segment.
         assert_eq!(
             Heartbeat::open_or_create(&run, "position").unwrap().count(),
@@ -198,7 +234,7 @@ mod tests {
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
         let e = Heartbeat::open_or_create(&run, "plant").err().unwrap();
         assert_eq!(e.kind(), io::ErrorKind::PermissionDenied, "{e}");
-        drop((writer, reader));
+        drop((writer, reader, viewer));
         assert!(teardown(&run) >= 2);
         assert!(!std::path::Path::new(&path).exists());
     }

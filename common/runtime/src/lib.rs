@@ -6,9 +6,11 @@ pub mod clock;
 pub mod heartbeat;
 pub mod ipc;
 pub mod latency;
+pub mod live_stats;
 pub mod periodic;
 pub mod rt;
 pub mod run_root;
+pub mod shm;
 pub mod shutdown;
 
 /// A scratch path for tests and benchmarks: `<temp>/uav-scratch-<uid>/<name>-<pid>`, in a
