@@ -13,6 +13,7 @@ use uav_msgs::{Event, EventTopic, event};
 use uav_report::run_files::FailsafeStage;
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, IpcError, Publisher, Subscriber, Wakeup};
+use uav_runtime::live_stats;
 
 use crate::loops::freshness::Transition;
 use crate::loops::process::ns_to_ms;
@@ -58,7 +59,10 @@ impl Events {
                     e.kind,
                     event::FLIGHT_ENDED | event::DIVERGED | event::CRASHED
                 );
-                self.flight_over |= ends && e.source == event::SOURCE_PLANT;
+                if ends && e.source == event::SOURCE_PLANT {
+                    self.flight_over = true;
+                    live_stats::set_flight(FlightState::of_event(e.kind) as u32);
+                }
             }
         }
         self.flight_over
@@ -92,6 +96,7 @@ impl Events {
             _reserved: 0,
             value,
         });
+        self.show_live(kind, subject);
         if let Err(e) = sent {
             if self.failed == 0 {
                 eprintln!(
@@ -99,6 +104,28 @@ impl Events {
                 );
             }
             self.failed += 1;
+        }
+    }
+
+    /// What `uav-stack top` shows of this process ([`uav_runtime::live_stats`]): its failsafe
+    /// stage, its stale inputs, the end of the flight the plant reports. One atomic store each
+    /// (nothing without an installed segment): no allocation, no lock, no syscall.
+    fn show_live(&self, kind: u32, subject: u32) {
+        if let Some(state) = FailsafeState::of_event(kind) {
+            live_stats::set_state(state as u32);
+        }
+        match kind {
+            event::INPUT_STALE | event::INPUT_BACK => {
+                if let Some(bit) = input_bit(subject) {
+                    live_stats::set_input_stale(bit, kind == event::INPUT_STALE);
+                }
+            }
+            event::FLIGHT_ENDED | event::DIVERGED | event::CRASHED
+                if self.source == event::SOURCE_PLANT =>
+            {
+                live_stats::set_flight(FlightState::of_event(kind) as u32);
+            }
+            _ => {}
         }
     }
 
@@ -127,6 +154,113 @@ impl Events {
             self.emit(event::REJECTED, subject, n as f64, tick);
         }
     }
+}
+
+/// A process's failsafe stage as `uav-stack top` shows it: the stage its last failsafe event
+/// entered (the state code of its [`uav_runtime::live_stats`] segment).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FailsafeState {
+    /// No failsafe (after `failsafe_left`, and at every start).
+    Nominal = 0,
+    /// The attitude loop holds the vehicle level at hover thrust (`failsafe_entered`).
+    LevelHold = 1,
+    /// The attitude loop's open-loop descent (`descent`).
+    Descent = 2,
+    /// The attitude loop stopped the motors on the ground (`motors_off`).
+    MotorsOff = 3,
+    /// The plant's actuators do their `actuator_loss` behaviour (`fallback_applied`).
+    Fallback = 4,
+    /// The plant cut its actuators (`actuators_cut`).
+    Cut = 5,
+}
+
+impl FailsafeState {
+    /// The stage event `kind` enters, if it is a failsafe event.
+    pub fn of_event(kind: u32) -> Option<FailsafeState> {
+        Some(match kind {
+            event::FAILSAFE_LEFT => FailsafeState::Nominal,
+            event::FAILSAFE_ENTERED => FailsafeState::LevelHold,
+            event::DESCENT => FailsafeState::Descent,
+            event::MOTORS_OFF => FailsafeState::MotorsOff,
+            event::FALLBACK_APPLIED => FailsafeState::Fallback,
+            event::ACTUATORS_CUT => FailsafeState::Cut,
+            _ => return None,
+        })
+    }
+
+    /// The stage of state code `code` (`None` for a code of another build).
+    pub fn from_code(code: u32) -> Option<FailsafeState> {
+        [
+            FailsafeState::Nominal,
+            FailsafeState::LevelHold,
+            FailsafeState::Descent,
+            FailsafeState::MotorsOff,
+            FailsafeState::Fallback,
+            FailsafeState::Cut,
+        ]
+        .into_iter()
+        .find(|s| *s as u32 == code)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FailsafeState::Nominal => "nominal",
+            FailsafeState::LevelHold => "level hold",
+            FailsafeState::Descent => "descent",
+            FailsafeState::MotorsOff => "motors off",
+            FailsafeState::Fallback => "fallback",
+            FailsafeState::Cut => "cut",
+        }
+    }
+}
+
+/// Whether the flight is over, as a process learnt it from the plant (the flight code of its
+/// [`uav_runtime::live_stats`] segment).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FlightState {
+    Flying = 0,
+    /// The plant flew the last tick of its `--duration` (`flight_ended`).
+    Ended = 1,
+    Diverged = 2,
+    Crashed = 3,
+}
+
+impl FlightState {
+    /// The end event `kind` says (`flight_ended`, `diverged`, `crashed`; anything else is not
+    /// an end: `Flying`).
+    pub fn of_event(kind: u32) -> FlightState {
+        match kind {
+            event::FLIGHT_ENDED => FlightState::Ended,
+            event::DIVERGED => FlightState::Diverged,
+            event::CRASHED => FlightState::Crashed,
+            _ => FlightState::Flying,
+        }
+    }
+
+    pub fn from_code(code: u32) -> FlightState {
+        match code {
+            1 => FlightState::Ended,
+            2 => FlightState::Diverged,
+            3 => FlightState::Crashed,
+            _ => FlightState::Flying,
+        }
+    }
+}
+
+/// The stale-input bit of input `subject` ([`event::INPUT_IMU`] ... [`event::INPUT_ACTUATOR`]).
+pub fn input_bit(subject: u32) -> Option<u32> {
+    (event::INPUT_IMU..=event::INPUT_ACTUATOR)
+        .contains(&subject)
+        .then(|| subject - event::INPUT_IMU)
+}
+
+/// The names of the inputs a stale-input mask marks.
+pub fn stale_inputs(mask: u64) -> impl Iterator<Item = &'static str> {
+    (event::INPUT_IMU..=event::INPUT_ACTUATOR)
+        .filter(move |s| mask & (1 << (s - event::INPUT_IMU)) != 0)
+        .map(event::party)
 }
 
 /// The event subject of a quantity of the state.
@@ -225,6 +359,33 @@ mod tests {
         assert_eq!(reported(&mut log), [("input_stale", 5.023, 9)]);
         drop((log, attitude, plant, position, ipc));
         uav_runtime::ipc::teardown(&run);
+    }
+
+    #[test]
+    fn every_failsafe_stage_has_a_code_of_its_own_and_stale_inputs_a_bit_each() {
+        for kind in [
+            event::FAILSAFE_LEFT,
+            event::FAILSAFE_ENTERED,
+            event::DESCENT,
+            event::MOTORS_OFF,
+            event::FALLBACK_APPLIED,
+            event::ACTUATORS_CUT,
+        ] {
+            let s = FailsafeState::of_event(kind).unwrap();
+            assert_eq!(FailsafeState::from_code(s as u32), Some(s));
+        }
+        assert_eq!(FailsafeState::of_event(event::INPUT_STALE), None);
+        let bits = [event::INPUT_SETPOINT, event::INPUT_IMU].map(|s| 1 << input_bit(s).unwrap());
+        assert_eq!(
+            stale_inputs(bits[0] | bits[1]).collect::<Vec<_>>(),
+            ["imu", "setpoint"]
+        );
+        assert_eq!(input_bit(event::SOURCE_PLANT), None);
+        for kind in [event::FLIGHT_ENDED, event::DIVERGED, event::CRASHED] {
+            let f = FlightState::of_event(kind);
+            assert_ne!(f, FlightState::Flying);
+            assert_eq!(FlightState::from_code(f as u32), f);
+        }
     }
 
     #[test]

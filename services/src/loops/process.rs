@@ -13,6 +13,7 @@ use uav_report::run_files;
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat::{self, Heartbeat};
 use uav_runtime::ipc::Ipc;
+use uav_runtime::live_stats::{self, Identity, LiveStats};
 use uav_runtime::rt::{RtRequest, apply_and_log};
 use uav_runtime::run_root::{LockError, RunLock};
 use uav_runtime::shutdown::{PARENT_PID_ENV, ParentWatch, die_with_parent, install_stop_handler};
@@ -138,6 +139,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     let hb = Heartbeat::open_or_create(&args.run_id, name)
         .map_err(|e| CommandError::Failed(format!("{name}: {e}")))?;
     heartbeat::install(hb);
+    show_live(name, args, &config);
     let t0_ns = args.t0_ns.unwrap_or_else(|| now_ns() + 500_000_000);
     Ok(Started {
         name,
@@ -148,6 +150,29 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         instance: args.instance,
         run_lock,
     })
+}
+
+/// Installs this process's live figures for `uav-stack top` ([`live_stats`]: who it is now;
+/// the writer thread of its timing files brings the figures up to date, its events the
+/// state). Diagnostics, best effort: a segment that cannot be made costs one log line.
+fn show_live(name: &str, args: &ProcessArgs, config: &Config) {
+    match LiveStats::open_or_create(&args.run_id, name) {
+        Ok(live) => live_stats::install(
+            live,
+            &Identity {
+                pid: u64::from(std::process::id()),
+                instance: u64::from(args.instance),
+                rate_hz: u64::from(config.rate_hz(name)),
+                lockstep: u64::from(args.mode == Mode::Lockstep),
+                started_ns: now_ns(),
+                interval_ns: config.realtime.stats_interval_ms * 1_000_000,
+            },
+        ),
+        Err(e) => eprintln!(
+            "{name}: no live figures for uav-stack top ({}: {e}); the loop goes on",
+            live_stats::shm_name(&args.run_id, name)
+        ),
+    }
 }
 
 /// How long a lockstep or event wait blocks before it looks at the stop flag again and beats

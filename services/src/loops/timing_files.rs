@@ -10,6 +10,10 @@
 //! one ([`LoopTimer::take_interval`]) when the writer has given one back, and otherwise tries
 //! again on its next cycle (the interval just gets longer). The writer runs under the ordinary
 //! scheduler at nice 10, so that compressing and writing never delays the loop on its core.
+//!
+//! The writer also publishes each interval's figures for `uav-stack top`
+//! ([`uav_runtime::live_stats`]): percentiles of the histograms it was handed anyway, so the
+//! loop does nothing more for them.
 
 use std::io;
 use std::path::{Path, PathBuf};
@@ -21,6 +25,7 @@ use uav_report::latency::{IntervalLogFile, metric_stem, write_report_files};
 use uav_report::run_files::{CycleCounts, ProcessStats};
 use uav_runtime::clock::now_ns;
 use uav_runtime::latency::{Interval, LoopTimer};
+use uav_runtime::live_stats::{self, Figures, InputAge};
 
 /// Inputs whose rejections a process counts, at most.
 pub const MAX_INPUTS: usize = 2;
@@ -196,6 +201,8 @@ impl Writer {
             Duration::from_nanos(start - t0),
             Duration::from_nanos(iv.end_ns.saturating_sub(start)),
         );
+        // First, so that `uav-stack top` sees the interval before the files are written.
+        self.show_live(snap);
         for (log, h) in self.logs.iter_mut().zip(&iv.hists) {
             log.append(h, from, length)?;
         }
@@ -208,6 +215,52 @@ impl Writer {
         }
         self.stats.recorded_until_ns = iv.end_ns;
         self.write_stats()
+    }
+
+    /// Publishes the interval's figures for `uav-stack top` ([`live_stats`]); call it before
+    /// the interval is absorbed and its counts taken (the interval's misses and cycles are the
+    /// difference from the totals before it).
+    fn show_live(&self, snap: &Snapshot) {
+        let iv = &snap.interval;
+        let mut f = Figures {
+            start_ns: iv.start_ns,
+            end_ns: iv.end_ns,
+            cycles: snap.counts.cycles,
+            interval_cycles: snap.counts.cycles.saturating_sub(self.stats.counts.cycles),
+            published: snap.counts.published,
+            skipped: snap.counts.skipped_releases,
+            misses: iv.counts.misses,
+            interval_misses: iv.counts.misses.saturating_sub(self.sum.misses()),
+            ..Figures::default()
+        };
+        for (m, h) in self.sum.metrics().iter().zip(&iv.hists) {
+            let (n, p50, p99, max) = (
+                h.len(),
+                h.value_at_quantile(0.5),
+                h.value_at_quantile(0.99),
+                h.max(),
+            );
+            if m.name == "wakeup_lateness" {
+                (
+                    f.wakeup_samples,
+                    f.wakeup_p50_ns,
+                    f.wakeup_p99_ns,
+                    f.wakeup_max_ns,
+                ) = (n, p50, p99, max);
+            } else if let Some(input) = m.name.strip_prefix("input_age_")
+                && (f.inputs as usize) < live_stats::MAX_INPUTS
+            {
+                f.input[f.inputs as usize] = InputAge {
+                    samples: n,
+                    p50_ns: p50,
+                    p99_ns: p99,
+                    max_ns: max,
+                    ..InputAge::named(input)
+                };
+                f.inputs += 1;
+            }
+        }
+        live_stats::publish(&f);
     }
 
     fn write_stats(&mut self) -> io::Result<()> {
