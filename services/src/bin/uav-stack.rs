@@ -100,6 +100,9 @@ enum Command {
         #[arg(long, value_name = "ID")]
         run_id: Option<String>,
     },
+    /// A live view of your running stacks: per process rate, wake-up p50/p99, deadline
+    /// misses, input ages, failsafe state, restarts and heartbeat, refreshed until they end.
+    Top(uav_services::tools::top::TopArgs),
     /// Print the effective configuration as TOML.
     Config {
         /// TOML configuration to read; without it, the defaults.
@@ -162,6 +165,7 @@ fn run(cli: Cli) -> Result<String, CommandError> {
             })
         }
         Command::Clean { run_id } => uav_services::stack::supervisor::clean(run_id.as_deref()),
+        Command::Top(args) => uav_services::tools::top::run(&args),
         Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
     }
 }
