@@ -56,11 +56,11 @@ const OLD_INTERVALS: u64 = 3;
 /// What one look at a process's live figures found.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Seen {
-    /// No segment (the process has not started; or a by-hand process of another build).
+    /// No segment, or nothing written to it yet: the process has not started.
     NotStarted,
     /// A segment that could not be read, and why.
     Unreadable(String),
-    Record(LiveRecord),
+    Record(Box<LiveRecord>),
 }
 
 /// What one look at a process's heartbeat found, against the look before.
@@ -95,7 +95,7 @@ pub fn look(run_id: &str, process: &str) -> Seen {
         Err(SegmentOpenError::Missing | SegmentOpenError::TooShort { .. }) => Seen::NotStarted,
         Err(e) => Seen::Unreadable(e.to_string()),
         Ok(reader) => match reader.read() {
-            Ok(r) => Seen::Record(r),
+            Ok(r) => Seen::Record(Box::new(r)),
             Err(LiveReadError::NotWritten) => Seen::NotStarted,
             Err(e) => Seen::Unreadable(e.to_string()),
         },
@@ -401,7 +401,7 @@ mod tests {
 
     #[test]
     fn a_row_says_rate_wake_up_misses_ages_failsafe_restarts_and_heartbeat() {
-        let seen = Seen::Record(record(false));
+        let seen = Seen::Record(Box::new(record(false)));
         let line = row("plant", &seen, Pulse::Advancing, 2_500_000_000);
         for part in [
             "plant",
@@ -427,7 +427,12 @@ mod tests {
         assert!(line.contains("(figures 7.0 s old)"), "{line}");
         assert!(line.contains("NOT ADVANCING"), "{line}");
         // lockstep has no wall-clock rate: steps per second
-        let line = row("plant", &Seen::Record(record(true)), Pulse::Advancing, 0);
+        let line = row(
+            "plant",
+            &Seen::Record(Box::new(record(true))),
+            Pulse::Advancing,
+            0,
+        );
         assert!(line.contains("3990.0 steps/s"), "{line}");
     }
 
@@ -437,7 +442,7 @@ mod tests {
         assert!(line.contains("not started"), "{line}");
         let mut r = record(false);
         r.figures = Figures::default();
-        let line = row("attitude", &Seen::Record(r), Pulse::Advancing, 0);
+        let line = row("attitude", &Seen::Record(Box::new(r)), Pulse::Advancing, 0);
         assert!(line.contains("4000 / - Hz"), "{line}");
         assert!(line.contains("(no interval yet)"), "{line}");
     }
