@@ -352,29 +352,53 @@ impl RunLock {
 
 /// The runs of this user that are alive (their lock is held), each with the text its holder
 /// wrote with [`RunLock::describe`] (empty for processes started by hand, or a supervisor
-/// that has not written it yet). Only reads: takes no lock and removes nothing.
+/// that has not written it yet). Only reads: whether a lock is held comes from the kernel's
+/// table of locks (`/proc/locks`), so that looking never takes a lock a starting run could
+/// find held.
 pub fn live_runs() -> Vec<(String, String)> {
     let base = base_dir();
     if !base_is_ours(&base) {
         return Vec::new();
     }
+    let held = held_flocks();
     let mut out = Vec::new();
     for id in runs_of_user() {
-        let Ok(file) = File::open(lock_path(&base, &id)) else {
+        let path = lock_path(&base, &id);
+        let Ok(meta) = fs::metadata(&path) else {
             continue;
         };
-        // A test: an exclusive lock we can take is one nobody holds (released at once).
-        // SAFETY: flock on an open file descriptor.
-        let free = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
-        if free {
-            // SAFETY: as above; closing would release it too.
-            unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_UN) };
-            continue;
+        let dev = meta.dev();
+        // SAFETY: major/minor only decode the number.
+        let key = (
+            unsafe { libc::major(dev) },
+            unsafe { libc::minor(dev) },
+            meta.ino(),
+        );
+        if held.contains(&key) {
+            let text = fs::read_to_string(&path).unwrap_or_default();
+            out.push((id, text));
         }
-        let text = fs::read_to_string(lock_path(&base, &id)).unwrap_or_default();
-        out.push((id, text));
     }
     out
+}
+
+/// The files someone holds an flock on: (major, minor, inode) from `/proc/locks`, whose lines
+/// read `1: FLOCK  ADVISORY  WRITE 23509 fe:00:10011255 0 EOF` (waiters, `1: -> FLOCK ...`,
+/// hold nothing and are left out).
+fn held_flocks() -> std::collections::HashSet<(u32, u32, u64)> {
+    let text = fs::read_to_string("/proc/locks").unwrap_or_default();
+    text.lines()
+        .filter(|l| !l.contains("->"))
+        .filter(|l| l.split_whitespace().nth(1) == Some("FLOCK"))
+        .filter_map(|l| {
+            let id = l.split_whitespace().nth(5)?;
+            let mut parts = id.split(':');
+            let major = u32::from_str_radix(parts.next()?, 16).ok()?;
+            let minor = u32::from_str_radix(parts.next()?, 16).ok()?;
+            let inode = parts.next()?.parse().ok()?;
+            Some((major, minor, inode))
+        })
+        .collect()
 }
 
 impl Drop for RunLock {
