@@ -26,6 +26,8 @@ pub struct Events {
     /// [`Events::quiet_after_the_flight`]).
     flight_end: Option<Subscriber<EventTopic>>,
     flight_over: bool,
+    /// The plant's last `landed` not yet taken ([`Events::take_touchdown`]): tick and speed.
+    touchdown: Option<(u64, f64)>,
 }
 
 impl Events {
@@ -36,6 +38,7 @@ impl Events {
             failed: 0,
             flight_end: None,
             flight_over: false,
+            touchdown: None,
         })
     }
 
@@ -63,9 +66,21 @@ impl Events {
                     self.flight_over = true;
                     live_stats::set_flight(FlightState::of_event(e.kind) as u32);
                 }
+                if e.kind == event::LANDED && e.source == event::SOURCE_PLANT {
+                    self.touchdown = Some((e.header.tick, e.value));
+                }
             }
         }
         self.flight_over
+    }
+
+    /// The plant's touchdown (`landed`: its tick and descent speed) reported since the last
+    /// call, if any (the latest, should it have landed twice). Read from the same subscriber as
+    /// the end of the flight ([`Events::quiet_after_the_flight`]), so that a controller holds
+    /// one subscriber of the events topic, not two.
+    pub fn take_touchdown(&mut self) -> Option<(u64, f64)> {
+        self.flight_is_over();
+        self.touchdown.take()
     }
 
     /// Stamps the process's `--instance` in every event's header.

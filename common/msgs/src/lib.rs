@@ -417,8 +417,9 @@ pub const LOG_QOS: Qos = Qos {
 
 /// The event stream: deep for the recorder, room for every process, the
 /// supervisor and restarted processes beside not yet cleaned dead ones. Subscribers: the
-/// recorder, the attitude loop (it learns the touchdown from the plant's [`event::LANDED`])
-/// and a restarted one beside a dead one, and tests.
+/// recorder, one per controller (each learns the end of the flight from it, the attitude loop
+/// also the plant's touchdown, [`event::LANDED`]) and a restarted one beside a dead one, and
+/// tests.
 pub const EVENT_QOS: Qos = Qos {
     history_size: 0,
     subscriber_max_buffer_size: 1024,

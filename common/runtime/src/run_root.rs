@@ -368,12 +368,7 @@ pub fn live_runs() -> Vec<(String, String)> {
             continue;
         };
         let dev = meta.dev();
-        // SAFETY: major/minor only decode the number.
-        let key = (
-            unsafe { libc::major(dev) },
-            unsafe { libc::minor(dev) },
-            meta.ino(),
-        );
+        let key = (libc::major(dev), libc::minor(dev), meta.ino());
         if held.contains(&key) {
             let text = fs::read_to_string(&path).unwrap_or_default();
             out.push((id, text));

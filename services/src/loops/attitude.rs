@@ -14,9 +14,9 @@ use nalgebra::Vector3;
 use uav_config::Trigger;
 use uav_math::attitude::AttitudeController;
 use uav_math::position::AttitudeSetpoint as MathSetpoint;
-use uav_msgs::{Actuator, ActuatorTopic, EventTopic, Imu, ImuTopic, SetpointTopic, event};
+use uav_msgs::{Actuator, ActuatorTopic, Imu, ImuTopic, SetpointTopic, event};
 use uav_runtime::clock::now_ns;
-use uav_runtime::ipc::{IpcError, Listener, Publisher, Subscriber, Wakeup};
+use uav_runtime::ipc::{IpcError, Listener, Publisher, Wakeup};
 use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
@@ -77,8 +77,8 @@ struct AttitudeLoop {
     setpoint: Input<SetpointTopic>,
     out: Publisher<ActuatorTopic>,
     guard: SetpointGuard,
-    /// Real time: the events topic, for the plant's `landed` (the failsafe's touchdown).
-    events_in: Option<Subscriber<EventTopic>>,
+    /// Real time: the failsafe learns the plant's `landed` (its touchdown) from the events.
+    realtime: bool,
     /// Woken by the IMU's event: compute once per new sample.
     event_trigger: bool,
     last_imu_tick: Option<u64>,
@@ -131,17 +131,13 @@ impl AttitudeLoop {
         Ok(())
     }
 
-    /// Tells the failsafe about the plant's touchdowns reported since the last cycle.
-    fn read_touchdowns(&mut self) -> Result<(), IpcError> {
-        let Some(sub) = &mut self.events_in else {
-            return Ok(());
-        };
-        while let Some(e) = sub.next()? {
-            if e.kind == event::LANDED && e.source == event::SOURCE_PLANT {
-                self.guard.landed(e.header.tick, e.value);
-            }
+    /// Real time: tells the failsafe about the plant's touchdown reported since the last cycle.
+    fn read_touchdown(&mut self, events: &mut Events) {
+        if self.realtime
+            && let Some((tick, speed)) = events.take_touchdown()
+        {
+            self.guard.landed(tick, speed);
         }
-        Ok(())
     }
 }
 
@@ -169,7 +165,7 @@ impl Process for AttitudeLoop {
         if new_sample {
             self.apply_params(io, m.header.tick)?;
         }
-        self.read_touchdowns()?;
+        self.read_touchdown(io.events);
         let c = self.guard.choose(setpoint, m.header.tick);
         if let Some((kind, value)) = c.change {
             io.events
@@ -302,9 +298,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             cfg.attitude.land_after_ms,
             rates.ticks_to_s(1),
         ),
-        events_in: realtime
-            .then(|| s.ipc.subscriber::<EventTopic>())
-            .transpose()?,
+        realtime,
         event_trigger: realtime && cfg.attitude.trigger == Trigger::Event,
         last_imu_tick: None,
         lockstep,
