@@ -94,10 +94,12 @@ fn u64s(v: &Value) -> Vec<u64> {
 }
 
 /// The channels of the CSV topics: `(channel, csv file)`.
-const CSV_CHANNELS: [(&str, &str); 3] = [
+const CSV_CHANNELS: [(&str, &str); 5] = [
     ("/truth", "truth.csv"),
     ("/setpoint", "setpoint.csv"),
     ("/actuator", "actuator.csv"),
+    ("/imu", "imu.csv"),
+    ("/camera", "camera.csv"),
 ];
 
 #[test]
@@ -155,8 +157,8 @@ fn a_runs_mcap_has_one_message_per_csv_row_parsable_schemas_and_monotonic_times(
     assert_eq!(count(&read, "/pose"), truth_rows);
     let events = Csv::read(&run.out("events.csv")).rows.len() as u64;
     assert_eq!(count(&read, "/events"), events);
-    // The IMU and camera samples have no CSV: their sequences are whole but for what the
-    // recorder counted lost, on the plant's sensor ticks.
+    // The IMU and camera sequences are whole but for what the recorder counted lost, on the
+    // plant's sensor ticks.
     let summary = run.summary();
     let rec = &summary.recorder;
     let config = run.effective_config();

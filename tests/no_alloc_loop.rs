@@ -117,6 +117,8 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
                 setpoint_sample_ns: sp.header.sample_ns,
                 setpoint_tick: sp.header.tick,
                 setpoint_failsafe: 0,
+                setpoint_seq: sp.header.seq,
+                setpoint_instance: sp.header.instance,
             })
             .unwrap();
         sends.set(sends.get() + 1);

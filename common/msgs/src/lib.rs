@@ -89,8 +89,14 @@ pub struct Actuator {
     /// `tick` of the camera sample behind the setpoint used.
     pub setpoint_tick: u64,
     /// 1: computed from the attitude loop's failsafe setpoint (level hold), not from a
-    /// position-loop setpoint; `setpoint_sample_ns` and `setpoint_tick` are then 0.
+    /// position-loop setpoint; `setpoint_sample_ns`, `setpoint_tick`, `setpoint_seq` and
+    /// `setpoint_instance` are then 0.
     pub setpoint_failsafe: u64,
+    /// `seq` and `instance` of the setpoint used: which setpoint sample it was, for
+    /// `uav-stack replay` (a timer-released position loop, or a restarted one, can publish
+    /// several setpoints from one camera sample, so its tick alone does not say).
+    pub setpoint_seq: u64,
+    pub setpoint_instance: u64,
 }
 
 /// Full plant state for the flight log.
@@ -491,7 +497,7 @@ mod tests {
         assert_eq!(size_of::<Imu>(), 40 + 12 * 8);
         assert_eq!(size_of::<Camera>(), 40 + 3 * 8);
         assert_eq!(size_of::<AttitudeSetpoint>(), 40 + 16 * 8);
-        assert_eq!(size_of::<Actuator>(), 40 + 7 * 8);
+        assert_eq!(size_of::<Actuator>(), 40 + 9 * 8);
         assert_eq!(size_of::<Truth>(), 40 + 23 * 8);
         assert_eq!(size_of::<Event>(), 40 + 4 * 4 + 8);
         assert_eq!(align_of::<Truth>(), 8);

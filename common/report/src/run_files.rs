@@ -361,7 +361,8 @@ pub struct Releases {
 /// The recorder's row and loss counts: per topic in total, and per publisher instance.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RecorderCounts {
-    /// Rows written to `truth.csv`, `setpoint.csv`, `actuator.csv`.
+    /// Rows written to `truth.csv`, `setpoint.csv`, `actuator.csv` (`imu.csv` and `camera.csv`
+    /// below).
     pub truth_rows: u64,
     pub setpoint_rows: u64,
     pub actuator_rows: u64,
@@ -374,7 +375,7 @@ pub struct RecorderCounts {
     /// such as the test injector's): counted here, never logged as the controller's.
     pub setpoint_malformed: u64,
     pub actuator_malformed: u64,
-    /// Per topic (`truth`, `setpoint`, `actuator`), one entry per publisher the recorder saw
+    /// Per topic (`truth`, `setpoint`, `actuator`, `imu`, `camera`), one entry per publisher the recorder saw
     /// on it, in the order of its first sample: each start of the producer (a restarted
     /// process is a new publisher with the next instance), and any foreign publisher.
     pub instances: BTreeMap<String, Vec<InstanceCounts>>,
@@ -382,12 +383,22 @@ pub struct RecorderCounts {
     /// `/actuator`, `/truth`, `/events`, `/tf`, `/pose`); empty with `[recorder] mcap = false`.
     #[serde(default)]
     pub mcap_messages: BTreeMap<String, u64>,
-    /// IMU and camera samples missing from their sequences (received for the MCAP log only,
-    /// counted as the other topics' `lost`); 0 with `[recorder] mcap = false`.
+    /// Rows written to `imu.csv` and `camera.csv`.
+    #[serde(default)]
+    pub imu_rows: u64,
+    #[serde(default)]
+    pub camera_rows: u64,
+    /// IMU and camera samples missing from their sequences (as the other topics' `lost`).
     #[serde(default)]
     pub imu_lost: u64,
     #[serde(default)]
     pub camera_lost: u64,
+    /// IMU and camera samples received but not written (rejected by their consumer's
+    /// validator: a second publisher's malformed samples).
+    #[serde(default)]
+    pub imu_malformed: u64,
+    #[serde(default)]
+    pub camera_malformed: u64,
     /// Samples left out of `flight.mcap` because its writer thread fell far behind the
     /// recorder (0 unless the host starved it for seconds).
     #[serde(default)]
@@ -770,23 +781,41 @@ r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz";
 pub const TRUTH_COLUMNS: &str = "t,x,y,z,vx,vy,vz,\
 r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz,tick,seq,sample_ns";
 
-/// Columns of `setpoint.csv`: `t` of the camera sample behind it.
+/// Columns of `setpoint.csv`: `t` of the camera sample behind it. `instance` is the position
+/// loop's start that sent it (its `seq` counts from 0 in each): `uav-stack replay` follows
+/// each instance's virtual states on their own.
 pub const SETPOINT_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,\
-rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz";
+rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz,instance";
 
-/// Columns of `actuator.csv`: `t` of the IMU sample behind it.
-/// `setpoint_failsafe` is 1 for a command computed from the attitude loop's failsafe setpoint
-/// (`setpoint_tick` is then 0).
-pub const ACTUATOR_COLUMNS: &str =
-    "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,setpoint_tick,setpoint_failsafe";
+/// Columns of `actuator.csv`: `t` of the IMU sample behind it (`tick`, `sample_ns` name that
+/// sample). `setpoint_failsafe` is 1 for a command computed from the attitude loop's failsafe
+/// setpoint (`setpoint_*` are then 0). `instance` is the attitude loop's start that sent it;
+/// `setpoint_seq` and `setpoint_instance` name the setpoint sample it used, so that `uav-stack
+/// replay` finds it in `setpoint.csv` (its tick alone does not: a timer-released or restarted
+/// position loop can send several from one camera sample).
+pub const ACTUATOR_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,\
+setpoint_tick,setpoint_failsafe,instance,setpoint_seq,setpoint_instance,setpoint_sample_ns";
+
+/// Columns of `imu.csv`: every IMU sample the plant published (`omega_*` the physical body
+/// rate, rad/s), at full precision, so that `uav-stack replay` recomputes each command from
+/// the sample it used (`actuator.csv`'s `tick` and `sample_ns`).
+pub const IMU_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,instance,\
+r11,r12,r13,r21,r22,r23,r31,r32,r33,omega_x,omega_y,omega_z";
+
+/// Columns of `camera.csv`: every camera sample the plant published (inertial position, m), at
+/// full precision, so that `uav-stack replay` recomputes each setpoint from the sample it
+/// used (`setpoint.csv`'s `tick` and `sample_ns`).
+pub const CAMERA_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,instance,x,y,z";
 
 /// Columns of `deviation.csv` (a real-time run): each truth row's distance from the nominal
 /// flight at the same tick (`deviation_m`) and the angle between the two thrust axes
 /// (`tilt_deviation_deg`), in simulated time.
 pub const DEVIATION_COLUMNS: &str = "t,tick,deviation_m,tilt_deviation_deg";
 
-/// Columns of `events.csv`: `t` in seconds since the stack's time origin.
-pub const EVENT_COLUMNS: &str = "t,wall_ns,tick,source,kind,subject,value";
+/// Columns of `events.csv`: `t` in seconds since the stack's time origin; `instance` that of
+/// the reporting process's start (the supervisor's are 0), so that `uav-stack replay` gives
+/// each start of a loop its own failsafe stages and parameter changes.
+pub const EVENT_COLUMNS: &str = "t,wall_ns,tick,source,kind,subject,value,instance";
 
 /// A CSV run file as its header and rows of cells, kept as written (so that
 /// comparisons are bit-exact); typed views by column name.
@@ -961,6 +990,7 @@ pub struct SetpointRow {
     pub thrust_n: f64,
     pub q_m: [f64; 3],
     pub w_m: [f64; 3],
+    pub instance: u64,
 }
 
 /// A row of `actuator.csv` ([`ACTUATOR_COLUMNS`]).
@@ -976,6 +1006,36 @@ pub struct ActuatorRow {
     pub setpoint_tick: u64,
     /// Computed from the attitude loop's failsafe setpoint, not a position-loop one.
     pub setpoint_failsafe: bool,
+    pub instance: u64,
+    pub setpoint_seq: u64,
+    pub setpoint_instance: u64,
+    pub setpoint_sample_ns: u64,
+}
+
+/// A row of `imu.csv` ([`IMU_COLUMNS`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuRow {
+    pub t_s: f64,
+    pub tick: u64,
+    pub seq: u64,
+    pub sample_ns: u64,
+    pub publish_ns: u64,
+    pub instance: u64,
+    /// `R` row-major (`r11 .. r33`).
+    pub r: [f64; 9],
+    pub omega_rad_s: [f64; 3],
+}
+
+/// A row of `camera.csv` ([`CAMERA_COLUMNS`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraRow {
+    pub t_s: f64,
+    pub tick: u64,
+    pub seq: u64,
+    pub sample_ns: u64,
+    pub publish_ns: u64,
+    pub instance: u64,
+    pub pos_m: [f64; 3],
 }
 
 /// A row of `events.csv` ([`EVENT_COLUMNS`]).
@@ -988,6 +1048,7 @@ pub struct EventRow {
     pub kind: String,
     pub subject: String,
     pub value: f64,
+    pub instance: u64,
 }
 
 const R_COLUMNS: [&str; 9] = [
@@ -1031,6 +1092,7 @@ impl SetpointRow {
                 thrust_n: r.get("T")?,
                 q_m: r.f64s(["qx", "qy", "qz"])?,
                 w_m: r.f64s(["wx", "wy", "wz"])?,
+                instance: r.get("instance")?,
             })
         })
     }
@@ -1049,6 +1111,43 @@ impl ActuatorRow {
                 torque_nm: r.f64s(["taux", "tauy", "tauz"])?,
                 setpoint_tick: r.get("setpoint_tick")?,
                 setpoint_failsafe: r.get::<u64>("setpoint_failsafe")? == 1,
+                instance: r.get("instance")?,
+                setpoint_seq: r.get("setpoint_seq")?,
+                setpoint_instance: r.get("setpoint_instance")?,
+                setpoint_sample_ns: r.get("setpoint_sample_ns")?,
+            })
+        })
+    }
+}
+
+impl ImuRow {
+    pub fn read_all(path: &Path) -> Result<Vec<ImuRow>, RunFileError> {
+        Csv::read(path)?.typed(|r| {
+            Ok(ImuRow {
+                t_s: r.get("t")?,
+                tick: r.get("tick")?,
+                seq: r.get("seq")?,
+                sample_ns: r.get("sample_ns")?,
+                publish_ns: r.get("publish_ns")?,
+                instance: r.get("instance")?,
+                r: r.f64s(R_COLUMNS)?,
+                omega_rad_s: r.f64s(["omega_x", "omega_y", "omega_z"])?,
+            })
+        })
+    }
+}
+
+impl CameraRow {
+    pub fn read_all(path: &Path) -> Result<Vec<CameraRow>, RunFileError> {
+        Csv::read(path)?.typed(|r| {
+            Ok(CameraRow {
+                t_s: r.get("t")?,
+                tick: r.get("tick")?,
+                seq: r.get("seq")?,
+                sample_ns: r.get("sample_ns")?,
+                publish_ns: r.get("publish_ns")?,
+                instance: r.get("instance")?,
+                pos_m: r.f64s(["x", "y", "z"])?,
             })
         })
     }
@@ -1087,6 +1186,7 @@ impl EventRow {
                 kind: r.get("kind")?,
                 subject: r.get("subject")?,
                 value: r.get("value")?,
+                instance: r.get("instance")?,
             })
         })
     }

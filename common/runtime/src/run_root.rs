@@ -339,7 +339,9 @@ impl RunLock {
     pub fn describe(&self, text: &str) -> io::Result<()> {
         use std::io::Write;
         if !self.exclusive {
-            return Err(io::Error::other("only the supervisor's lock describes its run"));
+            return Err(io::Error::other(
+                "only the supervisor's lock describes its run",
+            ));
         }
         let mut f = &self._held;
         f.set_len(0)?;
@@ -520,7 +522,10 @@ mod tests {
         // held by hand, with no description: listed, empty
         let found = live_runs();
         assert_eq!(
-            found.iter().find(|(id, _)| *id == live).map(|(_, t)| t.as_str()),
+            found
+                .iter()
+                .find(|(id, _)| *id == live)
+                .map(|(_, t)| t.as_str()),
             Some("")
         );
         drop(shared);

@@ -58,6 +58,8 @@ fn publish(
         setpoint_sample_ns: from.sample_ns,
         setpoint_tick: from.tick,
         setpoint_failsafe: u64::from(behind.is_none()),
+        setpoint_seq: from.seq,
+        setpoint_instance: from.instance,
     })
 }
 

@@ -21,8 +21,8 @@ use uav_msgs::{AttitudeSetpoint, event};
 use crate::loops::freshness::Freshness;
 use crate::loops::messages;
 
-/// Yaw of a desired attitude: heading of its first axis.
-fn yaw_of(rd: &[f64; 9]) -> f64 {
+/// Yaw of a desired attitude (row-major): heading of its first axis.
+pub fn yaw_of(rd: &[f64; 9]) -> f64 {
     rd[3].atan2(rd[0])
 }
 
@@ -139,11 +139,26 @@ impl SetpointGuard {
         self.touchdown = Some((tick, speed_m_s));
     }
 
-    fn level(&self, thrust_n: f64) -> MathSetpoint {
-        MathSetpoint {
-            rd: exp(&Vector3::new(0.0, 0.0, self.yaw_rad)),
+    /// What stage `stage` flies at simulated time `t_s`, holding `yaw_rad`: level, the stage's
+    /// thrust, and whether the motors are off (thrust 0, zero torque). The one place that says
+    /// it, for [`SetpointGuard::choose`] and for `uav-stack replay`, which takes the stages
+    /// from the log.
+    pub fn stage_setpoint(
+        yaw_rad: f64,
+        descent: &DescentLaw,
+        stage: Stage,
+        t_s: f64,
+    ) -> (MathSetpoint, bool) {
+        let (thrust_n, motors_off) = match stage {
+            Stage::Descent { since_s } => (descent.thrust_n(t_s - since_s), false),
+            Stage::MotorsOff => (0.0, true),
+            Stage::Tracking | Stage::LevelHold { .. } => (descent.hover_n, false),
+        };
+        let level = MathSetpoint {
+            rd: exp(&Vector3::new(0.0, 0.0, yaw_rad)),
             thrust_n,
-        }
+        };
+        (level, motors_off)
     }
 
     /// The stage after this cycle's stale setpoint at simulated time `t_s`, and its event.
@@ -196,13 +211,10 @@ impl SetpointGuard {
             // the level hold, no stage.
             Freshness::Missing => (uav_msgs::Header::default(), None),
         };
-        let (thrust_n, motors_off) = match self.stage {
-            Stage::Descent { since_s } => (self.descent.thrust_n(t_s - since_s), false),
-            Stage::MotorsOff => (0.0, true),
-            Stage::Tracking | Stage::LevelHold { .. } => (self.descent.hover_n, false),
-        };
+        let (setpoint, motors_off) =
+            Self::stage_setpoint(self.yaw_rad, &self.descent, self.stage, t_s);
         Choice {
-            setpoint: self.level(thrust_n),
+            setpoint,
             behind,
             motors_off,
             change,

@@ -9,14 +9,15 @@ use std::fmt::Write as _;
 
 use nalgebra::{Matrix3, Vector3};
 use uav_math::sim::Rates;
-use uav_msgs::{Actuator, AttitudeSetpoint, Event, Truth, event};
+use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Event, Imu, Truth, event};
 
 use crate::stack::float_text;
 /// The columns of each file, with their readers' types, in `uav_report::run_files`: the
 /// combined log (`sim` CSV, [`COLUMNS`]), `truth.csv`, `setpoint.csv`, `actuator.csv`,
-/// `events.csv`.
+/// `imu.csv`, `camera.csv`, `events.csv`.
 pub use uav_report::run_files::{
-    ACTUATOR_COLUMNS, EVENT_COLUMNS, SETPOINT_COLUMNS, SIM_COLUMNS as COLUMNS, TRUTH_COLUMNS,
+    ACTUATOR_COLUMNS, CAMERA_COLUMNS, EVENT_COLUMNS, IMU_COLUMNS, SETPOINT_COLUMNS,
+    SIM_COLUMNS as COLUMNS, TRUTH_COLUMNS,
 };
 
 /// One row's values.
@@ -101,6 +102,7 @@ pub fn format_setpoint(out: &mut String, m: &AttitudeSetpoint, rates: &Rates) {
     push(out, m.thrust_n);
     push_all(out, &m.q_m);
     push_all(out, &m.w_m);
+    push_int(out, m.header.instance);
 }
 
 /// An `actuator.csv` row.
@@ -112,6 +114,33 @@ pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
     push_all(out, &m.torque_nm);
     push_int(out, m.setpoint_tick);
     push_int(out, m.setpoint_failsafe);
+    for v in [
+        m.header.instance,
+        m.setpoint_seq,
+        m.setpoint_instance,
+        m.setpoint_sample_ns,
+    ] {
+        push_int(out, v);
+    }
+}
+
+/// An `imu.csv` row.
+pub fn format_imu(out: &mut String, m: &Imu, rates: &Rates) {
+    out.clear();
+    push(out, rates.tick_time_s(m.header.tick));
+    push_header(out, &m.header);
+    push_int(out, m.header.instance);
+    push_all(out, &m.r);
+    push_all(out, &m.omega_rad_s);
+}
+
+/// A `camera.csv` row.
+pub fn format_camera(out: &mut String, m: &Camera, rates: &Rates) {
+    out.clear();
+    push(out, rates.tick_time_s(m.header.tick));
+    push_header(out, &m.header);
+    push_int(out, m.header.instance);
+    push_all(out, &m.pos_m);
 }
 
 /// An `events.csv` row, for a person as much as for a reader: `t` in seconds since the time
@@ -139,6 +168,7 @@ pub fn format_event(out: &mut String, m: &Event, t0_ns: u64) {
     );
     out.push(',');
     push_value(out, m.value);
+    push_int(out, m.header.instance);
 }
 
 /// An event's value in plain decimals, shortest round-trip (a pid or a count reads `29422`,
@@ -156,7 +186,7 @@ fn push_value(out: &mut String, v: f64) {
 mod tests {
     use super::*;
     use uav_msgs::Header;
-    use uav_report::run_files::{ActuatorRow, EventRow, TruthRow};
+    use uav_report::run_files::{ActuatorRow, CameraRow, EventRow, ImuRow, SetpointRow, TruthRow};
 
     fn rates() -> Rates {
         Rates {
@@ -212,6 +242,8 @@ mod tests {
             setpoint_sample_ns: 0,
             setpoint_tick: 3920,
             setpoint_failsafe: 1,
+            setpoint_seq: 195,
+            setpoint_instance: 1,
         };
         format_actuator(&mut row, &act, &rates());
         let a = ActuatorRow::read_all(&file("actuator.csv", ACTUATOR_COLUMNS, &row)).unwrap()[0];
@@ -228,6 +260,47 @@ mod tests {
             ),
             (10.1, act.torque_nm, 3920, true)
         );
+        assert_eq!(
+            (
+                a.instance,
+                a.setpoint_seq,
+                a.setpoint_instance,
+                a.setpoint_sample_ns
+            ),
+            (2, 195, 1, 0)
+        );
+        let sp = AttitudeSetpoint {
+            header,
+            rd: [1.0, 0.0, 0.0, 0.0, 0.6, -0.8, 0.0, 0.8, 0.6],
+            thrust_n: 1.0 / 3.0,
+            q_m: [1e-300, -0.1, 2.0],
+            w_m: [f64::MIN_POSITIVE, 0.7, -0.0],
+        };
+        format_setpoint(&mut row, &sp, &rates());
+        let s = SetpointRow::read_all(&file("setpoint.csv", SETPOINT_COLUMNS, &row)).unwrap()[0];
+        assert_eq!((s.tick, s.seq, s.instance), (4001, 7, 2));
+        assert_eq!((s.rd, s.thrust_n, s.q_m), (sp.rd, sp.thrust_n, sp.q_m));
+        assert_eq!(s.w_m.map(f64::to_bits), sp.w_m.map(f64::to_bits));
+        let imu = Imu {
+            header,
+            r: truth.r,
+            omega_rad_s: [0.1 + 0.2, -1e-17, 5.0 / 7.0],
+        };
+        format_imu(&mut row, &imu, &rates());
+        let i = ImuRow::read_all(&file("imu.csv", IMU_COLUMNS, &row)).unwrap()[0];
+        assert_eq!(
+            (i.tick, i.seq, i.sample_ns, i.instance),
+            (4001, 7, 1_234_000_000, 2)
+        );
+        assert_eq!((i.r, i.omega_rad_s), (imu.r, imu.omega_rad_s));
+        let cam = Camera {
+            header,
+            pos_m: [0.1 + 0.2, -1.0 / 3.0, 1e-300],
+        };
+        format_camera(&mut row, &cam, &rates());
+        let c = CameraRow::read_all(&file("camera.csv", CAMERA_COLUMNS, &row)).unwrap()[0];
+        assert_eq!((c.tick, c.publish_ns, c.instance), (4001, 1_234_567_891, 2));
+        assert_eq!(c.pos_m, cam.pos_m);
     }
 
     #[test]
@@ -252,31 +325,31 @@ mod tests {
                 16_004_065_281,
                 event::KILL_SENT,
                 29422.0,
-                "6.004065281,16004065281,24016,supervisor,kill_sent,plant,29422",
+                "6.004065281,16004065281,24016,supervisor,kill_sent,plant,29422,0",
             ),
             (
                 16_009_000_001,
                 event::PROCESS_EXITED,
                 -9.0,
-                "6.009000001,16009000001,24016,supervisor,process_exited,plant,-9",
+                "6.009000001,16009000001,24016,supervisor,process_exited,plant,-9,0",
             ),
             (
                 9_700_000_000,
                 event::INPUT_STALE,
                 5.023,
-                "-0.300000000,9700000000,24016,supervisor,input_stale,plant,5.023",
+                "-0.300000000,9700000000,24016,supervisor,input_stale,plant,5.023,0",
             ),
             (
                 10_000_000_000,
                 event::DIVERGED,
                 1e308,
-                "0.000000000,10000000000,24016,supervisor,diverged,plant,1e308",
+                "0.000000000,10000000000,24016,supervisor,diverged,plant,1e308,0",
             ),
             (
                 10_000_000_000,
                 event::DIVERGED,
                 f64::NAN,
-                "0.000000000,10000000000,24016,supervisor,diverged,plant,NaN",
+                "0.000000000,10000000000,24016,supervisor,diverged,plant,NaN,0",
             ),
         ] {
             format_event(&mut row, &event(sample_ns, kind, value), t0_ns);

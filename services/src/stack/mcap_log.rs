@@ -167,6 +167,9 @@ struct ActuatorMsg<'a> {
     setpoint_tick: u64,
     setpoint_sample_ns: u64,
     setpoint_failsafe: bool,
+    /// Which setpoint sample it used (as `actuator.csv`'s `setpoint_seq`, `setpoint_instance`).
+    setpoint_seq: u64,
+    setpoint_instance: u64,
 }
 
 #[derive(Serialize)]
@@ -192,6 +195,8 @@ struct EventMsg {
     kind: &'static str,
     subject: &'static str,
     value: f64,
+    /// The reporting process's start (`events.csv`'s `instance`).
+    instance: u64,
 }
 
 #[derive(Serialize)]
@@ -379,6 +384,8 @@ fn schemas() -> Vec<(&'static str, &'static str, Value)> {
                     ("setpoint_tick", integer()),
                     ("setpoint_sample_ns", integer()),
                     ("setpoint_failsafe", json!({"type": "boolean"})),
+                    ("setpoint_seq", integer()),
+                    ("setpoint_instance", integer()),
                 ]),
             ),
         ),
@@ -416,6 +423,7 @@ fn schemas() -> Vec<(&'static str, &'static str, Value)> {
                     ("kind", json!({"type": "string"})),
                     ("subject", json!({"type": "string"})),
                     ("value", number()),
+                    ("instance", integer()),
                 ],
             ),
         ),
@@ -596,6 +604,8 @@ impl McapLog {
             setpoint_tick: m.setpoint_tick,
             setpoint_sample_ns: m.setpoint_sample_ns,
             setpoint_failsafe: m.setpoint_failsafe != 0,
+            setpoint_seq: m.setpoint_seq,
+            setpoint_instance: m.setpoint_instance,
         };
         self.put(Ch::Actuator, m.header.sample_ns, m.header.publish_ns, &msg);
     }
@@ -650,6 +660,7 @@ impl McapLog {
             kind: event::name(m.kind),
             subject: event::party(m.subject),
             value: m.value,
+            instance: h.instance,
         };
         self.put(Ch::Events, h.sample_ns, h.publish_ns, &msg);
     }

@@ -5,9 +5,10 @@
 //! instance ([`SequenceGaps`]), never hidden. A setpoint or actuator command
 //! that its consumer's validator rejects (a second publisher's malformed
 //! sample) is counted as malformed and not written: the CSVs hold what the
-//! controllers sent. With `[recorder] mcap` (the default) it also writes
-//! `flight.mcap` ([`McapLog`]): the same samples, and the IMU and camera samples, which have
-//! no CSV.
+//! controllers sent. The IMU and camera samples go to `imu.csv` and `camera.csv` the same way
+//! (`uav-stack replay` recomputes every command from the samples the loops used). With
+//! `[recorder] mcap` (the default) it also writes `flight.mcap` ([`McapLog`]): the same
+//! samples.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -21,8 +22,8 @@ use nalgebra::Vector3;
 use uav_math::sim::Rates;
 use uav_math::world::Scenario;
 use uav_msgs::{
-    Actuator, ActuatorTopic, AttitudeSetpoint, CameraTopic, Event, EventTopic, ImuTopic, Message,
-    SetpointTopic, Topic, Truth, TruthTopic,
+    Actuator, ActuatorTopic, AttitudeSetpoint, Camera, CameraTopic, Event, EventTopic, Imu,
+    ImuTopic, Message, SetpointTopic, Topic, Truth, TruthTopic,
 };
 use uav_report::run_files::RecorderCounts;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
@@ -138,37 +139,6 @@ impl<T: Topic> Table<T> {
     }
 }
 
-/// A topic that has no CSV (the IMU and the camera samples, for the MCAP log only): its
-/// subscriber and its sequence bookkeeping.
-struct Feed<T: Topic> {
-    sub: Subscriber<T>,
-    gaps: SequenceGaps,
-}
-
-impl<T: Topic> Feed<T> {
-    fn open(ipc: &Ipc) -> Result<Self, RecorderError> {
-        Ok(Self {
-            sub: ipc.recorder::<T>()?,
-            gaps: SequenceGaps::default(),
-        })
-    }
-
-    /// Hands every queued sample to `f`; returns the samples lost from the sequences.
-    fn drain(&mut self, mut f: impl FnMut(&T::Msg)) -> Result<u64, RecorderError> {
-        let mut lost = 0;
-        while let Some((m, publisher)) = self.sub.next_with_origin()? {
-            let h = m.header();
-            let origin = Origin {
-                publisher,
-                instance: h.instance,
-            };
-            lost += self.gaps.record(origin, h.seq, true);
-            f(&m);
-        }
-        Ok(lost)
-    }
-}
-
 /// What the recorder writes besides the CSVs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RecorderOptions {
@@ -259,28 +229,27 @@ fn record(
         let actuator =
             Table::<ActuatorTopic>::open(&ipc, dir, "actuator.csv", flight_log::ACTUATOR_COLUMNS)?;
         let events = Table::<EventTopic>::open(&ipc, dir, "events.csv", flight_log::EVENT_COLUMNS)?;
+        let imu = Table::<ImuTopic>::open(&ipc, dir, "imu.csv", flight_log::IMU_COLUMNS)?;
+        let camera =
+            Table::<CameraTopic>::open(&ipc, dir, "camera.csv", flight_log::CAMERA_COLUMNS)?;
         let mcap = if options.mcap {
-            let log = McapThread::start(dir, run_id, rates, t0_ns)?;
-            Some((
-                log,
-                Feed::<ImuTopic>::open(&ipc)?,
-                Feed::<CameraTopic>::open(&ipc)?,
-            ))
+            Some(McapThread::start(dir, run_id, rates, t0_ns)?)
         } else {
             None
         };
-        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events, mcap))
+        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events, (imu, camera), mcap))
     })();
-    let (_ipc, mut truth, mut setpoint, mut actuator, mut events, mut mcap) = match opened {
-        Ok(t) => {
-            let _ = ready.send(Ok(()));
-            t
-        }
-        Err(e) => {
-            let _ = ready.send(Err(e.clone()));
-            return Err(e);
-        }
-    };
+    let (_ipc, mut truth, mut setpoint, mut actuator, mut events, (mut imu, mut camera), mut mcap) =
+        match opened {
+            Ok(t) => {
+                let _ = ready.send(Ok(()));
+                t
+            }
+            Err(e) => {
+                let _ = ready.send(Err(e.clone()));
+                return Err(e);
+            }
+        };
     let mut line = String::with_capacity(1024);
     // The samples of one drain for the MCAP log, handed to its writer thread.
     let mut batch: Vec<Sample> = Vec::new();
@@ -348,9 +317,33 @@ fn record(
                 }
             },
         )?;
-        if let Some((log, imu, camera)) = &mut mcap {
-            s.counts.imu_lost += imu.drain(|m| batch.push(Sample::Imu(*m)))?;
-            s.counts.camera_lost += camera.drain(|m| batch.push(Sample::Camera(*m)))?;
+        let d = imu.drain(
+            &mut line,
+            |m| rules.imu(m),
+            |m: &Imu, line| {
+                flight_log::format_imu(line, m, &rates);
+                if mcap.is_some() {
+                    batch.push(Sample::Imu(*m));
+                }
+            },
+        )?;
+        s.counts.imu_lost += d.lost;
+        s.counts.imu_rows += d.written;
+        s.counts.imu_malformed += d.malformed;
+        let d = camera.drain(
+            &mut line,
+            |m| rules.camera(m),
+            |m: &Camera, line| {
+                flight_log::format_camera(line, m, &rates);
+                if mcap.is_some() {
+                    batch.push(Sample::Camera(*m));
+                }
+            },
+        )?;
+        s.counts.camera_lost += d.lost;
+        s.counts.camera_rows += d.written;
+        s.counts.camera_malformed += d.malformed;
+        if let Some(log) = &mut mcap {
             log.send(std::mem::take(&mut batch));
             s.counts.mcap_dropped = log.dropped();
         }
@@ -359,13 +352,15 @@ fn record(
             ("truth", truth.gaps.counts()),
             ("setpoint", setpoint.gaps.counts()),
             ("actuator", actuator.gaps.counts()),
+            ("imu", imu.gaps.counts()),
+            ("camera", camera.gaps.counts()),
         ]
         .into_iter()
         .map(|(topic, c)| (topic.to_string(), c))
         .collect();
         *stats.lock().expect("recorder stats") = s.clone();
         if stopping {
-            if let Some((log, ..)) = mcap {
+            if let Some(log) = mcap {
                 let written = log.finish()?;
                 s.counts.mcap_messages = written.messages;
                 s.counts.mcap_dropped = written.dropped;

@@ -34,7 +34,10 @@ impl RunInfo {
     pub fn publish(&self, lock: &RunLock) -> Result<(), CommandError> {
         let text = serde_json::to_string(self).expect("a RunInfo serializes");
         lock.describe(&text).map_err(|e| {
-            CommandError::Failed(format!("cannot describe run {} in its lock: {e}", self.run_id))
+            CommandError::Failed(format!(
+                "cannot describe run {} in its lock: {e}",
+                self.run_id
+            ))
         })
     }
 }
