@@ -7,7 +7,8 @@
 //! [`status::CONFIG`] 2 configuration error, [`status::DIVERGED`] 3
 //! diverged (non-finite or out of the sane envelope),
 //! [`status::CRASHED`] 4 crashed (touched the ground faster than
-//! `ground.touchdown_speed_m_s`).
+//! `ground.touchdown_speed_m_s`), [`status::DIFFERS`] 5 `uav-stack replay` recomputed a
+//! command that differs from the recorded one.
 
 use std::fmt;
 
@@ -27,6 +28,8 @@ pub mod status {
     pub const DIVERGED: i32 = 3;
     /// The vehicle hit the ground faster than `ground.touchdown_speed_m_s`.
     pub const CRASHED: i32 = 4;
+    /// `uav-stack replay`: a recomputed setpoint or command differs from the recorded one.
+    pub const DIFFERS: i32 = 5;
 }
 
 /// Why a command failed.
@@ -45,6 +48,10 @@ pub enum CommandError {
     /// crash's line (time, descent speed, limit); `report` as for `Diverged`.
     #[error("{message}")]
     Crashed { message: String, report: String },
+    /// `uav-stack replay` found a difference: exit status 5. `message` is the first
+    /// difference's line; `report` the whole replay report.
+    #[error("{message}")]
+    Differs { message: String, report: String },
     /// Anything else: exit status 1.
     #[error("{0}")]
     Failed(String),
@@ -64,6 +71,7 @@ impl CommandError {
             CommandError::Config(_) => status::CONFIG,
             CommandError::Diverged { .. } => status::DIVERGED,
             CommandError::Crashed { .. } => status::CRASHED,
+            CommandError::Differs { .. } => status::DIFFERS,
             CommandError::Failed(_) => status::FAILED,
         }
     }
@@ -79,7 +87,9 @@ impl CommandError {
     /// What to print to stdout before the message, if anything.
     pub fn report(&self) -> &str {
         match self {
-            CommandError::Diverged { report, .. } | CommandError::Crashed { report, .. } => report,
+            CommandError::Diverged { report, .. }
+            | CommandError::Crashed { report, .. }
+            | CommandError::Differs { report, .. } => report,
             _ => "",
         }
     }

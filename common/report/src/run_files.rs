@@ -1081,7 +1081,12 @@ impl TruthRow {
 
 impl SetpointRow {
     pub fn read_all(path: &Path) -> Result<Vec<SetpointRow>, RunFileError> {
-        Csv::read(path)?.typed(|r| {
+        Self::from_csv(&Csv::read(path)?)
+    }
+
+    /// Every row of a CSV already read (the rows a caller kept of it).
+    pub fn from_csv(csv: &Csv) -> Result<Vec<SetpointRow>, RunFileError> {
+        csv.typed(|r| {
             Ok(SetpointRow {
                 t_s: r.get("t")?,
                 tick: r.get("tick")?,
@@ -1100,7 +1105,12 @@ impl SetpointRow {
 
 impl ActuatorRow {
     pub fn read_all(path: &Path) -> Result<Vec<ActuatorRow>, RunFileError> {
-        Csv::read(path)?.typed(|r| {
+        Self::from_csv(&Csv::read(path)?)
+    }
+
+    /// Every row of a CSV already read (the rows a caller kept of it).
+    pub fn from_csv(csv: &Csv) -> Result<Vec<ActuatorRow>, RunFileError> {
+        csv.typed(|r| {
             Ok(ActuatorRow {
                 t_s: r.get("t")?,
                 tick: r.get("tick")?,
@@ -1122,7 +1132,12 @@ impl ActuatorRow {
 
 impl ImuRow {
     pub fn read_all(path: &Path) -> Result<Vec<ImuRow>, RunFileError> {
-        Csv::read(path)?.typed(|r| {
+        Self::from_csv(&Csv::read(path)?)
+    }
+
+    /// Every row of a CSV already read (the rows a caller kept of it).
+    pub fn from_csv(csv: &Csv) -> Result<Vec<ImuRow>, RunFileError> {
+        csv.typed(|r| {
             Ok(ImuRow {
                 t_s: r.get("t")?,
                 tick: r.get("tick")?,
@@ -1139,7 +1154,12 @@ impl ImuRow {
 
 impl CameraRow {
     pub fn read_all(path: &Path) -> Result<Vec<CameraRow>, RunFileError> {
-        Csv::read(path)?.typed(|r| {
+        Self::from_csv(&Csv::read(path)?)
+    }
+
+    /// Every row of a CSV already read (the rows a caller kept of it).
+    pub fn from_csv(csv: &Csv) -> Result<Vec<CameraRow>, RunFileError> {
+        csv.typed(|r| {
             Ok(CameraRow {
                 t_s: r.get("t")?,
                 tick: r.get("tick")?,
@@ -1177,7 +1197,12 @@ impl DeviationRow {
 
 impl EventRow {
     pub fn read_all(path: &Path) -> Result<Vec<EventRow>, RunFileError> {
-        Csv::read(path)?.typed(|r| {
+        Self::from_csv(&Csv::read(path)?)
+    }
+
+    /// Every row of a CSV already read (the rows a caller kept of it).
+    pub fn from_csv(csv: &Csv) -> Result<Vec<EventRow>, RunFileError> {
+        csv.typed(|r| {
             Ok(EventRow {
                 t_s: r.get("t")?,
                 wall_ns: r.get("wall_ns")?,

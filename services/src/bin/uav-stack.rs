@@ -94,6 +94,18 @@ enum Command {
         #[arg(long, value_name = "S", default_value_t = 1)]
         seed: u64,
     },
+    /// Recompute every setpoint and command of a run from the samples its loops used, and
+    /// compare them with the recorded ones to the last bit. Exit status 0: every one compared
+    /// is identical (what could not be verified is in the report); 5: a difference (the first
+    /// one is reported); 1: not a run directory.
+    Replay {
+        /// The run directory (`uav-stack run --out`).
+        #[arg(value_name = "RUN_DIR")]
+        run_dir: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Remove what crashed runs left in /dev/shm and the iceoryx2 root.
     Clean {
         /// Only this run (default: every run with no live process).
@@ -161,6 +173,7 @@ fn run(cli: Cli) -> Result<String, CommandError> {
                 freezes: faults.freezes,
             })
         }
+        Command::Replay { run_dir, json } => uav_services::tools::replay::run(&run_dir, json),
         Command::Clean { run_id } => uav_services::stack::supervisor::clean(run_id.as_deref()),
         Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
     }
