@@ -909,3 +909,311 @@ pub fn run(dir: &Path, json: bool) -> Result<String, CommandError> {
         }),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! Replay on a synthetic log, written here with the laws of `uav_math` directly: the
+    //! parameter changes (`param_set`) applied from the tick of the first sample computed
+    //! with them, and lost samples counted as not verified, never as a difference.
+
+    use super::*;
+    use uav_math::position::AttitudeSetpoint as MathSetpoint;
+    use uav_math::so3::exp;
+
+    const CAMERA_TICKS: u64 = 80;
+    const IMU_TICKS: u64 = 4;
+    /// The position loop's `kx` becomes 2.0 from the camera sample of this tick.
+    const KX_TICK: u64 = 4 * CAMERA_TICKS;
+    /// The attitude loop's `l` becomes 3.0 from the IMU sample of this tick.
+    const L_TICK: u64 = 2 * CAMERA_TICKS + 3 * IMU_TICKS;
+
+    fn event_row(source: u32, kind: u32, subject: &str, value: f64, tick: u64) -> EventRow {
+        EventRow {
+            t_s: 0.0,
+            wall_ns: tick,
+            tick,
+            source: event::party(source).into(),
+            kind: event::name(kind).into(),
+            subject: subject.into(),
+            value,
+            instance: 0,
+        }
+    }
+
+    /// Eight camera samples and the IMU samples between them, with the setpoints and commands
+    /// the loops compute from them, `kx` and `l` changed at `KX_TICK` and `L_TICK`.
+    fn flight() -> RunLog {
+        let config = Config::default();
+        let rates = config.rates();
+        let ns = |tick: u64| 1_000_000_000 + tick * 250_000;
+        let mut log = RunLog {
+            dir: PathBuf::from("synthetic"),
+            config: config.clone(),
+            mode: Some("realtime".into()),
+            recorder: None,
+            imu: vec![],
+            camera: vec![],
+            setpoints: vec![],
+            actuators: vec![],
+            events: vec![
+                event_row(
+                    event::SOURCE_POSITION,
+                    event::FRESH_START,
+                    "position",
+                    0.0,
+                    0,
+                ),
+                event_row(
+                    event::SOURCE_POSITION,
+                    event::PARAM_SET,
+                    "position.kx",
+                    2.0,
+                    KX_TICK,
+                ),
+                event_row(
+                    event::SOURCE_ATTITUDE,
+                    event::PARAM_SET,
+                    "attitude.l",
+                    3.0,
+                    L_TICK,
+                ),
+            ],
+            cut_lines: vec![],
+        };
+        let (mut pos_cfg, mut att_cfg) = (config.clone(), config.clone());
+        let mut position: Option<PositionController> = None;
+        let mut attitude = AttitudeController::new(att_cfg.attitude_gains(), &att_cfg.vehicle());
+        let mut setpoint: Option<SetpointRow> = None;
+        for k in 0..8 * CAMERA_TICKS / IMU_TICKS {
+            let tick = k * IMU_TICKS;
+            if tick.is_multiple_of(CAMERA_TICKS) {
+                let pos = Vector3::new(
+                    1.0 - tick as f64 * 1e-4,
+                    -0.5,
+                    0.25 + (k as f64).sin() * 1e-3,
+                );
+                log.camera.push(CameraRow {
+                    t_s: rates.tick_time_s(tick),
+                    tick,
+                    seq: tick / CAMERA_TICKS,
+                    sample_ns: ns(tick),
+                    publish_ns: ns(tick) + 1000,
+                    instance: 0,
+                    pos_m: pos.into(),
+                });
+                if tick == KX_TICK {
+                    pos_cfg.position.kx = 2.0;
+                    let c = position.as_mut().unwrap();
+                    *c = PositionController::resume(
+                        pos_cfg.position_gains(),
+                        pos_cfg.vehicle(),
+                        *c.state(),
+                    );
+                }
+                let dt = if tick == 0 {
+                    0.0
+                } else {
+                    rates.ticks_to_s(CAMERA_TICKS)
+                };
+                let c = position.get_or_insert_with(|| {
+                    PositionController::new(pos_cfg.position_gains(), pos_cfg.vehicle(), pos)
+                });
+                let sp = c.update(pos, dt);
+                let row = SetpointRow {
+                    t_s: rates.tick_time_s(tick),
+                    tick,
+                    seq: tick / CAMERA_TICKS,
+                    sample_ns: ns(tick),
+                    publish_ns: ns(tick) + 50_000,
+                    rd: to_row_major(&sp.rd),
+                    thrust_n: sp.thrust_n,
+                    q_m: c.state().q_m.into(),
+                    w_m: c.state().w_m.into(),
+                    instance: 0,
+                };
+                log.setpoints.push(row);
+                setpoint = Some(row);
+            }
+            let r = exp(&Vector3::new(0.01 * k as f64, -0.02, 0.003 * k as f64));
+            let omega = Vector3::new(0.1, -0.2 * (k as f64).cos(), 0.05);
+            log.imu.push(ImuRow {
+                t_s: rates.tick_time_s(tick),
+                tick,
+                seq: k,
+                sample_ns: ns(tick),
+                publish_ns: ns(tick) + 1000,
+                instance: 0,
+                r: to_row_major(&r),
+                omega_rad_s: omega.into(),
+            });
+            if tick == L_TICK {
+                att_cfg.attitude.l = 3.0;
+                attitude = AttitudeController::new(att_cfg.attitude_gains(), &att_cfg.vehicle());
+            }
+            let sp = setpoint.unwrap();
+            let torque = attitude.torque_nm(&from_row_major(&sp.rd), &r, &omega);
+            log.actuators.push(ActuatorRow {
+                t_s: rates.tick_time_s(tick),
+                tick,
+                seq: k,
+                sample_ns: ns(tick),
+                publish_ns: ns(tick) + 100_000,
+                thrust_n: sp.thrust_n,
+                torque_nm: torque.into(),
+                setpoint_tick: sp.tick,
+                setpoint_failsafe: false,
+                instance: 0,
+                setpoint_seq: sp.seq,
+                setpoint_instance: 0,
+                setpoint_sample_ns: sp.sample_ns,
+            });
+        }
+        log
+    }
+
+    fn param_event<'a>(log: &'a mut RunLog, key: &str) -> &'a mut EventRow {
+        log.events.iter_mut().find(|e| e.subject == key).unwrap()
+    }
+
+    #[test]
+    fn parameter_changes_apply_from_the_tick_of_the_first_sample_computed_with_them() {
+        let log = flight();
+        let r = replay(&log);
+        assert!(r.identical(), "{}", r.to_text());
+        assert_eq!((r.position.compared, r.position.identical), (8, 8));
+        assert_eq!((r.attitude.compared, r.attitude.identical), (160, 160));
+        assert_eq!((r.position.param_changes, r.attitude.param_changes), (1, 1));
+        // the change really changes the outputs: without it, the first output from the tick
+        // on differs
+        let mut without = log.clone();
+        without
+            .events
+            .retain(|e| e.kind != event::name(event::PARAM_SET));
+        let r = replay(&without);
+        let p = r.position.first_difference.as_ref().unwrap();
+        assert_eq!((p.tick, p.seq, p.field.as_str()), (KX_TICK, 4, "rd11"));
+        let a = r.attitude.first_difference.as_ref().unwrap();
+        assert_eq!((a.tick, a.field.as_str()), (L_TICK, "taux"));
+        assert_eq!(r.first_difference.as_ref().unwrap().tick, L_TICK);
+    }
+
+    #[test]
+    fn a_change_applied_one_sample_late_or_early_is_a_difference_at_that_sample() {
+        let mut late = flight();
+        param_event(&mut late, "position.kx").tick = KX_TICK + 1;
+        param_event(&mut late, "attitude.l").tick = L_TICK + 1;
+        let r = replay(&late);
+        assert_eq!(r.position.first_difference.as_ref().unwrap().tick, KX_TICK);
+        assert_eq!(r.attitude.first_difference.as_ref().unwrap().tick, L_TICK);
+        let mut early = flight();
+        param_event(&mut early, "attitude.l").tick = L_TICK - IMU_TICKS;
+        let r = replay(&early);
+        let a = r.attitude.first_difference.as_ref().unwrap();
+        assert_eq!(a.tick, L_TICK - IMU_TICKS);
+    }
+
+    #[test]
+    fn an_unknown_parameter_leaves_the_outputs_after_it_not_verified() {
+        let mut log = flight();
+        param_event(&mut log, "attitude.l").subject = "attitude.l9".into();
+        let r = replay(&log);
+        assert!(r.identical(), "{}", r.to_text());
+        let n = &r.attitude.not_verified["a change of parameter `attitude.l9`, unknown to replay"];
+        assert_eq!((n.count, n.first_tick), (160 - L_TICK / IMU_TICKS, L_TICK));
+        assert_eq!(r.attitude.compared + n.count, r.attitude.rows);
+    }
+
+    #[test]
+    fn lost_samples_are_not_verified_never_a_difference() {
+        let mut log = flight();
+        // the camera sample of the third setpoint, the setpoint of the sixth, one IMU sample
+        log.camera.retain(|c| c.tick != 2 * CAMERA_TICKS);
+        log.setpoints.retain(|s| s.seq != 5);
+        log.imu.retain(|m| m.tick != 100);
+        let r = replay(&log);
+        assert!(r.identical(), "{}", r.to_text());
+        let p = &r.position;
+        assert_eq!(
+            p.not_verified["its camera sample is not in camera.csv"].count,
+            1
+        );
+        // the one after the lost camera sample, and the one after the lost setpoint, start
+        // the replay again from their own q, w; the rest is compared
+        let after = "it follows a setpoint whose camera sample is not in camera.csv";
+        assert_eq!(p.not_verified[after].count, 1);
+        assert_eq!(
+            p.not_verified["it follows a setpoint missing from setpoint.csv"].count,
+            1
+        );
+        assert_eq!((p.missing_from_sequence, p.compared), (1, 4));
+        let a = &r.attitude;
+        assert_eq!(a.not_verified["its IMU sample is not in imu.csv"].count, 1);
+        // the commands of the lost setpoint
+        let sp = &a.not_verified["its setpoint is not in setpoint.csv"];
+        assert_eq!(
+            (sp.count, sp.first_tick),
+            (CAMERA_TICKS / IMU_TICKS, 5 * CAMERA_TICKS)
+        );
+        assert_eq!(a.compared + 1 + sp.count, a.rows);
+    }
+
+    #[test]
+    fn failsafe_commands_fly_the_stage_the_events_recorded() {
+        let mut log = flight();
+        let cfg = log.config.clone();
+        let tick_s = cfg.rates().ticks_to_s(1);
+        let descent = DescentLaw {
+            hover_n: cfg.vehicle().hover_thrust_n(),
+            gravity_m_s2: cfg.vehicle.gravity_m_s2,
+            thrust_fraction: cfg.attitude.descent_thrust_fraction,
+            speed_m_s: cfg.attitude.descent_speed_m_s,
+        };
+        // from tick 400 the level hold, from 480 the descent, from 560 the motors off
+        let stages = [
+            (400, event::FAILSAFE_ENTERED),
+            (480, event::DESCENT),
+            (560, event::MOTORS_OFF),
+        ];
+        for (tick, kind) in stages {
+            let mut e = event_row(event::SOURCE_ATTITUDE, kind, "setpoint", 0.0, tick);
+            e.wall_ns = 1_000_000_000 + tick * 250_000 + 10;
+            log.events.push(e);
+        }
+        // the yaw of the setpoint the last tracking command used
+        let last = log.actuators.iter().rfind(|a| a.tick < 400).unwrap();
+        let yaw = yaw_of(&log.setpoints[last.setpoint_seq as usize].rd);
+        let mut changed = cfg.clone();
+        changed.attitude.l = 3.0;
+        let attitude = AttitudeController::new(changed.attitude_gains(), &changed.vehicle());
+        for a in log.actuators.iter_mut().filter(|a| a.tick >= 400) {
+            let imu = log.imu.iter().find(|m| m.tick == a.tick).unwrap();
+            let t_s = a.tick as f64 * tick_s;
+            let (thrust_n, motors_off) = match a.tick {
+                t if t < 480 => (descent.hover_n, false),
+                t if t < 560 => (descent.thrust_n(t_s - 480.0 * tick_s), false),
+                _ => (0.0, true),
+            };
+            let sp = MathSetpoint {
+                rd: exp(&Vector3::new(0.0, 0.0, yaw)),
+                thrust_n,
+            };
+            let torque = if motors_off {
+                Vector3::zeros()
+            } else {
+                attitude.torque_nm(
+                    &sp.rd,
+                    &from_row_major(&imu.r),
+                    &Vector3::from(imu.omega_rad_s),
+                )
+            };
+            a.thrust_n = sp.thrust_n;
+            a.torque_nm = torque.into();
+            a.setpoint_failsafe = true;
+            (a.setpoint_tick, a.setpoint_seq, a.setpoint_sample_ns) = (0, 0, 0);
+        }
+        let r = replay(&log);
+        assert!(r.identical(), "{}", r.to_text());
+        assert_eq!(r.attitude.failsafe, 60);
+        assert_eq!(r.attitude.compared, 160);
+    }
+}
