@@ -161,6 +161,22 @@ pub struct Difference {
 }
 
 impl Difference {
+    /// Where an output is, its fields to be filled by the comparison.
+    fn at(output: &'static str, t_s: f64, tick: u64, instance: u64, seq: u64) -> Difference {
+        Difference {
+            output,
+            t_s,
+            tick,
+            instance,
+            seq,
+            field: String::new(),
+            recorded: 0.0,
+            recomputed: 0.0,
+            recorded_bits: String::new(),
+            recomputed_bits: String::new(),
+        }
+    }
+
     pub fn line(&self) -> String {
         let what = match self.output {
             "position" => "setpoint",
@@ -679,18 +695,7 @@ fn replay_position(log: &RunLog, idx: &Index, notes: &mut Vec<String>) -> LoopRe
                 Vector3::from(cam.pos_m),
             );
             last_tick = Some(r.tick);
-            let at = Difference {
-                output: "position",
-                t_s: r.t_s,
-                tick: r.tick,
-                instance,
-                seq: r.seq,
-                field: String::new(),
-                recorded: 0.0,
-                recomputed: 0.0,
-                recorded_bits: String::new(),
-                recomputed_bits: String::new(),
-            };
+            let at = Difference::at("position", r.t_s, r.tick, instance, r.seq);
             rep.compare(at, &fields(&SETPOINT_FIELDS, &recorded_setpoint(r), &re));
         }
     }
@@ -819,18 +824,7 @@ fn replay_attitude(log: &RunLog, idx: &Index) -> LoopReport {
                     &Vector3::from(imu.omega_rad_s),
                 )
             };
-            let at = Difference {
-                output: "attitude",
-                t_s: r.t_s,
-                tick: r.tick,
-                instance,
-                seq: r.seq,
-                field: String::new(),
-                recorded: 0.0,
-                recomputed: 0.0,
-                recorded_bits: String::new(),
-                recomputed_bits: String::new(),
-            };
+            let at = Difference::at("attitude", r.t_s, r.tick, instance, r.seq);
             let recorded = [r.thrust_n, r.torque_nm[0], r.torque_nm[1], r.torque_nm[2]];
             let recomputed = [setpoint.thrust_n, torque.x, torque.y, torque.z];
             rep.compare(
