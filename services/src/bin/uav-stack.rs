@@ -96,6 +96,18 @@ enum Command {
     },
     /// The live parameters of a running stack: list, get, set (the gains and eps).
     Param(uav_services::tools::param::ParamArgs),
+    /// Recompute every setpoint and command of a run from the samples its loops used, and
+    /// compare them with the recorded ones to the last bit. Exit status 0: every one compared
+    /// is identical (what could not be verified is in the report); 5: a difference (the first
+    /// one is reported); 1: not a run directory.
+    Replay {
+        /// The run directory (`uav-stack run --out`).
+        #[arg(value_name = "RUN_DIR")]
+        run_dir: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Remove what crashed runs left in /dev/shm and the iceoryx2 root.
     Clean {
         /// Only this run (default: every run with no live process).
@@ -167,6 +179,7 @@ fn run(cli: Cli) -> Result<String, CommandError> {
             })
         }
         Command::Param(args) => uav_services::tools::param::run(&args),
+        Command::Replay { run_dir, json } => uav_services::tools::replay::run(&run_dir, json),
         Command::Clean { run_id } => uav_services::stack::supervisor::clean(run_id.as_deref()),
         Command::Top(args) => uav_services::tools::top::run(&args),
         Command::Config { config } => Ok(Config::load(config.as_deref())?.to_toml()),
