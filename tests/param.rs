@@ -116,6 +116,10 @@ fn a_live_key_set_mid_flight_is_applied_at_a_logged_sample_and_survives_a_restar
     let set = param(&run, &["set", "attitude.l", "12"]);
     assert_success(&set, "param set attitude.l 12");
     assert_eq!(get(&run, "attitude.l"), 12.0);
+    assert_success(
+        &param(&run, &["set", "position.kx", "1.5"]),
+        "param set position.kx",
+    );
     let ended = wait_ended(child);
     assert!(ended.success(), "the flight: {ended}");
 
@@ -139,13 +143,68 @@ fn a_live_key_set_mid_flight_is_applied_at_a_logged_sample_and_survives_a_restar
         att.iter().all(|e| e.0 % divisor == 0),
         "at IMU samples: {events:?}"
     );
-    assert!(
-        events.iter().all(|e| e.2 == "attitude.l"),
-        "nothing else was set: {events:?}"
+    let kx: Vec<_> = events.iter().filter(|e| e.2 == "position.kx").collect();
+    assert_eq!(kx.len(), 1, "{events:?}");
+    assert_eq!((kx[0].1.as_str(), kx[0].3), ("position", 1.5), "{events:?}");
+    assert_eq!(
+        kx[0].0 % rates.divisor(rates.position_hz),
+        0,
+        "at a camera sample"
     );
+    assert_eq!(events.len(), 3, "nothing else was set: {events:?}");
     let s = run.summary();
     assert!(s.restarts >= 1, "the attitude loop was restarted");
     run.assert_nothing_left();
+
+    // Every command and setpoint is the law's with the value in force at its sample.
+    let (status, report) = replay(&run.path("out"));
+    assert_eq!(status, 0, "{report:#}");
+    for l in ["attitude", "position"] {
+        assert_eq!(report[l]["differing"], 0, "{l}: {report:#}");
+        assert_eq!(
+            report[l]["identical"], report[l]["compared"],
+            "{l}: {report:#}"
+        );
+    }
+    // Without the param_set events, replay flies the file's values and differs from the
+    // first sample computed with a new one on (the position loop's at its change, the
+    // attitude loop's at its change at the latest: a new setpoint changes its commands too).
+    let bare = run.path("without-param-events");
+    let _ = std::fs::remove_dir_all(&bare);
+    std::fs::create_dir_all(&bare).unwrap();
+    for f in std::fs::read_dir(run.path("out")).unwrap().flatten() {
+        if f.path().is_file() {
+            std::fs::copy(f.path(), bare.join(f.file_name())).unwrap();
+        }
+    }
+    let text = std::fs::read_to_string(run.out("events.csv")).unwrap();
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| !l.contains(",param_set,"))
+        .collect();
+    std::fs::write(bare.join("events.csv"), kept.join("\n") + "\n").unwrap();
+    let (status, report) = replay(&bare);
+    assert_eq!(status, 5, "{report:#}");
+    let first_change = att[0].0.min(kx[0].0);
+    let d = &report["first_difference"];
+    assert_eq!(
+        d["tick"].as_u64(),
+        Some(first_change),
+        "{d:#} (changes {events:?})"
+    );
+    assert_eq!(d["instance"], 0, "{d:#}");
+}
+
+/// `uav-stack replay --json DIR`: its exit status and report.
+fn replay(dir: &std::path::Path) -> (i32, serde_json::Value) {
+    let out = run_bounded(
+        uav_stack().arg("replay").arg("--json").arg(dir),
+        Duration::from_secs(120),
+    );
+    let status = out.status.code().expect("replay exited");
+    let report = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("no JSON report ({e}), status {status}: {}", text(&out)));
+    (status, report)
 }
 
 #[test]
