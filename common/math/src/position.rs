@@ -33,6 +33,8 @@ use nalgebra::{Matrix3, Vector3};
 use crate::desired_attitude::thrust_and_attitude;
 use crate::mission::Reference;
 use crate::params::{PositionGains, Vehicle};
+use crate::sim::Rates;
+use crate::world::Scenario;
 
 /// What the position loop sends to the attitude loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -150,6 +152,43 @@ impl PositionController {
         }
         let (thrust_n, rd) = thrust_and_attitude(&thrust, self.gains.yaw_rad);
         AttitudeSetpoint { rd, thrust_n }
+    }
+}
+
+/// The position loop on camera samples, as the stack's position loop runs it and `replay`
+/// runs it again: `dt` from the sample ticks (0 for the first, which starts the virtual states
+/// as Proposition 1 does, in the error coordinates), the law toward the mission's reference at
+/// the sample's time.
+#[derive(Debug, Clone, Copy)]
+pub struct OnCameraSamples<'a> {
+    pub rates: Rates,
+    pub scenario: &'a Scenario,
+}
+
+impl OnCameraSamples<'_> {
+    /// The error coordinates of position `pos_m` at tick `tick` (the position itself without
+    /// a mission).
+    pub fn error(&self, pos_m: Vector3<f64>, tick: u64) -> Vector3<f64> {
+        let reference = self.scenario.law_reference(self.rates.tick_time_s(tick));
+        reference.map_or(pos_m, |r| pos_m - r.pos_m)
+    }
+
+    /// One cycle on the sample `pos_m` of tick `tick`, the loop's previous one having been of
+    /// `last_tick`; `controller` starts at the first (`None`) with `gains` and `vehicle`.
+    pub fn cycle(
+        &self,
+        controller: &mut Option<PositionController>,
+        (gains, vehicle): (PositionGains, Vehicle),
+        last_tick: Option<u64>,
+        tick: u64,
+        pos_m: Vector3<f64>,
+    ) -> AttitudeSetpoint {
+        let dt = last_tick.map_or(0.0, |last| self.rates.ticks_to_s(tick.saturating_sub(last)));
+        let reference = self.scenario.law_reference(self.rates.tick_time_s(tick));
+        let first_error = reference.map_or(pos_m, |r| pos_m - r.pos_m);
+        controller
+            .get_or_insert_with(|| PositionController::new(gains, vehicle, first_error))
+            .update_toward(pos_m, reference.as_ref(), dt)
     }
 }
 

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use nalgebra::Vector3;
 use uav_config::{Config, Trigger};
-use uav_math::position::{PositionController, VirtualState};
+use uav_math::position::{OnCameraSamples, PositionController, VirtualState};
 use uav_math::sim::Rates;
 use uav_math::world::Scenario;
 use uav_msgs::{Camera, CameraTopic, PositionSaved, SetpointTopic, event};
@@ -98,20 +98,23 @@ impl PositionLoop {
             *ctl = PositionController::resume(g, veh, *ctl.state());
         }
         let pos = Vector3::from(cam.pos_m);
-        let dt = self.last_tick.map_or(0.0, |last| {
-            self.rates.ticks_to_s(cam.header.tick.saturating_sub(last))
-        });
-        let (gains, vehicle) = (self.config.position_gains(), self.config.vehicle());
-        let reference = self
-            .scenario
-            .law_reference(self.rates.tick_time_s(cam.header.tick));
-        // Proposition 1's start from the first sample, in the error coordinates.
-        let first_error = reference.map_or(pos, |r| pos - r.pos_m);
-        let ctl = self
+        let law = OnCameraSamples {
+            rates: self.rates,
+            scenario: &self.scenario,
+        };
+        let gains = (self.config.position_gains(), self.config.vehicle());
+        let sp = law.cycle(
+            &mut self.controller,
+            gains,
+            self.last_tick,
+            cam.header.tick,
+            pos,
+        );
+        let v = *self
             .controller
-            .get_or_insert_with(|| PositionController::new(gains, vehicle, first_error));
-        let sp = ctl.update_toward(pos, reference.as_ref(), dt);
-        let v = *ctl.state();
+            .as_ref()
+            .expect("started by the cycle")
+            .state();
         let h = messages::header(cam.header.tick, cam.header.sample_ns);
         io.overrun();
         let sent = self

@@ -36,10 +36,8 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use uav_config::Config;
 use uav_math::attitude::AttitudeController;
-use uav_math::position::{PositionController, VirtualState};
-use uav_math::sim::Rates;
+use uav_math::position::{OnCameraSamples, PositionController, VirtualState};
 use uav_math::so3::{from_row_major, to_row_major};
-use uav_math::world::Scenario;
 use uav_msgs::event;
 use uav_report::run_files::{
     self, ActuatorRow, CameraRow, Csv, EventRow, ImuRow, RecorderCounts, RunFileError, SetpointRow,
@@ -448,23 +446,15 @@ fn gap(prev: Option<u64>, seq: u64) -> u64 {
     }
 }
 
-/// The position loop's law on a camera sample, as `loops::position` computes it: `dt` from
-/// the ticks (0 for the first, which starts the virtual states as Proposition 1 does), the
-/// law toward the mission's reference at the sample's time.
-struct PositionLaw<'a> {
-    rates: Rates,
-    scenario: &'a Scenario,
-}
+/// The position loop's law on a camera sample, as `loops::position` computes it
+/// ([`OnCameraSamples`]), its output in `setpoint.csv`'s order (`rd11..rd33, T, q, w`).
+struct PositionLaw<'a>(OnCameraSamples<'a>);
 
 impl PositionLaw<'_> {
-    /// The error coordinates of position `pos` at tick `tick` (the position itself without a
-    /// mission).
     fn error(&self, pos: Vector3<f64>, tick: u64) -> Vector3<f64> {
-        let reference = self.scenario.law_reference(self.rates.tick_time_s(tick));
-        reference.map_or(pos, |r| pos - r.pos_m)
+        self.0.error(pos, tick)
     }
 
-    /// One cycle: the setpoint's fields in `setpoint.csv`'s order (`rd11..rd33, T, q, w`).
     fn step(
         &self,
         config: &Config,
@@ -473,14 +463,9 @@ impl PositionLaw<'_> {
         tick: u64,
         pos: Vector3<f64>,
     ) -> [f64; 16] {
-        let dt = last_tick.map_or(0.0, |last| self.rates.ticks_to_s(tick.saturating_sub(last)));
-        let reference = self.scenario.law_reference(self.rates.tick_time_s(tick));
-        let first_error = reference.map_or(pos, |r| pos - r.pos_m);
-        let (gains, vehicle) = (config.position_gains(), config.vehicle());
-        let ctl =
-            controller.get_or_insert_with(|| PositionController::new(gains, vehicle, first_error));
-        let sp = ctl.update_toward(pos, reference.as_ref(), dt);
-        let v = ctl.state();
+        let law = (config.position_gains(), config.vehicle());
+        let sp = self.0.cycle(controller, law, last_tick, tick, pos);
+        let v = controller.as_ref().expect("started by the cycle").state();
         let mut out = [0.0; 16];
         out[..9].copy_from_slice(&to_row_major(&sp.rd));
         out[9] = sp.thrust_n;
@@ -558,10 +543,10 @@ fn replay_position(log: &RunLog, idx: &Index, notes: &mut Vec<String>) -> LoopRe
         ..LoopReport::default()
     };
     let scenario = log.config.scenario();
-    let law = PositionLaw {
+    let law = PositionLaw(OnCameraSamples {
         rates: log.config.rates(),
         scenario: &scenario,
-    };
+    });
     let groups = by_instance(&log.setpoints, |r| (r.instance, r.seq));
     rep.instances = groups.len() as u64;
     for (&instance, rows) in &groups {
