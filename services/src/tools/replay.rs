@@ -392,15 +392,8 @@ fn param_events(log: &RunLog, source: u32, instance: u64) -> Vec<&EventRow> {
 /// Sets the live parameter `key` in `config`, as its owner does; false for a key replay does
 /// not know.
 fn set_param(config: &mut Config, key: &str, value: f64) -> bool {
-    let field = match key {
-        k if k == event::party(event::PARAM_POSITION_KX) => &mut config.position.kx,
-        k if k == event::party(event::PARAM_POSITION_KV) => &mut config.position.kv,
-        k if k == event::party(event::PARAM_ATTITUDE_L) => &mut config.attitude.l,
-        k if k == event::party(event::PARAM_ATTITUDE_EPS) => &mut config.attitude.eps,
-        _ => return false,
-    };
-    *field = value;
-    true
+    // The owner applied it under the same rules: a value they refuse is not a live change.
+    uav_config::live::set(config, key, value).is_ok()
 }
 
 /// Applies the parameter changes of `pending` whose tick is at most `tick` (they come first:
