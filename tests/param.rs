@@ -214,3 +214,42 @@ fn param_without_a_running_stack_says_so() {
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
     assert!(text(&out).contains(&run.id), "{}", text(&out));
 }
+
+#[test]
+fn an_eps_outside_the_window_is_sent_only_with_force_and_then_applied_in_lockstep_too() {
+    let run = Run::new("pforce");
+    let mut stack = start_background_stack(&run);
+    refused(
+        &param(&run, &["set", "attitude.eps", "5"]),
+        "outside the stability window",
+    );
+    assert_eq!(get(&run, "attitude.eps"), 0.1);
+    let forced = param(&run, &["set", "--force", "attitude.eps", "5"]);
+    assert_success(&forced, "param set --force");
+    assert!(
+        text(&forced).contains("warning: sent with --force"),
+        "{}",
+        text(&forced)
+    );
+    assert_eq!(get(&run, "attitude.eps"), 5.0);
+    // The rules are never waived.
+    refused(
+        &param(&run, &["set", "--force", "attitude.eps", "0"]),
+        "must be a finite number > 0",
+    );
+    // The lockstep attitude loop applies it at its next step: the event says so.
+    let start = Instant::now();
+    while !std::fs::read_to_string(run.out("events.csv"))
+        .unwrap_or_default()
+        .contains(",param_set,attitude.eps,5")
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "no param_set event for attitude.eps"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(stack.id() as i32, libc::SIGTERM) };
+    let _ = stack.wait();
+}
