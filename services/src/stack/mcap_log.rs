@@ -105,8 +105,11 @@ pub fn position_to_z_up(p: [f64; 3]) -> [f64; 3] {
 /// rotated by pi about x), as a unit quaternion `[x, y, z, w]`.
 pub fn rotation_to_z_up(r: &[f64; 9]) -> [f64; 4] {
     let m = Matrix3::from_row_slice(r);
-    // The nearest rotation: a logged R is orthonormal to rounding, not exactly.
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m));
+    // A logged R is orthonormal to rounding (the plant re-orthonormalizes it every step): the
+    // direct conversion, normalized, is exact enough, where the iterative nearest rotation
+    // (`Rotation3::from_matrix`) was the MCAP writer's costliest call.
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+    let q = UnitQuaternion::new_normalize(q.into_inner());
     // Rotation by theta about u maps to the rotation by theta about M u: (w, x, -y, -z).
     [q.i, -q.j, -q.k, q.w]
 }
