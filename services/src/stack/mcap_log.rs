@@ -656,7 +656,9 @@ impl McapLog {
     pub fn event(&mut self, m: &Event) {
         let h = &m.header;
         let msg = EventMsg {
-            t_s: (i128::from(h.sample_ns) - i128::from(self.t0_ns)) as f64 * 1e-9,
+            // A division, correctly rounded: 0.820602588 as events.csv writes it (`* 1e-9`
+            // gave 0.8206025880000001).
+            t_s: (i128::from(h.sample_ns) - i128::from(self.t0_ns)) as f64 / 1e9,
             sample_ns: h.sample_ns,
             tick: h.tick,
             source: event::party(m.source),
