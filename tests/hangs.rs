@@ -4,9 +4,11 @@
 //! freeze shorter than the timeout.
 //!
 //! Bounds, and why. The hang timeout is read back from the run's `config.toml`. The watchdog's
-//! verdict comes at least the timeout after the freeze (the heartbeat advanced last just before
-//! it), and within [`VERDICT_SLACK_MS`] more: the supervisor polls every 5 ms, and these hosts
-//! preempt it for 5-20 ms, sometimes longer. What the hang cost the flight is not bounded here
+//! verdict comes at least the timeout after the process's last beat, which is at most one of
+//! its periods before the freeze (a timer loop beats at each release: the 50 Hz position loop
+//! frozen just before a release last beat almost 20 ms earlier, and is found hung that much
+//! less than the timeout after the freeze), and within [`VERDICT_SLACK_MS`] more: the
+//! supervisor polls every 5 ms, and these hosts preempt it for 5-20 ms, sometimes longer. What the hang cost the flight is not bounded here
 //! (the faults tests cost kills); the flight must go on and the process come back.
 
 mod common;
@@ -40,9 +42,10 @@ fn hangs(events: &[EventRow]) -> Vec<&EventRow> {
         .collect()
 }
 
-/// One fault found hung: its kind, the verdict within the timeout and the slack, the kill seen,
+/// One fault found hung: its kind, the verdict within the timeout (less the process's period
+/// `period_ms`, the most its last beat can precede the freeze) and the slack, the kill seen,
 /// the restart, the process back.
-fn assert_hang_handled(f: &FaultReport, timeout_ms: f64) {
+fn assert_hang_handled(f: &FaultReport, timeout_ms: f64, period_ms: f64) {
     let what = &f.process;
     assert_eq!(f.kind, FaultKind::Hang, "{what}: {f:?}");
     assert!(!f.external, "{what}: the watchdog's kill is ours: {f:?}");
@@ -50,8 +53,9 @@ fn assert_hang_handled(f: &FaultReport, timeout_ms: f64) {
         .hang_detect_ms
         .unwrap_or_else(|| panic!("no verdict: {f:?}"));
     assert!(
-        verdict >= timeout_ms && verdict <= timeout_ms + VERDICT_SLACK_MS,
-        "{what}: found hung {verdict} ms after the freeze, timeout {timeout_ms}: {f:?}"
+        verdict >= timeout_ms - period_ms && verdict <= timeout_ms + VERDICT_SLACK_MS,
+        "{what}: found hung {verdict} ms after the freeze, timeout {timeout_ms}, period \
+         {period_ms}: {f:?}"
     );
     let exit = f.exit_seen_ms.unwrap_or_else(|| panic!("no exit: {f:?}"));
     let restart = f.restart_ms.unwrap_or_else(|| panic!("no restart: {f:?}"));
@@ -82,7 +86,8 @@ fn a_frozen_attitude_loop_position_loop_and_plant_are_each_found_hung_killed_and
     assert_eq!(s.faults.len(), 3, "{:?}", s.faults);
     for (f, name) in s.faults.iter().zip(["attitude", "position", "plant"]) {
         assert_eq!(f.process, name, "{f:?}");
-        assert_hang_handled(f, config.supervisor.hang_timeout_ms(name));
+        let period_ms = 1e3 / f64::from(config.rate_hz(name));
+        assert_hang_handled(f, config.supervisor.hang_timeout_ms(name), period_ms);
         assert_eq!(s.process(name).unwrap().restarts, 1, "{name}");
     }
     assert_eq!(s.restarts, 3);
