@@ -367,6 +367,15 @@ fn assert_each_instance_recorded_without_loss(s: &Summary, instances: u64) {
         assert_eq!(list.iter().map(|c| c.rows).sum::<u64>(), rows, "{topic}");
         assert_eq!(list.iter().map(|c| c.lost).sum::<u64>(), lost, "{topic}");
     }
+    // The events too: each publisher's (every process start, the supervisor) from seq 0
+    // without a gap, and their rows are events.csv's.
+    let events = &r.instances["events"];
+    for c in events {
+        assert_eq!((c.lost, c.first_seq), (0, 0), "events: {events:?}");
+        assert_eq!(c.last_seq + 1, c.rows, "events: a gap in {c:?}");
+    }
+    assert_eq!(events.iter().map(|c| c.rows).sum::<u64>(), r.events_rows);
+    assert_eq!(r.events_lost, 0);
 }
 
 /// The interval logs write their times in ms (three decimals of a second): how far one

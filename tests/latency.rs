@@ -321,6 +321,8 @@ fn summary_json_has_every_key_the_readme_documents() {
         "mcap_messages",
         "imu_lost",
         "camera_lost",
+        "events_rows",
+        "events_lost",
         "mcap_dropped",
         "thread_cpu_us",
         "mcap_thread_cpu_us",

@@ -375,7 +375,7 @@ pub struct RecorderCounts {
     /// such as the test injector's): counted here, never logged as the controller's.
     pub setpoint_malformed: u64,
     pub actuator_malformed: u64,
-    /// Per topic (`truth`, `setpoint`, `actuator`, `imu`, `camera`), one entry per publisher the recorder saw
+    /// Per topic (`truth`, `setpoint`, `actuator`, `imu`, `camera`, `events`), one entry per publisher the recorder saw
     /// on it, in the order of its first sample: each start of the producer (a restarted
     /// process is a new publisher with the next instance), and any foreign publisher.
     pub instances: BTreeMap<String, Vec<InstanceCounts>>,
@@ -399,6 +399,13 @@ pub struct RecorderCounts {
     pub imu_malformed: u64,
     #[serde(default)]
     pub camera_malformed: u64,
+    /// Rows written to `events.csv`, and events missing from their publishers' sequences
+    /// (each process start and the supervisor number theirs from 0): a lost event is a
+    /// failsafe stage or a parameter change `replay` cannot know of.
+    #[serde(default)]
+    pub events_rows: u64,
+    #[serde(default)]
+    pub events_lost: u64,
     /// Samples left out of `flight.mcap` because its writer thread fell far behind the
     /// recorder (0 unless the host starved it for seconds).
     #[serde(default)]

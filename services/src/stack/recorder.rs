@@ -305,8 +305,8 @@ fn record(
         s.counts.actuator_lost += d.lost;
         s.counts.actuator_rows += d.written;
         s.counts.actuator_malformed += d.malformed;
-        // Every process and the supervisor publish events: no loss is reported for them.
-        events.drain(
+        // Every process start and the supervisor publish events, each its own stream.
+        let d = events.drain(
             &mut line,
             |_| true,
             |m: &Event, line| {
@@ -317,6 +317,8 @@ fn record(
                 }
             },
         )?;
+        s.counts.events_lost += d.lost;
+        s.counts.events_rows += d.written;
         let d = imu.drain(
             &mut line,
             |m| rules.imu(m),
@@ -354,6 +356,7 @@ fn record(
             ("actuator", actuator.gaps.counts()),
             ("imu", imu.gaps.counts()),
             ("camera", camera.gaps.counts()),
+            ("events", events.gaps.counts()),
         ]
         .into_iter()
         .map(|(topic, c)| (topic.to_string(), c))

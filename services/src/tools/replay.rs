@@ -822,6 +822,7 @@ fn recorder_lost(c: &RecorderCounts) -> BTreeMap<String, u64> {
         ("camera lost", c.camera_lost),
         ("setpoint lost", c.setpoint_lost),
         ("actuator lost", c.actuator_lost),
+        ("events lost", c.events_lost),
         ("imu malformed", c.imu_malformed),
         ("camera malformed", c.camera_malformed),
         ("setpoint malformed", c.setpoint_malformed),
