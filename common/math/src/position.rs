@@ -104,6 +104,12 @@ impl PositionController {
         }
     }
 
+    /// New gains, the same virtual states: a live change of a gain (`uav-stack param`), as the
+    /// position loop applies it and `replay` applies it again.
+    pub fn set_gains(&mut self, gains: PositionGains) {
+        self.gains = gains;
+    }
+
     pub fn state(&self) -> &VirtualState {
         &self.state
     }

@@ -93,9 +93,7 @@ impl PositionLoop {
                 .apply(&mut self.config, io.events, cam.header.tick)?
             && let Some(ctl) = &mut self.controller
         {
-            // New gains, the same virtual states.
-            let (g, veh) = (self.config.position_gains(), self.config.vehicle());
-            *ctl = PositionController::resume(g, veh, *ctl.state());
+            ctl.set_gains(self.config.position_gains());
         }
         let pos = Vector3::from(cam.pos_m);
         let law = OnCameraSamples {

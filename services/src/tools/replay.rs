@@ -15,7 +15,7 @@
 //! * **parameter changes** (`param_set`: subject the key, value the new value, tick that of
 //!   the first input sample computed with it): set in that start's copy of the configuration
 //!   before the first output from a sample of that tick or later; the position loop keeps its
-//!   virtual states (`PositionController::resume`).
+//!   virtual states (`PositionController::set_gains`).
 //!
 //! A position loop is a state machine: each setpoint follows from the last one of its start.
 //! A restarted one that resumed from the saved state starts from the recorded setpoint of the
@@ -629,11 +629,7 @@ fn replay_position(log: &RunLog, idx: &Index, notes: &mut Vec<String>) -> LoopRe
             match apply_params(&mut config, &mut pending, r.tick, &mut rep.param_changes) {
                 Ok(true) => {
                     if let Some(c) = &mut controller {
-                        *c = PositionController::resume(
-                            config.position_gains(),
-                            config.vehicle(),
-                            *c.state(),
-                        );
+                        c.set_gains(config.position_gains());
                     }
                 }
                 Ok(false) => {}
@@ -976,12 +972,10 @@ mod tests {
                 });
                 if tick == KX_TICK {
                     pos_cfg.position.kx = 2.0;
-                    let c = position.as_mut().unwrap();
-                    *c = PositionController::resume(
-                        pos_cfg.position_gains(),
-                        pos_cfg.vehicle(),
-                        *c.state(),
-                    );
+                    position
+                        .as_mut()
+                        .unwrap()
+                        .set_gains(pos_cfg.position_gains());
                 }
                 let dt = if tick == 0 {
                     0.0
