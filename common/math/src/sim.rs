@@ -345,26 +345,34 @@ impl Simulation {
     pub fn run(&mut self, duration_s: f64) -> Flight {
         let last_tick = (duration_s * f64::from(self.setup.rates.physics_hz)).round() as u64;
         let mut rows = Vec::new();
-        while self.tick <= last_tick {
-            if let Err(d) = self.check() {
-                return Flight {
-                    rows,
-                    diverged: Some(d),
-                    crashed: None,
-                };
-            }
-            if let Some(row) = self.step() {
-                rows.push(row);
-            }
-            if self.crashed.is_some() {
-                break;
-            }
-        }
+        let diverged = self.run_to(last_tick, &mut rows, || true).err();
         Flight {
             rows,
-            diverged: None,
+            diverged,
             crashed: self.crashed,
         }
+    }
+
+    /// Runs on from the current tick through `last_tick`, each log row pushed to `rows`, and
+    /// stops early: where `go_on()` says no (asked after each log row; a later call goes on
+    /// from there, to the same rows), at a crash, or at the first state outside the sane
+    /// envelope (`Err`).
+    pub fn run_to(
+        &mut self,
+        last_tick: u64,
+        rows: &mut Vec<SimRow>,
+        go_on: impl Fn() -> bool,
+    ) -> Result<(), Divergence> {
+        while self.tick <= last_tick && self.crashed.is_none() {
+            self.check()?;
+            if let Some(row) = self.step() {
+                rows.push(row);
+                if !go_on() {
+                    break;
+                }
+            }
+        }
+        Ok(())
     }
 }
 

@@ -1043,32 +1043,53 @@ pub fn run_plots(dir: &Path, marks: &[FlightMark]) -> io::Result<Vec<PathBuf>> {
             )
         })
         .collect();
-    let mut out = Vec::new();
-    for (metric, curves) in by_metric {
-        let (title, y_desc) = metric_words(metric);
-        let with_deadline = matches!(metric, "response" | "wakeup_lateness");
-        let plot = PercentilePlot {
-            title: &title,
-            y_desc: &y_desc,
-            curves: &curves,
-            deadlines: if with_deadline { &deadlines } else { &[] },
-        };
-        for ext in ["png", "svg"] {
-            let p = dir.join(format!("latency.{metric}.{ext}"));
-            plot.write(&p)?;
-            out.push(p);
-        }
-    }
     let truth = dir.join("truth.csv");
-    if truth.is_file() {
-        let f = read_flight(&truth)?;
+    let flight = if truth.is_file() {
+        Some(read_flight(&truth)?)
+    } else {
+        None
+    };
+    // Every chart is drawn on its own, side by side on the machine's cores (a lockstep run
+    // waits for its plots).
+    let words: Vec<(&str, (String, String))> = by_metric
+        .keys()
+        .map(|&metric| (metric, metric_words(metric)))
+        .collect();
+    let mut charts: Vec<(PathBuf, Chart)> = Vec::new();
+    for (metric, (title, y_desc)) in &words {
+        let with_deadline = matches!(*metric, "response" | "wakeup_lateness");
         for ext in ["png", "svg"] {
-            let p = dir.join(format!("flight.{ext}"));
-            render_to(&p, &FlightChart { flight: &f, marks })?;
-            out.push(p);
+            let plot = PercentilePlot {
+                title,
+                y_desc,
+                curves: &by_metric[metric],
+                deadlines: if with_deadline { &deadlines } else { &[] },
+            };
+            charts.push((
+                dir.join(format!("latency.{metric}.{ext}")),
+                Chart::Percentiles(plot),
+            ));
         }
     }
-    Ok(out)
+    if let Some(flight) = &flight {
+        for ext in ["png", "svg"] {
+            let chart = Chart::Flight(FlightChart { flight, marks });
+            charts.push((dir.join(format!("flight.{ext}")), chart));
+        }
+    }
+    let drawn =
+        uav_runtime::parallel::map(&charts, uav_runtime::parallel::cores(), |(p, c)| match c {
+            Chart::Percentiles(plot) => plot.write(p),
+            Chart::Flight(chart) => render_to(p, chart),
+        });
+    drawn.into_iter().collect::<io::Result<Vec<()>>>()?;
+    Ok(charts.into_iter().map(|(p, _)| p).collect())
+}
+
+/// One chart of a run's plots.
+enum Chart<'a> {
+    Percentiles(PercentilePlot<'a>),
+    Flight(FlightChart<'a>),
 }
 
 #[cfg(test)]

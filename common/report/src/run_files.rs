@@ -128,10 +128,14 @@ pub struct Summary {
     /// Simulated time of the last truth sample.
     #[serde(deserialize_with = "nan_if_null")]
     pub duration_s: f64,
+    /// Wall time of the flight alone (from the processes' start to the plant's end).
     #[serde(deserialize_with = "nan_if_null")]
     pub wall_s: f64,
     #[serde(deserialize_with = "nan_if_null")]
     pub speed_x_real_time: f64,
+    /// Where the command's wall time went, up to this file (see [`Phases`]).
+    #[serde(default)]
+    pub phases_s: Phases,
     #[serde(deserialize_with = "nan_if_null")]
     pub final_position_error_m: f64,
     #[serde(deserialize_with = "nan_if_null")]
@@ -176,6 +180,24 @@ pub struct Summary {
     pub plots: Vec<String>,
     /// What the flight achieved, in the figures a person reads first (see [`Verdict`]).
     pub verdict: Verdict,
+}
+
+/// `summary.json` `phases_s`: the wall time of each part of `uav-stack run`, in order, s.
+/// What a lockstep user waits for besides the flight.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Phases {
+    /// The preflight check of the stability window, with the nominal flight flown beside it.
+    pub preflight: f64,
+    /// The recorder's and the supervisor's ports, and the processes spawned.
+    pub start: f64,
+    /// The flight: `wall_s`.
+    pub flight: f64,
+    /// The processes stopped (their last statistics and latency files) and the recorder's
+    /// last rows written.
+    pub stop: f64,
+    /// The report up to `summary.json`: the deviation from the nominal, the latency merge,
+    /// the plots.
+    pub report: f64,
 }
 
 /// `summary.json` `verdict`: did the flight converge, were the deadlines met, what did the

@@ -7,6 +7,7 @@ pub mod heartbeat;
 pub mod ipc;
 pub mod latency;
 pub mod live_stats;
+pub mod parallel;
 pub mod periodic;
 pub mod rt;
 pub mod run_root;

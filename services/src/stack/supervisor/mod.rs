@@ -30,11 +30,12 @@ use std::io::{IsTerminal, Write};
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use uav_config::Config;
 use uav_msgs::{ParamsSaved, PlantSaved, PositionSaved, event};
-use uav_report::run_files::{self, Crashed, CrashedAt, Diverged, DivergedAt, TruthRow};
+use uav_report::run_files::{self, Crashed, CrashedAt, Diverged, DivergedAt, Phases, TruthRow};
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat::Heartbeat;
 use uav_runtime::ipc::{self, Ipc, NodeLiveness, StateStore};
@@ -355,8 +356,9 @@ fn stop_all(procs: &mut [Proc]) {
         while p.exited.is_none() {
             match p.child.try_wait() {
                 Ok(Some(st)) => p.exited = Some(st),
+                // A short poll: a lockstep run waits for this before its report.
                 Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(10))
+                    std::thread::sleep(Duration::from_millis(1))
                 }
                 _ => {
                     signal(p, libc::SIGKILL);
@@ -680,11 +682,26 @@ fn fly(
     let rates = config.rates();
     let realtime = opts.mode == Mode::Realtime;
     // Before anything flies: a configuration outside the stability window is said, not flown
-    // in silence (it still flies: the user may want to see it fail).
-    let preflight = crate::tools::certify::preflight(config);
+    // in silence (it still flies: the user may want to see it fail). The nominal flight the
+    // report measures the run against does not depend on the run: flown meanwhile, beside it.
+    let started = Instant::now();
+    let planned_last_tick = (opts.duration_s * f64::from(rates.physics_hz)).round() as u64;
+    let mut nominal = nominal::Nominal::new(config);
+    let checked = AtomicBool::new(false);
+    let preflight = std::thread::scope(|s| {
+        s.spawn(|| nominal.fly_ahead(planned_last_tick, || !checked.load(Ordering::Relaxed)));
+        let preflight = crate::tools::certify::preflight(config);
+        checked.store(true, Ordering::Relaxed);
+        preflight
+    });
     if let Some(warning) = preflight.warning() {
         eprintln!("{warning}");
     }
+    let mut phases = Phases {
+        preflight: started.elapsed().as_secs_f64(),
+        ..Phases::default()
+    };
+    let started = Instant::now();
     let t0_ns = now_ns() + 300_000_000;
     let rules = if realtime {
         Rules::Realtime(Limits::for_vehicle(&config.vehicle()))
@@ -728,13 +745,27 @@ fn fly(
             }
         }
     }
+    phases.start = started.elapsed().as_secs_f64();
     let flight = watch(config, opts, &launch, &mut procs, &mut keeper, &recorder);
+    phases.flight = flight.wall_s;
+    let started = Instant::now();
     stop_all(&mut procs);
     drop(keeper);
     let recorded = recorder.finish()?;
-    let report = |ended: Ended| {
+    phases.stop = started.elapsed().as_secs_f64();
+    let mut report = |ended: Ended| {
         write_report(
-            config, opts, run_id, dir, &procs, &recorded, &flight, t0_ns, ended, &preflight,
+            config,
+            opts,
+            run_id,
+            dir,
+            &procs,
+            &recorded,
+            &flight,
+            t0_ns,
+            ended,
+            (&preflight, &mut nominal),
+            phases,
         )
     };
     // What can be written is written; what cannot is said.
@@ -817,16 +848,51 @@ fn write_report(
     flight: &Flight,
     t0_ns: u64,
     ended: Ended,
-    preflight: &crate::tools::certify::Preflight,
+    (preflight, nominal): (&crate::tools::certify::Preflight, &mut nominal::Nominal),
+    phases: Phases,
 ) -> Result<Written, CommandError> {
+    let started = Instant::now();
     let truth = TruthRow::read_all(&dir.join("truth.csv"))
         .map_err(|e| CommandError::Failed(e.to_string()))?;
     // The nominal as far as the flight went, by tick (a plant resumed at its saved tick flies
     // fewer simulated seconds than the wall clock saw).
     let last_tick = truth.iter().map(|r| r.tick).max().unwrap_or(0);
-    let nominal = nominal::nominal_flight(config, last_tick);
+    let nominal = nominal.up_to(last_tick);
     let analysis = faults::analyse(&recorded.events, &truth, &nominal, t0_ns);
-    let deviation_plots = write_deviation(dir, &truth, &nominal, &analysis.faults)?;
+    let deviation_csv = write_deviation(dir, &truth, &nominal)?;
+    // The deviation chart is drawn beside the rest of the report.
+    std::thread::scope(|s| {
+        let deviation_plots = s.spawn(|| deviation_plots(dir, &deviation_csv, &analysis.faults));
+        let mut written = write_summary(
+            (config, opts, run_id, dir),
+            (procs, recorded, flight, t0_ns),
+            ended,
+            preflight,
+            &analysis,
+            &truth,
+        )?;
+        let deviation_plots = deviation_plots
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+        written.plots.extend(deviation_plots);
+        written.summary.phases_s = Phases {
+            report: started.elapsed().as_secs_f64(),
+            ..phases
+        };
+        written.finish(config, preflight, dir)
+    })
+}
+
+/// The summary and the latency report and plots of [`write_report`], with the plots' names
+/// still to complete.
+fn write_summary(
+    (config, opts, run_id, dir): (&Config, &RunOptions, &str, &Path),
+    (procs, recorded, flight, t0_ns): (&[Proc], &RecorderStats, &Flight, u64),
+    ended: Ended,
+    preflight: &crate::tools::certify::Preflight,
+    analysis: &faults::Analysis,
+    truth: &[TruthRow],
+) -> Result<Unfinished, CommandError> {
     let mut summary = summary::summary(
         config,
         opts,
@@ -836,7 +902,7 @@ fn write_report(
         recorded,
         flight.wall_s,
         flight.restarts,
-        &analysis,
+        analysis,
         t0_ns,
     )?;
     summary.diverged = ended.diverged;
@@ -857,44 +923,66 @@ fn write_report(
     ));
     text.push_str(&summary::instances_markdown(&summary.processes));
     std::fs::write(&md, text).map_err(io_context(format!("cannot write {}", md.display())))?;
-    let marks = flight_marks(&summary.faults, &summary.freezes, &truth, t0_ns);
-    let mut plots =
+    let marks = flight_marks(&summary.faults, &summary.freezes, truth, t0_ns);
+    let plots =
         uav_report::plots::run_plots(dir, &marks).map_err(io_context("cannot draw the plots"))?;
-    plots.extend(deviation_plots);
-    summary.plots = plots
-        .iter()
-        .map(|p| {
-            p.file_name()
-                .map(|n| n.to_string_lossy().to_string())
-                .unwrap_or_default()
-        })
-        .collect();
-    summary.verdict = verdict::of(&summary, config, preflight);
-    summary.verdict.stability.delay_margins = delay_margins;
-    let path = run_files::summary_path(dir);
-    run_files::write_json(&path, &summary)
-        .map_err(io_context(format!("cannot write {}", path.display())))?;
-    let over_budget = (summary.verdict.deadlines_within_budget == Some(false)).then(|| {
-        format!(
-            "uav-stack: a loop missed more than [verdict] deadline_miss_budget_percent = {} % \
-             of its releases\n",
-            config.verdict.deadline_miss_budget_percent
-        )
-    });
-    Ok(Written {
-        text: summary::summary_text(&summary, dir),
-        over_budget,
+    Ok(Unfinished {
+        summary,
+        plots,
+        delay_margins,
     })
 }
 
-/// `deviation.csv` (each truth row against the nominal row of its tick) and its plot with the
-/// kills marked; returns the plots written.
+/// The report but for the plots' names in the summary and its verdict.
+struct Unfinished {
+    summary: run_files::Summary,
+    plots: Vec<PathBuf>,
+    delay_margins: Vec<run_files::DelayMarginVerdict>,
+}
+
+impl Unfinished {
+    /// Names the plots, gives the verdict and writes `summary.json`.
+    fn finish(
+        self,
+        config: &Config,
+        preflight: &crate::tools::certify::Preflight,
+        dir: &Path,
+    ) -> Result<Written, CommandError> {
+        let mut summary = self.summary;
+        summary.plots = self
+            .plots
+            .iter()
+            .map(|p| {
+                p.file_name()
+                    .map(|n| n.to_string_lossy().to_string())
+                    .unwrap_or_default()
+            })
+            .collect();
+        summary.verdict = verdict::of(&summary, config, preflight);
+        summary.verdict.stability.delay_margins = self.delay_margins;
+        let path = run_files::summary_path(dir);
+        run_files::write_json(&path, &summary)
+            .map_err(io_context(format!("cannot write {}", path.display())))?;
+        let over_budget = (summary.verdict.deadlines_within_budget == Some(false)).then(|| {
+            format!(
+                "uav-stack: a loop missed more than [verdict] deadline_miss_budget_percent = {} % \
+                 of its releases\n",
+                config.verdict.deadline_miss_budget_percent
+            )
+        });
+        Ok(Written {
+            text: summary::summary_text(&summary, dir),
+            over_budget,
+        })
+    }
+}
+
+/// `deviation.csv`: each truth row against the nominal row of its tick. Returns its path.
 fn write_deviation(
     dir: &Path,
     truth: &[TruthRow],
     nominal: &[nominal::Pose],
-    faults: &[run_files::FaultReport],
-) -> Result<Vec<PathBuf>, CommandError> {
+) -> Result<PathBuf, CommandError> {
     let run: Vec<nominal::Pose> = truth.iter().map(nominal::Pose::of_truth).collect();
     let mut text = format!("{}\n", run_files::DEVIATION_COLUMNS);
     for (row, dev) in truth.iter().zip(nominal::deviations(&run, nominal)) {
@@ -907,6 +995,15 @@ fn write_deviation(
     }
     let csv = dir.join("deviation.csv");
     std::fs::write(&csv, text).map_err(io_context(format!("cannot write {}", csv.display())))?;
+    Ok(csv)
+}
+
+/// The plot of `deviation.csv` with the kills marked; returns the plots written.
+fn deviation_plots(
+    dir: &Path,
+    csv: &Path,
+    faults: &[run_files::FaultReport],
+) -> Result<Vec<PathBuf>, CommandError> {
     let kills: Vec<(f64, String)> = faults
         .iter()
         .map(|f| (f.kill_sim_s, f.process.clone()))
@@ -914,7 +1011,7 @@ fn write_deviation(
     let mut out = Vec::new();
     for ext in ["png", "svg"] {
         let p = dir.join(format!("deviation.{ext}"));
-        uav_report::plots::deviation_plot(&csv, &kills, &p)
+        uav_report::plots::deviation_plot(csv, &kills, &p)
             .map_err(io_context(format!("cannot draw {}", p.display())))?;
         out.push(p);
     }

@@ -8,7 +8,7 @@
 
 use nalgebra::Vector3;
 use uav_config::Config;
-use uav_math::sim::SimRow;
+use uav_math::sim::{SimRow, Simulation};
 use uav_report::run_files::TruthRow;
 
 use crate::tools::simulate::simulate;
@@ -63,6 +63,47 @@ pub fn nominal_flight(config: &Config, last_tick: u64) -> Vec<Pose> {
     let duration_s = config.rates().tick_time_s(last_tick);
     let (_, flight) = simulate(config, duration_s);
     flight.rows.iter().map(Pose::of_sim).collect()
+}
+
+/// A run's nominal, flown while the run is prepared and finished after it: it flies ahead
+/// while the preflight check runs (so that the report waits less for it after the flight),
+/// and goes on from there to wherever the run ended. How far it got ahead changes nothing:
+/// each pose depends only on the ticks before it.
+pub struct Nominal {
+    sim: Simulation,
+    rows: Vec<SimRow>,
+    /// It left the sane envelope or crashed: no pose after the last one.
+    over: bool,
+    poses: Vec<Pose>,
+}
+
+impl Nominal {
+    pub fn new(config: &Config) -> Nominal {
+        Nominal {
+            sim: Simulation::new(config.sim_setup()),
+            rows: Vec::new(),
+            over: false,
+            poses: Vec::new(),
+        }
+    }
+
+    /// Flies on toward `last_tick` while `go_on()` says so (asked at every log row).
+    pub fn fly_ahead(&mut self, last_tick: u64, go_on: impl Fn() -> bool) {
+        if self.over {
+            return;
+        }
+        let ended = self.sim.run_to(last_tick, &mut self.rows, go_on);
+        self.over = ended.is_err() || self.sim.crashed().is_some();
+        self.poses
+            .extend(self.rows.drain(..).map(|r| Pose::of_sim(&r)));
+    }
+
+    /// The nominal as far as the run went: [`nominal_flight`] to `last_tick`.
+    pub fn up_to(&mut self, last_tick: u64) -> &[Pose] {
+        self.fly_ahead(last_tick, || true);
+        let n = self.poses.partition_point(|p| p.tick <= last_tick);
+        &self.poses[..n]
+    }
 }
 
 /// How far one pose is from the nominal pose of the same tick.
@@ -145,6 +186,33 @@ pub fn window_cost(run: &[Pose], dev: &[Option<Deviation>], band_m: f64) -> Wind
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_nominal_flown_ahead_is_the_nominal_flown_to_where_the_run_ended() {
+        // The default flight and the waypoint square in gusty wind, both to 2 s; runs that
+        // ended early (off and on a log tick), on plan, and past it.
+        let square =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/square-wind.toml");
+        for config in [Config::default(), Config::load(Some(&square)).unwrap()] {
+            for ahead in [0, 1, 20, 4321, 8000, 9000] {
+                for last_tick in [0, 1, 19, 20, 4321, 7999, 8000, 8020, 8100] {
+                    let mut nominal = Nominal::new(&config);
+                    // Ahead by `ahead` ticks, then stopped at a log row.
+                    let stop_after = (ahead / 20) as usize;
+                    let rows = std::cell::Cell::new(0);
+                    nominal.fly_ahead(ahead, || {
+                        rows.set(rows.get() + 1);
+                        rows.get() <= stop_after
+                    });
+                    assert_eq!(
+                        nominal.up_to(last_tick),
+                        nominal_flight(&config, last_tick).as_slice(),
+                        "ahead {ahead}, last tick {last_tick}"
+                    );
+                }
+            }
+        }
+    }
 
     /// 200 Hz log rows of a 4 kHz plant: tick `20 k` at `k / 200` s.
     fn pose(k: u64, pos_m: Vector3<f64>, thrust_axis: Vector3<f64>) -> Pose {

@@ -27,12 +27,11 @@ mod stack_points;
 mod sweeps;
 
 use std::path::PathBuf;
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use uav_config::Config;
 use uav_math::analysis::Section6;
 use uav_math::sampled::{LinearState, Loop, SampledModel, Timing, Window, WindowSearch};
+use uav_runtime::parallel;
 
 use crate::error::CommandError;
 
@@ -240,18 +239,23 @@ pub fn margin_caps_s(timing: &Timing) -> (f64, f64) {
     )
 }
 
-/// Each loop's delay margin at `eps`, ms: `(attitude, position)`; `None` beyond its cap
-/// ([`margin_caps_s`]).
-fn margins_ms(model: &SampledModel, eps: f64, timing: &Timing) -> (Option<f64>, Option<f64>) {
-    let margin = |which, max| {
-        model
-            .delay_margin_s(eps, timing, which, max)
-            .map(|s| s * 1e3)
-    };
+/// The delay margin of `which` loop at `eps`, ms; `None` beyond its cap ([`margin_caps_s`]).
+fn margin_ms(model: &SampledModel, eps: f64, timing: &Timing, which: Loop) -> Option<f64> {
     let (attitude_cap, position_cap) = margin_caps_s(timing);
+    let cap = match which {
+        Loop::Attitude => attitude_cap,
+        Loop::Position => position_cap,
+    };
+    model
+        .delay_margin_s(eps, timing, which, cap)
+        .map(|s| s * 1e3)
+}
+
+/// Each loop's delay margin at `eps`, ms: `(attitude, position)`; `None` beyond its cap.
+fn margins_ms(model: &SampledModel, eps: f64, timing: &Timing) -> (Option<f64>, Option<f64>) {
     (
-        margin(Loop::Attitude, attitude_cap),
-        margin(Loop::Position, position_cap),
+        margin_ms(model, eps, timing, Loop::Attitude),
+        margin_ms(model, eps, timing, Loop::Position),
     )
 }
 
@@ -280,11 +284,42 @@ pub fn preflight(config: &Config) -> Preflight {
     let model = model_of(config);
     let timing = timing_of(config).with_delays(d.position.p50_ms / 1e3, d.attitude.p50_ms / 1e3);
     let eps = config.attitude.eps;
-    let (att, pos) = margins_ms(&model, eps, &timing);
+    // Four independent searches, side by side (the position margin is the longest: its
+    // sampled model carries the most delay slots).
+    enum Part {
+        Margin(Loop),
+        Window,
+        Inside,
+    }
+    enum Found {
+        Margin(Loop, Option<f64>),
+        Window(Option<Window>),
+        Inside(bool),
+    }
+    let parts = [
+        Part::Margin(Loop::Position),
+        Part::Window,
+        Part::Margin(Loop::Attitude),
+        Part::Inside,
+    ];
+    let found = parallel::map(&parts, parallel::cores(), |part| match part {
+        Part::Margin(which) => Found::Margin(*which, margin_ms(&model, eps, &timing, *which)),
+        Part::Window => Found::Window(model.window(&timing, &search_at(eps))),
+        Part::Inside => Found::Inside(model.stable(eps, &timing)),
+    });
+    let (mut att, mut pos, mut window, mut inside) = (None, None, None, false);
+    for f in found {
+        match f {
+            Found::Margin(Loop::Attitude, m) => att = m,
+            Found::Margin(Loop::Position, m) => pos = m,
+            Found::Window(w) => window = w,
+            Found::Inside(i) => inside = i,
+        }
+    }
     Preflight {
         eps,
-        window: model.window(&timing, &search_at(eps)),
-        inside: model.stable(eps, &timing),
+        window,
+        inside,
         attitude_delay_ms: d.attitude.p50_ms,
         position_delay_ms: d.position.p50_ms,
         attitude_tolerated_ms: att.map(|m| d.attitude.p50_ms + m),
@@ -313,30 +348,6 @@ impl Preflight {
     }
 }
 
-/// Runs `f` on every item on `threads` threads; the results in the items' order.
-fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
-    std::thread::scope(|scope| {
-        for _ in 0..threads.clamp(1, items.len().max(1)) {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(item) = items.get(i) else { break };
-                    let r = f(item);
-                    results.lock().unwrap()[i] = Some(r);
-                }
-            });
-        }
-    });
-    results
-        .into_inner()
-        .unwrap()
-        .into_iter()
-        .map(|r| r.expect("every item ran"))
-        .collect()
-}
-
 /// The independent parts, longest first.
 enum Job {
     UpperBoundary(f64),
@@ -356,9 +367,7 @@ enum Outcome {
 
 pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, CommandError> {
     args.check()?;
-    let jobs = args.jobs.unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
+    let jobs = args.jobs.unwrap_or_else(parallel::cores);
     let eps = config.attitude.eps;
     let s6 = Section6::compute(
         &config.vehicle(),
@@ -406,7 +415,7 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
     }
     let mut levels = Vec::new();
     let (mut no_delay, mut starts_converging, mut starts_settling) = (None, false, false);
-    for out in par_map(&first, jobs, |job| match job {
+    for out in parallel::map(&first, jobs, |job| match job {
         First::Level(level) => {
             let timing = timing_at(*level);
             let (attitude_delay_ms, position_delay_ms) = delays.at(*level);
@@ -498,7 +507,7 @@ pub fn certify(config: &Config, args: &CertifyArgs) -> Result<Certificate, Comma
     let p99_9 = timing_at(Level::P99_9);
     let stale_inside = model.stable(eps, &p99_9);
     let init = paper.initial;
-    let outcomes = par_map(&second, jobs, |job| match job {
+    let outcomes = parallel::map(&second, jobs, |job| match job {
         Job::UpperBoundary(start) => Outcome::Edge(sweeps::converging_boundary(
             &paper,
             *start,
