@@ -858,8 +858,8 @@ fn write_report(
     // fewer simulated seconds than the wall clock saw).
     let last_tick = truth.iter().map(|r| r.tick).max().unwrap_or(0);
     let nominal = nominal.up_to(last_tick);
-    let analysis = faults::analyse(&recorded.events, &truth, &nominal, t0_ns);
-    let deviation_csv = write_deviation(dir, &truth, &nominal)?;
+    let analysis = faults::analyse(&recorded.events, &truth, nominal, t0_ns);
+    let deviation_csv = write_deviation(dir, &truth, nominal)?;
     // The deviation chart is drawn beside the rest of the report.
     std::thread::scope(|s| {
         let deviation_plots = s.spawn(|| deviation_plots(dir, &deviation_csv, &analysis.faults));
