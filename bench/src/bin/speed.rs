@@ -6,6 +6,7 @@
 //! ```text
 //! cargo build --release && cargo run --release -p uav-bench --bin speed -- [--reps 5]
 //!     [--sim-s 60] [--lockstep-s 20] [--scenario scenarios/square-wind.toml] [--out results]
+//!     [--baseline DIR]
 //! ```
 //!
 //! Writes `<out>/speed/report.md` and `report.json`.
@@ -20,6 +21,7 @@ use uav_bench::args::at_least_one;
 use uav_bench::stackbench as sb;
 use uav_config::{Config, Handoff};
 use uav_math::sim::Simulation;
+use uav_report::run_files::Phases;
 
 /// Faster than real time, side by side: the floor (the world stepped and the laws called in
 /// this process, no logging: what `sim` costs at the least), `uav-stack sim` without and with
@@ -28,9 +30,10 @@ use uav_math::sim::Simulation;
 /// default configuration and for --scenario. Every command is timed whole, as a user waits for
 /// it (process start, the analysis, the CSV, the supervisor's recorder and report). The cases
 /// run interleaved, --reps times, and the report gives the median wall time of each, its
-/// multiple of real time, its cost per simulated second over the floor's, and the machine's
-/// load average and core count. Needs the stack's binaries next to this one (`cargo build
-/// --release` first).
+/// multiple of real time, its cost per simulated second over the floor's, where each lockstep
+/// command's time went (its summary's `phases_s`), and the machine's load average and core
+/// count; with --baseline, another build's lockstep beside ours. Needs the stack's binaries
+/// next to this one (`cargo build --release` first).
 ///
 /// Writes <out>/speed/report.md and report.json; the runs' directories are removed.
 #[derive(Debug, Clone, Parser)]
@@ -60,6 +63,26 @@ struct Args {
     /// Results directory: the report goes to DIR/speed (report.md, report.json).
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
+    /// Another build's binaries (a directory holding its uav-stack, uav-plant, uav-position and
+    /// uav-attitude, e.g. main's `target/release` copied before a change): its `uav-stack run
+    /// --mode lockstep` is timed too, interleaved with ours, with its own defaults (the default
+    /// configuration) or --scenario, so the report gives ours against it measured side by side.
+    #[arg(long, value_name = "DIR", value_parser = baseline)]
+    baseline: Option<PathBuf>,
+}
+
+/// `--baseline`: a directory with the stack's four binaries.
+fn baseline(v: &str) -> Result<PathBuf, String> {
+    let dir = PathBuf::from(v);
+    let missing: Vec<&str> = ["uav-stack", "uav-plant", "uav-position", "uav-attitude"]
+        .into_iter()
+        .filter(|b| !dir.join(b).is_file())
+        .collect();
+    if missing.is_empty() {
+        Ok(dir)
+    } else {
+        Err(format!("{v} has no {}", missing.join(", ")))
+    }
 }
 
 /// `--scenario`: a configuration the stack accepts, in lockstep too; a relative path that is
@@ -85,9 +108,11 @@ enum Case {
     LockstepPoll,
     OneCoreBlock,
     OneCorePoll,
+    /// `--baseline`'s lockstep (its defaults: the poll handoff where it has one).
+    Baseline,
 }
 
-const CASES: [Case; 7] = [
+const CASES: [Case; 8] = [
     Case::Floor,
     Case::Sim,
     Case::SimCsv,
@@ -95,6 +120,7 @@ const CASES: [Case; 7] = [
     Case::LockstepPoll,
     Case::OneCoreBlock,
     Case::OneCorePoll,
+    Case::Baseline,
 ];
 
 impl Case {
@@ -107,6 +133,7 @@ impl Case {
             Case::LockstepPoll => "lockstep, handoff poll",
             Case::OneCoreBlock => "lockstep on one core, block",
             Case::OneCorePoll => "lockstep on one core, poll",
+            Case::Baseline => "--baseline's lockstep",
         }
     }
 
@@ -119,6 +146,7 @@ impl Case {
             Case::LockstepPoll => "lockstep_poll",
             Case::OneCoreBlock => "one_core_block",
             Case::OneCorePoll => "one_core_poll",
+            Case::Baseline => "baseline_lockstep",
         }
     }
 
@@ -138,15 +166,26 @@ struct Flown {
     name: String,
     config: Config,
     file: PathBuf,
+    /// `file` is the user's scenario (a baseline build reads it too), not our defaults written.
+    scenario: bool,
 }
 
-/// The times of one case: wall (s) per repetition, and the lockstep flight alone (the
-/// supervisor's `wall_s`, without start-up and report).
+/// The times of one case: wall (s) per repetition, the lockstep flight alone (the
+/// supervisor's `wall_s`, without start-up and report) and where the lockstep command's time
+/// went (`summary.json` `phases_s`).
 #[derive(Default, Clone)]
 struct Times {
     wall_s: Vec<f64>,
     flight_s: Vec<f64>,
+    phases: Vec<Phases>,
     failures: Vec<String>,
+}
+
+/// What one repetition of a case measured.
+struct Measured {
+    wall_s: f64,
+    flight_s: Option<f64>,
+    phases: Option<Phases>,
 }
 
 /// The floor: `seconds` of the closed loop stepped in this process (the envelope checked,
@@ -199,6 +238,34 @@ fn lockstep_config(base: &Config, handoff: Handoff, one_core: bool) -> Config {
     c
 }
 
+/// The lockstep run of `stack` (`config`: none for its own defaults) into `dir`, timed.
+fn lockstep_run(
+    stack: &Path,
+    seconds: u32,
+    config: Option<&Path>,
+    dir: &Path,
+) -> Result<Measured, String> {
+    let mut cmd = Command::new(stack);
+    cmd.args(["run", "--mode", "lockstep", "--duration"])
+        .arg(seconds.to_string())
+        .arg("--out")
+        .arg(dir);
+    if let Some(c) = config {
+        cmd.arg("--config").arg(c);
+    }
+    let wall = timed(&mut cmd);
+    // A baseline older than `phases_s` reads as all zeros: not reported.
+    let summary = sb::read_summary(dir).ok();
+    let _ = std::fs::remove_dir_all(dir);
+    wall.map(|wall_s| Measured {
+        wall_s,
+        flight_s: summary.as_ref().map(|s| s.wall_s),
+        phases: summary
+            .map(|s| s.phases_s)
+            .filter(|p| *p != Phases::default()),
+    })
+}
+
 fn run_case(
     stack: &Path,
     a: &Args,
@@ -206,10 +273,21 @@ fn run_case(
     flown: &Flown,
     case: Case,
     rep: u32,
-) -> Result<(f64, Option<f64>), String> {
+) -> Result<Measured, String> {
     let seconds = |s: u32| s.to_string();
+    let only_wall = |wall_s| Measured {
+        wall_s,
+        flight_s: None,
+        phases: None,
+    };
     match case {
-        Case::Floor => Ok((floor(&flown.config, a.sim_s), None)),
+        Case::Floor => Ok(only_wall(floor(&flown.config, a.sim_s))),
+        Case::Baseline => {
+            let base = a.baseline.as_ref().ok_or("no --baseline")?;
+            let dir = work.join(format!("{}-{}-{rep}", flown.name, case.key()));
+            let config = flown.scenario.then_some(flown.file.as_path());
+            lockstep_run(&base.join("uav-stack"), a.lockstep_s, config, &dir)
+        }
         Case::Sim | Case::SimCsv => {
             let mut cmd = Command::new(stack);
             cmd.args(["sim", "--duration", &seconds(a.sim_s), "--config"])
@@ -220,7 +298,7 @@ fn run_case(
             }
             let wall = timed(&mut cmd);
             let _ = std::fs::remove_file(&csv);
-            wall.map(|w| (w, None))
+            wall.map(only_wall)
         }
         _ => {
             let (handoff, one_core) = case.lockstep().expect("a lockstep case");
@@ -228,17 +306,7 @@ fn run_case(
             let toml = lockstep_config(&flown.config, handoff, one_core).to_toml();
             std::fs::write(&file, toml).map_err(|e| e.to_string())?;
             let dir = work.join(format!("{}-{}-{rep}", flown.name, case.key()));
-            let mut cmd = Command::new(stack);
-            cmd.args(["run", "--mode", "lockstep", "--duration"])
-                .arg(seconds(a.lockstep_s))
-                .arg("--config")
-                .arg(&file)
-                .arg("--out")
-                .arg(&dir);
-            let wall = timed(&mut cmd);
-            let flight = sb::read_summary(&dir).ok().map(|s| s.wall_s);
-            let _ = std::fs::remove_dir_all(&dir);
-            wall.map(|w| (w, flight))
+            lockstep_run(stack, a.lockstep_s, Some(&file), &dir)
         }
     }
 }
@@ -267,6 +335,7 @@ fn main() {
             name: "default".into(),
             config: Config::default(),
             file: default_file,
+            scenario: false,
         },
         Flown {
             name: a
@@ -275,6 +344,7 @@ fn main() {
                 .map_or("scenario".into(), |s| s.to_string_lossy().to_string()),
             config: scenario_config,
             file: a.scenario.clone(),
+            scenario: true,
         },
     ];
     let load_before = sb::loadavg();
@@ -290,11 +360,15 @@ fn main() {
         );
         for (f, fl) in flown.iter().enumerate() {
             for (c, case) in CASES.iter().enumerate() {
+                if *case == Case::Baseline && a.baseline.is_none() {
+                    continue;
+                }
                 let t = &mut times[f][c];
                 match run_case(&stack, &a, &work, fl, *case, rep) {
-                    Ok((wall, flight)) => {
-                        t.wall_s.push(wall);
-                        t.flight_s.extend(flight);
+                    Ok(m) => {
+                        t.wall_s.push(m.wall_s);
+                        t.flight_s.extend(m.flight_s);
+                        t.phases.extend(m.phases);
                     }
                     Err(e) => {
                         eprintln!("speed: {} {}: {e}", fl.name, case.name());
@@ -390,9 +464,24 @@ fn certify_jobs(stack: &Path, config: &Path, reps: u32) -> (String, Value) {
     (md, json)
 }
 
+/// The medians of each phase of the lockstep command, and the rest of its wall time (the
+/// supervisor's own start and exit, the removal of the run's shared memory).
+fn phase_medians(t: &Times) -> Option<[f64; 6]> {
+    let m = |f: fn(&Phases) -> f64| median(&t.phases.iter().map(f).collect::<Vec<_>>());
+    let p = [
+        m(|p| p.preflight)?,
+        m(|p| p.start)?,
+        m(|p| p.flight)?,
+        m(|p| p.stop)?,
+        m(|p| p.report)?,
+    ];
+    let rest = median(&t.wall_s)? - p.iter().sum::<f64>();
+    Some([p[0], p[1], p[2], p[3], p[4], rest])
+}
+
 /// Simulated seconds of a case.
 fn simulated_s(a: &Args, case: Case) -> f64 {
-    f64::from(if case.lockstep().is_some() {
+    f64::from(if case.lockstep().is_some() || case == Case::Baseline {
         a.lockstep_s
     } else {
         a.sim_s
@@ -425,6 +514,9 @@ fn report(
         let mut cases = serde_json::Map::new();
         for (c, case) in CASES.iter().enumerate() {
             let t = &times[f][c];
+            if *case == Case::Baseline && a.baseline.is_none() {
+                continue;
+            }
             let wall = median(&t.wall_s);
             let x_rt = wall.map(|w| simulated_s(a, *case) / w);
             let cost = per_s(c).zip(floor_per_s).map(|(p, f)| p / f);
@@ -446,9 +538,22 @@ fn report(
                     "x_real_time": x_rt,
                     "cost_over_floor": cost,
                     "flight_s": t.flight_s,
+                    "phases_s": t.phases,
                     "failures": t.failures,
                 }),
             );
+        }
+        md.push_str(
+            "\nWhere each lockstep command's wall time went (medians, s; `summary.json` \
+             `phases_s`; the rest: the supervisor's own start and exit):\n\n\
+             | what | preflight | start | flight | stop | report | rest |\n\
+             |---|---:|---:|---:|---:|---:|---:|\n",
+        );
+        for (c, case) in CASES.iter().enumerate() {
+            if let Some(p) = phase_medians(&times[f][c]) {
+                let cells: Vec<String> = p.iter().map(|v| sb::num(Some(*v), 3)).collect();
+                md.push_str(&format!("| {} | {} |\n", case.name(), cells.join(" | ")));
+            }
         }
         let x = |c: Case| {
             let i = CASES.iter().position(|k| *k == c).expect("a case");
@@ -457,19 +562,29 @@ fn report(
         let poll = x(Case::LockstepPoll);
         let of_sim = poll.zip(x(Case::Sim)).map(|(l, s)| l / s);
         let csv_cost = per_s(2).zip(floor_per_s).map(|(p, f)| p / f);
+        let over_baseline = poll.zip(x(Case::Baseline)).map(|(p, b)| p / b);
         md.push_str(&format!(
             "\nGoals: lockstep (poll) {}× real time (goal ≥ 100×), {} of `sim`'s speed (goal ≥ \
-             0.33), poll over block {}×; `sim --out` {}× the floor (goal ≤ 1.5).\n",
+             0.33), poll over block {}×; `sim --out` {}× the floor (goal ≤ 1.5).{}\n",
             sb::num(poll, 0),
             sb::num(of_sim, 2),
             sb::num(poll.zip(x(Case::LockstepBlock)).map(|(p, b)| p / b), 2),
             sb::num(csv_cost, 2),
+            if a.baseline.is_some() {
+                format!(
+                    " Lockstep (poll) over --baseline's: {}× as fast.",
+                    sb::num(over_baseline, 2)
+                )
+            } else {
+                String::new()
+            }
         ));
         configs.push(json!({
             "name": fl.name,
             "file": fl.file.display().to_string(),
             "cases": cases,
             "lockstep_poll_of_sim_speed": of_sim,
+            "lockstep_poll_over_baseline": over_baseline,
             "sim_csv_over_floor": csv_cost,
         }));
     }

@@ -115,9 +115,13 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     // lockstep is not on the clock, so its polling loops stay at the normal scheduler (a
     // process whose every wait blocks keeps its priority).
     let polls = args.mode == Mode::Lockstep && Handoff::of(&config, name).polls();
+    // Locking memory keeps page faults out of a loop's deadlines; lockstep has none, and
+    // locking every shared-memory segment it maps (each populated at once) costs its start
+    // and its exit.
+    let lock = rt.mlockall && args.mode == Mode::Realtime;
     let request = RtRequest {
         core: rt.pin_cores.then(|| core_of(&config, name)),
-        mlockall: rt.mlockall,
+        mlockall: lock,
         fifo_priority: fifo.filter(|_| !polls),
         timer_slack_ns: (rt.timer_slack_ns > 0).then_some(rt.timer_slack_ns),
     };
@@ -125,6 +129,12 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         .iter()
         .map(|o| format!("{name}: {o}"))
         .collect();
+    if rt.mlockall && !lock {
+        let line = "rt: mlockall not asked for: lockstep is not on the clock (a page fault \
+                    costs time, never a deadline)";
+        eprintln!("{line}");
+        rt_lines.push(format!("{name}: {line}"));
+    }
     if let (Some(p), true) = (fifo, polls) {
         let line = format!(
             "rt: SCHED_FIFO {p} not asked for: this process polls in lockstep ([lockstep] handoff \
