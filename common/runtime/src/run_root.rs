@@ -3,10 +3,13 @@
 //! dead run left.
 //!
 //! * **One base per user**: `$XDG_RUNTIME_DIR/uav-iox2` when that directory is set and belongs
-//!   to the user, else `/tmp/uav-iox2-<uid>`. It is created `0700`, and a base that is not a
-//!   plain directory owned by the user is refused ([`IpcError::Root`]): a directory another user
-//!   planted could watch or break every stack of ours. The base is never removed, so it cannot
-//!   be planted between two runs.
+//!   to the user, else `/dev/shm/uav-<uid>` where `/dev/shm` is a tmpfs (it holds the runs'
+//!   shared memory already), else `/tmp/uav-iox2-<uid>`. In memory, not on a disk: iceoryx2
+//!   creates, fsyncs and removes a few hundred small files per run (node and port tags, service
+//!   configurations), and on ext4 each creation scans for a free inode. It is created `0700`,
+//!   and a base that is not a plain directory owned by the user is refused
+//!   ([`IpcError::Root`]): a directory another user planted could watch or break every stack of
+//!   ours. The base is never removed, so it cannot be planted between two runs.
 //! * **A run** `<id>` has the root `<base>/<id>/` and the shared memory prefix
 //!   `uav.<uid>.<id>.` (the uid too, so that two users' runs of the same id — `manual` for
 //!   processes started by hand — never collide in `/dev/shm`). `.` cannot occur in a run id, so
@@ -65,7 +68,22 @@ pub fn base_dir() -> PathBuf {
             return base;
         }
     }
+    if is_tmpfs(Path::new(SHM_DIR)) {
+        return PathBuf::from(format!("{SHM_DIR}/uav-{uid}"));
+    }
     PathBuf::from(format!("/tmp/uav-iox2-{uid}"))
+}
+
+/// Whether `dir` is on a tmpfs (memory, no disk behind its files).
+fn is_tmpfs(dir: &Path) -> bool {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(path) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else {
+        return false;
+    };
+    // SAFETY: statfs writes the struct it is given; `path` is NUL-terminated.
+    let mut st: libc::statfs = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::statfs(path.as_ptr(), &mut st) };
+    rc == 0 && st.f_type == libc::TMPFS_MAGIC
 }
 
 /// Longest run id on this machine for this user (see the module doc).
@@ -449,6 +467,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn without_a_runtime_directory_the_base_is_in_memory_where_dev_shm_is_a_tmpfs() {
+        assert!(!is_tmpfs(Path::new("/nonexistent-uav-dir")));
+        if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+            return; // the runtime directory's base, if it is usable: not this test's case
+        }
+        let expected = if is_tmpfs(Path::new(SHM_DIR)) {
+            format!("{SHM_DIR}/uav-{}", uid())
+        } else {
+            format!("/tmp/uav-iox2-{}", uid())
+        };
+        assert_eq!(base_dir(), PathBuf::from(expected));
+    }
+
+    #[test]
     fn the_run_id_limit_keeps_every_socket_path_inside_sun_path() {
         let base = Path::new("/tmp/uav-iox2-1000");
         let n = run_id_limit(base, 1000);
@@ -468,6 +500,11 @@ mod tests {
         assert!(socket.len() > SUN_PATH_MAX - 1);
         assert_eq!(n, 16);
         assert!(max_run_id_len() >= MIN_RUN_ID_LEN);
+        // The tmpfs base is no longer than the /tmp one: the same run ids fit.
+        assert!(
+            run_id_limit(&PathBuf::from(format!("{SHM_DIR}/uav-1000")), 1000) >= n,
+            "a run id that fits under /tmp fits under /dev/shm"
+        );
     }
 
     #[test]
