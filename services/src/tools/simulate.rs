@@ -20,31 +20,117 @@ pub fn simulate(config: &Config, duration_s: f64) -> (Simulation, Flight) {
 
 /// Writes the rows as the flight-log CSV.
 pub fn write_csv(path: &Path, rows: &[SimRow], eps: f64) -> Result<(), CommandError> {
-    let file = std::fs::File::create(path)
-        .map_err(io_context(format!("cannot create {}", path.display())))?;
-    let mut out = std::io::BufWriter::new(file);
-    let write_err = || io_context(format!("cannot write {}", path.display()));
-    writeln!(out, "{COLUMNS}").map_err(write_err())?;
-    let mut line = String::new();
-    for r in rows {
-        let omega_scaled: Vector3<f64> = r.state.omega_rad_s * eps;
-        format_row(
-            &mut line,
-            &Row {
-                t_s: r.t_s,
-                pos_m: &r.state.pos_m,
-                vel_m_s: &r.state.vel_m_s,
-                q_m: &r.virtual_state.q_m,
-                w_m: &r.virtual_state.w_m,
-                r: &r.state.r,
-                omega_scaled: &omega_scaled,
-                thrust_n: r.command.thrust_n,
-                torque_nm: &r.command.torque_nm,
-            },
-        );
-        writeln!(out, "{line}").map_err(write_err())?;
+    let mut csv = Csv::create(path)?;
+    csv.write(rows, eps)?;
+    csv.finish()
+}
+
+/// A flight-log CSV being written, rows after rows.
+struct Csv {
+    out: std::io::BufWriter<std::fs::File>,
+    path: std::path::PathBuf,
+    line: String,
+}
+
+impl Csv {
+    fn create(path: &Path) -> Result<Csv, CommandError> {
+        let file = std::fs::File::create(path)
+            .map_err(io_context(format!("cannot create {}", path.display())))?;
+        let mut csv = Csv {
+            out: std::io::BufWriter::new(file),
+            path: path.to_path_buf(),
+            line: String::new(),
+        };
+        writeln!(csv.out, "{COLUMNS}").map_err(csv.write_error())?;
+        Ok(csv)
     }
-    out.flush().map_err(write_err())
+
+    fn write_error(&self) -> impl FnOnce(std::io::Error) -> CommandError {
+        io_context(format!("cannot write {}", self.path.display()))
+    }
+
+    fn write(&mut self, rows: &[SimRow], eps: f64) -> Result<(), CommandError> {
+        for r in rows {
+            let omega_scaled: Vector3<f64> = r.state.omega_rad_s * eps;
+            format_row(
+                &mut self.line,
+                &Row {
+                    t_s: r.t_s,
+                    pos_m: &r.state.pos_m,
+                    vel_m_s: &r.state.vel_m_s,
+                    q_m: &r.virtual_state.q_m,
+                    w_m: &r.virtual_state.w_m,
+                    r: &r.state.r,
+                    omega_scaled: &omega_scaled,
+                    thrust_n: r.command.thrust_n,
+                    torque_nm: &r.command.torque_nm,
+                },
+            );
+            writeln!(self.out, "{}", self.line).map_err(self.write_error())?;
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<(), CommandError> {
+        self.out.flush().map_err(self.write_error())
+    }
+}
+
+/// Log rows handed from the simulation to the CSV writer at a time.
+const CSV_CHUNK_ROWS: usize = 512;
+
+/// [`simulate`], with the CSV (if `out`) written by a second thread while the flight is flown:
+/// the formatting costs about as much as the physics, and the machine has a second core.
+fn simulate_writing(
+    config: &Config,
+    duration_s: f64,
+    out: Option<&Path>,
+) -> Result<(Simulation, Flight), CommandError> {
+    let Some(path) = out else {
+        return Ok(simulate(config, duration_s));
+    };
+    let eps = config.attitude.eps;
+    let mut csv = Csv::create(path)?;
+    let (to_writer, chunks) = std::sync::mpsc::sync_channel::<Vec<SimRow>>(16);
+    std::thread::scope(|s| {
+        let writer = s.spawn(move || {
+            for chunk in chunks {
+                csv.write(&chunk, eps)?;
+            }
+            csv.finish()
+        });
+        let mut sim = Simulation::new(config.sim_setup());
+        let last_tick = (duration_s * f64::from(config.rates().physics_hz)).round() as u64;
+        let mut rows = Vec::new();
+        let diverged = loop {
+            let from = rows.len();
+            let taken = std::cell::Cell::new(0);
+            let flown = sim.run_to(last_tick, &mut rows, || {
+                taken.set(taken.get() + 1);
+                taken.get() < CSV_CHUNK_ROWS
+            });
+            // A writer that failed has hung up: its error is told below.
+            let _ = to_writer.send(rows[from..].to_vec());
+            match flown {
+                Err(d) => break Some(d),
+                Ok(()) if sim.tick() > last_tick || sim.crashed().is_some() => break None,
+                Ok(()) => {}
+            }
+        };
+        drop(to_writer);
+        writer
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+        let crashed = sim.crashed();
+        Ok((
+            sim,
+            Flight {
+                rows,
+                diverged,
+                crashed,
+            },
+        ))
+    })
 }
 
 pub fn summary_text(config: &Config, s: &FlightSummary, rows: usize) -> String {
@@ -87,17 +173,11 @@ pub fn summary_text(config: &Config, s: &FlightSummary, rows: usize) -> String {
     )
 }
 
-/// Writes the CSV if asked to; returns the line that says so.
-fn write_out(out: Option<&Path>, rows: &[SimRow], eps: f64) -> Result<String, CommandError> {
-    let Some(path) = out else {
-        return Ok(String::new());
-    };
-    write_csv(path, rows, eps)?;
-    Ok(format!(
-        "  wrote {} ({} rows)\n",
-        path.display(),
-        rows.len()
-    ))
+/// The line that says the CSV was written, if it was asked for.
+fn wrote(out: Option<&Path>, rows: &[SimRow]) -> String {
+    out.map_or(String::new(), |path| {
+        format!("  wrote {} ({} rows)\n", path.display(), rows.len())
+    })
 }
 
 /// The whole command. A flight that leaves the sane envelope stops there:
@@ -111,16 +191,15 @@ pub fn run(config: &Config, duration_s: f64, out: Option<&Path>) -> Result<Strin
             "--duration {duration_s}: must be a number of seconds > 0"
         )));
     }
-    let (sim, flight) = simulate(config, duration_s);
+    let (sim, flight) = simulate_writing(config, duration_s, out)?;
     let rows = &flight.rows;
     if let Some(at) = flight.diverged {
-        let report = write_out(out, rows, config.attitude.eps)?;
-        return Err(CommandError::diverged(&at, report));
+        return Err(CommandError::diverged(&at, wrote(out, rows)));
     }
     let analysis = crate::tools::analyze::analyse(config)?;
     let summary = summarize(rows, &sim, &analysis.section6.p4);
     let mut text = summary_text(config, &summary, rows.len());
-    text.push_str(&write_out(out, rows, config.attitude.eps)?);
+    text.push_str(&wrote(out, rows));
     match flight.crashed {
         Some(c) => Err(CommandError::Crashed {
             message: c.to_string(),
