@@ -58,6 +58,27 @@ fn lockstep_run_equals_sim_to_the_last_bit() {
         let m = s.latency.metric(&d.process, "response").unwrap();
         assert_eq!(d.misses, m.misses, "{d:?}");
     }
+    // Where the command's time went: every phase was timed, the flight is `wall_s`.
+    let ph = s.phases_s;
+    assert_eq!(ph.flight, s.wall_s);
+    for (what, t) in [
+        ("preflight", ph.preflight),
+        ("start", ph.start),
+        ("stop", ph.stop),
+        ("report", ph.report),
+    ] {
+        assert!(t.is_finite() && t > 0.0, "{what}: {ph:?}");
+    }
+    // Lockstep keeps no page faults out of a deadline: it locks no memory, and says so.
+    for name in ["plant", "position", "attitude"] {
+        let log = std::fs::read_to_string(run.out(&format!("{name}.log"))).unwrap();
+        assert!(
+            log.lines()
+                .any(|l| l.starts_with("rt: mlockall not asked for")),
+            "{name}.log:\n{log}"
+        );
+        assert!(!log.contains("rt: mlockall applied"), "{name}.log:\n{log}");
+    }
 }
 
 #[test]
