@@ -231,11 +231,30 @@ pub struct SupervisorSection {
 pub struct RecorderSection {
     /// `flight.mcap`, the MCAP flight log (for Foxglove and PlotJuggler); on by default.
     pub mcap: bool,
+    /// Lockstep only: the recorder holds the flight's samples in memory, up to this many MiB,
+    /// and writes its files after the flight, so that formatting takes no CPU from the
+    /// processes that wait for each other; past the bound it writes what it holds and streams
+    /// the rest. 0 streams from the start, as in real time.
+    pub lockstep_buffer_mb: u64,
+}
+
+/// The largest `lockstep_buffer_mb`: 1 TiB, far above any machine's memory, so that the bound
+/// in bytes cannot overflow.
+pub const MAX_LOCKSTEP_BUFFER_MB: u64 = 1 << 20;
+
+impl RecorderSection {
+    /// The lockstep bound in bytes (0: stream).
+    pub fn lockstep_buffer_bytes(&self) -> u64 {
+        self.lockstep_buffer_mb << 20
+    }
 }
 
 impl Default for RecorderSection {
     fn default() -> Self {
-        Self { mcap: true }
+        Self {
+            mcap: true,
+            lockstep_buffer_mb: 256,
+        }
     }
 }
 
@@ -930,6 +949,14 @@ impl Config {
                  three rates gets fifo_priority - 2), or 0 (off)",
             ));
         }
+        let held = self.recorder.lockstep_buffer_mb;
+        if held > MAX_LOCKSTEP_BUFFER_MB {
+            return Err(ConfigError::new(
+                "recorder.lockstep_buffer_mb",
+                held,
+                format!("must be at most {MAX_LOCKSTEP_BUFFER_MB} (MiB, 1 TiB); 0 streams"),
+            ));
+        }
         let poll = self.lockstep.poll_us;
         if self.lockstep.handoff == Handoff::Poll && !(1..=1000).contains(&poll) {
             return Err(ConfigError::new(
@@ -1146,6 +1173,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("recorder.mcpa"), "{e}");
+    }
+
+    #[test]
+    fn the_lockstep_buffer_is_256_mib_by_default_and_a_bound_past_1_tib_is_refused() {
+        let r = Config::default().recorder;
+        assert_eq!((r.lockstep_buffer_mb, r.lockstep_buffer_bytes()), (256, 256 << 20));
+        let streams = Config::from_toml("[recorder]\nlockstep_buffer_mb = 0\n").unwrap();
+        assert_eq!(streams.recorder.lockstep_buffer_bytes(), 0);
+        let e = Config::from_toml("[recorder]\nlockstep_buffer_mb = 1048577\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`recorder.lockstep_buffer_mb` = 1048577") && e.contains("at most"),
+            "{e}"
+        );
+        let e = Config::from_toml("[recorder]\nlockstep_buffer_mb = -1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`recorder.lockstep_buffer_mb`"), "{e}");
     }
 
     #[test]
