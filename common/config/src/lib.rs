@@ -1178,7 +1178,10 @@ mod tests {
     #[test]
     fn the_lockstep_buffer_is_256_mib_by_default_and_a_bound_past_1_tib_is_refused() {
         let r = Config::default().recorder;
-        assert_eq!((r.lockstep_buffer_mb, r.lockstep_buffer_bytes()), (256, 256 << 20));
+        assert_eq!(
+            (r.lockstep_buffer_mb, r.lockstep_buffer_bytes()),
+            (256, 256 << 20)
+        );
         let streams = Config::from_toml("[recorder]\nlockstep_buffer_mb = 0\n").unwrap();
         assert_eq!(streams.recorder.lockstep_buffer_bytes(), 0);
         let e = Config::from_toml("[recorder]\nlockstep_buffer_mb = 1048577\n")

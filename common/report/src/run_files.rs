@@ -410,14 +410,25 @@ pub struct RecorderCounts {
     /// recorder (0 unless the host starved it for seconds).
     #[serde(default)]
     pub mcap_dropped: u64,
-    /// CPU time (user and system) of the recorder thread over the run, in µs: what the flight
-    /// log costs the supervisor (compare runs with `[recorder] mcap` on and off).
+    /// CPU time (user and system) over the run, in µs, of the recorder thread and of the
+    /// threads that wrote the CSVs for it (in lockstep, the writers after the flight or past
+    /// the memory bound), summed: what the CSV log costs the supervisor (compare runs with
+    /// `[recorder] mcap` on and off).
     #[serde(default)]
     pub thread_cpu_us: u64,
-    /// CPU time of the MCAP log's writer thread over the run, in µs (0 without it): with
+    /// CPU time of the thread that wrote the MCAP log over the run, in µs (0 without it): its
+    /// writer thread, or in lockstep the one that wrote it after the flight. With
     /// `thread_cpu_us`, what the flight log costs.
     #[serde(default)]
     pub mcap_thread_cpu_us: u64,
+    /// Lockstep: the most memory the samples held by the recorder took, in bytes (whole 64 KiB
+    /// chunks); 0 when it streamed from the start (real time, `lockstep_buffer_mb = 0`).
+    #[serde(default)]
+    pub held_bytes: u64,
+    /// Lockstep: the held samples reached `[recorder] lockstep_buffer_mb` mid-flight, so they
+    /// were written then and the rest of the flight streamed.
+    #[serde(default)]
+    pub held_bound_reached: bool,
 }
 
 /// What the recorder received from one publisher of a topic (one instance of its producer,

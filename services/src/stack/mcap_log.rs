@@ -21,6 +21,9 @@
 //!   whole when closed: at least every [`CHUNK_INTERVAL`] of wall time, or at 1 MiB. So the file
 //!   of a killed supervisor ends with whole chunks, readable by a streaming reader up to the
 //!   last one (no summary, no footer); only the messages of the open chunk are lost.
+//! * A lockstep recorder that held its samples in memory writes them all at once
+//!   ([`McapLog::held`]), in log-time order, in chunks of 1 MiB: the same messages per channel
+//!   as streaming, in chunks that depend on the samples only, not on wall time.
 //!
 //! **Frames.** Ours is NED-like: inertial e3 points down, `R` maps body to inertial (README,
 //! "Conventions"). Foxglove's world is z-up. The map is the fixed rotation of pi about x,
@@ -46,6 +49,8 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use uav_math::sim::Rates;
 use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Event, Header, Imu, Truth, event};
+
+use crate::stack::held_samples::{Batch, HeldSamples};
 
 /// A chunk is closed once it is this old (wall time), checked at every drain of the recorder
 /// (every 2 ms): well within 100 ms even when the recorder thread is preempted for tens of ms.
@@ -673,12 +678,26 @@ impl McapLog {
     /// Closes the open chunk (and writes it to the file) if it is [`CHUNK_INTERVAL`] old;
     /// returns the first write error, if any.
     pub fn tick(&mut self) -> Result<(), McapLogError> {
-        if self.failed.is_none() && self.chunk_opened.elapsed() >= CHUNK_INTERVAL {
-            if let Err(e) = self.writer.flush() {
-                self.failed = Some(e.to_string());
-            }
-            self.chunk_opened = Instant::now();
+        if self.chunk_opened.elapsed() >= CHUNK_INTERVAL {
+            return self.flush();
         }
+        self.result()
+    }
+
+    /// Closes the open chunk, if any, and puts what was written on disk (a reader then reads
+    /// the file to here); returns the first write error, if any.
+    pub fn flush(&mut self) -> Result<(), McapLogError> {
+        if self.failed.is_none()
+            && let Err(e) = self.writer.flush()
+        {
+            self.failed = Some(e.to_string());
+        }
+        self.chunk_opened = Instant::now();
+        self.result()
+    }
+
+    /// The first write error, if any.
+    fn result(&self) -> Result<(), McapLogError> {
         match &self.failed {
             None => Ok(()),
             Some(detail) => Err(McapLogError {
@@ -699,7 +718,7 @@ impl McapLog {
 
     /// Closes the last chunk and writes the summary and the footer.
     pub fn finish(mut self) -> Result<BTreeMap<String, u64>, McapLogError> {
-        self.tick()?;
+        self.result()?;
         let fail = |e: &dyn std::fmt::Display| McapLogError {
             path: self.path.display().to_string(),
             detail: e.to_string(),
@@ -712,26 +731,64 @@ impl McapLog {
     }
 }
 
-/// One sample for the MCAP log, copied out of shared memory.
-#[derive(Debug, Clone, Copy)]
-pub enum Sample {
-    Imu(Imu),
-    Camera(Camera),
-    Setpoint(AttitudeSetpoint),
-    Actuator(Actuator),
-    Truth(Truth),
-    Event(Event),
-}
-
 impl McapLog {
-    fn sample(&mut self, s: &Sample) {
-        match s {
-            Sample::Imu(m) => self.imu(m),
-            Sample::Camera(m) => self.camera(m),
-            Sample::Setpoint(m) => self.setpoint(m),
-            Sample::Actuator(m) => self.actuator(m),
-            Sample::Truth(m) => self.truth(m),
-            Sample::Event(m) => self.event(m),
+    /// Writes a drain's samples in the order the recorder drained them (topic by topic).
+    pub fn batch(&mut self, b: &Batch) {
+        b.truth.iter().for_each(|m| self.truth(m));
+        b.setpoint.iter().for_each(|m| self.setpoint(m));
+        b.actuator.iter().for_each(|m| self.actuator(m));
+        b.events.iter().for_each(|m| self.event(m));
+        b.imu.iter().for_each(|m| self.imu(m));
+        b.camera.iter().for_each(|m| self.camera(m));
+    }
+
+    /// The log time the next message of channel `ch` sampled at `sample_ns` gets.
+    fn log_time(&self, ch: Ch, sample_ns: u64) -> u64 {
+        sample_ns.max(self.last_log_ns[ch as usize])
+    }
+
+    /// Writes held samples in log-time order: of the six topics' next samples always the one
+    /// with the earliest log time (ties in the drain's topic order), each topic's in arrival
+    /// order. Every channel gets the messages, sequence numbers and log times that streaming
+    /// gives; only the interleaving of the channels is the samples' rather than the drains'.
+    /// No chunk is closed by wall time here: the writer closes one at 1 MiB.
+    pub fn held(&mut self, h: &HeldSamples) {
+        // In the drain's order: truth, setpoint, actuator, events, imu, camera.
+        let mut next = [0usize; 6];
+        let key = |log: &McapLog, topic: usize, i: usize| -> Option<u64> {
+            let at = |ch, sample_ns| log.log_time(ch, sample_ns);
+            match topic {
+                0 => h.truth.get(i).map(|m| at(Ch::Truth, m.header.sample_ns)),
+                1 => h
+                    .setpoint
+                    .get(i)
+                    .map(|m| at(Ch::Setpoint, m.header.sample_ns)),
+                2 => h
+                    .actuator
+                    .get(i)
+                    .map(|m| at(Ch::Actuator, m.header.sample_ns)),
+                3 => h.events.get(i).map(|m| at(Ch::Events, m.header.sample_ns)),
+                4 => h.imu.get(i).map(|m| at(Ch::Imu, m.header.sample_ns)),
+                _ => h.camera.get(i).map(|m| at(Ch::Camera, m.header.sample_ns)),
+            }
+        };
+        let mut keys: [Option<u64>; 6] = std::array::from_fn(|t| key(self, t, 0));
+        // The first topic with the smallest key, until every topic is written.
+        while let Some(t) = (0..6)
+            .filter(|t| keys[*t].is_some())
+            .min_by_key(|t| keys[*t])
+        {
+            let i = next[t];
+            match t {
+                0 => self.truth(h.truth.get(i).expect("keyed")),
+                1 => self.setpoint(h.setpoint.get(i).expect("keyed")),
+                2 => self.actuator(h.actuator.get(i).expect("keyed")),
+                3 => self.event(h.events.get(i).expect("keyed")),
+                4 => self.imu(h.imu.get(i).expect("keyed")),
+                _ => self.camera(h.camera.get(i).expect("keyed")),
+            }
+            next[t] += 1;
+            keys[t] = key(self, t, next[t]);
         }
     }
 }
@@ -751,7 +808,7 @@ type Written = Result<(BTreeMap<String, u64>, u64), McapLogError>;
 
 /// The [`McapLog`] on a thread of its own, fed a batch of samples per drain of the recorder.
 pub struct McapThread {
-    tx: Option<mpsc::Sender<Vec<Sample>>>,
+    tx: Option<mpsc::Sender<Batch>>,
     backlog: Arc<AtomicU64>,
     dropped: u64,
     thread: JoinHandle<Written>,
@@ -766,7 +823,7 @@ impl McapThread {
         t0_ns: u64,
     ) -> Result<McapThread, McapLogError> {
         let mut log = McapLog::create(dir, run_id, rates, t0_ns)?;
-        let (tx, rx) = mpsc::channel::<Vec<Sample>>();
+        let (tx, rx) = mpsc::channel::<Batch>();
         let backlog = Arc::new(AtomicU64::new(0));
         let pending = backlog.clone();
         let path = log.path.display().to_string();
@@ -776,7 +833,7 @@ impl McapThread {
                 loop {
                     match rx.recv_timeout(CHUNK_INTERVAL / 2) {
                         Ok(batch) => {
-                            batch.iter().for_each(|s| log.sample(s));
+                            log.batch(&batch);
                             pending.fetch_sub(batch.len() as u64, Ordering::Relaxed);
                         }
                         Err(mpsc::RecvTimeoutError::Timeout) => {}
@@ -802,7 +859,7 @@ impl McapThread {
 
     /// Hands a drain's samples to the writer (never blocks); drops and counts them if the
     /// writer is [`MAX_BACKLOG`] behind or has stopped (its error comes with [`Self::finish`]).
-    pub fn send(&mut self, batch: Vec<Sample>) {
+    pub fn send(&mut self, batch: Batch) {
         if batch.is_empty() {
             return;
         }

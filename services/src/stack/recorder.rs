@@ -9,10 +9,15 @@
 //! (`uav-stack replay` recomputes every command from the samples the loops used). With
 //! `[recorder] mcap` (the default) it also writes `flight.mcap` ([`McapLog`]): the same
 //! samples.
+//!
+//! In lockstep the plant and the attitude loop poll for each other's answers on the two
+//! cores, so every slice the recorder spends formatting text stalls the flight. There the
+//! recorder only drains and accounts during the flight, holds the accepted samples in memory
+//! ([`HeldSamples`]) and writes the files after the stop, on several threads at once
+//! ([`write_held`]): the same CSV bytes. Past `[recorder] lockstep_buffer_mb` it writes what it
+//! holds and streams the rest from a writer thread ([`SpillThread`]).
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
@@ -22,15 +27,17 @@ use nalgebra::Vector3;
 use uav_math::sim::Rates;
 use uav_math::world::Scenario;
 use uav_msgs::{
-    Actuator, ActuatorTopic, AttitudeSetpoint, Camera, CameraTopic, Event, EventTopic, Imu,
-    ImuTopic, Message, SetpointTopic, Topic, Truth, TruthTopic,
+    Actuator, ActuatorTopic, CameraTopic, Event, EventTopic, ImuTopic, Message, SetpointTopic,
+    Topic, Truth, TruthTopic,
 };
 use uav_report::run_files::RecorderCounts;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
 use crate::loops::validate::Rules;
-use crate::stack::flight_log::{self, TRUTH_COLUMNS};
-use crate::stack::mcap_log::{McapLogError, McapThread, Sample};
+use crate::stack::csv_files::{CsvFiles, RowFormat};
+use crate::stack::held_samples::{Batch, HeldSamples};
+use crate::stack::lockstep_writer::{SpillThread, write_held};
+use crate::stack::mcap_log::{McapCounts, McapLog, McapLogError, McapThread};
 use crate::stack::sequence_gaps::{Origin, SequenceGaps};
 
 /// What the recorder has seen so far (shared with the live status line).
@@ -69,53 +76,35 @@ pub enum RecorderError {
     Mcap(#[from] McapLogError),
 }
 
-fn file_error(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> RecorderError {
-    let path = path.display().to_string();
-    move |e| RecorderError::File {
-        what,
-        path,
-        detail: e.to_string(),
-    }
-}
-
-/// One CSV file and the sequence bookkeeping of its topic.
-struct Table<T: Topic> {
+/// One topic's subscriber and the sequence bookkeeping of its publishers.
+struct Source<T: Topic> {
     sub: Subscriber<T>,
-    out: BufWriter<File>,
-    path: PathBuf,
     gaps: SequenceGaps,
 }
 
-/// What one drain of a table did.
+/// What one drain of a source did.
 #[derive(Debug, Clone, Copy, Default)]
 struct Drained {
     lost: u64,
-    written: u64,
+    /// Samples accepted: rows of its CSV file.
+    kept: u64,
     malformed: u64,
 }
 
-impl<T: Topic> Table<T> {
-    fn open(ipc: &Ipc, dir: &Path, file: &str, columns: &str) -> Result<Self, RecorderError> {
-        let sub = ipc.recorder::<T>()?;
-        let path = dir.join(file);
-        let f = File::create(&path).map_err(file_error("create", &path))?;
-        let mut out = BufWriter::new(f);
-        writeln!(out, "{columns}").map_err(file_error("write", &path))?;
+impl<T: Topic> Source<T> {
+    fn open(ipc: &Ipc) -> Result<Self, RecorderError> {
         Ok(Self {
-            sub,
-            out,
-            path,
+            sub: ipc.recorder::<T>()?,
             gaps: SequenceGaps::default(),
         })
     }
 
     /// Drains every queued sample: accounts its sequence to its publisher's instance, and
-    /// writes it through `row` if `valid` accepts it (else counts it malformed).
+    /// hands it to `keep` if `valid` accepts it (else counts it malformed).
     fn drain(
         &mut self,
-        line: &mut String,
         valid: impl Fn(&T::Msg) -> bool,
-        mut row: impl FnMut(&T::Msg, &mut String),
+        mut keep: impl FnMut(&T::Msg),
     ) -> Result<Drained, RecorderError> {
         let mut d = Drained::default();
         while let Some((m, publisher)) = self.sub.next_with_origin()? {
@@ -130,20 +119,173 @@ impl<T: Topic> Table<T> {
                 d.malformed += 1;
                 continue;
             }
-            row(&m, line);
-            writeln!(self.out, "{line}").map_err(file_error("write", &self.path))?;
-            d.written += 1;
+            keep(&m);
+            d.kept += 1;
         }
-        self.out.flush().map_err(file_error("write", &self.path))?;
         Ok(d)
     }
 }
 
-/// What the recorder writes besides the CSVs.
+/// What the recorder writes besides the CSVs, and when.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RecorderOptions {
     /// `flight.mcap` too (`[recorder] mcap`).
     pub mcap: bool,
+    /// Hold the samples in memory, up to this many bytes, and write the files after the flight
+    /// (lockstep: `[recorder] lockstep_buffer_mb`); 0 writes each drain at once (real time).
+    pub hold_bytes: u64,
+}
+
+/// Where a drain's samples go.
+enum Sink {
+    /// Written at once, every file flushed, the MCAP log on its writer thread.
+    Stream(Box<Streaming>),
+    /// Held until the stop, or until they would pass the bound.
+    Hold(Box<Holding>),
+    /// Past the bound: the writer thread has what was held and takes every drain after it.
+    Spilled(SpillThread),
+}
+
+struct Streaming {
+    csv: CsvFiles,
+    mcap: Option<McapThread>,
+}
+
+/// The held samples, and the files they go to. The events, a few a run, are written at once
+/// all the same: `events.csv` is watched live (a `param_set` says at which tick).
+struct Holding {
+    held: HeldSamples,
+    /// Bytes the held samples may take.
+    bound: u64,
+    csv: CsvFiles,
+    mcap: Option<McapLog>,
+}
+
+/// What the sink's threads did, at the end.
+struct Sunk {
+    mcap: Option<McapCounts>,
+    /// CPU of the threads that wrote the CSVs, besides the recorder thread.
+    csv_cpu_us: u64,
+}
+
+impl Sink {
+    fn open(
+        dir: &Path,
+        (run_id, rates, t0_ns): (&str, Rates, u64),
+        options: RecorderOptions,
+    ) -> Result<Sink, RecorderError> {
+        let csv = CsvFiles::create(dir)?;
+        if options.hold_bytes == 0 {
+            let mcap = match options.mcap {
+                true => Some(McapThread::start(dir, run_id, rates, t0_ns)?),
+                false => None,
+            };
+            return Ok(Sink::Stream(Box::new(Streaming { csv, mcap })));
+        }
+        let mcap = match options.mcap {
+            true => {
+                let mut log = McapLog::create(dir, run_id, rates, t0_ns)?;
+                // Its schemas, channels and metadata on disk at once: a killed supervisor
+                // leaves a file that a stream reader reads to its end.
+                log.flush()?;
+                Some(log)
+            }
+            false => None,
+        };
+        Ok(Sink::Hold(Box::new(Holding {
+            held: HeldSamples::default(),
+            bound: options.hold_bytes,
+            csv,
+            mcap,
+        })))
+    }
+
+    /// Takes a drain's samples (the batch is left empty).
+    fn put(
+        self,
+        batch: &mut Batch,
+        format: &RowFormat,
+        line: &mut String,
+    ) -> Result<Sink, RecorderError> {
+        match self {
+            Sink::Stream(mut s) => {
+                s.csv.write_batch(batch, format, line)?;
+                match &mut s.mcap {
+                    Some(log) => log.send(std::mem::take(batch)),
+                    None => batch.clear(),
+                }
+                Ok(Sink::Stream(s))
+            }
+            Sink::Hold(h) if h.held.bytes_with(batch) as u64 > h.bound => {
+                let Holding {
+                    held, csv, mcap, ..
+                } = *h;
+                let writer = SpillThread::start(held, csv, mcap, *format)?;
+                writer.send(std::mem::take(batch));
+                Ok(Sink::Spilled(writer))
+            }
+            Sink::Hold(mut h) => {
+                h.csv.write_events(&batch.events, format, line)?;
+                h.held.append(batch);
+                batch.clear();
+                Ok(Sink::Hold(h))
+            }
+            Sink::Spilled(writer) => {
+                writer.send(std::mem::take(batch));
+                Ok(Sink::Spilled(writer))
+            }
+        }
+    }
+
+    /// Bytes of samples held in memory now.
+    fn held_bytes(&self) -> u64 {
+        match self {
+            Sink::Hold(h) => h.held.bytes() as u64,
+            _ => 0,
+        }
+    }
+
+    /// Writes what is held or queued and closes every file.
+    fn finish(self, format: &RowFormat) -> Result<Sunk, RecorderError> {
+        match self {
+            Sink::Stream(s) => Ok(Sunk {
+                mcap: s.mcap.map(McapThread::finish).transpose()?,
+                csv_cpu_us: 0,
+            }),
+            Sink::Hold(h) => {
+                let Holding {
+                    held,
+                    mut csv,
+                    mut mcap,
+                    ..
+                } = *h;
+                let cpu = write_held(&held, &mut csv, mcap.as_mut(), format)?;
+                let mcap = match mcap {
+                    Some(log) => Some(McapCounts {
+                        messages: log.finish()?,
+                        dropped: 0,
+                        thread_cpu_us: cpu.mcap_us,
+                    }),
+                    None => None,
+                };
+                Ok(Sunk {
+                    mcap,
+                    csv_cpu_us: cpu.csv_us,
+                })
+            }
+            Sink::Spilled(writer) => {
+                let spilled = writer.finish()?;
+                Ok(Sunk {
+                    mcap: spilled.mcap_messages.map(|messages| McapCounts {
+                        messages,
+                        dropped: 0,
+                        thread_cpu_us: spilled.cpu.mcap_us,
+                    }),
+                    csv_cpu_us: spilled.cpu.csv_us,
+                })
+            }
+        }
+    }
 }
 
 /// A running recorder.
@@ -223,23 +365,16 @@ fn record(
 ) -> Result<Vec<Event>, RecorderError> {
     let opened = (|| {
         let ipc = Ipc::new(run_id, "recorder")?;
-        let truth = Table::<TruthTopic>::open(&ipc, dir, "truth.csv", TRUTH_COLUMNS)?;
-        let setpoint =
-            Table::<SetpointTopic>::open(&ipc, dir, "setpoint.csv", flight_log::SETPOINT_COLUMNS)?;
-        let actuator =
-            Table::<ActuatorTopic>::open(&ipc, dir, "actuator.csv", flight_log::ACTUATOR_COLUMNS)?;
-        let events = Table::<EventTopic>::open(&ipc, dir, "events.csv", flight_log::EVENT_COLUMNS)?;
-        let imu = Table::<ImuTopic>::open(&ipc, dir, "imu.csv", flight_log::IMU_COLUMNS)?;
-        let camera =
-            Table::<CameraTopic>::open(&ipc, dir, "camera.csv", flight_log::CAMERA_COLUMNS)?;
-        let mcap = if options.mcap {
-            Some(McapThread::start(dir, run_id, rates, t0_ns)?)
-        } else {
-            None
-        };
-        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events, (imu, camera), mcap))
+        let truth = Source::<TruthTopic>::open(&ipc)?;
+        let setpoint = Source::<SetpointTopic>::open(&ipc)?;
+        let actuator = Source::<ActuatorTopic>::open(&ipc)?;
+        let events = Source::<EventTopic>::open(&ipc)?;
+        let imu = Source::<ImuTopic>::open(&ipc)?;
+        let camera = Source::<CameraTopic>::open(&ipc)?;
+        let sink = Sink::open(dir, (run_id, rates, t0_ns), options)?;
+        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events, (imu, camera), sink))
     })();
-    let (_ipc, mut truth, mut setpoint, mut actuator, mut events, (mut imu, mut camera), mut mcap) =
+    let (_ipc, mut truth, mut setpoint, mut actuator, mut events, (mut imu, mut camera), sink) =
         match opened {
             Ok(t) => {
                 let _ = ready.send(Ok(()));
@@ -250,9 +385,11 @@ fn record(
                 return Err(e);
             }
         };
+    let format = RowFormat { rates, eps, t0_ns };
+    let mut sink = Some(sink);
     let mut line = String::with_capacity(1024);
-    // The samples of one drain for the MCAP log, handed to its writer thread.
-    let mut batch: Vec<Sample> = Vec::new();
+    // The accepted samples of one drain, handed to the sink.
+    let mut batch = Batch::default();
     let mut all_events = Vec::new();
     // The thread's own figures; the shared copy is replaced after each drain.
     let mut s = stats.lock().expect("recorder stats").clone();
@@ -262,93 +399,62 @@ fn record(
         // The truth has one producer, the plant, and no consumer to validate it.
         let d =
             truth.drain(
-                &mut line,
                 |_| true,
-                |m: &Truth, line| {
-                    flight_log::format_truth(line, m, &rates, eps);
+                |m: &Truth| {
                     s.max_tilt_deg = s.max_tilt_deg.max(uav_math::so3::tilt_deg(
                         &uav_math::so3::from_row_major(&m.r),
                     ));
                     s.last_truth = Some(*m);
-                    if mcap.is_some() {
-                        batch.push(Sample::Truth(*m));
-                    }
+                    batch.truth.push(*m);
                 },
             )?;
         s.counts.truth_lost += d.lost;
-        s.counts.truth_rows += d.written;
-        let d = setpoint.drain(
-            &mut line,
-            |m| rules.setpoint(m),
-            |m: &AttitudeSetpoint, line| {
-                flight_log::format_setpoint(line, m, &rates);
-                if mcap.is_some() {
-                    batch.push(Sample::Setpoint(*m));
-                }
-            },
-        )?;
+        s.counts.truth_rows += d.kept;
+        let d = setpoint.drain(|m| rules.setpoint(m), |m| batch.setpoint.push(*m))?;
         s.counts.setpoint_lost += d.lost;
-        s.counts.setpoint_rows += d.written;
+        s.counts.setpoint_rows += d.kept;
         s.counts.setpoint_malformed += d.malformed;
         let d = actuator.drain(
-            &mut line,
             |m| rules.actuator(m),
-            |m: &Actuator, line| {
-                flight_log::format_actuator(line, m, &rates);
+            |m: &Actuator| {
                 s.thrust_min_n = s.thrust_min_n.min(m.thrust_n);
                 s.thrust_max_n = s.thrust_max_n.max(m.thrust_n);
-                if mcap.is_some() {
-                    batch.push(Sample::Actuator(*m));
-                }
+                batch.actuator.push(*m);
             },
         )?;
         s.counts.actuator_lost += d.lost;
-        s.counts.actuator_rows += d.written;
+        s.counts.actuator_rows += d.kept;
         s.counts.actuator_malformed += d.malformed;
         // Every process start and the supervisor publish events, each its own stream.
         let d = events.drain(
-            &mut line,
             |_| true,
-            |m: &Event, line| {
-                flight_log::format_event(line, m, t0_ns);
+            |m: &Event| {
                 all_events.push(*m);
-                if mcap.is_some() {
-                    batch.push(Sample::Event(*m));
-                }
+                batch.events.push(*m);
             },
         )?;
         s.counts.events_lost += d.lost;
-        s.counts.events_rows += d.written;
-        let d = imu.drain(
-            &mut line,
-            |m| rules.imu(m),
-            |m: &Imu, line| {
-                flight_log::format_imu(line, m, &rates);
-                if mcap.is_some() {
-                    batch.push(Sample::Imu(*m));
-                }
-            },
-        )?;
+        s.counts.events_rows += d.kept;
+        let d = imu.drain(|m| rules.imu(m), |m| batch.imu.push(*m))?;
         s.counts.imu_lost += d.lost;
-        s.counts.imu_rows += d.written;
+        s.counts.imu_rows += d.kept;
         s.counts.imu_malformed += d.malformed;
-        let d = camera.drain(
-            &mut line,
-            |m| rules.camera(m),
-            |m: &Camera, line| {
-                flight_log::format_camera(line, m, &rates);
-                if mcap.is_some() {
-                    batch.push(Sample::Camera(*m));
-                }
-            },
-        )?;
+        let d = camera.drain(|m| rules.camera(m), |m| batch.camera.push(*m))?;
         s.counts.camera_lost += d.lost;
-        s.counts.camera_rows += d.written;
+        s.counts.camera_rows += d.kept;
         s.counts.camera_malformed += d.malformed;
-        if let Some(log) = &mut mcap {
-            log.send(std::mem::take(&mut batch));
+        let next = sink
+            .take()
+            .expect("a sink")
+            .put(&mut batch, &format, &mut line)?;
+        s.counts.held_bytes = s.counts.held_bytes.max(next.held_bytes());
+        s.counts.held_bound_reached |= matches!(next, Sink::Spilled(_));
+        if let Sink::Stream(streaming) = &next
+            && let Some(log) = &streaming.mcap
+        {
             s.counts.mcap_dropped = log.dropped();
         }
+        sink = Some(next);
         s.counts.thread_cpu_us = thread_cpu_us();
         s.counts.instances = [
             ("truth", truth.gaps.counts()),
@@ -363,14 +469,14 @@ fn record(
         .collect();
         *stats.lock().expect("recorder stats") = s.clone();
         if stopping {
-            if let Some(log) = mcap {
-                let written = log.finish()?;
+            let sunk = sink.take().expect("a sink").finish(&format)?;
+            if let Some(written) = sunk.mcap {
                 s.counts.mcap_messages = written.messages;
                 s.counts.mcap_dropped = written.dropped;
                 s.counts.mcap_thread_cpu_us = written.thread_cpu_us;
-                s.counts.thread_cpu_us = thread_cpu_us();
-                *stats.lock().expect("recorder stats") = s;
             }
+            s.counts.thread_cpu_us = thread_cpu_us() + sunk.csv_cpu_us;
+            *stats.lock().expect("recorder stats") = s;
             return Ok(all_events);
         }
         // Queues hold 2 s of every topic: a 2 ms drain period is ample.
@@ -399,4 +505,209 @@ pub fn position_error_m(t: &Truth, scenario: &Scenario) -> f64 {
         .reference(t.t_s)
         .map_or(Vector3::zeros(), |r| r.pos_m);
     (Vector3::from(t.pos_m) - set_point).norm()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stack::mcap_log;
+    use std::collections::BTreeMap;
+    use uav_msgs::{AttitudeSetpoint, Camera, Header, Imu, event};
+
+    fn rates() -> Rates {
+        Rates {
+            physics_hz: 4000,
+            imu_hz: 1000,
+            camera_hz: 50,
+            position_hz: 50,
+            attitude_hz: 1000,
+            log_hz: 200,
+        }
+    }
+
+    /// Numbers that take every digit count `{:e}` writes (a linear congruential sequence).
+    struct Numbers(u64);
+
+    impl Numbers {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 20.0
+        }
+        fn array<const N: usize>(&mut self) -> [f64; N] {
+            std::array::from_fn(|_| self.next())
+        }
+    }
+
+    /// `drains` drains of a 1 ms lockstep step each: 4 physics ticks, an IMU sample and a
+    /// command, a truth sample every 5 ms, a setpoint and a camera sample every 20 ms, and an
+    /// event now and then whose sample time lies before the last one (several processes
+    /// publish them).
+    fn drains(n: u64) -> Vec<Batch> {
+        let mut x = Numbers(7);
+        let t0_ns = 1_000_000_000;
+        let header = |seq, tick: u64| Header {
+            seq,
+            publish_ns: t0_ns + tick * 250_000 + 31_000,
+            sample_ns: t0_ns + tick * 250_000,
+            tick,
+            instance: 0,
+        };
+        (0..n)
+            .map(|k| {
+                let tick = 4 * k;
+                let mut b = Batch::default();
+                b.imu.push(Imu {
+                    header: header(k, tick),
+                    r: x.array(),
+                    omega_rad_s: x.array(),
+                });
+                b.actuator.push(Actuator {
+                    header: header(k, tick),
+                    thrust_n: x.next(),
+                    torque_nm: x.array(),
+                    setpoint_tick: tick / 80 * 80,
+                    setpoint_sample_ns: t0_ns + tick / 80 * 80 * 250_000,
+                    setpoint_failsafe: 0,
+                    setpoint_seq: k / 20,
+                    setpoint_instance: 0,
+                });
+                if k % 5 == 0 {
+                    b.truth.push(Truth {
+                        header: header(k / 5, tick),
+                        t_s: rates().tick_time_s(tick),
+                        pos_m: x.array(),
+                        vel_m_s: x.array(),
+                        r: x.array(),
+                        omega_rad_s: x.array(),
+                        thrust_n: x.next(),
+                        torque_nm: x.array(),
+                    });
+                }
+                if k % 20 == 0 {
+                    b.setpoint.push(AttitudeSetpoint {
+                        header: header(k / 20, tick),
+                        rd: x.array(),
+                        thrust_n: x.next(),
+                        q_m: x.array(),
+                        w_m: x.array(),
+                    });
+                    b.camera.push(Camera {
+                        header: header(k / 20, tick),
+                        pos_m: x.array(),
+                    });
+                }
+                if k % 97 == 3 {
+                    b.events.push(Event {
+                        header: header(k / 97, tick.saturating_sub(9)),
+                        kind: event::PARAM_SET,
+                        source: event::SOURCE_ATTITUDE,
+                        subject: event::SOURCE_ATTITUDE,
+                        value: x.next(),
+                        ..Event::default()
+                    });
+                }
+                b
+            })
+            .collect()
+    }
+
+    /// Records `drains` through a sink with `hold_bytes` into a fresh directory; returns the
+    /// directory and whether the bound was reached.
+    fn record(name: &str, drains: &[Batch], hold_bytes: u64) -> (std::path::PathBuf, bool) {
+        let dir = uav_runtime::scratch_path(&format!("recorder-{name}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let format = RowFormat {
+            rates: rates(),
+            eps: 0.1,
+            t0_ns: 1_000_000_000,
+        };
+        let options = RecorderOptions {
+            mcap: true,
+            hold_bytes,
+        };
+        let mut sink = Sink::open(&dir, ("trec", rates(), format.t0_ns), options).unwrap();
+        let (mut line, mut reached) = (String::new(), false);
+        for d in drains {
+            sink = sink.put(&mut d.clone(), &format, &mut line).unwrap();
+            reached |= matches!(sink, Sink::Spilled(_));
+        }
+        if hold_bytes > 0 && !reached {
+            // Nothing but the headers and the events is written before the stop.
+            let truth = std::fs::read_to_string(dir.join("truth.csv")).unwrap();
+            assert_eq!(truth.lines().count(), 1, "{name}: {truth}");
+            let events = std::fs::read_to_string(dir.join("events.csv")).unwrap();
+            let held_events: usize = drains.iter().map(|d| d.events.len()).sum();
+            assert_eq!(events.lines().count(), 1 + held_events, "{name}");
+        }
+        sink.finish(&format).unwrap();
+        (dir, reached)
+    }
+
+    /// Every message of an MCAP file per channel: sequence, log time, publish time, payload.
+    type Messages = BTreeMap<String, Vec<(u32, u64, u64, Vec<u8>)>>;
+
+    fn messages(file: &Path) -> Messages {
+        let bytes = std::fs::read(file).unwrap();
+        let mut by_topic = Messages::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            by_topic.entry(m.channel.topic.clone()).or_default().push((
+                m.sequence,
+                m.log_time,
+                m.publish_time,
+                m.data.into_owned(),
+            ));
+        }
+        by_topic
+    }
+
+    const CSVS: [&str; 6] = [
+        "truth.csv",
+        "setpoint.csv",
+        "actuator.csv",
+        "events.csv",
+        "imu.csv",
+        "camera.csv",
+    ];
+
+    #[test]
+    fn held_samples_written_after_the_stop_or_past_the_bound_are_the_streamed_files() {
+        let drains = drains(1500);
+        let (streamed, _) = record("streamed", &drains, 0);
+        let (held, reached) = record("held", &drains, 256 << 20);
+        assert!(!reached);
+        // One 64 KiB chunk per topic is about 400 IMU samples: the bound is reached mid-way.
+        let (spilled, reached) = record("spilled", &drains, 6 * 64 * 1024);
+        assert!(reached, "the bound was not reached");
+        for csv in CSVS {
+            let want = std::fs::read(streamed.join(csv)).unwrap();
+            assert!(want.len() > 100, "{csv}");
+            for dir in [&held, &spilled] {
+                let got = std::fs::read(dir.join(csv)).unwrap();
+                assert!(
+                    got == want,
+                    "{}: not the streamed bytes",
+                    dir.join(csv).display()
+                );
+            }
+        }
+        let want = messages(&streamed.join(mcap_log::FILE_NAME));
+        assert_eq!(want["/imu"].len(), 1500);
+        assert_eq!(want["/pose"].len(), 300);
+        assert_eq!(want["/events"].len(), 16);
+        for dir in [&held, &spilled] {
+            let got = messages(&dir.join(mcap_log::FILE_NAME));
+            assert_eq!(
+                got.keys().collect::<Vec<_>>(),
+                want.keys().collect::<Vec<_>>()
+            );
+            for (topic, m) in &want {
+                assert!(got[topic] == *m, "{}: {topic} differs", dir.display());
+            }
+        }
+    }
 }

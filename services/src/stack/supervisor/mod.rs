@@ -698,6 +698,12 @@ fn fly(
         (config.attitude.eps, t0_ns),
         RecorderOptions {
             mcap: config.recorder.mcap,
+            // Lockstep holds the samples: formatting them mid-flight stalls the handoffs.
+            hold_bytes: if realtime {
+                0
+            } else {
+                config.recorder.lockstep_buffer_bytes()
+            },
         },
     )?;
     let mut keeper = Keeper::new(run_id, realtime)?;
