@@ -4,76 +4,16 @@
 //! supervisor's file (no summary, no footer) is still read by the package's stream reader up
 //! to its last whole chunk, and holds a prefix of what the CSVs hold.
 //!
-//! The interpreter is `$UAV_RT_PYTHON` (CI's virtual environment), else `python3`. Without the
-//! package a test skips with a note, unless `$UAV_RT_REQUIRE_PYTHON_MCAP` is set (CI sets it):
-//! then it fails.
+//! The interpreter and the skip rule: `common::python_mcap`.
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 use std::time::{Duration, Instant};
 
+use common::python_mcap::{python, read_mcap};
 use common::*;
 use serde_json::Value;
-
-const READER: &str = include_str!("mcap_read.py");
-
-/// The Python interpreter with the `mcap` package, or `None` (after a note) where it is not
-/// installed and not required.
-fn python(test: &str) -> Option<PathBuf> {
-    let python = std::env::var_os("UAV_RT_PYTHON")
-        .filter(|v| !v.is_empty())
-        .map_or_else(|| PathBuf::from("python3"), PathBuf::from);
-    let probe = Command::new(&python)
-        .args(["-c", "import mcap.reader, mcap.stream_reader"])
-        .output();
-    if probe.as_ref().is_ok_and(|o| o.status.success()) {
-        return Some(python);
-    }
-    let why = match probe {
-        // the last line of the traceback: `ModuleNotFoundError: No module named 'mcap'`
-        Ok(o) => String::from_utf8_lossy(&o.stderr)
-            .lines()
-            .last()
-            .unwrap_or("")
-            .to_string(),
-        Err(e) => e.to_string(),
-    };
-    let required = std::env::var_os("UAV_RT_REQUIRE_PYTHON_MCAP").is_some_and(|v| !v.is_empty());
-    assert!(
-        !required,
-        "{test}: UAV_RT_REQUIRE_PYTHON_MCAP is set but {} cannot import the Python `mcap` \
-         package ({why}); .ci/run installs it into /opt/uav-rt-ci/venv and sets UAV_RT_PYTHON",
-        python.display()
-    );
-    eprintln!(
-        "SKIPPED {test}: {} has no Python `mcap` package ({why}); `pip install mcap` (or set \
-         UAV_RT_PYTHON to an interpreter that has it) to run it",
-        python.display()
-    );
-    None
-}
-
-/// What `mcap_read.py` found in `file`, read `mode` (`indexed` or `stream`).
-fn read_mcap(python: &Path, file: &Path, mode: &str) -> Value {
-    let script = scratch("mcap", "mcap_read.py");
-    std::fs::write(&script, READER).unwrap();
-    let out = Command::new(python)
-        .arg(&script)
-        .arg(file)
-        .arg(mode)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "mcap_read.py {} {mode}: {}",
-        file.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("mcap_read.py printed no JSON ({e})"))
-}
 
 fn channel<'a>(read: &'a Value, topic: &str) -> &'a Value {
     let c = &read["channels"][topic];

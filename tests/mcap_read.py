@@ -3,6 +3,7 @@ tests/mcap.rs) and prints what it found as one JSON object.
 
     python mcap_read.py FILE indexed   # the seeking reader: summary, footer, every message
     python mcap_read.py FILE stream    # the stream reader, record by record, as far as it gets
+    python mcap_read.py FILE messages  # every message decoded, per channel in file order
 
 Exit status 3 when the package cannot be imported (the test says so), 0 otherwise; what the
 reader could not read is in "error".
@@ -117,6 +118,24 @@ def stream(path):
     return out
 
 
+def messages(path):
+    """Per channel topic, its messages in file order: sequence, log and publish time, payload."""
+    out = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        for _schema, channel, m in reader.iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append(
+                {
+                    "sequence": m.sequence,
+                    "log_time": m.log_time,
+                    "publish_time": m.publish_time,
+                    "data": json.loads(m.data.decode("utf-8")),
+                }
+            )
+    return {"channels": out}
+
+
 if __name__ == "__main__":
     path, mode = sys.argv[1], sys.argv[2]
-    print(json.dumps(indexed(path) if mode == "indexed" else stream(path)))
+    read = {"indexed": indexed, "stream": stream, "messages": messages}[mode]
+    print(json.dumps(read(path)))

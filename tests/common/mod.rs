@@ -18,6 +18,8 @@ use std::time::{Duration, Instant};
 
 pub use uav_report::run_files::{self, Summary};
 
+pub mod python_mcap;
+
 /// `$name` as a path if it is set, else `default`.
 fn dir_from_env(name: &str, default: &str) -> PathBuf {
     std::env::var_os(name)
