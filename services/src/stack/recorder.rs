@@ -13,9 +13,10 @@
 //! In lockstep the plant and the attitude loop poll for each other's answers on the two
 //! cores, so every slice the recorder spends formatting text stalls the flight. There the
 //! recorder only drains and accounts during the flight, holds the accepted samples in memory
-//! ([`HeldSamples`]) and writes the files after the stop, on several threads at once
-//! ([`write_held`]): the same CSV bytes. Past `[recorder] lockstep_buffer_mb` it writes what it
-//! holds and streams the rest from a writer thread ([`SpillThread`]).
+//! ([`HeldSamples`]) and writes the files once the plant has ended the flight (or at the stop),
+//! on several threads at once ([`write_held`]): the same CSV bytes. Past `[recorder]
+//! lockstep_buffer_mb`, or from the plant's end of the flight on, a writer thread writes what
+//! was held and then every later drain ([`SpillThread`]).
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -28,7 +29,7 @@ use uav_math::sim::Rates;
 use uav_math::world::Scenario;
 use uav_msgs::{
     Actuator, ActuatorTopic, CameraTopic, Event, EventTopic, ImuTopic, Message, SetpointTopic,
-    Topic, Truth, TruthTopic,
+    Topic, Truth, TruthTopic, event,
 };
 use uav_report::run_files::RecorderCounts;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
@@ -142,7 +143,8 @@ enum Sink {
     Stream(Box<Streaming>),
     /// Held until the stop, or until they would pass the bound.
     Hold(Box<Holding>),
-    /// Past the bound: the writer thread has what was held and takes every drain after it.
+    /// Past the bound, or after the plant's end of the flight: the writer thread has what was
+    /// held and takes every drain after it.
     Spilled(SpillThread),
 }
 
@@ -234,6 +236,20 @@ impl Sink {
                 writer.send(std::mem::take(batch));
                 Ok(Sink::Spilled(writer))
             }
+        }
+    }
+
+    /// Once the plant has ended the flight: what is held goes to the writer thread at once,
+    /// so that the files are written while the processes stop (tens of ms) instead of after.
+    fn flight_over(self, format: &RowFormat) -> Result<Sink, RecorderError> {
+        match self {
+            Sink::Hold(h) => {
+                let Holding {
+                    held, csv, mcap, ..
+                } = *h;
+                Ok(Sink::Spilled(SpillThread::start(held, csv, mcap, *format)?))
+            }
+            other => Ok(other),
         }
     }
 
@@ -391,6 +407,8 @@ fn record(
     // The accepted samples of one drain, handed to the sink.
     let mut batch = Batch::default();
     let mut all_events = Vec::new();
+    // The plant has said the flight is over: nothing more to slow down.
+    let mut flight_over = false;
     // The thread's own figures; the shared copy is replaced after each drain.
     let mut s = stats.lock().expect("recorder stats").clone();
     loop {
@@ -431,6 +449,7 @@ fn record(
             |m: &Event| {
                 all_events.push(*m);
                 batch.events.push(*m);
+                flight_over |= ends_the_flight(m);
             },
         )?;
         s.counts.events_lost += d.lost;
@@ -443,12 +462,16 @@ fn record(
         s.counts.camera_lost += d.lost;
         s.counts.camera_rows += d.kept;
         s.counts.camera_malformed += d.malformed;
-        let next = sink
+        let holding = matches!(sink, Some(Sink::Hold(_)));
+        let mut next = sink
             .take()
             .expect("a sink")
             .put(&mut batch, &format, &mut line)?;
         s.counts.held_bytes = s.counts.held_bytes.max(next.held_bytes());
-        s.counts.held_bound_reached |= matches!(next, Sink::Spilled(_));
+        s.counts.held_bound_reached |= holding && matches!(next, Sink::Spilled(_));
+        if flight_over {
+            next = next.flight_over(&format)?;
+        }
         if let Sink::Stream(streaming) = &next
             && let Some(log) = &streaming.mcap
         {
@@ -482,6 +505,15 @@ fn record(
         // Queues hold 2 s of every topic: a 2 ms drain period is ample.
         std::thread::sleep(Duration::from_millis(2));
     }
+}
+
+/// Whether an event is the plant's end of the flight (its last tick, a divergence, a crash).
+fn ends_the_flight(e: &Event) -> bool {
+    e.source == event::SOURCE_PLANT
+        && matches!(
+            e.kind,
+            event::FLIGHT_ENDED | event::DIVERGED | event::CRASHED
+        )
 }
 
 /// CPU time of the calling thread (user and system), in µs.
@@ -614,9 +646,15 @@ mod tests {
             .collect()
     }
 
-    /// Records `drains` through a sink with `hold_bytes` into a fresh directory; returns the
-    /// directory and whether the bound was reached.
-    fn record(name: &str, drains: &[Batch], hold_bytes: u64) -> (std::path::PathBuf, bool) {
+    /// Records `drains` through a sink with `hold_bytes` into a fresh directory, the plant's
+    /// end of the flight coming after drain `over_at` (if any); returns the directory and
+    /// whether the sink ended on the writer thread.
+    fn record(
+        name: &str,
+        drains: &[Batch],
+        hold_bytes: u64,
+        over_at: Option<usize>,
+    ) -> (std::path::PathBuf, bool) {
         let dir = uav_runtime::scratch_path(&format!("recorder-{name}"));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -631,8 +669,11 @@ mod tests {
         };
         let mut sink = Sink::open(&dir, ("trec", rates(), format.t0_ns), options).unwrap();
         let (mut line, mut reached) = (String::new(), false);
-        for d in drains {
+        for (k, d) in drains.iter().enumerate() {
             sink = sink.put(&mut d.clone(), &format, &mut line).unwrap();
+            if over_at == Some(k) {
+                sink = sink.flight_over(&format).unwrap();
+            }
             reached |= matches!(sink, Sink::Spilled(_));
         }
         if hold_bytes > 0 && !reached {
@@ -675,18 +716,23 @@ mod tests {
     ];
 
     #[test]
-    fn held_samples_written_after_the_stop_or_past_the_bound_are_the_streamed_files() {
+    fn held_samples_written_at_the_stop_the_flights_end_or_past_the_bound_are_the_streamed_files() {
         let drains = drains(1500);
-        let (streamed, _) = record("streamed", &drains, 0);
-        let (held, reached) = record("held", &drains, 256 << 20);
+        let (streamed, _) = record("streamed", &drains, 0, None);
+        let (held, reached) = record("held", &drains, 256 << 20, None);
         assert!(!reached);
         // One 64 KiB chunk per topic is about 400 IMU samples: the bound is reached mid-way.
-        let (spilled, reached) = record("spilled", &drains, 6 * 64 * 1024);
+        let (spilled, reached) = record("spilled", &drains, 6 * 64 * 1024, None);
         assert!(reached, "the bound was not reached");
+        // The plant's end of the flight before the last drains (the last commands, the
+        // controllers' own events) have come.
+        let (ended, reached) = record("ended", &drains, 256 << 20, Some(1490));
+        assert!(reached, "the flight's end did not start the writer");
+        let written = [&held, &spilled, &ended];
         for csv in CSVS {
             let want = std::fs::read(streamed.join(csv)).unwrap();
             assert!(want.len() > 100, "{csv}");
-            for dir in [&held, &spilled] {
+            for dir in written {
                 let got = std::fs::read(dir.join(csv)).unwrap();
                 assert!(
                     got == want,
@@ -699,7 +745,7 @@ mod tests {
         assert_eq!(want["/imu"].len(), 1500);
         assert_eq!(want["/pose"].len(), 300);
         assert_eq!(want["/events"].len(), 16);
-        for dir in [&held, &spilled] {
+        for dir in written {
             let got = messages(&dir.join(mcap_log::FILE_NAME));
             assert_eq!(
                 got.keys().collect::<Vec<_>>(),
