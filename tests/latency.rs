@@ -326,6 +326,8 @@ fn summary_json_has_every_key_the_readme_documents() {
         "mcap_dropped",
         "thread_cpu_us",
         "mcap_thread_cpu_us",
+        "held_bytes",
+        "held_bound_reached",
     ] {
         has(&s["recorder"], key, "recorder");
     }
