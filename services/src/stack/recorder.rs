@@ -44,7 +44,8 @@ use crate::stack::sequence_gaps::{Origin, SequenceGaps};
 /// What the recorder has seen so far (shared with the live status line).
 #[derive(Debug, Clone, Default)]
 pub struct RecorderStats {
-    /// Rows written and samples lost, per topic, as `summary.json` has them.
+    /// Rows written and samples lost, per topic, as `summary.json` has them (a lockstep
+    /// recorder counts a held sample's row before the flight's end writes it).
     pub counts: RecorderCounts,
     pub last_truth: Option<Truth>,
     pub max_tilt_deg: f64,
@@ -360,7 +361,8 @@ impl Recorder {
         self.stats.lock().expect("recorder stats").clone()
     }
 
-    /// Drains what is left, closes the files and returns the final figures.
+    /// Drains what is left, writes what a lockstep recorder still holds, closes the files and
+    /// returns the final figures.
     pub fn finish(self) -> Result<RecorderStats, RecorderError> {
         self.stop.store(true, Ordering::SeqCst);
         let events = self.thread.join().map_err(|_| RecorderError::Panicked)??;
