@@ -464,19 +464,30 @@ fn certify_jobs(stack: &Path, config: &Path, reps: u32) -> (String, Value) {
     (md, json)
 }
 
-/// The medians of each phase of the lockstep command, and the rest of its wall time (the
-/// supervisor's own start and exit, the removal of the run's shared memory).
+/// The medians of each phase of the lockstep command, and of the rest of its wall time (the
+/// supervisor's own start and exit, the removal of the run's shared memory), each repetition's
+/// rest its wall time less its phases.
 fn phase_medians(t: &Times) -> Option<[f64; 6]> {
-    let m = |f: fn(&Phases) -> f64| median(&t.phases.iter().map(f).collect::<Vec<_>>());
-    let p = [
-        m(|p| p.preflight)?,
-        m(|p| p.start)?,
-        m(|p| p.flight)?,
-        m(|p| p.stop)?,
-        m(|p| p.report)?,
-    ];
-    let rest = median(&t.wall_s)? - p.iter().sum::<f64>();
-    Some([p[0], p[1], p[2], p[3], p[4], rest])
+    if t.phases.len() != t.wall_s.len() {
+        return None; // a repetition without its phases: no rest to tell
+    }
+    let m = |f: &dyn Fn(&Phases, f64) -> f64| {
+        let v: Vec<f64> = t
+            .phases
+            .iter()
+            .zip(&t.wall_s)
+            .map(|(p, w)| f(p, *w))
+            .collect();
+        median(&v)
+    };
+    Some([
+        m(&|p, _| p.preflight)?,
+        m(&|p, _| p.start)?,
+        m(&|p, _| p.flight)?,
+        m(&|p, _| p.stop)?,
+        m(&|p, _| p.report)?,
+        m(&|p, w| w - (p.preflight + p.start + p.flight + p.stop + p.report))?,
+    ])
 }
 
 /// Simulated seconds of a case.
