@@ -634,7 +634,7 @@ pub fn percentile_plot(
 }
 
 /// Columns of a flight plot read from `truth.csv`.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Flight {
     pub t: Vec<f64>,
     pub x: Vec<f64>,
@@ -642,6 +642,20 @@ pub struct Flight {
     pub z: Vec<f64>,
     pub tilt_deg: Vec<f64>,
     pub thrust_n: Vec<f64>,
+}
+
+impl Flight {
+    /// The curves of the truth rows read already.
+    pub fn of_truth(rows: &[run_files::TruthRow]) -> Flight {
+        Flight {
+            t: rows.iter().map(|r| r.t_s).collect(),
+            x: rows.iter().map(|r| r.pos_m[0]).collect(),
+            y: rows.iter().map(|r| r.pos_m[1]).collect(),
+            z: rows.iter().map(|r| r.pos_m[2]).collect(),
+            tilt_deg: rows.iter().map(|r| r.tilt_deg).collect(),
+            thrust_n: rows.iter().map(|r| r.thrust_n).collect(),
+        }
+    }
 }
 
 /// Reads columns `t,x,y,z,T,tilt_deg` (by header name) of a CSV flight log
@@ -1017,8 +1031,13 @@ pub fn marks_plot(
 /// Every plot of a run directory, as PNG and SVG: `latency.<metric>.png|svg` for each metric
 /// with one curve per process (read from the `.hlog` files listed in the `*.latency.json`
 /// reports; the response and wake-up lateness charts with each loop's deadline), and
-/// `flight.png|svg` with `marks` if `truth.csv` is there. Returns the files written.
-pub fn run_plots(dir: &Path, marks: &[FlightMark]) -> io::Result<Vec<PathBuf>> {
+/// `flight.png|svg` of `flight` (the run's `truth.csv`, which the caller has read) with
+/// `marks`. Returns the files written.
+pub fn run_plots(
+    dir: &Path,
+    flight: Option<&Flight>,
+    marks: &[FlightMark],
+) -> io::Result<Vec<PathBuf>> {
     let rows = latency::read_run_histograms(dir)?;
     let label = |process: &str, loop_name: &str| {
         if process == loop_name {
@@ -1043,12 +1062,6 @@ pub fn run_plots(dir: &Path, marks: &[FlightMark]) -> io::Result<Vec<PathBuf>> {
             )
         })
         .collect();
-    let truth = dir.join("truth.csv");
-    let flight = if truth.is_file() {
-        Some(read_flight(&truth)?)
-    } else {
-        None
-    };
     // Every chart is drawn on its own, side by side on the machine's cores (a lockstep run
     // waits for its plots).
     let words: Vec<(&str, (String, String))> = by_metric
@@ -1071,7 +1084,7 @@ pub fn run_plots(dir: &Path, marks: &[FlightMark]) -> io::Result<Vec<PathBuf>> {
             ));
         }
     }
-    if let Some(flight) = &flight {
+    if let Some(flight) = flight {
         for ext in ["png", "svg"] {
             let chart = Chart::Flight(FlightChart { flight, marks });
             charts.push((dir.join(format!("flight.{ext}")), chart));
@@ -1318,7 +1331,11 @@ mod tests {
             t_s: 2.0,
             label: "kill attitude".into(),
         };
-        let files = run_plots(&d, &[kill]).unwrap();
+        let flight = read_flight(&d.join("truth.csv")).unwrap();
+        let of_rows =
+            Flight::of_truth(&run_files::TruthRow::read_all(&d.join("truth.csv")).unwrap());
+        assert_eq!(of_rows, flight, "the truth rows' curves are the file's");
+        let files = run_plots(&d, Some(&flight), &[kill]).unwrap();
         for f in [
             "latency.response.png",
             "latency.input_age_imu.svg",

@@ -930,8 +930,12 @@ fn write_summary(
     text.push_str(&summary::instances_markdown(&summary.processes));
     std::fs::write(&md, text).map_err(io_context(format!("cannot write {}", md.display())))?;
     let marks = flight_marks(&summary.faults, &summary.freezes, truth, t0_ns);
-    let plots =
-        uav_report::plots::run_plots(dir, &marks).map_err(io_context("cannot draw the plots"))?;
+    let plots = uav_report::plots::run_plots(
+        dir,
+        Some(&uav_report::plots::Flight::of_truth(truth)),
+        &marks,
+    )
+    .map_err(io_context("cannot draw the plots"))?;
     Ok(Unfinished {
         summary,
         plots,
