@@ -850,10 +850,7 @@ fn another_unix_user_cannot_open_the_stacks_shared_memory_needs_root() {
     let run = Run::new("user");
     let mut stack = start_background_stack(&run);
     let files: Vec<String> = uav_runtime::ipc::leftovers(&run.id);
-    let shm: Vec<&String> = files
-        .iter()
-        .filter(|f| f.starts_with("/dev/shm/"))
-        .collect();
+    let shm: Vec<&String> = files.iter().filter(|f| is_shm_segment(f)).collect();
     assert!(shm.len() > 5, "the stack's shared memory: {shm:?}");
     for f in &files {
         // Node directories appear and go; what exists must be owner-only.
@@ -861,7 +858,7 @@ fn another_unix_user_cannot_open_the_stacks_shared_memory_needs_root() {
             continue;
         };
         let mode = std::os::unix::fs::PermissionsExt::mode(&meta.permissions());
-        if f.starts_with("/dev/shm/") {
+        if is_shm_segment(f) {
             assert_eq!(mode & 0o077, 0, "{f} is open to group or others: {mode:o}");
         } else {
             assert_eq!(mode & 0o007, 0, "{f} is open to others: {mode:o}");

@@ -413,7 +413,7 @@ fn after_a_sigkilled_supervisor_the_next_run_removes_its_leftovers_and_leaves_li
     );
     let left = uav_runtime::ipc::leftovers(&dead.id);
     assert!(
-        left.iter().any(|f| f.starts_with("/dev/shm/")),
+        left.iter().any(|f| is_shm_segment(f)),
         "a SIGKILLed supervisor leaves shared memory: {left:?}"
     );
     // The next run of the same user removes them and says so in one line.

@@ -176,6 +176,13 @@ pub fn run_bounded(cmd: &mut Command, limit: Duration) -> Output {
     }
 }
 
+/// Whether `f` (a path of [`uav_runtime::ipc::leftovers`]) is a shared memory segment, an
+/// entry of `/dev/shm` itself: the user's iceoryx2 base may be a directory in `/dev/shm` too,
+/// and what is inside it is the run's root, not a segment.
+pub fn is_shm_segment(f: &str) -> bool {
+    std::path::Path::new(f).parent() == Some(std::path::Path::new("/dev/shm"))
+}
+
 pub fn assert_success(out: &Output, what: &str) {
     assert!(
         out.status.success(),
