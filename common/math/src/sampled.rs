@@ -116,6 +116,16 @@ enum Event {
     AttitudeRelease,
 }
 
+/// Every event, in declaration order (`ev as usize` indexes it).
+const EVENTS: [Event; 6] = [
+    Event::Camera,
+    Event::Imu,
+    Event::PositionCompute,
+    Event::PositionRelease,
+    Event::AttitudeCompute,
+    Event::AttitudeRelease,
+];
+
 /// The closed loop decouples at hover into independent channels: `Lateral`
 /// (x with pitch; y with roll is its mirror image, `theta_1 -> -theta_1`,
 /// so it has the same eigenvalues), `Vertical` (z and the thrust) and `Yaw`.
@@ -294,109 +304,106 @@ impl SampledModel {
         a
     }
 
-    /// The jump of one event on a channel, as a matrix acting on the state
-    /// before it. `position_alive = false` is a dead position loop: it
-    /// computes nothing new and its last output stays (what was in flight
-    /// is still delivered).
-    fn jump_matrix(&self, lay: &Layout, ev: Event, eps: f64, position_alive: bool) -> DMatrix<f64> {
-        let mut j = DMatrix::identity(lay.n, lay.n);
-        let copy = |j: &mut DMatrix<f64>, to: usize, from: usize| {
-            j.row_mut(to).fill(0.0);
-            j[(to, from)] = 1.0;
-        };
+    /// The jump of one event on a channel, as row operations on the state
+    /// before it (every other row is kept): a jump is the identity but for
+    /// a few rows, so it is never built as a dense matrix. The operations
+    /// apply in order, in place; each reads only rows not yet written by
+    /// the event (registers shift from the top down). `position_alive =
+    /// false` is a dead position loop: it computes nothing new and its last
+    /// output stays (what was in flight is still delivered).
+    fn jump_ops(&self, lay: &Layout, ev: Event, eps: f64, position_alive: bool) -> Vec<RowOp> {
+        let mut ops = Vec::new();
+        let copy = |to: usize, from: usize| RowOp::Copy { to, from };
         let translational = lay.trans.is_some();
         let attitude = lay.att.is_some();
         match ev {
-            Event::Camera if translational => copy(&mut j, lay.t(Layout::CAM), lay.t(Layout::XI)),
+            Event::Camera if translational => ops.push(copy(lay.t(Layout::CAM), lay.t(Layout::XI))),
             Event::Imu if attitude => {
-                copy(&mut j, lay.a(Layout::IMU_TH), lay.a(Layout::TH));
-                copy(&mut j, lay.a(Layout::IMU_OM), lay.a(Layout::OM));
+                ops.push(copy(lay.a(Layout::IMU_TH), lay.a(Layout::TH)));
+                ops.push(copy(lay.a(Layout::IMU_OM), lay.a(Layout::OM)));
             }
             Event::PositionCompute if translational => {
                 for s in (1..=lay.mp).rev() {
-                    copy(&mut j, lay.pslot(s), lay.pslot(s - 1));
+                    ops.push(copy(lay.pslot(s), lay.pslot(s - 1)));
                 }
                 if position_alive {
                     let PositionGains { kx, kv, k1, .. } = self.position;
-                    let p0 = lay.pslot(0);
-                    j.row_mut(p0).fill(0.0);
-                    j[(p0, lay.t(Layout::CAM))] = (kx + 2.0 * k1) / kv;
-                    j[(p0, lay.t(Layout::Q))] = -2.0 * k1 / kv;
-                    j[(p0, lay.t(Layout::W))] = k1 / kv;
-                    copy(&mut j, lay.t(Layout::XH), lay.t(Layout::CAM));
+                    ops.push(RowOp::combination(
+                        lay.pslot(0),
+                        vec![
+                            (lay.t(Layout::CAM), (kx + 2.0 * k1) / kv),
+                            (lay.t(Layout::Q), -2.0 * k1 / kv),
+                            (lay.t(Layout::W), k1 / kv),
+                        ],
+                    ));
+                    ops.push(copy(lay.t(Layout::XH), lay.t(Layout::CAM)));
                 }
             }
-            Event::PositionRelease if translational => copy(&mut j, lay.set(), lay.pslot(lay.mp)),
+            Event::PositionRelease if translational => ops.push(copy(lay.set(), lay.pslot(lay.mp))),
             Event::AttitudeCompute => {
                 for s in (1..=lay.ma).rev() {
-                    copy(&mut j, lay.aslot(s), lay.aslot(s - 1));
+                    ops.push(copy(lay.aslot(s), lay.aslot(s - 1)));
                 }
                 let AttitudeGains { l, l1, l2, .. } = self.attitude;
                 let k_om = (l1 + l2) / eps;
                 let k_th = (l1 * l2 + 2.0 * l) / (eps * eps);
-                let a0 = lay.aslot(0);
-                j.row_mut(a0).fill(0.0);
+                let mut terms = Vec::new();
                 if attitude {
-                    j[(a0, lay.a(Layout::IMU_OM))] = -k_om;
-                    j[(a0, lay.a(Layout::IMU_TH))] = -k_th;
+                    terms.push((lay.a(Layout::IMU_OM), -k_om));
+                    terms.push((lay.a(Layout::IMU_TH), -k_th));
                 }
                 match lay.channel {
                     // theta_d = n / g enters with +k_th.
-                    Channel::Lateral => j[(a0, lay.set())] = k_th / self.gravity_m_s2,
+                    Channel::Lateral => terms.push((lay.set(), k_th / self.gravity_m_s2)),
                     // The thrust passes through the attitude loop.
-                    Channel::Vertical => j[(a0, lay.set())] = 1.0,
+                    Channel::Vertical => terms.push((lay.set(), 1.0)),
                     Channel::Yaw => {}
                 }
+                ops.push(RowOp::combination(lay.aslot(0), terms));
             }
-            Event::AttitudeRelease => copy(&mut j, lay.cmd(), lay.aslot(lay.ma)),
+            Event::AttitudeRelease => ops.push(copy(lay.cmd(), lay.aslot(lay.ma))),
             _ => {}
         }
-        j
+        ops
     }
 
     /// Precomputed flows and jumps of one hyperperiod, per channel.
     fn stepper(&self, eps: f64, timing: &Timing, position_alive: bool) -> Stepper {
         let sched = self.schedule(timing);
+        let mut dts: Vec<i64> = sched.steps.iter().map(|(dt, _)| *dt).collect();
+        dts.push(sched.tail_ps);
         let channels = CHANNELS
             .iter()
             .map(|&ch| {
                 let lay = Layout::new(ch, sched.mp, sched.ma);
                 let a = self.flow_matrix(&lay);
-                let mut flows: HashMap<i64, DMatrix<f64>> = HashMap::new();
-                let mut flow = |dt_ps: i64| -> DMatrix<f64> {
-                    flows
-                        .entry(dt_ps)
-                        .or_insert_with(|| (&a * (dt_ps as f64 / PS)).exp())
-                        .clone()
-                };
-                let mut jumps: HashMap<Event, DMatrix<f64>> = HashMap::new();
-                let mut steps = Vec::with_capacity(sched.steps.len() + 1);
-                for (dt, evs) in &sched.steps {
-                    let mut m = flow(*dt);
-                    for ev in evs {
-                        let jm = jumps
-                            .entry(*ev)
-                            .or_insert_with(|| self.jump_matrix(&lay, *ev, eps, position_alive));
-                        m = &*jm * m;
-                    }
-                    steps.push(m);
+                // One exponential per distinct interval.
+                let mut flows: Vec<Flow> = Vec::new();
+                let mut index_of: HashMap<i64, usize> = HashMap::new();
+                let flow_of = dts
+                    .iter()
+                    .map(|&dt_ps| {
+                        *index_of.entry(dt_ps).or_insert_with(|| {
+                            flows.push(Flow::new(&(&a * (dt_ps as f64 / PS)).exp()));
+                            flows.len() - 1
+                        })
+                    })
+                    .collect();
+                let jumps = EVENTS.map(|ev| self.jump_ops(&lay, ev, eps, position_alive));
+                ChannelSteps {
+                    layout: lay,
+                    flows,
+                    flow_of,
+                    jumps,
                 }
-                steps.push(flow(sched.tail_ps));
-                ChannelSteps { layout: lay, steps }
             })
             .collect();
-        let mut dts: Vec<i64> = sched.steps.iter().map(|(dt, _)| *dt).collect();
-        dts.push(sched.tail_ps);
-        let mut has_compute: Vec<bool> = sched
-            .steps
-            .iter()
-            .map(|(_, evs)| evs.contains(&Event::PositionCompute))
-            .collect();
-        has_compute.push(false);
+        let mut groups: Vec<Vec<Event>> = sched.steps.into_iter().map(|(_, evs)| evs).collect();
+        groups.push(Vec::new());
         Stepper {
             channels,
             dts,
-            has_compute,
+            groups,
         }
     }
 
@@ -405,17 +412,7 @@ impl SampledModel {
     /// for x and y (mirror images).
     pub fn monodromy(&self, eps: f64, timing: &Timing) -> (Vec<DMatrix<f64>>, f64) {
         let st = self.stepper(eps, timing, true);
-        let ms = st
-            .channels
-            .iter()
-            .map(|c| {
-                let mut m = DMatrix::identity(c.layout.n, c.layout.n);
-                for s in &c.steps {
-                    m = s * m;
-                }
-                m
-            })
-            .collect();
+        let ms = (0..st.channels.len()).map(|c| st.monodromy(c)).collect();
         (ms, 1.0 / timing.hyperperiod_hz() as f64)
     }
 
@@ -536,9 +533,10 @@ impl SampledModel {
         let pos = |xs: &[(usize, DVector<f64>); 3]| {
             nalgebra::Vector3::from_fn(|i, _| xs[i].1[Layout::XI])
         };
-        let step = |st: &Stepper, index: usize, xs: &mut [(usize, DVector<f64>); 3]| {
+        let mut scratch = Vec::new();
+        let mut step = |st: &Stepper, index: usize, xs: &mut [(usize, DVector<f64>); 3]| {
             for (ch, x) in xs.iter_mut() {
-                *x = st.apply(*ch, index, x);
+                st.apply(*ch, index, x, &mut scratch);
             }
         };
         let mut xs = axes;
@@ -588,18 +586,97 @@ pub struct StaleHold {
     pub death_s: Option<f64>,
 }
 
-/// One channel's step matrices (flow then jumps) over one hyperperiod; the
-/// last is the flow to the end of the period.
-struct ChannelSteps {
-    layout: Layout,
-    steps: Vec<DMatrix<f64>>,
+/// One row of a jump: the row `to` becomes a copy of the row `from`, or a
+/// linear combination of rows (columns ascending, as a dense product sums).
+#[derive(Debug, Clone)]
+enum RowOp {
+    Copy { to: usize, from: usize },
+    Combination { to: usize, terms: Vec<(usize, f64)> },
 }
 
-/// A hyperperiod's steps, repeated forever.
+impl RowOp {
+    fn combination(to: usize, mut terms: Vec<(usize, f64)>) -> Self {
+        terms.sort_by_key(|&(col, _)| col);
+        Self::Combination { to, terms }
+    }
+
+    /// Applies the operation to the rows of `x` (row-major, `w` columns).
+    fn apply(&self, x: &mut [f64], w: usize, scratch: &mut Vec<f64>) {
+        match self {
+            RowOp::Copy { to, from } => x.copy_within(from * w..(from + 1) * w, to * w),
+            RowOp::Combination { to, terms } => {
+                scratch.clear();
+                scratch.resize(w, 0.0);
+                for &(col, c) in terms {
+                    for (o, v) in scratch.iter_mut().zip(&x[col * w..(col + 1) * w]) {
+                        *o += c * v;
+                    }
+                }
+                x[to * w..(to + 1) * w].copy_from_slice(scratch);
+            }
+        }
+    }
+}
+
+/// A flow `exp(A dt)` as its rows that are not rows of the identity (the
+/// held samples, slots and commands do not move between events), each as
+/// its nonzero entries: applying it touches only the plant and controller
+/// states.
+struct Flow {
+    rows: Vec<(usize, Vec<(usize, f64)>)>,
+}
+
+impl Flow {
+    fn new(e: &DMatrix<f64>) -> Self {
+        let rows = (0..e.nrows())
+            .filter(|&i| (0..e.ncols()).any(|j| e[(i, j)] != if i == j { 1.0 } else { 0.0 }))
+            .map(|i| {
+                let terms = (0..e.ncols())
+                    .filter(|&j| e[(i, j)] != 0.0)
+                    .map(|j| (j, e[(i, j)]))
+                    .collect();
+                (i, terms)
+            })
+            .collect();
+        Self { rows }
+    }
+
+    /// `x <- exp(A dt) x` on the rows of `x` (row-major, `w` columns): every
+    /// moving row is computed from the rows before the flow, then written.
+    fn apply(&self, x: &mut [f64], w: usize, scratch: &mut Vec<f64>) {
+        scratch.clear();
+        scratch.resize(self.rows.len() * w, 0.0);
+        for ((_, terms), out) in self.rows.iter().zip(scratch.chunks_exact_mut(w)) {
+            for &(col, c) in terms {
+                for (o, v) in out.iter_mut().zip(&x[col * w..(col + 1) * w]) {
+                    *o += c * v;
+                }
+            }
+        }
+        for ((i, _), row) in self.rows.iter().zip(scratch.chunks_exact(w)) {
+            x[i * w..(i + 1) * w].copy_from_slice(row);
+        }
+    }
+}
+
+/// One channel's flows (one per distinct interval) and the row operations
+/// of each event's jump.
+struct ChannelSteps {
+    layout: Layout,
+    flows: Vec<Flow>,
+    /// The flow of each step.
+    flow_of: Vec<usize>,
+    /// Indexed by `Event as usize`.
+    jumps: [Vec<RowOp>; 6],
+}
+
+/// A hyperperiod's steps (a flow, then the jumps of a group of events; the
+/// last is the flow to the end of the period with no event), repeated
+/// forever.
 struct Stepper {
     channels: Vec<ChannelSteps>,
     dts: Vec<i64>,
-    has_compute: Vec<bool>,
+    groups: Vec<Vec<Event>>,
 }
 
 impl Stepper {
@@ -608,11 +685,39 @@ impl Stepper {
     }
 
     fn computes(&self, index: usize) -> bool {
-        self.has_compute[index % self.dts.len()]
+        self.groups[index % self.dts.len()].contains(&Event::PositionCompute)
     }
 
-    fn apply(&self, channel: usize, index: usize, x: &DVector<f64>) -> DVector<f64> {
-        &self.channels[channel].steps[index % self.dts.len()] * x
+    /// One step on the rows of `x` (row-major, `w` columns): the state
+    /// (`w = 1`) or a product of steps (`w = n`).
+    fn step(&self, channel: usize, index: usize, x: &mut [f64], w: usize, scratch: &mut Vec<f64>) {
+        let c = &self.channels[channel];
+        let index = index % self.dts.len();
+        c.flows[c.flow_of[index]].apply(x, w, scratch);
+        for ev in &self.groups[index] {
+            for op in &c.jumps[*ev as usize] {
+                op.apply(x, w, scratch);
+            }
+        }
+    }
+
+    fn apply(&self, channel: usize, index: usize, x: &mut DVector<f64>, scratch: &mut Vec<f64>) {
+        self.step(channel, index, x.as_mut_slice(), 1, scratch);
+    }
+
+    /// The product of one hyperperiod's steps of `channel`, built in place
+    /// from the identity (`M <- step M`), never forming a step matrix.
+    fn monodromy(&self, channel: usize) -> DMatrix<f64> {
+        let n = self.channels[channel].layout.n;
+        let mut m = vec![0.0; n * n];
+        for i in 0..n {
+            m[i * n + i] = 1.0;
+        }
+        let mut scratch = Vec::new();
+        for index in 0..self.dts.len() {
+            self.step(channel, index, &mut m, n, &mut scratch);
+        }
+        DMatrix::from_row_slice(n, n, &m)
     }
 }
 
@@ -766,4 +871,169 @@ pub fn window_of(stable: impl Fn(f64) -> bool, search: &WindowSearch) -> Option<
         lo_open,
         hi_open,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The jump of one event as a dense matrix: the definition the row
+    /// operations stand for.
+    fn jump_matrix(m: &SampledModel, lay: &Layout, ev: Event, eps: f64) -> DMatrix<f64> {
+        let mut j = DMatrix::identity(lay.n, lay.n);
+        let copy = |j: &mut DMatrix<f64>, to: usize, from: usize| {
+            j.row_mut(to).fill(0.0);
+            j[(to, from)] = 1.0;
+        };
+        let translational = lay.trans.is_some();
+        let attitude = lay.att.is_some();
+        match ev {
+            Event::Camera if translational => copy(&mut j, lay.t(Layout::CAM), lay.t(Layout::XI)),
+            Event::Imu if attitude => {
+                copy(&mut j, lay.a(Layout::IMU_TH), lay.a(Layout::TH));
+                copy(&mut j, lay.a(Layout::IMU_OM), lay.a(Layout::OM));
+            }
+            Event::PositionCompute if translational => {
+                for s in (1..=lay.mp).rev() {
+                    copy(&mut j, lay.pslot(s), lay.pslot(s - 1));
+                }
+                let PositionGains { kx, kv, k1, .. } = m.position;
+                let p0 = lay.pslot(0);
+                j.row_mut(p0).fill(0.0);
+                j[(p0, lay.t(Layout::CAM))] = (kx + 2.0 * k1) / kv;
+                j[(p0, lay.t(Layout::Q))] = -2.0 * k1 / kv;
+                j[(p0, lay.t(Layout::W))] = k1 / kv;
+                copy(&mut j, lay.t(Layout::XH), lay.t(Layout::CAM));
+            }
+            Event::PositionRelease if translational => copy(&mut j, lay.set(), lay.pslot(lay.mp)),
+            Event::AttitudeCompute => {
+                for s in (1..=lay.ma).rev() {
+                    copy(&mut j, lay.aslot(s), lay.aslot(s - 1));
+                }
+                let AttitudeGains { l, l1, l2, .. } = m.attitude;
+                let k_om = (l1 + l2) / eps;
+                let k_th = (l1 * l2 + 2.0 * l) / (eps * eps);
+                let a0 = lay.aslot(0);
+                j.row_mut(a0).fill(0.0);
+                if attitude {
+                    j[(a0, lay.a(Layout::IMU_OM))] = -k_om;
+                    j[(a0, lay.a(Layout::IMU_TH))] = -k_th;
+                }
+                match lay.channel {
+                    Channel::Lateral => j[(a0, lay.set())] = k_th / m.gravity_m_s2,
+                    Channel::Vertical => j[(a0, lay.set())] = 1.0,
+                    Channel::Yaw => {}
+                }
+            }
+            Event::AttitudeRelease => copy(&mut j, lay.cmd(), lay.aslot(lay.ma)),
+            _ => {}
+        }
+        j
+    }
+
+    /// `M = prod_k (J_k exp(A dt_k))` with dense matrices, per channel.
+    /// Also the largest Frobenius norm of the partial products (and of `M`):
+    /// the scale of the rounding.
+    fn dense_monodromy(m: &SampledModel, eps: f64, timing: &Timing) -> Vec<(f64, DMatrix<f64>)> {
+        let sched = m.schedule(timing);
+        CHANNELS
+            .iter()
+            .map(|&ch| {
+                let lay = Layout::new(ch, sched.mp, sched.ma);
+                let a = m.flow_matrix(&lay);
+                let flow = |dt_ps: i64| (&a * (dt_ps as f64 / PS)).exp();
+                let mut prod = DMatrix::identity(lay.n, lay.n);
+                let mut peak: f64 = 1.0;
+                for (dt, evs) in &sched.steps {
+                    prod = flow(*dt) * prod;
+                    for ev in evs {
+                        prod = jump_matrix(m, &lay, *ev, eps) * prod;
+                    }
+                    peak = peak.max(prod.norm());
+                }
+                prod = flow(sched.tail_ps) * prod;
+                (prod.norm().max(peak), prod)
+            })
+            .collect()
+    }
+
+    fn dense_stable(ms: &[(f64, DMatrix<f64>)]) -> bool {
+        let r = ms
+            .iter()
+            .flat_map(|(_, m)| {
+                m.complex_eigenvalues()
+                    .iter()
+                    .map(|z| z.norm())
+                    .collect::<Vec<_>>()
+            })
+            .fold(
+                0.0,
+                |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
+            );
+        r.is_finite() && r < 1.0
+    }
+
+    fn model() -> SampledModel {
+        SampledModel {
+            position: PositionGains {
+                kx: 1.0,
+                kv: 1.0,
+                k1: 1.0,
+                yaw_rad: 0.0,
+            },
+            attitude: AttitudeGains {
+                l: 10.0,
+                l1: 5.0,
+                l2: 10.0,
+                eps: 0.1,
+            },
+            gravity_m_s2: 9.81,
+        }
+    }
+
+    #[test]
+    fn the_monodromy_is_the_dense_product_of_its_steps() {
+        let m = model();
+        let base = Timing {
+            camera_hz: 50,
+            imu_hz: 1000,
+            position_hz: 50,
+            attitude_hz: 1000,
+            position_delay_s: 0.0,
+            attitude_delay_s: 0.0,
+        };
+        let timings = [
+            base,
+            base.with_delays(0.65e-3, 0.4e-3),
+            base.with_delays(0.045, 2.3e-3),
+            Timing {
+                camera_hz: 30,
+                imu_hz: 400,
+                position_hz: 60,
+                attitude_hz: 200,
+                ..base
+            }
+            .with_delays(0.02, 1e-3),
+            Timing::fast(2000),
+        ];
+        let mut verdicts = [0, 0];
+        for timing in &timings {
+            for eps in [0.01, 0.1, 0.5, 1.4, 2.5] {
+                let (fast, _) = m.monodromy(eps, timing);
+                let dense = dense_monodromy(&m, eps, timing);
+                for (f, (scale, d)) in fast.iter().zip(&dense) {
+                    // Relative to the monodromy, or to the partial products
+                    // where they grow larger (a fast attitude loop at small
+                    // eps): both products round at that scale.
+                    let rel = (f - d).norm() / scale;
+                    assert!(rel < 1e-12, "{timing:?} eps {eps}: {rel:e}");
+                }
+                let stable = dense_stable(&dense);
+                assert_eq!(m.stable(eps, timing), stable, "{timing:?} eps {eps}");
+                verdicts[usize::from(stable)] += 1;
+            }
+        }
+        // Both verdicts are exercised.
+        assert!(verdicts[0] > 0 && verdicts[1] > 0, "{verdicts:?}");
+    }
 }
