@@ -377,6 +377,14 @@ impl SampledModel {
             .map(|&ch| {
                 let lay = Layout::new(ch, sched.mp, sched.ma);
                 let a = self.flow_matrix(&lay);
+                // A is zero outside the rows and columns of the states it
+                // touches, so exp(A dt) is the identity outside that block:
+                // only the block (at most 8 states, whatever the delay
+                // slots) is exponentiated.
+                let touched =
+                    |i: usize| a.row(i).iter().chain(a.column(i).iter()).any(|&x| x != 0.0);
+                let active: Vec<usize> = (0..lay.n).filter(|&i| touched(i)).collect();
+                let a_block = a.select_rows(&active).select_columns(&active);
                 // One exponential per distinct interval.
                 let mut flows: Vec<Flow> = Vec::new();
                 let mut index_of: HashMap<i64, usize> = HashMap::new();
@@ -384,7 +392,8 @@ impl SampledModel {
                     .iter()
                     .map(|&dt_ps| {
                         *index_of.entry(dt_ps).or_insert_with(|| {
-                            flows.push(Flow::new(&(&a * (dt_ps as f64 / PS)).exp()));
+                            let e = (&a_block * (dt_ps as f64 / PS)).exp();
+                            flows.push(Flow::new(&e, &active));
                             flows.len() - 1
                         })
                     })
@@ -627,15 +636,17 @@ struct Flow {
 }
 
 impl Flow {
-    fn new(e: &DMatrix<f64>) -> Self {
+    /// From the block `e` of `exp(A dt)` on the states `at` (the identity
+    /// elsewhere).
+    fn new(e: &DMatrix<f64>, at: &[usize]) -> Self {
         let rows = (0..e.nrows())
             .filter(|&i| (0..e.ncols()).any(|j| e[(i, j)] != if i == j { 1.0 } else { 0.0 }))
             .map(|i| {
                 let terms = (0..e.ncols())
                     .filter(|&j| e[(i, j)] != 0.0)
-                    .map(|j| (j, e[(i, j)]))
+                    .map(|j| (at[j], e[(i, j)]))
                     .collect();
-                (i, terms)
+                (at[i], terms)
             })
             .collect();
         Self { rows }
