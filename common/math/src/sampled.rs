@@ -367,8 +367,9 @@ impl SampledModel {
         ops
     }
 
-    /// Precomputed flows and jumps of one hyperperiod, per channel.
-    fn stepper(&self, eps: f64, timing: &Timing, position_alive: bool) -> Stepper {
+    /// Precomputed flows of one hyperperiod, per channel: they do not depend
+    /// on `eps`, so a search over `eps` at one timing builds them once.
+    fn stepper(&self, timing: &Timing) -> Stepper {
         let sched = self.schedule(timing);
         let mut dts: Vec<i64> = sched.steps.iter().map(|(dt, _)| *dt).collect();
         dts.push(sched.tail_ps);
@@ -398,12 +399,10 @@ impl SampledModel {
                         })
                     })
                     .collect();
-                let jumps = EVENTS.map(|ev| self.jump_ops(&lay, ev, eps, position_alive));
                 ChannelSteps {
                     layout: lay,
                     flows,
                     flow_of,
-                    jumps,
                 }
             })
             .collect();
@@ -416,19 +415,37 @@ impl SampledModel {
         }
     }
 
+    /// The row operations of every event's jump at `eps`, per channel of `st`.
+    fn jumps(&self, st: &Stepper, eps: f64, position_alive: bool) -> Jumps {
+        st.channels
+            .iter()
+            .map(|c| EVENTS.map(|ev| self.jump_ops(&c.layout, ev, eps, position_alive)))
+            .collect()
+    }
+
+    fn monodromy_on(&self, st: &Stepper, eps: f64) -> Vec<DMatrix<f64>> {
+        let jumps = self.jumps(st, eps, true);
+        (0..st.channels.len())
+            .map(|c| st.monodromy(&jumps, c))
+            .collect()
+    }
+
     /// The monodromy matrix of each channel (lateral, vertical, yaw) over
     /// one hyperperiod, and the hyperperiod (s). The lateral channel stands
     /// for x and y (mirror images).
     pub fn monodromy(&self, eps: f64, timing: &Timing) -> (Vec<DMatrix<f64>>, f64) {
-        let st = self.stepper(eps, timing, true);
-        let ms = (0..st.channels.len()).map(|c| st.monodromy(c)).collect();
+        let ms = self.monodromy_on(&self.stepper(timing), eps);
         (ms, 1.0 / timing.hyperperiod_hz() as f64)
     }
 
     /// Spectral radius of the monodromy (the largest over the channels).
     pub fn spectral_radius(&self, eps: f64, timing: &Timing) -> f64 {
-        let (ms, _) = self.monodromy(eps, timing);
-        ms.iter()
+        self.radius_on(&self.stepper(timing), eps)
+    }
+
+    fn radius_on(&self, st: &Stepper, eps: f64) -> f64 {
+        self.monodromy_on(st, eps)
+            .iter()
             .flat_map(|m| {
                 m.complex_eigenvalues()
                     .iter()
@@ -448,14 +465,19 @@ impl SampledModel {
     }
 
     pub fn stable(&self, eps: f64, timing: &Timing) -> bool {
-        let r = self.spectral_radius(eps, timing);
+        self.stable_on(&self.stepper(timing), eps)
+    }
+
+    fn stable_on(&self, st: &Stepper, eps: f64) -> bool {
+        let r = self.radius_on(st, eps);
         r.is_finite() && r < 1.0
     }
 
     /// The stability window in `eps` (see [`Window`]); `None` if no grid
     /// point is stable.
     pub fn window(&self, timing: &Timing, search: &WindowSearch) -> Option<Window> {
-        window_of(|eps| self.stable(eps, timing), search)
+        let st = self.stepper(timing);
+        window_of(|eps| self.stable_on(&st, eps), search)
     }
 
     /// The largest extra delay (s) `which` loop tolerates at `eps`, the
@@ -528,12 +550,13 @@ impl SampledModel {
         bound_m: f64,
         horizon_s: f64,
     ) -> StaleHold {
-        let healthy = self.stepper(eps, timing, true);
-        let dead = self.stepper(eps, timing, false);
+        let st = self.stepper(timing);
+        let healthy = (&st, self.jumps(&st, eps, true));
+        let dead = (&st, self.jumps(&st, eps, false));
         // The three translational axes: x (lateral), y (lateral, mirrored),
         // z (vertical); yaw does not move the position.
-        let lat = &healthy.channels[0].layout;
-        let ver = &healthy.channels[1].layout;
+        let lat = &st.channels[0].layout;
+        let ver = &st.channels[1].layout;
         let axes: [(usize, DVector<f64>); 3] = [
             (0, x0.lateral(lat, 0)),
             (0, x0.lateral(lat, 1)),
@@ -543,11 +566,12 @@ impl SampledModel {
             nalgebra::Vector3::from_fn(|i, _| xs[i].1[Layout::XI])
         };
         let mut scratch = Vec::new();
-        let mut step = |st: &Stepper, index: usize, xs: &mut [(usize, DVector<f64>); 3]| {
-            for (ch, x) in xs.iter_mut() {
-                st.apply(*ch, index, x, &mut scratch);
-            }
-        };
+        let mut step =
+            |(st, jumps): &(&Stepper, Jumps), index: usize, xs: &mut [(usize, DVector<f64>); 3]| {
+                for (ch, x) in xs.iter_mut() {
+                    st.apply(jumps, *ch, index, x, &mut scratch);
+                }
+            };
         let mut xs = axes;
         let mut worst = StaleHold {
             hold_s: horizon_s,
@@ -557,15 +581,15 @@ impl SampledModel {
         let mut t_ps: i64 = 0;
         let mut index = 0usize;
         while t_ps <= to_ps(scan_s) {
-            t_ps += healthy.dt(index);
+            t_ps += st.dt(index);
             step(&healthy, index, &mut xs);
-            if healthy.computes(index) {
+            if st.computes(index) {
                 let (mut xh, mut xd) = (xs.clone(), xs.clone());
                 let mut j = index;
                 let mut elapsed: i64 = 0;
                 loop {
                     j += 1;
-                    elapsed += healthy.dt(j);
+                    elapsed += st.dt(j);
                     if elapsed >= to_ps(worst.hold_s) {
                         break;
                     }
@@ -670,16 +694,17 @@ impl Flow {
     }
 }
 
-/// One channel's flows (one per distinct interval) and the row operations
-/// of each event's jump.
+/// One channel's flows (one per distinct interval).
 struct ChannelSteps {
     layout: Layout,
     flows: Vec<Flow>,
     /// The flow of each step.
     flow_of: Vec<usize>,
-    /// Indexed by `Event as usize`.
-    jumps: [Vec<RowOp>; 6],
 }
+
+/// The row operations of each event's jump (indexed by `Event as usize`),
+/// per channel.
+type Jumps = Vec<[Vec<RowOp>; 6]>;
 
 /// A hyperperiod's steps (a flow, then the jumps of a group of events; the
 /// last is the flow to the end of the period with no event), repeated
@@ -701,24 +726,39 @@ impl Stepper {
 
     /// One step on the rows of `x` (row-major, `w` columns): the state
     /// (`w = 1`) or a product of steps (`w = n`).
-    fn step(&self, channel: usize, index: usize, x: &mut [f64], w: usize, scratch: &mut Vec<f64>) {
+    fn step(
+        &self,
+        jumps: &Jumps,
+        channel: usize,
+        index: usize,
+        x: &mut [f64],
+        w: usize,
+        scratch: &mut Vec<f64>,
+    ) {
         let c = &self.channels[channel];
         let index = index % self.dts.len();
         c.flows[c.flow_of[index]].apply(x, w, scratch);
         for ev in &self.groups[index] {
-            for op in &c.jumps[*ev as usize] {
+            for op in &jumps[channel][*ev as usize] {
                 op.apply(x, w, scratch);
             }
         }
     }
 
-    fn apply(&self, channel: usize, index: usize, x: &mut DVector<f64>, scratch: &mut Vec<f64>) {
-        self.step(channel, index, x.as_mut_slice(), 1, scratch);
+    fn apply(
+        &self,
+        jumps: &Jumps,
+        channel: usize,
+        index: usize,
+        x: &mut DVector<f64>,
+        scratch: &mut Vec<f64>,
+    ) {
+        self.step(jumps, channel, index, x.as_mut_slice(), 1, scratch);
     }
 
     /// The product of one hyperperiod's steps of `channel`, built in place
     /// from the identity (`M <- step M`), never forming a step matrix.
-    fn monodromy(&self, channel: usize) -> DMatrix<f64> {
+    fn monodromy(&self, jumps: &Jumps, channel: usize) -> DMatrix<f64> {
         let n = self.channels[channel].layout.n;
         let mut m = vec![0.0; n * n];
         for i in 0..n {
@@ -726,7 +766,7 @@ impl Stepper {
         }
         let mut scratch = Vec::new();
         for index in 0..self.dts.len() {
-            self.step(channel, index, &mut m, n, &mut scratch);
+            self.step(jumps, channel, index, &mut m, n, &mut scratch);
         }
         DMatrix::from_row_slice(n, n, &m)
     }
