@@ -447,7 +447,8 @@ impl SampledModel {
         self.monodromy_on(st, eps)
             .iter()
             .flat_map(|m| {
-                m.complex_eigenvalues()
+                deflated(m)
+                    .complex_eigenvalues()
                     .iter()
                     .map(|z| z.norm())
                     .collect::<Vec<_>>()
@@ -608,6 +609,33 @@ impl SampledModel {
         }
         worst
     }
+}
+
+/// `m` without the states whose row or column is zero, repeatedly: each
+/// such state splits `m` block-triangularly with a zero block, so the rest
+/// keeps every other eigenvalue and only zeros are lost (a held sample is
+/// overwritten before it is read in every hyperperiod; it does not change
+/// the spectral radius). A matrix with a non-finite entry is kept whole.
+fn deflated(m: &DMatrix<f64>) -> DMatrix<f64> {
+    if m.iter().any(|x| !x.is_finite()) {
+        return m.clone();
+    }
+    let mut keep: Vec<usize> = (0..m.nrows()).collect();
+    loop {
+        let zero = |i: usize| {
+            keep.iter().all(|&j| m[(i, j)] == 0.0) || keep.iter().all(|&j| m[(j, i)] == 0.0)
+        };
+        let before = keep.len();
+        let next: Vec<usize> = keep.iter().copied().filter(|&i| !zero(i)).collect();
+        if next.len() == before {
+            break;
+        }
+        keep = next;
+    }
+    if std::env::var("DEFL").is_ok() {
+        eprintln!("DEFL {} -> {}", m.nrows(), keep.len());
+    }
+    m.select_rows(&keep).select_columns(&keep)
 }
 
 /// Result of [`SampledModel::stale_setpoint_hold`].
@@ -1008,9 +1036,8 @@ mod tests {
             .collect()
     }
 
-    fn dense_stable(ms: &[(f64, DMatrix<f64>)]) -> bool {
-        let r = ms
-            .iter()
+    fn dense_radius(ms: &[(f64, DMatrix<f64>)]) -> f64 {
+        ms.iter()
             .flat_map(|(_, m)| {
                 m.complex_eigenvalues()
                     .iter()
@@ -1020,8 +1047,7 @@ mod tests {
             .fold(
                 0.0,
                 |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
-            );
-        r.is_finite() && r < 1.0
+            )
     }
 
     fn model() -> SampledModel {
@@ -1079,7 +1105,16 @@ mod tests {
                     let rel = (f - d).norm() / scale;
                     assert!(rel < 1e-12, "{timing:?} eps {eps}: {rel:e}");
                 }
-                let stable = dense_stable(&dense);
+                // The radius of the whole dense monodromy (no deflation):
+                // eigenvalues of these non-normal products move by up to
+                // ~3e-11 relative with the product's rounding alone.
+                let radius = dense_radius(&dense);
+                let r = m.spectral_radius(eps, timing);
+                assert!(
+                    (r - radius).abs() < 1e-9 * radius,
+                    "{timing:?} eps {eps}: {r} {radius}"
+                );
+                let stable = radius.is_finite() && radius < 1.0;
                 assert_eq!(m.stable(eps, timing), stable, "{timing:?} eps {eps}");
                 verdicts[usize::from(stable)] += 1;
             }
