@@ -632,9 +632,6 @@ fn deflated(m: &DMatrix<f64>) -> DMatrix<f64> {
         }
         keep = next;
     }
-    if std::env::var("DEFL").is_ok() {
-        eprintln!("DEFL {} -> {}", m.nrows(), keep.len());
-    }
     m.select_rows(&keep).select_columns(&keep)
 }
 
