@@ -191,9 +191,10 @@ mod tests {
     fn the_nominal_flown_ahead_is_the_nominal_flown_to_where_the_run_ended() {
         // The default flight and the waypoint square in gusty wind, both to 2 s; runs that
         // ended early (off and on a log tick), on plan, and past it.
-        let square =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/square-wind.toml");
-        for config in [Config::default(), Config::load(Some(&square)).unwrap()] {
+        // Compiled in: the unprivileged pass of `.ci/run` runs the test binaries away from
+        // the checkout.
+        let square = include_str!("../../../../scenarios/square-wind.toml");
+        for config in [Config::default(), Config::from_toml(square).unwrap()] {
             for ahead in [0, 1, 20, 4321, 8000, 9000] {
                 for last_tick in [0, 1, 19, 20, 4321, 7999, 8000, 8020, 8100] {
                     let mut nominal = Nominal::new(&config);
