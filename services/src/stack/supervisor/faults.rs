@@ -302,7 +302,7 @@ fn row_at_kill(truth: &[TruthRow], kill_ns: u64) -> usize {
 }
 
 /// Measures every fault (see [`fault_starts`]) from the events, the truth log and the nominal flight (poses by tick,
-/// [`nominal::nominal_flight`]). `t0_ns` is the stack's time origin. A fault's window runs in
+/// [`nominal::Nominal`]). `t0_ns` is the stack's time origin. A fault's window runs in
 /// simulated time from the truth row of its kill to that of the next kill, or to the last row:
 /// a plant that resumes at its saved tick pauses the world while it is dead, so wall and
 /// simulated time part after its kill.

@@ -11,8 +11,6 @@ use uav_config::Config;
 use uav_math::sim::{SimRow, Simulation};
 use uav_report::run_files::TruthRow;
 
-use crate::tools::simulate::simulate;
-
 /// The narrowest rejoin band: a fault is over once the flight is back within this of the
 /// nominal, however small the baseline. Five times the timing noise of the default flight
 /// (its baseline is about 1 mm here), and under what a fault costs it (a position-loop kill in
@@ -56,15 +54,6 @@ impl Pose {
     }
 }
 
-/// The nominal flight of `config` from tick 0 to tick `last_tick`, one pose per log row (at
-/// `plant.truth_hz`, the ticks of `truth.csv`); it ends earlier if the nominal itself leaves
-/// the sane envelope.
-pub fn nominal_flight(config: &Config, last_tick: u64) -> Vec<Pose> {
-    let duration_s = config.rates().tick_time_s(last_tick);
-    let (_, flight) = simulate(config, duration_s);
-    flight.rows.iter().map(Pose::of_sim).collect()
-}
-
 /// A run's nominal, flown while the run is prepared and finished after it: it flies ahead
 /// while the preflight check runs (so that the report waits less for it after the flight),
 /// and goes on from there to wherever the run ended. How far it got ahead changes nothing:
@@ -98,7 +87,9 @@ impl Nominal {
             .extend(self.rows.drain(..).map(|r| Pose::of_sim(&r)));
     }
 
-    /// The nominal as far as the run went: [`nominal_flight`] to `last_tick`.
+    /// The nominal as far as the run went: `uav-stack sim`'s flight to `last_tick`, one pose
+    /// per log row (at `plant.truth_hz`, the ticks of `truth.csv`); it ends earlier if the
+    /// nominal itself leaves the sane envelope.
     pub fn up_to(&mut self, last_tick: u64) -> &[Pose] {
         self.fly_ahead(last_tick, || true);
         let n = self.poses.partition_point(|p| p.tick <= last_tick);
@@ -186,6 +177,14 @@ pub fn window_cost(run: &[Pose], dev: &[Option<Deviation>], band_m: f64) -> Wind
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tools::simulate::simulate;
+
+    /// The definition: `uav-stack sim`'s flight of `config` to `last_tick`, as poses.
+    fn nominal_flight(config: &Config, last_tick: u64) -> Vec<Pose> {
+        let duration_s = config.rates().tick_time_s(last_tick);
+        let (_, flight) = simulate(config, duration_s);
+        flight.rows.iter().map(Pose::of_sim).collect()
+    }
 
     #[test]
     fn the_nominal_flown_ahead_is_the_nominal_flown_to_where_the_run_ended() {
