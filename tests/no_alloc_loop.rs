@@ -54,7 +54,7 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
     let mut ctl = AttitudeController::new(config.attitude_gains(), &config.vehicle());
     // The live parameters, polled every cycle as in uav-attitude (no request comes).
     let mut flown = config.clone();
-    let mut params = LiveParams::open(&consumer, "attitude", &config, true).unwrap();
+    let mut params = LiveParams::open(&consumer, "attitude", &config, (true, 0)).unwrap();
     let mut events = Events::new(&consumer, uav_msgs::event::SOURCE_ATTITUDE).unwrap();
     let limits = Limits::for_vehicle(&config.vehicle());
     let mut timer = LoopTimer::new("attitude", 1_000_000, None, &["imu", "setpoint"], &[]);

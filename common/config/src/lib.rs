@@ -162,16 +162,93 @@ pub struct PlantSection {
     pub deadline_us: u64,
 }
 
-/// Fault injection for tests and demonstrations: make one loop overrun.
+/// Fault injection for tests and demonstrations: make one loop overrun; make one replica of a
+/// hot-standby loop disagree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct TestingSection {
-    /// `plant`, `position`, `attitude`, or empty (off).
+    /// `plant`, `position`, `attitude` (`position-b`, `attitude-b`: a hot standby), or empty
+    /// (off).
     pub overrun_loop: String,
     /// Busy-wait this long inside the cycle before publishing...
     pub overrun_us: u64,
     /// ...every this many cycles.
     pub overrun_every: u64,
+    /// A replica of a hot-standby loop (`position`, `position-b`, `attitude`, `attitude-b`)
+    /// whose output is nudged by 1e-9 (the position loop's virtual state `q`, which it then
+    /// integrates on; the attitude loop's torque) from the input sample at `disagree_at_s` of
+    /// simulated time on, so that the replicas disagree; empty: off.
+    pub disagree_replica: String,
+    pub disagree_at_s: f64,
+}
+
+/// How many instances of a controller run (README "Hot standby").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Redundancy {
+    /// One process.
+    #[default]
+    Single,
+    /// Two processes computing every cycle from the same inputs, a primary and a standby
+    /// (`<loop>` and `<loop>-b`); the consumer uses, per input sample, the first answer,
+    /// preferring its primary's.
+    HotStandby,
+}
+
+/// Which loops run a hot standby.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RedundancySection {
+    pub attitude: Redundancy,
+    pub position: Redundancy,
+    /// A consumer makes the other replica its primary after this many input samples in a row
+    /// answered first by it (the primary's answer late or missing).
+    pub switch_after: u32,
+}
+
+impl Default for RedundancySection {
+    fn default() -> Self {
+        Self {
+            attitude: Redundancy::Single,
+            position: Redundancy::Single,
+            switch_after: 3,
+        }
+    }
+}
+
+impl RedundancySection {
+    /// Whether loop `name` (`position`, `attitude`) runs a hot standby.
+    pub fn hot_standby(&self, name: &str) -> bool {
+        match loop_of(name) {
+            "position" => self.position == Redundancy::HotStandby,
+            "attitude" => self.attitude == Redundancy::HotStandby,
+            _ => false,
+        }
+    }
+
+    /// How many replicas loop `name` runs (1 or 2).
+    pub fn replicas(&self, name: &str) -> usize {
+        if self.hot_standby(name) { 2 } else { 1 }
+    }
+}
+
+/// The loop a process runs: `attitude` for `attitude` and its hot standby `attitude-b`.
+pub fn loop_of(process: &str) -> &str {
+    process.strip_suffix("-b").unwrap_or(process)
+}
+
+/// The replica a process is (0 for `attitude`, 1 for its hot standby `attitude-b`).
+pub fn replica_of(process: &str) -> u64 {
+    u64::from(process.ends_with("-b"))
+}
+
+/// The process name of replica `replica` of loop `name`.
+pub fn replica_name(name: &str, replica: u64) -> String {
+    if replica == 0 {
+        name.to_string()
+    } else {
+        format!("{name}-b")
+    }
 }
 
 /// How a lockstep process waits for the sample it needs (README "The lockstep handoff").
@@ -289,7 +366,7 @@ impl Default for VerdictSection {
 impl SupervisorSection {
     /// The hang timeout of process `name` (`plant`, `position`, `attitude`), in ms.
     pub fn hang_timeout_ms(&self, name: &str) -> f64 {
-        match name {
+        match loop_of(name) {
             "plant" => self.plant_hang_timeout_ms,
             "position" => self.position_hang_timeout_ms,
             _ => self.attitude_hang_timeout_ms,
@@ -314,6 +391,24 @@ pub struct CoresSection {
     pub plant: usize,
     pub position: usize,
     pub attitude: usize,
+    /// The hot standbys (`[redundancy]`): by default each on the other core than its primary,
+    /// so that one core's stall never silences both.
+    pub position_standby: usize,
+    pub attitude_standby: usize,
+}
+
+impl CoresSection {
+    /// The core of process `name` (`plant`, `position`, `attitude`, `position-b`,
+    /// `attitude-b`).
+    pub fn of(&self, name: &str) -> usize {
+        match name {
+            "plant" => self.plant,
+            "position" => self.position,
+            "position-b" => self.position_standby,
+            "attitude-b" => self.attitude_standby,
+            _ => self.attitude,
+        }
+    }
 }
 
 /// Real-time set-up of every process; each step is a switch, and a step the
@@ -364,6 +459,7 @@ pub struct Config {
     pub recorder: RecorderSection,
     pub verdict: VerdictSection,
     pub testing: TestingSection,
+    pub redundancy: RedundancySection,
     pub lockstep: LockstepSection,
     pub mission: MissionSection,
     pub wind: WindSection,
@@ -470,6 +566,8 @@ impl Default for CoresSection {
             plant: 0,
             position: 0,
             attitude: 1,
+            position_standby: 1,
+            attitude_standby: 0,
         }
     }
 }
@@ -878,11 +976,48 @@ impl Config {
         }
         positive("attitude.descent_speed_m_s", a.descent_speed_m_s)?;
         let t = &self.testing;
-        if !["", "plant", "position", "attitude"].contains(&t.overrun_loop.as_str()) {
+        let loops = ["", "plant", "position", "attitude", "position-b", "attitude-b"];
+        if !loops.contains(&t.overrun_loop.as_str()) {
             return Err(ConfigError::new(
                 "testing.overrun_loop",
                 format!("{:?}", t.overrun_loop),
-                "must be \"plant\", \"position\", \"attitude\" or empty (off)",
+                "must be \"plant\", \"position\", \"attitude\", \"position-b\", \"attitude-b\" \
+                 or empty (off)",
+            ));
+        }
+        let r = &self.redundancy;
+        for (key, name) in [("testing.overrun_loop", &t.overrun_loop), ("testing.disagree_replica", &t.disagree_replica)] {
+            if name.ends_with("-b") && !r.hot_standby(name) {
+                return Err(ConfigError::new(
+                    key,
+                    format!("{name:?}"),
+                    format!("names a hot standby: needs redundancy.{} = \"hot-standby\"", loop_of(name)),
+                ));
+            }
+        }
+        if !t.disagree_replica.is_empty() {
+            if !["position", "attitude", "position-b", "attitude-b"].contains(&t.disagree_replica.as_str())
+                || !r.hot_standby(&t.disagree_replica)
+            {
+                return Err(ConfigError::new(
+                    "testing.disagree_replica",
+                    format!("{:?}", t.disagree_replica),
+                    "must be a replica of a hot-standby loop (position, position-b, attitude, attitude-b) or empty (off)",
+                ));
+            }
+            if !(t.disagree_at_s.is_finite() && t.disagree_at_s >= 0.0) {
+                return Err(ConfigError::new(
+                    "testing.disagree_at_s",
+                    t.disagree_at_s,
+                    "must be a number of seconds >= 0",
+                ));
+            }
+        }
+        if r.switch_after == 0 {
+            return Err(ConfigError::new(
+                "redundancy.switch_after",
+                0,
+                "must be >= 1 (input samples in a row answered first by the standby)",
             ));
         }
         if !t.overrun_loop.is_empty() && t.overrun_every == 0 {
@@ -904,6 +1039,8 @@ impl Config {
             ("cores.plant", self.cores.plant),
             ("cores.position", self.cores.position),
             ("cores.attitude", self.cores.attitude),
+            ("cores.position_standby", self.cores.position_standby),
+            ("cores.attitude_standby", self.cores.attitude_standby),
         ] {
             if self.realtime.pin_cores && c >= cores {
                 return Err(ConfigError::new(
@@ -1003,7 +1140,7 @@ impl Config {
 
     /// Deadline of a loop in ns: its `deadline_us`, or its period.
     pub fn deadline_ns(&self, name: &str) -> u64 {
-        let (us, hz) = match name {
+        let (us, hz) = match loop_of(name) {
             "plant" => (self.plant.deadline_us, self.plant.physics_hz),
             "position" => (self.position.deadline_us, self.position.rate_hz),
             _ => (self.attitude.deadline_us, self.attitude.rate_hz),
@@ -1017,7 +1154,7 @@ impl Config {
 
     /// The loop rate of process `name` (Hz): the physics rate for the plant.
     pub fn rate_hz(&self, name: &str) -> u32 {
-        match name {
+        match loop_of(name) {
             "plant" => self.plant.physics_hz,
             "position" => self.position.rate_hz,
             _ => self.attitude.rate_hz,

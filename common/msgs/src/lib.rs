@@ -70,6 +70,9 @@ pub struct AttitudeSetpoint {
     pub q_m: [f64; 3],
     /// Virtual state `w` of the position loop (m), for the log.
     pub w_m: [f64; 3],
+    /// Which replica of the position loop computed it (0: `position`, 1: `position-b`, its
+    /// hot standby): the attitude loop arbitrates by it.
+    pub replica: u64,
 }
 
 /// Output of the attitude loop, applied by the plant.
@@ -97,6 +100,11 @@ pub struct Actuator {
     /// several setpoints from one camera sample, so its tick alone does not say).
     pub setpoint_seq: u64,
     pub setpoint_instance: u64,
+    /// Which replica of the position loop computed the setpoint used (0 for the failsafe's).
+    pub setpoint_replica: u64,
+    /// Which replica of the attitude loop computed it (0: `attitude`, 1: `attitude-b`, its hot
+    /// standby): the plant arbitrates by it.
+    pub replica: u64,
 }
 
 /// Full plant state for the flight log.
@@ -216,11 +224,25 @@ pub mod event {
     /// never between two computations on the same sample: every output computed from a sample
     /// of tick `>= tick` uses the new value, every one from an earlier sample the old one.
     pub const PARAM_SET: u32 = 24;
+    /// A consumer of a hot-standby loop (`[redundancy]`) made the other replica its primary:
+    /// the subject is the new primary ([`SOURCE_ATTITUDE_B`] ...), the value the switch-over
+    /// time (ms, the last command used from the old primary to the first from the new).
+    pub const SWITCHOVER: u32 = 25;
+    /// Two replicas' answers to the same input sample, from the same inputs, differ: the subject
+    /// is the replica whose answer came second, the value the input's tick. Reported on the
+    /// first disagreement and then once per 1000.
+    pub const REPLICA_DISAGREED: u32 = 26;
+    /// A (re)started position replica copied the live replica's virtual states and is in step
+    /// with it from the next camera sample: the value is the tick of the state copied.
+    pub const REPLICA_JOINED: u32 = 27;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
     pub const SOURCE_POSITION: u32 = 2;
     pub const SOURCE_ATTITUDE: u32 = 3;
+    /// The hot standbys of the two loops (`[redundancy]`).
+    pub const SOURCE_POSITION_B: u32 = 4;
+    pub const SOURCE_ATTITUDE_B: u32 = 5;
 
     pub const INPUT_IMU: u32 = 11;
     pub const INPUT_CAMERA: u32 = 12;
@@ -273,6 +295,9 @@ pub mod event {
             ACTUATORS_CUT => "actuators_cut",
             FLIGHT_ENDED => "flight_ended",
             PARAM_SET => "param_set",
+            SWITCHOVER => "switchover",
+            REPLICA_DISAGREED => "replica_disagreed",
+            REPLICA_JOINED => "replica_joined",
             _ => "unknown",
         }
     }
@@ -284,6 +309,8 @@ pub mod event {
             SOURCE_PLANT => "plant",
             SOURCE_POSITION => "position",
             SOURCE_ATTITUDE => "attitude",
+            SOURCE_POSITION_B => "position-b",
+            SOURCE_ATTITUDE_B => "attitude-b",
             INPUT_IMU => "imu",
             INPUT_CAMERA => "camera",
             INPUT_SETPOINT => "setpoint",
@@ -349,6 +376,52 @@ pub struct PlantSaved {
 
 impl_message!(Imu, Camera, AttitudeSetpoint, Actuator, Truth, Event);
 
+/// An output computed by a replicated loop (`[redundancy]`): which replica sent it, and whether
+/// two answers to the same input sample agree to the last bit.
+pub trait Replicated: Message {
+    fn replica(&self) -> u64;
+    /// Whether `self` and `other`, two answers to the same input sample, were computed from the
+    /// same inputs (then they must be equal to the last bit): an attitude command from the same
+    /// setpoint; a setpoint always.
+    fn same_inputs(&self, other: &Self) -> bool;
+    /// Whether the computed values (not the bookkeeping: sequence, times, replica) are equal
+    /// to the last bit.
+    fn same_values(&self, other: &Self) -> bool;
+}
+
+fn bits<const N: usize>(a: &[f64; N], b: &[f64; N]) -> bool {
+    a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+impl Replicated for AttitudeSetpoint {
+    fn replica(&self) -> u64 {
+        self.replica
+    }
+    fn same_inputs(&self, other: &Self) -> bool {
+        self.header.tick == other.header.tick
+    }
+    fn same_values(&self, o: &Self) -> bool {
+        bits(&self.rd, &o.rd)
+            && self.thrust_n.to_bits() == o.thrust_n.to_bits()
+            && bits(&self.q_m, &o.q_m)
+            && bits(&self.w_m, &o.w_m)
+    }
+}
+
+impl Replicated for Actuator {
+    fn replica(&self) -> u64 {
+        self.replica
+    }
+    fn same_inputs(&self, o: &Self) -> bool {
+        self.header.tick == o.header.tick
+            && self.setpoint_tick == o.setpoint_tick
+            && self.setpoint_failsafe == o.setpoint_failsafe
+    }
+    fn same_values(&self, o: &Self) -> bool {
+        self.thrust_n.to_bits() == o.thrust_n.to_bits() && bits(&self.torque_nm, &o.torque_nm)
+    }
+}
+
 /// Quality of service of a publish-subscribe service (and the sizes of its event twin).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
@@ -383,15 +456,16 @@ pub const CONTROL_CONSUMER_BUFFER: usize = 128;
 /// 1 kHz of commands, so injected samples went uncounted). Draining the queue every cycle
 /// keeps latest-value-wins: the newest valid sample is used, however many arrived. The recorder
 /// alone subscribes with a deeper queue ([`CONTROL_RECORD_BUFFER`]) on the same service, so
-/// that the flight log has every setpoint and actuator command. Two publishers so that a restarted process (or a test
-/// publisher) fits beside a not yet cleaned dead one; eight subscribers for the consumer, the
-/// recorder, tests and a restart.
+/// that the flight log has every setpoint and actuator command. Four publishers so that two
+/// replicas of a hot-standby loop (`[redundancy]`) and a restarted one (or a test publisher)
+/// fit beside a not yet cleaned dead one; eight subscribers for the consumers, the recorder,
+/// tests and a restart.
 pub const CONTROL_QOS: Qos = Qos {
     history_size: 1,
     subscriber_max_buffer_size: CONTROL_RECORD_BUFFER,
     consumer_buffer_size: CONTROL_CONSUMER_BUFFER,
     enable_safe_overflow: true,
-    max_publishers: 2,
+    max_publishers: 4,
     max_subscribers: 8,
     max_nodes: 24,
 };

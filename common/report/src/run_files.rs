@@ -709,6 +709,67 @@ pub struct ProcessStats {
     pub complete: bool,
     /// `CLOCK_MONOTONIC` time up to which these figures (and the interval logs) cover the loop.
     pub recorded_until_ns: u64,
+    /// CPU time the process used up to `recorded_until_ns` (s), its writer thread included.
+    #[serde(default)]
+    pub cpu_s: f64,
+    /// A consumer of a hot-standby loop (`[redundancy]`): how it arbitrated its answers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arbitration: Option<Arbitration>,
+}
+
+/// How a consumer arbitrated the answers of a hot-standby loop's two replicas (README "Hot
+/// standby"): per input sample, the first answer, preferring its primary's.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Arbitration {
+    /// The input arbitrated (`actuator`, `setpoint`).
+    pub input: String,
+    /// The replica preferred at the end (`attitude`, `attitude-b` ...).
+    pub primary: String,
+    /// Answers used: one per input sample answered.
+    pub used: u64,
+    /// Answers that came second for a sample, or to an older sample than the last used.
+    pub late: u64,
+    /// Second answers compared with the first (computed from the same inputs).
+    pub compared: u64,
+    /// Compared answers that were not equal to the last bit.
+    pub disagreements: u64,
+    pub first_disagreement_tick: Option<u64>,
+    pub switchovers: Vec<SwitchoverRecord>,
+    /// Switch-overs beyond those listed (the list is bounded).
+    pub switchovers_not_listed: u64,
+    /// Answers used per source (replica and instance), in order of first use.
+    pub sources: Vec<AnswerSource>,
+    pub sources_not_listed: u64,
+}
+
+/// One switch-over at a consumer: the other replica made primary.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SwitchoverRecord {
+    pub from: String,
+    pub from_instance: u64,
+    pub to: String,
+    pub to_instance: u64,
+    /// Tick of the input sample of the last answer used from the old primary.
+    pub last_old_tick: u64,
+    /// Tick of the first answer used from the new primary.
+    pub first_new_tick: u64,
+    /// `CLOCK_MONOTONIC` ns when that first answer was used.
+    pub first_new_ns: u64,
+    /// From the last answer used from the old primary to the first from the new (ms).
+    pub switchover_ms: f64,
+    /// The longest time between two answers used, from the last of the old primary to 100 ms
+    /// after the switch (ms).
+    pub longest_gap_ms: f64,
+}
+
+/// The answers a consumer used from one replica's instance.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AnswerSource {
+    pub replica: String,
+    pub instance: u64,
+    pub used: u64,
+    pub first_tick: u64,
+    pub last_tick: u64,
 }
 
 /// The counters of a loop: one plain value, copied into each second's snapshot without
@@ -823,18 +884,22 @@ r11,r12,r13,r21,r22,r23,r31,r32,r33,ox,oy,oz,T,tilt_deg,taux,tauy,tauz,tick,seq,
 
 /// Columns of `setpoint.csv`: `t` of the camera sample behind it. `instance` is the position
 /// loop's start that sent it (its `seq` counts from 0 in each): `uav-stack replay` follows
-/// each instance's virtual states on their own.
+/// each instance's virtual states on their own. `replica` is the replica that sent it (0: the
+/// position loop, 1: its hot standby `position-b`, `[redundancy]`).
 pub const SETPOINT_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,\
-rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz,instance";
+rd11,rd12,rd13,rd21,rd22,rd23,rd31,rd32,rd33,T,qx,qy,qz,wx,wy,wz,instance,replica";
 
 /// Columns of `actuator.csv`: `t` of the IMU sample behind it (`tick`, `sample_ns` name that
 /// sample). `setpoint_failsafe` is 1 for a command computed from the attitude loop's failsafe
 /// setpoint (`setpoint_*` are then 0). `instance` is the attitude loop's start that sent it;
 /// `setpoint_seq` and `setpoint_instance` name the setpoint sample it used, so that `uav-stack
 /// replay` finds it in `setpoint.csv` (its tick alone does not: a timer-released or restarted
-/// position loop can send several from one camera sample).
+/// position loop can send several from one camera sample). `setpoint_replica` and `replica`
+/// are the replicas (`[redundancy]`) of the position loop that sent the setpoint and of the
+/// attitude loop that sent the command (0 without a hot standby).
 pub const ACTUATOR_COLUMNS: &str = "t,tick,seq,sample_ns,publish_ns,T,taux,tauy,tauz,\
-setpoint_tick,setpoint_failsafe,instance,setpoint_seq,setpoint_instance,setpoint_sample_ns";
+setpoint_tick,setpoint_failsafe,instance,setpoint_seq,setpoint_instance,setpoint_sample_ns,\
+setpoint_replica,replica";
 
 /// Columns of `imu.csv`: every IMU sample the plant published (`omega_*` the physical body
 /// rate, rad/s), at full precision, so that `uav-stack replay` recomputes each command from
@@ -1031,6 +1096,7 @@ pub struct SetpointRow {
     pub q_m: [f64; 3],
     pub w_m: [f64; 3],
     pub instance: u64,
+    pub replica: u64,
 }
 
 /// A row of `actuator.csv` ([`ACTUATOR_COLUMNS`]).
@@ -1050,6 +1116,8 @@ pub struct ActuatorRow {
     pub setpoint_seq: u64,
     pub setpoint_instance: u64,
     pub setpoint_sample_ns: u64,
+    pub setpoint_replica: u64,
+    pub replica: u64,
 }
 
 /// A row of `imu.csv` ([`IMU_COLUMNS`]).
@@ -1138,6 +1206,7 @@ impl SetpointRow {
                 q_m: r.f64s(["qx", "qy", "qz"])?,
                 w_m: r.f64s(["wx", "wy", "wz"])?,
                 instance: r.get("instance")?,
+                replica: r.get("replica")?,
             })
         })
     }
@@ -1165,6 +1234,8 @@ impl ActuatorRow {
                 setpoint_seq: r.get("setpoint_seq")?,
                 setpoint_instance: r.get("setpoint_instance")?,
                 setpoint_sample_ns: r.get("setpoint_sample_ns")?,
+                setpoint_replica: r.get("setpoint_replica")?,
+                replica: r.get("replica")?,
             })
         })
     }

@@ -183,6 +183,7 @@ fn bad_setpoint(d: &mut Draw, limits: &Limits) -> AttitudeSetpoint {
         thrust_n: 9.81 + d.unit(),
         q_m: d.vector(2.0),
         w_m: d.vector(2.0),
+        replica: 0,
     };
     type S = AttitudeSetpoint;
     d.corrupt(

@@ -24,26 +24,41 @@ use crate::events::Events;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::live_params::LiveParams;
-use crate::loops::lockstep_wait::{Handoff, Wait, wait_for};
+use crate::loops::arbiter::Arbiter;
+use crate::loops::freshness::Arbitrated;
+use crate::loops::lockstep_wait::{Handoff, Wait, wait_for, wait_for_each};
+use crate::loops::timing_files::Arbitrated as ArbitrationFigures;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::setpoint_guard::{DescentLaw, SetpointGuard};
 use crate::loops::timing_files::Rejected;
 use crate::loops::validate::{self, Limits, Rules};
 
-/// The torque for one IMU sample and setpoint, published; `behind` is the header of the
-/// position-loop setpoint used, `None` for the failsafe setpoint (the command says so).
-/// `motors_off`: zero torque, whatever the law says (the setpoint's thrust is 0 then).
+/// The position-loop setpoint a command is computed from: its header and the replica that sent
+/// it.
+type Behind<'a> = Option<(&'a uav_msgs::Header, u64)>;
+
+/// Who publishes: this replica's number, and the `[testing]` nudge of its torque (N m) from
+/// the IMU tick given on.
+#[derive(Debug, Clone, Copy)]
+struct Me {
+    replica: u64,
+    nudge_from_tick: Option<u64>,
+}
+
+/// The torque for one IMU sample and setpoint, published; `behind` is the position-loop setpoint
+/// used, `None` for the failsafe setpoint (the command says so). `motors_off`: zero torque,
+/// whatever the law says (the setpoint's thrust is 0 then).
 fn publish(
-    ctl: &AttitudeController,
+    (ctl, me): (&AttitudeController, Me),
     imu: &Imu,
     sp: &MathSetpoint,
-    behind: Option<&uav_msgs::Header>,
+    behind: Behind,
     motors_off: bool,
     out: &mut Publisher<ActuatorTopic>,
 ) -> Result<uav_msgs::Header, IpcError> {
-    let from = behind.copied().unwrap_or_default();
-    let torque = if motors_off {
+    let (from, setpoint_replica) = behind.map_or((uav_msgs::Header::default(), 0), |(h, r)| (*h, r));
+    let mut torque = if motors_off {
         Vector3::zeros()
     } else {
         ctl.torque_nm(
@@ -52,6 +67,9 @@ fn publish(
             &Vector3::from(imu.omega_rad_s),
         )
     };
+    if me.nudge_from_tick.is_some_and(|t| imu.header.tick >= t) {
+        torque.x += 1e-9;
+    }
     out.send(Actuator {
         header: messages::header(imu.header.tick, imu.header.sample_ns),
         thrust_n: sp.thrust_n,
@@ -61,8 +79,14 @@ fn publish(
         setpoint_failsafe: u64::from(behind.is_none()),
         setpoint_seq: from.seq,
         setpoint_instance: from.instance,
+        setpoint_replica,
+        replica: me.replica,
     })
 }
+
+/// Event codes of the position loop's two replicas, and their names.
+const POSITION_SOURCES: [u32; 2] = [event::SOURCE_POSITION, event::SOURCE_POSITION_B];
+const POSITION_NAMES: [&str; 2] = ["position", "position-b"];
 
 /// Input indices of the attitude loop's timer.
 const IMU: usize = 0;
@@ -85,6 +109,9 @@ struct AttitudeLoop {
     event_trigger: bool,
     last_imu_tick: Option<u64>,
     lockstep: Option<Lockstep>,
+    me: Me,
+    /// The position loop runs a hot standby: its setpoints are arbitrated.
+    arbiter: Option<Arbiter<uav_msgs::AttitudeSetpoint>>,
 }
 
 /// Lockstep: the wake-ups and the ticks to answer.
@@ -109,13 +136,14 @@ impl AttitudeLoop {
         io: &mut Io,
         imu: &Imu,
         sp: &MathSetpoint,
-        behind: Option<&uav_msgs::Header>,
+        behind: Behind,
         motors_off: bool,
     ) -> Result<(), CommandError> {
         io.overrun();
-        let sent = publish(&self.ctl, imu, sp, behind, motors_off, &mut self.out)?;
+        let who = (&self.ctl, self.me);
+        let sent = publish(who, imu, sp, behind, motors_off, &mut self.out)?;
         match behind {
-            Some(b) => io.published(
+            Some((b, _)) => io.published(
                 &sent,
                 &[(IMU, imu.header.sample_ns), (SETPOINT, b.sample_ns)],
             ),
@@ -149,12 +177,16 @@ impl Process for AttitudeLoop {
         let tick = self.last_imu_tick.unwrap_or(0);
         let imu = io.poll(&mut self.imu, validate::imu, event::INPUT_IMU, tick)?;
         let limits = self.limits;
-        let setpoint = io.poll(
-            &mut self.setpoint,
-            |sp| validate::setpoint(sp, &limits),
-            event::INPUT_SETPOINT,
-            tick,
-        )?;
+        let valid = |sp: &uav_msgs::AttitudeSetpoint| validate::setpoint(sp, &limits);
+        let setpoint = match &mut self.arbiter {
+            Some(arbiter) => io.poll_arbitrated(
+                &mut self.setpoint,
+                (valid, arbiter),
+                (event::INPUT_SETPOINT, POSITION_SOURCES),
+                tick,
+            )?,
+            None => io.poll(&mut self.setpoint, valid, event::INPUT_SETPOINT, tick)?,
+        };
         let Freshness::Fresh(m) = imu else {
             return Ok(true); // no attitude measurement: publish nothing, wait
         };
@@ -173,9 +205,12 @@ impl Process for AttitudeLoop {
             io.events
                 .emit(kind, event::INPUT_SETPOINT, value, m.header.tick);
         }
-        let fresh = matches!(setpoint, Freshness::Fresh(_)) && !c.motors_off;
-        let used = fresh.then_some(c.behind);
-        self.answer(io, &m, &c.setpoint, used.as_ref(), c.motors_off)?;
+        let from = match setpoint {
+            Freshness::Fresh(sp) if !c.motors_off => Some(sp.replica),
+            _ => None,
+        };
+        let used = from.map(|r| (&c.behind, r));
+        self.answer(io, &m, &c.setpoint, used, c.motors_off)?;
         Ok(true)
     }
 
@@ -194,15 +229,39 @@ impl Process for AttitudeLoop {
         io.released_by(m.header.publish_ns);
         self.last_imu_tick = Some(tick);
         if tick.is_multiple_of(ls.position_div) && !ls.scenario.camera_dropped(tick) {
-            // The setpoint computed from this tick's camera sample.
-            let answer = wait_for(
-                &mut self.setpoint,
-                &ls.setpoint,
-                |sp| Rules::Lockstep.setpoint(sp),
-                |sp| sp.header.tick == tick,
-                &[&self.out],
-                ls.wait_setpoint,
-            )?;
+            // The setpoint computed from this tick's camera sample (by both replicas of a
+            // hot-standby position loop: the primary's is used, the other's compared).
+            let rules = (
+                |sp: &uav_msgs::AttitudeSetpoint| Rules::Lockstep.setpoint(sp),
+                |sp: &uav_msgs::AttitudeSetpoint| sp.header.tick == tick,
+            );
+            let answer = match &mut self.arbiter {
+                None => wait_for(
+                    &mut self.setpoint,
+                    &ls.setpoint,
+                    rules.0,
+                    rules.1,
+                    &[&self.out],
+                    ls.wait_setpoint,
+                )?,
+                Some(arbiter) => {
+                    let answers = wait_for_each(
+                        &mut self.setpoint,
+                        &ls.setpoint,
+                        rules,
+                        2,
+                        &[&self.out],
+                        ls.wait_setpoint,
+                    )?;
+                    answers.and_then(|a| {
+                        let disagreement = a.iter().flatten().fold(None, |d, sp| arbiter.see(*sp).or(d));
+                        let (used, switchover) = arbiter.commit(now_ns());
+                        let polled = Arbitrated { rejected: 0, switchover, disagreement };
+                        io.report_arbitration(&polled, POSITION_SOURCES, tick);
+                        used
+                    })
+                }
+            };
             match answer {
                 Some(sp) => self.setpoint.set(sp),
                 None => return Ok(false),
@@ -210,7 +269,10 @@ impl Process for AttitudeLoop {
         }
         self.apply_params(io, tick)?;
         match self.setpoint.last().copied() {
-            Some(sp) => self.answer(io, &m, &messages::setpoint(&sp), Some(&sp.header), false)?,
+            Some(sp) => {
+                let behind = Some((&sp.header, sp.replica));
+                self.answer(io, &m, &messages::setpoint(&sp), behind, false)?
+            }
             None => {
                 // No setpoint yet (the first camera sample was lost): the failsafe's level
                 // hold, as `sim` flies it.
@@ -226,6 +288,11 @@ impl Process for AttitudeLoop {
             Some(("imu", self.imu.rejected)),
             Some(("setpoint", self.setpoint.rejected)),
         ]
+    }
+
+    fn arbitration(&self) -> Option<ArbitrationFigures> {
+        let a = self.arbiter.as_ref()?;
+        Some(("setpoint", POSITION_NAMES, *a.record()))
     }
 }
 
@@ -268,13 +335,13 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             attitude_div: rates.divisor(rates.attitude_hz),
             position_div: rates.divisor(rates.position_hz),
             scenario: cfg.scenario(),
-            wait_imu: Wait::needing(&Handoff::of(cfg, "attitude"), &["plant"]),
-            wait_setpoint: Wait::needing(&Handoff::of(cfg, "attitude"), &["position"]),
+            wait_imu: Wait::needing(&Handoff::of(cfg, s.name), &["plant"]),
+            wait_setpoint: Wait::needing(&Handoff::of(cfg, s.name), &["position"]),
         })
     };
     let mut attitude = AttitudeLoop {
         config: cfg.clone(),
-        params: LiveParams::open(&s.ipc, "attitude", cfg, realtime)?,
+        params: LiveParams::open(&s.ipc, "attitude", cfg, (realtime, s.replica))?,
         ctl: AttitudeController::new(cfg.attitude_gains(), &cfg.vehicle()),
         limits: Limits::for_vehicle(&cfg.vehicle()),
         imu: Input::new(
@@ -304,6 +371,15 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         event_trigger: realtime && cfg.attitude.trigger == Trigger::Event,
         last_imu_tick: None,
         lockstep,
+        me: Me {
+            replica: s.replica,
+            nudge_from_tick: (cfg.testing.disagree_replica == s.name)
+                .then(|| (cfg.testing.disagree_at_s * f64::from(rates.physics_hz)).round() as u64),
+        },
+        arbiter: cfg
+            .redundancy
+            .hot_standby("position")
+            .then(|| Arbiter::new(cfg.redundancy.switch_after)),
     };
     let inputs = ["imu", "setpoint"];
     Driver::new(

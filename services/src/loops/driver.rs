@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use uav_config::Trigger;
-use uav_msgs::{Header, Topic};
+use uav_msgs::{Header, Replicated, Topic, event};
 use uav_report::run_files::CycleCounts;
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat;
@@ -36,9 +36,10 @@ use uav_runtime::shutdown::stop_requested;
 
 use crate::error::CommandError;
 use crate::events::Events;
-use crate::loops::freshness::{Freshness, Input};
+use crate::loops::arbiter::Arbiter;
+use crate::loops::freshness::{Arbitrated, Freshness, Input};
 use crate::loops::process::{Mode, Overrun, ProcessStats, Started, WAIT_SLICE};
-use crate::loops::timing_files::{Rejected, TimingFiles};
+use crate::loops::timing_files::{Arbitrated as ArbitrationFigures, Rejected, TimingFiles};
 
 /// Wake-ups of an event-triggered loop (a topic's [`Listener`], or a fake in tests).
 pub trait Wake {
@@ -98,6 +99,10 @@ pub trait Process {
     /// Samples rejected so far, per input, for the statistics (called once a second inside
     /// the loop: it must not allocate).
     fn rejected(&self) -> Rejected;
+    /// A consumer of a hot-standby loop: its arbitration so far (called as `rejected`).
+    fn arbitration(&self) -> Option<ArbitrationFigures> {
+        None
+    }
 }
 
 /// The driver's side of one cycle, handed to the process.
@@ -126,6 +131,48 @@ impl Io<'_> {
         let (fresh, change) = input.check(now_ns());
         self.events.transition(change, subject, tick);
         Ok(fresh)
+    }
+
+    /// [`Io::poll`] for the answers of a hot-standby loop: `arbiter` picks the answer to use
+    /// ([`Input::poll_arbitrated`]); a switch-over and a disagreement are reported as events
+    /// with subject the replica concerned (`sources`: the event codes of replicas 0 and 1).
+    pub fn poll_arbitrated<T: Topic>(
+        &mut self,
+        input: &mut Input<T>,
+        (valid, arbiter): (impl Fn(&T::Msg) -> bool, &mut Arbiter<T::Msg>),
+        (subject, sources): (u32, [u32; 2]),
+        tick: u64,
+    ) -> Result<Freshness<T::Msg>, IpcError>
+    where
+        T::Msg: Replicated,
+    {
+        let now = now_ns();
+        let polled = input.poll_arbitrated(valid, arbiter, now)?;
+        self.events.rejected(polled.rejected, subject, tick);
+        self.report_arbitration(&polled, sources, tick);
+        let (fresh, change) = input.check(now);
+        self.events.transition(change, subject, tick);
+        Ok(fresh)
+    }
+
+    /// The events of one arbitration: a switch-over (subject the new primary, value its time
+    /// in ms) and a disagreement (subject the replica whose answer came second, value the
+    /// input's tick).
+    pub fn report_arbitration(&mut self, polled: &Arbitrated, sources: [u32; 2], tick: u64) {
+        let source = |replica: u64| sources[(replica as usize).min(1)];
+        if let Some(s) = polled.switchover {
+            let ms = crate::loops::process::ns_to_ms(s.switchover_ns);
+            self.events
+                .emit(event::SWITCHOVER, source(s.to_replica), ms, s.first_new_tick);
+        }
+        if let Some(d) = polled.disagreement {
+            self.events.emit(
+                event::REPLICA_DISAGREED,
+                source(d.replica),
+                d.tick as f64,
+                tick,
+            );
+        }
     }
 
     /// A cycle released by a sample published at `publish_ns` (an event trigger or lockstep):
@@ -244,7 +291,8 @@ impl Driver {
             self.stats.rejected.insert(input.to_string(), *n);
         }
         if let Some(f) = files {
-            f.finish(&mut self.timer, self.stats.counts, rejected)
+            let arbitration = process.arbitration();
+            f.finish(&mut self.timer, (self.stats.counts, rejected, arbitration))
                 .map_err(files_error)?;
         }
         eprintln!("{}", self.end_line());
@@ -282,7 +330,7 @@ impl Driver {
                         events_failed: self.events.failed(),
                         ..self.stats.counts
                     };
-                    (counts, process.rejected())
+                    (counts, process.rejected(), process.arbitration())
                 };
                 f.maybe_hand_off(&mut self.timer, figures, now_ns());
             }

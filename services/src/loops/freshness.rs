@@ -3,8 +3,18 @@
 //! loop polls (every queued sample is checked, the newest valid one kept)
 //! and asks whether the input is fresh at `now`.
 
-use uav_msgs::{Message, Topic};
+use uav_msgs::{Message, Replicated, Topic};
 use uav_runtime::ipc::{IpcError, Subscriber};
+
+use crate::loops::arbiter::{Arbiter, Disagreement, Switchover};
+
+/// What one arbitrated poll did ([`Input::poll_arbitrated`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Arbitrated {
+    pub rejected: u64,
+    pub switchover: Option<Switchover>,
+    pub disagreement: Option<Disagreement>,
+}
 
 /// The input's state at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,6 +44,8 @@ pub struct Input<T: Topic> {
     pub rejected: u64,
     /// Lockstep: the publisher whose sample answered the last wait ([`Input::take_answer`]).
     producer: Option<u128>,
+    /// The same for each replica of a hot-standby producer ([`Input::take_answers`]).
+    producers: [Option<u128>; 2],
 }
 
 impl<T: Topic> Input<T> {
@@ -45,6 +57,7 @@ impl<T: Topic> Input<T> {
             stale: false,
             rejected: 0,
             producer: None,
+            producers: [None; 2],
         }
     }
 
@@ -62,6 +75,67 @@ impl<T: Topic> Input<T> {
         })?;
         self.rejected += rejected;
         Ok(rejected)
+    }
+
+    /// Takes every queued sample and hands each one `valid` accepts to `arbiter` (a
+    /// hot-standby loop's answers, [`Arbiter`]); the answer it picks, if any, becomes the
+    /// newest sample. Returns how many were rejected in this poll, the switch-over this poll
+    /// completed and a disagreement to report, if any.
+    pub fn poll_arbitrated(
+        &mut self,
+        valid: impl Fn(&T::Msg) -> bool,
+        arbiter: &mut Arbiter<T::Msg>,
+        now_ns: u64,
+    ) -> Result<Arbitrated, IpcError>
+    where
+        T::Msg: Replicated,
+    {
+        let (mut rejected, mut disagreement) = (0, None);
+        self.sub.drain_each(|m| {
+            if valid(&m) {
+                disagreement = arbiter.see(m).or(disagreement);
+            } else {
+                rejected += 1;
+            }
+        })?;
+        self.rejected += rejected;
+        let (used, switchover) = arbiter.commit(now_ns);
+        if let Some(m) = used {
+            self.latest = Some(m);
+        }
+        Ok(Arbitrated {
+            rejected,
+            switchover,
+            disagreement,
+        })
+    }
+
+    /// Takes every queued sample and pushes each one `valid` accepts onto `into` (cleared
+    /// first, never grown past its capacity: the oldest are dropped first), in arrival order;
+    /// the newest becomes the input's newest. Returns how many were rejected, and how many
+    /// did not fit.
+    pub fn poll_each(
+        &mut self,
+        valid: impl Fn(&T::Msg) -> bool,
+        into: &mut std::collections::VecDeque<T::Msg>,
+    ) -> Result<(u64, u64), IpcError> {
+        let (mut rejected, mut dropped) = (0, 0);
+        into.clear();
+        let latest = &mut self.latest;
+        self.sub.drain_each(|m| {
+            if valid(&m) {
+                if into.len() == into.capacity() {
+                    into.pop_front();
+                    dropped += 1;
+                }
+                into.push_back(m);
+                *latest = Some(m);
+            } else {
+                rejected += 1;
+            }
+        })?;
+        self.rejected += rejected;
+        Ok((rejected, dropped))
     }
 
     /// Lockstep: takes every queued sample and returns the newest that `wanted` accepts (the
@@ -92,6 +166,34 @@ impl<T: Topic> Input<T> {
             self.producer = Some(from);
             m
         }))
+    }
+
+    /// Lockstep with a hot-standby producer: as [`Input::take_answer`], but every wanted
+    /// sample goes to `into[its replica]`, so that the answers of both replicas to one tick
+    /// are taken, whichever comes first (each replica's own malformed answer is taken as
+    /// `sim` would apply it).
+    pub fn take_answers(
+        &mut self,
+        valid: impl Fn(&T::Msg) -> bool,
+        wanted: impl Fn(&T::Msg) -> bool,
+        into: &mut [Option<T::Msg>; 2],
+    ) -> Result<(), IpcError>
+    where
+        T::Msg: Replicated,
+    {
+        let (mut rejected, producers) = (0, &mut self.producers);
+        self.sub.drain_each_with_origin(|m, from| {
+            let ok = valid(&m);
+            let r = (m.replica() as usize).min(1);
+            if wanted(&m) && (ok || producers[r] == Some(from)) {
+                into[r] = Some(m);
+                producers[r] = Some(from);
+            } else if !ok {
+                rejected += 1;
+            }
+        })?;
+        self.rejected += rejected;
+        Ok(())
     }
 
     /// The newest valid sample, fresh or not.

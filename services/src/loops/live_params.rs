@@ -34,7 +34,10 @@ pub struct LiveParams {
     accepted: Config,
     /// Per live key (index in [`LIVE_KEYS`]): a value waiting for the next input sample.
     waiting: [Option<f64>; LIVE_KEYS.len()],
-    server: Server<ParamRequest, ParamReply>,
+    /// `None` for the hot standby of a loop: its primary answers (and refuses every change).
+    server: Option<Server<ParamRequest, ParamReply>>,
+    /// The loop runs a hot standby (`[redundancy]`): changes are refused.
+    replicated: bool,
     store: Option<StateStore<ParamsSaved>>,
     /// Requests refused (malformed, not ours, against the rules).
     pub refused: u64,
@@ -47,13 +50,16 @@ impl LiveParams {
         ipc: &Ipc,
         owner: &'static str,
         config: &Config,
-        with_store: bool,
+        (with_store, replica): (bool, u64),
     ) -> Result<Self, IpcError> {
         let mut p = LiveParams {
             owner,
             accepted: config.clone(),
             waiting: [None; LIVE_KEYS.len()],
-            server: ipc.server(&uav_msgs::param_service(owner))?,
+            server: (replica == 0)
+                .then(|| ipc.server(&uav_msgs::param_service(owner)))
+                .transpose()?,
+            replicated: config.redundancy.hot_standby(owner),
             store: None,
             refused: 0,
         };
@@ -75,14 +81,27 @@ impl LiveParams {
 
     /// Answers every request waiting now (call it between two cycles; never blocks).
     pub fn serve(&mut self) -> Result<(), IpcError> {
-        let (owner, accepted, waiting, refused) = (
+        let (owner, accepted, waiting, refused, replicated) = (
             self.owner,
             &mut self.accepted,
             &mut self.waiting,
             &mut self.refused,
+            self.replicated,
         );
-        self.server.answer_each(|r| {
-            let reply = answer(owner, accepted, waiting, r);
+        let Some(server) = &mut self.server else {
+            return Ok(());
+        };
+        server.answer_each(|r| {
+            let reply = if replicated && r.op == param::SET {
+                let why = format!(
+                    "the {owner} loop runs a hot standby ([redundancy] {owner} = \"hot-standby\"): a \
+                     live change would have to apply at the same input sample in both replicas, \
+                     which uav-rt does not do yet; change the configuration and start a new run"
+                );
+                ParamReply::refused(r.key, r.value, &why)
+            } else {
+                answer(owner, accepted, waiting, r)
+            };
             if reply.status != param::OK {
                 *refused += 1;
             }

@@ -23,7 +23,7 @@
 //! the last bit either way.
 
 use uav_config::{Config, Handoff as HandoffKind};
-use uav_msgs::Topic;
+use uav_msgs::{Replicated, Topic};
 use uav_runtime::clock::now_ns;
 use uav_runtime::heartbeat;
 use uav_runtime::ipc::{IpcError, Listener, Publisher};
@@ -48,22 +48,29 @@ impl<T: Topic> Reconnect for Publisher<T> {
 pub struct Handoff {
     /// 0: block at once (`handoff = "block"`).
     poll_ns: u64,
-    /// The core of each process, if the processes are pinned (`plant`, `position`, `attitude`).
-    cores: Option<[usize; 3]>,
+    /// The core of each process, if the processes are pinned (`plant`, `position`, `attitude`,
+    /// `position-b`, `attitude-b`).
+    cores: Option<[usize; 5]>,
     /// This process's index in `cores`.
     me: usize,
+    /// Whether the position and the attitude loop run a hot standby: a lockstep answer then
+    /// needs both replicas.
+    standby: [bool; 2],
 }
 
 fn index(name: &str) -> usize {
     match name {
         "plant" => 0,
         "position" => 1,
+        "position-b" => 3,
+        "attitude-b" => 4,
         _ => 2,
     }
 }
 
 impl Handoff {
-    /// The handoff of process `me` (`plant`, `position` or `attitude`) in `config`.
+    /// The handoff of process `me` (`plant`, `position`, `attitude` or a hot standby) in
+    /// `config`.
     pub fn of(config: &Config, me: &str) -> Handoff {
         let c = &config.cores;
         Handoff {
@@ -74,8 +81,9 @@ impl Handoff {
             cores: config
                 .realtime
                 .pin_cores
-                .then_some([c.plant, c.position, c.attitude]),
+                .then_some(["plant", "position", "attitude", "position-b", "attitude-b"].map(|n| c.of(n))),
             me: index(me),
+            standby: ["position", "attitude"].map(|n| config.redundancy.hot_standby(n)),
         }
     }
 
@@ -87,7 +95,7 @@ impl Handoff {
     pub fn polls(&self) -> bool {
         let waits: &[&[&str]] = match self.me {
             0 => &[&["attitude"], &["attitude", "position"]],
-            1 => &[&["plant", "attitude"]],
+            1 | 3 => &[&["plant", "attitude"]],
             _ => &[&["plant"], &["position"]],
         };
         waits
@@ -95,10 +103,21 @@ impl Handoff {
             .any(|needs| Wait::needing(self, needs).poll_ns > 0)
     }
 
-    /// Whether one of the processes `needs` is pinned to this process's core.
+    /// Whether one of the processes `needs` (or the hot standby of one) is pinned to this
+    /// process's core.
     fn shares_core(&self, needs: &[&str]) -> bool {
-        self.cores
-            .is_some_and(|cores| needs.iter().any(|n| cores[index(n)] == cores[self.me]))
+        let Some(cores) = self.cores else {
+            return false;
+        };
+        let on_mine = |i: usize| i != self.me && cores[i] == cores[self.me];
+        needs.iter().any(|n| {
+            let standby = match *n {
+                "position" => self.standby[0].then_some(3),
+                "attitude" => self.standby[1].then_some(4),
+                _ => None,
+            };
+            on_mine(index(n)) || standby.is_some_and(on_mine)
+        })
     }
 }
 
@@ -174,6 +193,46 @@ pub fn wait_for<T: Topic>(
                 continue; // a sample came: is it the answer?
             }
             polling = None; // the poll is over: block from now on
+        }
+        if !listener.wait(WAIT_SLICE)? {
+            for p in publishers {
+                p.reconnect()?;
+            }
+        }
+    }
+}
+
+/// [`wait_for`] for the answers of every replica of a hot-standby producer to one tick
+/// (`replicas`: 1 or 2; [`Input::take_answers`]): blocks until each has answered; `Ok(None)`
+/// once a stop is requested. Lockstep waits for both replicas, so that neither falls behind
+/// and both integrate every sample (the plant cannot go on without them).
+pub fn wait_for_each<T: Topic>(
+    input: &mut Input<T>,
+    listener: &Listener<T>,
+    (valid, wanted): (impl Fn(&T::Msg) -> bool, impl Fn(&T::Msg) -> bool),
+    replicas: usize,
+    publishers: &[&dyn Reconnect],
+    how: Wait,
+) -> Result<Option<[Option<T::Msg>; 2]>, IpcError>
+where
+    T::Msg: Replicated,
+{
+    let mut answers = [None; 2];
+    let mut polling = (how.poll_ns > 0).then(|| now_ns() + how.poll_ns);
+    loop {
+        heartbeat::beat();
+        input.take_answers(&valid, &wanted, &mut answers)?;
+        if answers[..replicas].iter().all(Option::is_some) {
+            return Ok(Some(answers));
+        }
+        if stop_requested() {
+            return Ok(None);
+        }
+        if let Some(until_ns) = polling {
+            if poll_until(input, until_ns)? {
+                continue;
+            }
+            polling = None;
         }
         if !listener.wait(WAIT_SLICE)? {
             for p in publishers {

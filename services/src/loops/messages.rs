@@ -72,6 +72,7 @@ pub fn setpoint_msg(
         thrust_n: sp.thrust_n,
         q_m: (*q).into(),
         w_m: (*w).into(),
+        replica: 0,
     }
 }
 

@@ -7,6 +7,7 @@
 //! messages and math types ([`messages`]).
 
 pub mod actuator_hold;
+pub mod arbiter;
 pub mod attitude;
 pub mod driver;
 pub mod freshness;

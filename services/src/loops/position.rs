@@ -215,7 +215,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         .transpose()?;
     let mut position = PositionLoop {
         config: cfg.clone(),
-        params: LiveParams::open(&s.ipc, "position", &cfg, realtime)?,
+        params: LiveParams::open(&s.ipc, "position", &cfg, (realtime, s.replica))?,
         rates,
         scenario: cfg.scenario(),
         controller: None,

@@ -63,6 +63,11 @@ pub struct ProcessArgs {
     /// restart): it names the instance's files and is in the header of every sample it sends.
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub instance: u32,
+    /// Controllers only: which replica of a hot-standby loop this is (`[redundancy]`): 0 the
+    /// loop itself (`attitude`), 1 its standby (`attitude-b`), which names its files and is in
+    /// every output it sends.
+    #[arg(long, value_name = "R", default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=1))]
+    pub replica: u64,
 }
 
 /// A started process: its configuration, node and real-time outcome lines.
@@ -74,17 +79,19 @@ pub struct Started {
     pub t0_ns: u64,
     /// Which start of this process this is (`--instance`).
     pub instance: u32,
+    /// Which replica of its loop this is (`--replica`).
+    pub replica: u64,
     /// Started by hand: a shared hold on the run id, so that no cleaner removes the run while
     /// this process lives (a supervisor's run is held by the supervisor).
     pub run_lock: Option<RunLock>,
 }
 
-/// Which core a process is pinned to.
-fn core_of(config: &Config, name: &str) -> usize {
-    match name {
-        "plant" => config.cores.plant,
-        "position" => config.cores.position,
-        _ => config.cores.attitude,
+/// The process name of replica `replica` of loop `name` (`attitude`, `attitude-b`).
+fn process_name(name: &'static str, replica: u64) -> &'static str {
+    match (name, replica) {
+        ("position", 1) => "position-b",
+        ("attitude", 1) => "attitude-b",
+        _ => name,
     }
 }
 
@@ -94,6 +101,13 @@ fn core_of(config: &Config, name: &str) -> usize {
 /// first by the loop: start-up is never judged a hang).
 pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandError> {
     let config = Config::load(args.config.as_deref())?;
+    if args.replica > 0 && !config.redundancy.hot_standby(name) {
+        return Err(CommandError::Failed(format!(
+            "{name}: --replica {} needs redundancy.{name} = \"hot-standby\"",
+            args.replica
+        )));
+    }
+    let name = process_name(name, args.replica);
     install_stop_handler();
     // Started by the supervisor (which says so in the environment): die with it.
     // Started by hand: live on, holding the run id.
@@ -120,7 +134,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     // and its exit.
     let lock = rt.mlockall && args.mode == Mode::Realtime;
     let request = RtRequest {
-        core: rt.pin_cores.then(|| core_of(&config, name)),
+        core: rt.pin_cores.then(|| config.cores.of(name)),
         mlockall: lock,
         fifo_priority: fifo.filter(|_| !polls),
         timer_slack_ns: (rt.timer_slack_ns > 0).then_some(rt.timer_slack_ns),
@@ -158,6 +172,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         rt_lines,
         t0_ns,
         instance: args.instance,
+        replica: args.replica,
         run_lock,
     })
 }

@@ -22,10 +22,12 @@ use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime};
 
 use uav_report::latency::{IntervalLogFile, metric_stem, write_report_files};
-use uav_report::run_files::{CycleCounts, ProcessStats};
+use uav_report::run_files::{AnswerSource, Arbitration, CycleCounts, ProcessStats, SwitchoverRecord};
 use uav_runtime::clock::now_ns;
 use uav_runtime::latency::{Interval, LoopTimer};
 use uav_runtime::live_stats::{self, Figures, InputAge};
+
+use crate::loops::arbiter::{MAX_SOURCES, MAX_SWITCHOVERS, Record};
 
 /// Inputs whose rejections a process counts, at most.
 pub const MAX_INPUTS: usize = 2;
@@ -38,7 +40,15 @@ pub struct Snapshot {
     pub interval: Interval,
     pub counts: CycleCounts,
     pub rejected: Rejected,
+    pub arbitration: Option<Arbitrated>,
 }
+
+/// A consumer's arbitration of a hot-standby loop's answers: the input, the event codes of the
+/// two replicas' names, the record.
+pub type Arbitrated = (&'static str, [&'static str; 2], Record);
+
+/// The counters a loop hands over: cycles, rejections, arbitration.
+pub type Figures3 = (CycleCounts, Rejected, Option<Arbitrated>);
 
 /// The writer thread of one loop and the loop's side of the hand-off.
 pub struct TimingFiles {
@@ -85,6 +95,7 @@ impl TimingFiles {
                     interval: timer.new_interval(),
                     counts: CycleCounts::default(),
                     rejected: [None; MAX_INPUTS],
+                    arbitration: None,
                 }))
                 .expect("the channel holds two");
         }
@@ -119,7 +130,7 @@ impl TimingFiles {
     pub fn maybe_hand_off(
         &mut self,
         timer: &mut LoopTimer,
-        figures: impl FnOnce() -> (CycleCounts, Rejected),
+        figures: impl FnOnce() -> Figures3,
         now: u64,
     ) {
         if now < self.next_ns {
@@ -129,7 +140,7 @@ impl TimingFiles {
             return;
         };
         timer.take_interval(&mut snap.interval, now);
-        (snap.counts, snap.rejected) = figures();
+        (snap.counts, snap.rejected, snap.arbitration) = figures();
         if let Some(tx) = &self.filled {
             // Full or gone: the writer failed, which `finish` reports.
             let _ = tx.try_send(snap);
@@ -142,8 +153,7 @@ impl TimingFiles {
     pub fn finish(
         mut self,
         timer: &mut LoopTimer,
-        counts: CycleCounts,
-        rejected: Rejected,
+        (counts, rejected, arbitration): Figures3,
     ) -> io::Result<()> {
         let now = now_ns();
         let snap = match self.empty.try_recv() {
@@ -155,6 +165,7 @@ impl TimingFiles {
             timer.take_interval(&mut snap.interval, now);
             snap.counts = counts;
             snap.rejected = rejected;
+            snap.arbitration = arbitration;
             let _ = tx.send(snap);
         }
         self.filled = None;
@@ -163,6 +174,61 @@ impl TimingFiles {
             Some(Err(_)) => Err(io::Error::other("the timing writer thread panicked")),
             None => Ok(()),
         }
+    }
+}
+
+/// The CPU time of this process so far (s).
+fn process_cpu_s() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the timespec we own.
+    if unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) } != 0 {
+        return 0.0;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// The arbitration record as `stats.json` says it, replicas by name (`names[replica]`).
+fn arbitration_file(input: &str, names: [&str; 2], r: &Record) -> Arbitration {
+    let name = |replica: u64| names[(replica as usize).min(1)].to_string();
+    Arbitration {
+        input: input.to_string(),
+        primary: name(r.primary),
+        used: r.used,
+        late: r.late,
+        compared: r.compared,
+        disagreements: r.disagreements,
+        first_disagreement_tick: r.first_disagreement_tick,
+        switchovers: r
+            .switchovers()
+            .iter()
+            .map(|s| SwitchoverRecord {
+                from: name(s.from_replica),
+                from_instance: s.from_instance,
+                to: name(s.to_replica),
+                to_instance: s.to_instance,
+                last_old_tick: s.last_old_tick,
+                first_new_tick: s.first_new_tick,
+                first_new_ns: s.first_new_ns,
+                switchover_ms: s.switchover_ns as f64 / 1e6,
+                longest_gap_ms: s.longest_gap_ns as f64 / 1e6,
+            })
+            .collect(),
+        switchovers_not_listed: r.n_switchovers.saturating_sub(MAX_SWITCHOVERS) as u64,
+        sources: r
+            .sources()
+            .iter()
+            .map(|s| AnswerSource {
+                replica: name(s.replica),
+                instance: s.instance,
+                used: s.used,
+                first_tick: s.first_tick,
+                last_tick: s.last_tick,
+            })
+            .collect(),
+        sources_not_listed: r.n_sources.saturating_sub(MAX_SOURCES) as u64,
     }
 }
 
@@ -214,6 +280,10 @@ impl Writer {
             self.stats.rejected.insert(input.to_string(), *n);
         }
         self.stats.recorded_until_ns = iv.end_ns;
+        self.stats.cpu_s = process_cpu_s();
+        if let Some((input, names, record)) = &snap.arbitration {
+            self.stats.arbitration = Some(arbitration_file(input, *names, record));
+        }
         self.write_stats()
     }
 

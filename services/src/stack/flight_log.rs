@@ -103,6 +103,7 @@ pub fn format_setpoint(out: &mut String, m: &AttitudeSetpoint, rates: &Rates) {
     push_all(out, &m.q_m);
     push_all(out, &m.w_m);
     push_int(out, m.header.instance);
+    push_int(out, m.replica);
 }
 
 /// An `actuator.csv` row.
@@ -119,6 +120,8 @@ pub fn format_actuator(out: &mut String, m: &Actuator, rates: &Rates) {
         m.setpoint_seq,
         m.setpoint_instance,
         m.setpoint_sample_ns,
+        m.setpoint_replica,
+        m.replica,
     ] {
         push_int(out, v);
     }
@@ -244,6 +247,8 @@ mod tests {
             setpoint_failsafe: 1,
             setpoint_seq: 195,
             setpoint_instance: 1,
+            setpoint_replica: 1,
+            replica: 1,
         };
         format_actuator(&mut row, &act, &rates());
         let a = ActuatorRow::read_all(&file("actuator.csv", ACTUATOR_COLUMNS, &row)).unwrap()[0];
@@ -269,16 +274,18 @@ mod tests {
             ),
             (2, 195, 1, 0)
         );
+        assert_eq!((a.setpoint_replica, a.replica), (1, 1));
         let sp = AttitudeSetpoint {
             header,
             rd: [1.0, 0.0, 0.0, 0.0, 0.6, -0.8, 0.0, 0.8, 0.6],
             thrust_n: 1.0 / 3.0,
             q_m: [1e-300, -0.1, 2.0],
             w_m: [f64::MIN_POSITIVE, 0.7, -0.0],
+            replica: 1,
         };
         format_setpoint(&mut row, &sp, &rates());
         let s = SetpointRow::read_all(&file("setpoint.csv", SETPOINT_COLUMNS, &row)).unwrap()[0];
-        assert_eq!((s.tick, s.seq, s.instance), (4001, 7, 2));
+        assert_eq!((s.tick, s.seq, s.instance, s.replica), (4001, 7, 2, 1));
         assert_eq!((s.rd, s.thrust_n, s.q_m), (sp.rd, sp.thrust_n, sp.q_m));
         assert_eq!(s.w_m.map(f64::to_bits), sp.w_m.map(f64::to_bits));
         let imu = Imu {

@@ -164,6 +164,8 @@ struct SetpointMsg<'a> {
     thrust_n: f64,
     q_m: &'a [f64; 3],
     w_m: &'a [f64; 3],
+    /// Which replica of the position loop sent it (`[redundancy]`).
+    replica: u64,
 }
 
 #[derive(Serialize)]
@@ -178,6 +180,9 @@ struct ActuatorMsg<'a> {
     /// Which setpoint sample it used (as `actuator.csv`'s `setpoint_seq`, `setpoint_instance`).
     setpoint_seq: u64,
     setpoint_instance: u64,
+    /// Which replicas sent the setpoint used and this command (`[redundancy]`).
+    setpoint_replica: u64,
+    replica: u64,
 }
 
 #[derive(Serialize)]
@@ -377,6 +382,7 @@ fn schemas() -> Vec<(&'static str, &'static str, Value)> {
                     ("thrust_n", number()),
                     ("q_m", v3("virtual state q (m)")),
                     ("w_m", v3("virtual state w (m)")),
+                    ("replica", integer()),
                 ]),
             ),
         ),
@@ -394,6 +400,8 @@ fn schemas() -> Vec<(&'static str, &'static str, Value)> {
                     ("setpoint_failsafe", json!({"type": "boolean"})),
                     ("setpoint_seq", integer()),
                     ("setpoint_instance", integer()),
+                    ("setpoint_replica", integer()),
+                    ("replica", integer()),
                 ]),
             ),
         ),
@@ -600,6 +608,7 @@ impl McapLog {
             thrust_n: m.thrust_n,
             q_m: &m.q_m,
             w_m: &m.w_m,
+            replica: m.replica,
         };
         self.put(Ch::Setpoint, m.header.sample_ns, m.header.publish_ns, &msg);
     }
@@ -614,6 +623,8 @@ impl McapLog {
             setpoint_failsafe: m.setpoint_failsafe != 0,
             setpoint_seq: m.setpoint_seq,
             setpoint_instance: m.setpoint_instance,
+            setpoint_replica: m.setpoint_replica,
+            replica: m.replica,
         };
         self.put(Ch::Actuator, m.header.sample_ns, m.header.publish_ns, &msg);
     }

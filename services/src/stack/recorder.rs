@@ -607,6 +607,8 @@ mod tests {
                     setpoint_failsafe: 0,
                     setpoint_seq: k / 20,
                     setpoint_instance: 0,
+                    setpoint_replica: 0,
+                    replica: 0,
                 });
                 if k % 5 == 0 {
                     b.truth.push(Truth {
@@ -627,6 +629,7 @@ mod tests {
                         thrust_n: x.next(),
                         q_m: x.array(),
                         w_m: x.array(),
+                        replica: 0,
                     });
                     b.camera.push(Camera {
                         header: header(k / 20, tick),

@@ -117,6 +117,16 @@ impl RunLog {
             return Err(not_a_run(dir, "it has no config.toml"));
         }
         let config = Config::load(Some(&config_path))?;
+        if let Some(name) = ["position", "attitude"]
+            .into_iter()
+            .find(|n| config.redundancy.hot_standby(n))
+        {
+            return Err(CommandError::Failed(format!(
+                "replay: {} flew the {name} loop with a hot standby ([redundancy] {name} = \
+                 \"hot-standby\"): replay does not follow two replicas' outputs yet",
+                dir.display()
+            )));
+        }
         let summary = run_files::read_summary(dir).ok();
         let mut cut = Vec::new();
         let mut read = |name| complete_csv(dir, name, &mut cut);
@@ -997,6 +1007,7 @@ mod tests {
                     q_m: c.state().q_m.into(),
                     w_m: c.state().w_m.into(),
                     instance: 0,
+                    replica: 0,
                 };
                 log.setpoints.push(row);
                 setpoint = Some(row);
@@ -1033,6 +1044,8 @@ mod tests {
                 setpoint_seq: sp.seq,
                 setpoint_instance: 0,
                 setpoint_sample_ns: sp.sample_ns,
+                setpoint_replica: 0,
+                replica: 0,
             });
         }
         log
