@@ -264,6 +264,19 @@ impl FlightState {
     }
 }
 
+/// The event code of process `name` (`plant`, `position`, `attitude`, `position-b`,
+/// `attitude-b`; the supervisor for any other).
+pub fn source_of(name: &str) -> u32 {
+    match name {
+        "plant" => event::SOURCE_PLANT,
+        "position" => event::SOURCE_POSITION,
+        "attitude" => event::SOURCE_ATTITUDE,
+        "position-b" => event::SOURCE_POSITION_B,
+        "attitude-b" => event::SOURCE_ATTITUDE_B,
+        _ => event::SOURCE_SUPERVISOR,
+    }
+}
+
 /// The stale-input bit of input `subject` ([`event::INPUT_IMU`] ... [`event::INPUT_ACTUATOR`]).
 pub fn input_bit(subject: u32) -> Option<u32> {
     (event::INPUT_IMU..=event::INPUT_ACTUATOR)

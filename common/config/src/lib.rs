@@ -201,9 +201,11 @@ pub enum Redundancy {
 pub struct RedundancySection {
     pub attitude: Redundancy,
     pub position: Redundancy,
-    /// A consumer makes the other replica its primary after this many input samples in a row
-    /// answered first by it (the primary's answer late or missing).
-    pub switch_after: u32,
+    /// A consumer makes the other replica its primary once it has answered first every input
+    /// sample for this long (ms, at least two samples; the primary's answers late or missing).
+    /// Until then the other's answers are used all the same, each one first: this only says
+    /// which replica is preferred when both answers are there at once.
+    pub switch_after_ms: f64,
 }
 
 impl Default for RedundancySection {
@@ -211,7 +213,7 @@ impl Default for RedundancySection {
         Self {
             attitude: Redundancy::Single,
             position: Redundancy::Single,
-            switch_after: 3,
+            switch_after_ms: 20.0,
         }
     }
 }
@@ -1013,11 +1015,11 @@ impl Config {
                 ));
             }
         }
-        if r.switch_after == 0 {
+        if !(r.switch_after_ms.is_finite() && r.switch_after_ms > 0.0) {
             return Err(ConfigError::new(
-                "redundancy.switch_after",
-                0,
-                "must be >= 1 (input samples in a row answered first by the standby)",
+                "redundancy.switch_after_ms",
+                r.switch_after_ms,
+                "must be a number of ms > 0",
             ));
         }
         if !t.overrun_loop.is_empty() && t.overrun_every == 0 {

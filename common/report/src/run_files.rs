@@ -156,6 +156,9 @@ pub struct Summary {
     pub freezes: Vec<Freeze>,
     /// What each kill did.
     pub faults: Vec<FaultReport>,
+    /// A run with a hot-standby loop (`[redundancy]`): its switch-overs and replicas.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub redundancy: Option<RedundancySummary>,
     pub recorder: RecorderCounts,
     pub config: SummaryConfig,
     /// `null`, or where the flight left the sane envelope.
@@ -331,6 +334,9 @@ pub struct ProcessSummary {
     pub restarts: u64,
     /// The real-time set-up lines of the process (`applied`, `limited`, `refused`).
     pub rt: Vec<String>,
+    /// CPU time over its instances, as far as their figures go (s).
+    #[serde(default)]
+    pub cpu_s: f64,
     /// Every instance, in start order.
     pub instances: Vec<InstanceSummary>,
 }
@@ -365,6 +371,44 @@ pub struct InstanceSummary {
     /// whose figures are lost (its files are kept every second, so about a second at most).
     #[serde(deserialize_with = "opt_f64")]
     pub unrecorded_ms: Option<f64>,
+    /// CPU time it used, as far as its figures go (s).
+    #[serde(default)]
+    pub cpu_s: Option<f64>,
+    /// A consumer of a hot-standby loop: how this instance arbitrated its answers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arbitration: Option<Arbitration>,
+}
+
+/// The `redundancy` block of `summary.json` (a run with a hot-standby loop, README "Hot
+/// standby"): every switch-over at every consumer, the replicas' agreement and each
+/// replica's CPU time.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct RedundancySummary {
+    /// `single` or `hot-standby`, per loop.
+    pub position: String,
+    pub attitude: String,
+    pub switchovers: Vec<SwitchoverReport>,
+    /// Second answers compared with the first at every consumer, and how many differed.
+    pub compared: u64,
+    pub disagreements: u64,
+    /// CPU time of each process of the run, over its instances (s).
+    pub cpu_s: BTreeMap<String, f64>,
+}
+
+/// One switch-over, where it happened.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct SwitchoverReport {
+    /// The loop switched (`attitude`, `position`) and the consumer that switched.
+    #[serde(rename = "loop")]
+    pub loop_name: String,
+    pub consumer: String,
+    pub consumer_instance: u32,
+    /// When the first answer of the new primary was used, and when the switch was declared
+    /// (wall-clock s since the time origin).
+    pub at_s: f64,
+    pub declared_s: f64,
+    #[serde(flatten)]
+    pub record: SwitchoverRecord,
 }
 
 /// The release accounting of a timer-released loop: `ran + skipped = due`. For one instance
@@ -581,6 +625,14 @@ pub enum FaultKind {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FaultReport {
     pub process: String,
+    /// A kill of a hot-standby loop's replica that its consumer switched away from: the first
+    /// switch-over after the kill (and before the next), from the last answer used from the
+    /// killed replica to the first from the other (ms), and the longest gap between two
+    /// answers used around it (ms). `null` when no consumer switched (a standby's kill).
+    #[serde(default)]
+    pub switchover_ms: Option<f64>,
+    #[serde(default)]
+    pub longest_gap_ms: Option<f64>,
     /// The kill (ours), or the supervisor seeing the exit (a kill from
     /// outside, or a crash), in wall-clock seconds since the stack's time
     /// origin: the times in ms below count from here.
@@ -753,8 +805,11 @@ pub struct SwitchoverRecord {
     pub last_old_tick: u64,
     /// Tick of the first answer used from the new primary.
     pub first_new_tick: u64,
-    /// `CLOCK_MONOTONIC` ns when that first answer was used.
+    /// `CLOCK_MONOTONIC` ns when that first answer was used, and when the switch was declared
+    /// (`switch_after_ms` later, or more).
     pub first_new_ns: u64,
+    #[serde(default)]
+    pub declared_ns: u64,
     /// From the last answer used from the old primary to the first from the new (ms).
     pub switchover_ms: f64,
     /// The longest time between two answers used, from the last of the old primary to 100 ms

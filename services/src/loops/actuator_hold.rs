@@ -12,10 +12,15 @@ use uav_msgs::{Actuator, ActuatorTopic, event};
 use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::IpcError;
 
+use crate::loops::arbiter::Arbiter;
 use crate::loops::driver::Io;
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::messages;
 use crate::loops::validate::{self, Limits};
+
+/// Event codes of the attitude loop's two replicas, and their names.
+pub const ATTITUDE_SOURCES: [u32; 2] = [event::SOURCE_ATTITUDE, event::SOURCE_ATTITUDE_B];
+pub const ATTITUDE_NAMES: [&str; 2] = ["attitude", "attitude-b"];
 
 /// Where the commands are.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,6 +106,8 @@ impl CommandHold {
 /// the hold-then-fallback, and the timing of each new command applied.
 pub struct ActuatorIn {
     pub input: Input<ActuatorTopic>,
+    /// The attitude loop runs a hot standby: its commands are arbitrated.
+    pub arbiter: Option<Arbiter<Actuator>>,
     pub hold: CommandHold,
     pub limits: Limits,
     pub timeout_ns: u64,
@@ -117,7 +124,16 @@ impl ActuatorIn {
     ) -> Result<(), IpcError> {
         let limits = self.limits;
         let valid = |a: &Actuator| validate::actuator(a, &limits);
-        let fresh = io.poll(&mut self.input, valid, event::INPUT_ACTUATOR, tick)?;
+        let subject = event::INPUT_ACTUATOR;
+        let fresh = match &mut self.arbiter {
+            Some(arbiter) => io.poll_arbitrated(
+                &mut self.input,
+                (valid, arbiter),
+                (subject, ATTITUDE_SOURCES),
+                tick,
+            )?,
+            None => io.poll(&mut self.input, valid, subject, tick)?,
+        };
         let now = now_ns();
         if let Freshness::Fresh(a) = fresh
             && a.header.publish_ns != self.last_cmd_ns

@@ -2,10 +2,10 @@
 //! two replicas answer every input sample; the consumer uses, per input sample (its tick), the
 //! first answer that arrives, preferring its primary's when both are there at once. No answer
 //! is used twice, none to an older sample than the last one used, so a dead replica, or one
-//! that comes back from a stall with old answers, is simply never first. After
-//! `switch_after` input samples in a row answered first by the other replica, that one is the
-//! primary (a switch-over, recorded with its times); the replica that comes back is then the
-//! standby.
+//! that comes back from a stall with old answers, is simply never first. Once the other replica
+//! has answered first every sample for `switch_after` (and at least two samples), that one is
+//! the primary (a switch-over, recorded with its times); the replica that comes back is then
+//! the standby.
 //!
 //! Every answer that comes second is compared with the one used for the same sample: computed
 //! from the same inputs ([`Replicated::same_inputs`]), the two must be equal to the last bit;
@@ -138,7 +138,7 @@ pub struct Disagreement {
 /// The consumer's side of one replicated input.
 #[derive(Debug, Clone)]
 pub struct Arbiter<M> {
-    switch_after: u32,
+    switch_after_ns: u64,
     /// The answer used last, and when.
     used: Option<(M, u64)>,
     /// The best answer seen in this poll to a sample newer than the last used.
@@ -155,9 +155,9 @@ pub struct Arbiter<M> {
 
 impl<M: Replicated> Arbiter<M> {
     /// Replica 0 is the primary at the start.
-    pub fn new(switch_after: u32) -> Self {
+    pub fn new(switch_after_ns: u64) -> Self {
         Arbiter {
-            switch_after: switch_after.max(1),
+            switch_after_ns,
             used: None,
             candidate: None,
             last_primary: None,
@@ -257,10 +257,11 @@ impl<M: Replicated> Arbiter<M> {
             self.run_gap_ns = 0;
         }
         self.run_gap_ns = self.run_gap_ns.max(gap_ns);
-        if self.in_a_row < self.switch_after {
+        let (first, first_ns) = self.run_first.expect("set above");
+        if self.in_a_row < 2 || now_ns.saturating_sub(first_ns) < self.switch_after_ns {
             return (Some(m), None);
         }
-        let (first, first_ns) = self.run_first.take().expect("set above");
+        self.run_first = None;
         let (last_old_tick, last_old_ns, from_instance) = self.last_primary.map_or(
             (0, first_ns, 0),
             |(p, at)| (p.header().tick, at, p.header().instance),
@@ -335,7 +336,7 @@ mod tests {
 
     #[test]
     fn the_primary_is_preferred_in_one_poll_and_the_first_answer_wins_across_polls() {
-        let mut a = Arbiter::new(3);
+        let mut a = Arbiter::new(1_500);
         let used = poll(&mut a, &[cmd(1, 0, 4, 1.0), cmd(0, 0, 4, 1.0)], 10).unwrap();
         assert_eq!(used.replica, 0);
         // The standby's answer to tick 8 comes a poll before the primary's: it is used, the
@@ -350,8 +351,8 @@ mod tests {
     }
 
     #[test]
-    fn a_silent_primary_is_switched_away_from_after_switch_after_samples_and_never_used_again() {
-        let mut a = Arbiter::new(3);
+    fn a_silent_primary_is_switched_away_from_after_switch_after_and_never_used_again() {
+        let mut a = Arbiter::new(1_500);
         for (i, tick) in [4, 8, 12].into_iter().enumerate() {
             let now = 1_000 * (i as u64 + 1);
             poll(&mut a, &[cmd(0, 0, tick, 1.0), cmd(1, 0, tick, 1.0)], now);
@@ -363,9 +364,10 @@ mod tests {
             a.see(cmd(1, 0, tick, 1.0));
             let (used, s) = a.commit(now);
             assert_eq!(used.unwrap().replica, 1);
+            assert_eq!(s.is_some(), i == 2, "declared once the run lasts 1.5 us");
             switched = switched.or(s);
         }
-        let s = switched.expect("a switch-over after 3 in a row");
+        let s = switched.expect("a switch-over");
         assert_eq!(
             (s.from_replica, s.to_replica, s.last_old_tick, s.first_new_tick),
             (0, 1, 12, 16)
@@ -386,7 +388,7 @@ mod tests {
 
     #[test]
     fn only_answers_from_the_same_inputs_are_compared_and_a_difference_is_reported_once_per_1000() {
-        let mut a = Arbiter::new(3);
+        let mut a = Arbiter::new(1_500);
         // A different setpoint behind the standby's answer: not comparable.
         let mut other_setpoint = cmd(1, 0, 4, 9.0);
         other_setpoint.setpoint_tick = 80;

@@ -306,10 +306,11 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
     let timeout = |ms| realtime.then(|| ms_to_ns(ms));
-    let mut events = Events::new(&s.ipc, event::SOURCE_ATTITUDE)?
+    let source = [event::SOURCE_ATTITUDE, event::SOURCE_ATTITUDE_B][s.replica as usize];
+    let mut events = Events::new(&s.ipc, source)?
         .of_instance(s.instance)
         .quiet_after_the_flight(&s.ipc)?;
-    events.emit(event::STARTED, event::SOURCE_ATTITUDE, 0.0, 0);
+    events.emit(event::STARTED, source, 0.0, 0);
     let wakeup = if realtime {
         Wakeup::Silent
     } else {
@@ -379,7 +380,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         arbiter: cfg
             .redundancy
             .hot_standby("position")
-            .then(|| Arbiter::new(cfg.redundancy.switch_after)),
+            .then(|| Arbiter::new(ms_to_ns(cfg.redundancy.switch_after_ms))),
     };
     let inputs = ["imu", "setpoint"];
     Driver::new(

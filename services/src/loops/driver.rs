@@ -133,6 +133,22 @@ impl Io<'_> {
         Ok(fresh)
     }
 
+    /// [`Io::poll`] keeping every valid sample, in arrival order, in `into`
+    /// ([`Input::poll_each`]); returns the input's freshness and how many samples did not fit.
+    pub fn poll_each<T: Topic>(
+        &mut self,
+        input: &mut Input<T>,
+        valid: impl Fn(&T::Msg) -> bool,
+        (subject, tick): (u32, u64),
+        into: &mut std::collections::VecDeque<T::Msg>,
+    ) -> Result<(Freshness<T::Msg>, u64), IpcError> {
+        let (rejected, dropped) = input.poll_each(valid, into)?;
+        self.events.rejected(rejected, subject, tick);
+        let (fresh, change) = input.check(now_ns());
+        self.events.transition(change, subject, tick);
+        Ok((fresh, dropped))
+    }
+
     /// [`Io::poll`] for the answers of a hot-standby loop: `arbiter` picks the answer to use
     /// ([`Input::poll_arbitrated`]); a switch-over and a disagreement are reported as events
     /// with subject the replica concerned (`sources`: the event codes of replicas 0 and 1).

@@ -110,17 +110,15 @@ impl<T: Topic> Input<T> {
         })
     }
 
-    /// Takes every queued sample and pushes each one `valid` accepts onto `into` (cleared
-    /// first, never grown past its capacity: the oldest are dropped first), in arrival order;
-    /// the newest becomes the input's newest. Returns how many were rejected, and how many
-    /// did not fit.
+    /// Takes every queued sample and appends each one `valid` accepts to `into` (never grown
+    /// past its capacity: the oldest are dropped first), in arrival order; the newest becomes
+    /// the input's newest. Returns how many were rejected, and how many did not fit.
     pub fn poll_each(
         &mut self,
         valid: impl Fn(&T::Msg) -> bool,
         into: &mut std::collections::VecDeque<T::Msg>,
     ) -> Result<(u64, u64), IpcError> {
         let (mut rejected, mut dropped) = (0, 0);
-        into.clear();
         let latest = &mut self.latest;
         self.sub.drain_each(|m| {
             if valid(&m) {

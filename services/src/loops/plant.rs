@@ -42,10 +42,15 @@ use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
 use crate::events::Events;
-use crate::loops::actuator_hold::{ActuatorIn, CommandHold, Loss};
+use crate::loops::actuator_hold::{
+    ATTITUDE_NAMES, ATTITUDE_SOURCES, ActuatorIn, CommandHold, Loss,
+};
+use crate::loops::arbiter::Arbiter;
+use crate::loops::freshness::Arbitrated;
+use crate::loops::timing_files::Arbitrated as ArbitrationFigures;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
 use crate::loops::freshness::Input;
-use crate::loops::lockstep_wait::{Handoff, Wait, wait_for};
+use crate::loops::lockstep_wait::{Handoff, Reconnect, Wait, wait_for, wait_for_each};
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, ns_to_ms, start};
 use crate::loops::timing_files::Rejected;
@@ -273,14 +278,44 @@ impl Process for PlantLoop {
             } else {
                 self.wait_attitude
             };
-            let answer = wait_for(
-                &mut self.actuator.input,
-                listener,
-                |a| Rules::Lockstep.actuator(a),
-                |a| a.header.tick == tick,
-                &[&self.imu_pub, &self.camera_pub],
-                how,
-            )?;
+            let rules = (
+                |a: &uav_msgs::Actuator| Rules::Lockstep.actuator(a),
+                |a: &uav_msgs::Actuator| a.header.tick == tick,
+            );
+            let publishers: [&dyn Reconnect; 2] = [&self.imu_pub, &self.camera_pub];
+            let answer = match &mut self.actuator.arbiter {
+                None => wait_for(
+                    &mut self.actuator.input,
+                    listener,
+                    rules.0,
+                    rules.1,
+                    &publishers,
+                    how,
+                )?,
+                // Both replicas' commands: the primary's applied, the other's compared.
+                Some(arbiter) => wait_for_each(
+                    &mut self.actuator.input,
+                    listener,
+                    rules,
+                    2,
+                    &publishers,
+                    how,
+                )?
+                .and_then(|answers| {
+                    let disagreement = answers
+                        .iter()
+                        .flatten()
+                        .fold(None, |d, a| arbiter.see(*a).or(d));
+                    let (used, switchover) = arbiter.commit(now_ns());
+                    let polled = Arbitrated {
+                        rejected: 0,
+                        switchover,
+                        disagreement,
+                    };
+                    io.report_arbitration(&polled, ATTITUDE_SOURCES, tick);
+                    used
+                }),
+            };
             match answer {
                 Some(a) => self.cmd = messages::command(&a),
                 None => return Ok(false), // stopped while waiting
@@ -294,6 +329,11 @@ impl Process for PlantLoop {
 
     fn rejected(&self) -> Rejected {
         [Some(("actuator", self.actuator.input.rejected)), None]
+    }
+
+    fn arbitration(&self) -> Option<ArbitrationFigures> {
+        let a = self.actuator.arbiter.as_ref()?;
+        Some(("actuator", ATTITUDE_NAMES, *a.record()))
     }
 }
 
@@ -335,6 +375,10 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             s.ipc.subscriber::<ActuatorTopic>()?,
             realtime.then_some(timeout_ns),
         ),
+        arbiter: cfg
+            .redundancy
+            .hot_standby("attitude")
+            .then(|| Arbiter::new(ms_to_ns(cfg.redundancy.switch_after_ms))),
         hold: CommandHold {
             loss: cfg.plant.actuator_loss,
             hover,

@@ -35,6 +35,29 @@ use crate::loops::validate::{self, Rules};
 /// Name of the position loop's state store.
 pub const STATE_STORE: &str = "position-state";
 
+/// Name of the state store of replica `replica` of the position loop (`[redundancy]`): the
+/// loop's own, and its hot standby's.
+pub fn state_store(replica: u64) -> &'static str {
+    if replica == 0 {
+        STATE_STORE
+    } else {
+        "position-b-state"
+    }
+}
+
+/// Camera samples a replica holds between two cycles (and while it waits to join its peer).
+const HELD_SAMPLES: usize = uav_msgs::CONTROL_CONSUMER_BUFFER;
+
+/// A replica of a hot-standby position loop (`[redundancy] position = "hot-standby"`): the
+/// samples it holds, the peer's store, and whether it is in step with the peer.
+struct Replica {
+    held: std::collections::VecDeque<Camera>,
+    peer: StateStore<PositionSaved>,
+    /// Integrating every camera sample as the peer does; until then nothing is published.
+    in_step: bool,
+    /// The `[testing]` nudge of the virtual state `q`, from the camera tick given on (once).
+    nudge_from_tick: Option<u64>,
+}
 /// The controller, what it last consumed, and where it saves its state.
 struct PositionLoop {
     /// The configuration flown, with the live changes applied so far.
@@ -55,13 +78,29 @@ struct PositionLoop {
     lockstep: Option<Listener<CameraTopic>>,
     /// How the lockstep wait for the camera waits.
     wait: Wait,
+    /// Which replica this is (0 without a hot standby).
+    replica_number: u64,
+    /// Real time with a hot standby: every camera sample integrated once, in step with the peer.
+    replica: Option<Replica>,
 }
 
 impl PositionLoop {
     /// Resumes from the saved virtual states if they are fresh enough.
     /// Returns their age in ms if it did.
     fn resume(&mut self, now: u64) -> Option<f64> {
-        let saved = self.store.as_ref()?.read();
+        let own = self.store.as_ref()?.read();
+        // A replica resumes from the newer of its own and its peer's saved states.
+        let saved = match &self.replica {
+            Some(r) => {
+                let peer = r.peer.read();
+                if peer.valid == 1 && (own.valid != 1 || peer.tick > own.tick) {
+                    peer
+                } else {
+                    own
+                }
+            }
+            None => own,
+        };
         let age_ms = ns_to_ms(now.saturating_sub(saved.sample_ns));
         if saved.valid != 1 || age_ms > self.config.position.resume_max_age_ms {
             return None;
@@ -115,9 +154,11 @@ impl PositionLoop {
             .state();
         let h = messages::header(cam.header.tick, cam.header.sample_ns);
         io.overrun();
-        let sent = self
-            .out
-            .send(messages::setpoint_msg(&sp, &v.q_m, &v.w_m, h))?;
+        let msg = uav_msgs::AttitudeSetpoint {
+            replica: self.replica_number,
+            ..messages::setpoint_msg(&sp, &v.q_m, &v.w_m, h)
+        };
+        let sent = self.out.send(msg)?;
         io.published(&sent, &[(0, cam.header.sample_ns)]);
         self.last_tick = Some(cam.header.tick);
         if let Some(store) = &mut self.store {
@@ -134,9 +175,125 @@ impl PositionLoop {
     }
 }
 
+impl PositionLoop {
+    /// A hot-standby replica's cycle: every new camera sample on a position tick integrated
+    /// once, in order, each published; until it is in step with its peer, it joins it
+    /// ([`PositionLoop::join`]). Samples that did not fit in what it holds put it out of step.
+    fn replica_cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        let tick = self.last_tick.unwrap_or(0);
+        let r = self.replica.as_mut().expect("a replica");
+        let subject = (event::INPUT_CAMERA, tick);
+        let (fresh, dropped) = io.poll_each(&mut self.camera, validate::camera, subject, &mut r.held)?;
+        if dropped > 0 {
+            r.in_step = false;
+        }
+        if !matches!(fresh, Freshness::Fresh(_)) {
+            return Ok(true); // no position measurement: publish nothing, wait
+        }
+        if !self.join(io)? {
+            return Ok(true);
+        }
+        let mut held = std::mem::take(&mut self.replica.as_mut().expect("a replica").held);
+        for cam in held.iter() {
+            let (t, last) = (cam.header.tick, self.last_tick);
+            if t.is_multiple_of(self.div) && last.is_none_or(|l| t > l) {
+                io.released_by(cam.header.publish_ns);
+                self.nudge(t);
+                self.compute(io, cam)?;
+            }
+        }
+        held.clear();
+        self.replica.as_mut().expect("a replica").held = held;
+        Ok(true)
+    }
+
+    /// Brings a replica in step, if it is not: from the live peer's saved state when every
+    /// camera sample after it is held (else it waits for the peer, publishing nothing); with no
+    /// live peer, as a single loop starts (resumed from the newer saved state if fresh enough,
+    /// else from the first sample held). Returns whether it is in step.
+    fn join(&mut self, io: &mut Io) -> Result<bool, CommandError> {
+        let r = self.replica.as_mut().expect("a replica");
+        if r.in_step {
+            return Ok(true);
+        }
+        let Some(first) = r.held.front().map(|c| c.header.tick) else {
+            return Ok(false);
+        };
+        let now = now_ns();
+        let peer = r.peer.read();
+        let live_ms = self.config.position.camera_timeout_ms;
+        let peer_live = peer.valid == 1
+            && ns_to_ms(now.saturating_sub(peer.sample_ns)) <= live_ms
+            && validate::position_saved(&peer);
+        let (scenario, div) = (&self.scenario, self.div);
+        // A position tick after the peer's state and before the first sample held that the
+        // plant sent: a sample this replica never got.
+        let missed = |from: u64| {
+            (from / div + 1..first.div_ceil(div))
+                .map(|k| k * div)
+                .any(|t| !scenario.camera_dropped(t))
+        };
+        if peer_live {
+            if missed(peer.tick) {
+                return Ok(false); // the peer has not integrated up to what this one holds
+            }
+            let v = VirtualState {
+                q_m: Vector3::from(peer.q_m),
+                w_m: Vector3::from(peer.w_m),
+                held_pos_m: Vector3::from(peer.held_pos_m),
+            };
+            let (g, veh) = (self.config.position_gains(), self.config.vehicle());
+            self.controller = Some(PositionController::resume(g, veh, v));
+            self.last_tick = Some(peer.tick);
+            let source = self.source();
+            io.events
+                .emit(event::REPLICA_JOINED, source, peer.tick as f64, peer.tick);
+        } else {
+            // No live peer: as a single loop starts, from the newer saved state if fresh
+            // enough, else from the first sample held.
+            let resumed = self.resume(now);
+            if resumed.is_none() {
+                (self.controller, self.last_tick) = (None, None);
+            }
+            let (kind, value) = resumed.map_or((event::FRESH_START, 0.0), |age| {
+                (event::RESUMED_FROM_SAVED, age)
+            });
+            let (source, tick) = (self.source(), self.last_tick.unwrap_or(first));
+            io.events.emit(kind, source, value, tick);
+        }
+        self.replica.as_mut().expect("a replica").in_step = true;
+        Ok(true)
+    }
+
+    /// The `[testing]` nudge: once, at the first sample of tick `>= disagree_at_s`.
+    fn nudge(&mut self, tick: u64) {
+        let Some(r) = &mut self.replica else { return };
+        if r.nudge_from_tick.is_some_and(|t| tick >= t)
+            && let Some(ctl) = &mut self.controller
+        {
+            r.nudge_from_tick = None;
+            let mut v = *ctl.state();
+            v.q_m.x += 1e-9;
+            let (g, veh) = (self.config.position_gains(), self.config.vehicle());
+            *ctl = PositionController::resume(g, veh, v);
+        }
+    }
+
+    fn source(&self) -> u32 {
+        if self.replica_number == 0 {
+            event::SOURCE_POSITION
+        } else {
+            event::SOURCE_POSITION_B
+        }
+    }
+}
+
 impl Process for PositionLoop {
     fn cycle(&mut self, io: &mut Io) -> Result<bool, CommandError> {
         self.params.serve()?;
+        if self.replica.is_some() {
+            return self.replica_cycle(io);
+        }
         let tick = self.last_tick.unwrap_or(0);
         let fresh = io.poll(
             &mut self.camera,
@@ -190,7 +347,8 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     let cfg = s.config.clone();
     let rates = cfg.rates();
     let realtime = args.mode == Mode::Realtime;
-    let mut events = Events::new(&s.ipc, event::SOURCE_POSITION)?
+    let source = [event::SOURCE_POSITION, event::SOURCE_POSITION_B][s.replica as usize];
+    let mut events = Events::new(&s.ipc, source)?
         .of_instance(s.instance)
         .quiet_after_the_flight(&s.ipc)?;
     let timeout = realtime.then(|| ms_to_ns(cfg.position.camera_timeout_ms));
@@ -210,9 +368,20 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     } else {
         Wakeup::Notify
     };
-    let store = realtime
-        .then(|| StateStore::open_or_create(&s.ipc, STATE_STORE, PositionSaved::default()))
-        .transpose()?;
+    let open_store =
+        |replica| StateStore::open_or_create(&s.ipc, state_store(replica), PositionSaved::default());
+    let store = realtime.then(|| open_store(s.replica)).transpose()?;
+    let replica = if realtime && cfg.redundancy.hot_standby("position") {
+        Some(Replica {
+            held: std::collections::VecDeque::with_capacity(HELD_SAMPLES),
+            peer: open_store(1 - s.replica)?,
+            in_step: false,
+            nudge_from_tick: (cfg.testing.disagree_replica == s.name)
+                .then(|| (cfg.testing.disagree_at_s * f64::from(rates.physics_hz)).round() as u64),
+        })
+    } else {
+        None
+    };
     let mut position = PositionLoop {
         config: cfg.clone(),
         params: LiveParams::open(&s.ipc, "position", &cfg, (realtime, s.replica))?,
@@ -233,14 +402,19 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
             .transpose()?,
         // The camera sample comes after the plant has flown a position period, which needs
         // the attitude loop's commands too.
-        wait: Wait::needing(&Handoff::of(&cfg, "position"), &["plant", "attitude"]),
+        wait: Wait::needing(&Handoff::of(&cfg, s.name), &["plant", "attitude"]),
+        replica_number: s.replica,
+        replica,
     };
-    let resumed = position.resume(now_ns());
-    let (kind, value) = resumed.map_or((event::FRESH_START, 0.0), |age| {
-        (event::RESUMED_FROM_SAVED, age)
-    });
-    let tick = position.last_tick.unwrap_or(0);
-    events.emit(kind, event::SOURCE_POSITION, value, tick);
+    if position.replica.is_none() {
+        // A replica says how it started when it joins its peer or starts on its own.
+        let resumed = position.resume(now_ns());
+        let (kind, value) = resumed.map_or((event::FRESH_START, 0.0), |age| {
+            (event::RESUMED_FROM_SAVED, age)
+        });
+        let tick = position.last_tick.unwrap_or(0);
+        events.emit(kind, source, value, tick);
+    }
     Driver::new(
         &s,
         schedule,

@@ -212,6 +212,7 @@ fn arbitration_file(input: &str, names: [&str; 2], r: &Record) -> Arbitration {
                 last_old_tick: s.last_old_tick,
                 first_new_tick: s.first_new_tick,
                 first_new_ns: s.first_new_ns,
+                declared_ns: s.declared_ns,
                 switchover_ms: s.switchover_ns as f64 / 1e6,
                 longest_gap_ms: s.longest_gap_ns as f64 / 1e6,
             })

@@ -54,6 +54,9 @@ pub struct RecorderStats {
     /// Every event, in arrival order (also in `events.csv`); filled by
     /// [`Recorder::finish`] only, so that the live copy stays small.
     pub events: Vec<Event>,
+    /// The primary of each hot-standby loop (position, attitude) by the last `switchover`
+    /// event seen: its event code (the loop itself until a switch-over).
+    pub primaries: [u32; 2],
 }
 
 /// Why the recorder could not start or lost its files.
@@ -327,6 +330,7 @@ impl Recorder {
         let stats = Arc::new(Mutex::new(RecorderStats {
             thrust_min_n: f64::INFINITY,
             thrust_max_n: f64::NEG_INFINITY,
+            primaries: [event::SOURCE_POSITION, event::SOURCE_ATTITUDE],
             ..RecorderStats::default()
         }));
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), RecorderError>>();
@@ -452,6 +456,13 @@ fn record(
                 all_events.push(*m);
                 batch.events.push(*m);
                 flight_over |= ends_the_flight(m);
+                if m.kind == event::SWITCHOVER {
+                    match m.subject {
+                        event::SOURCE_POSITION | event::SOURCE_POSITION_B => s.primaries[0] = m.subject,
+                        event::SOURCE_ATTITUDE | event::SOURCE_ATTITUDE_B => s.primaries[1] = m.subject,
+                        _ => {}
+                    }
+                }
             },
         )?;
         s.counts.events_lost += d.lost;

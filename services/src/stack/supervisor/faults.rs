@@ -7,7 +7,7 @@
 //! position and in thrust axis, and when the flight rejoined the nominal.
 
 use uav_msgs::{Event, event};
-pub use uav_report::run_files::{FaultKind, FaultReport, Freeze, Kill, TruthRow};
+pub use uav_report::run_files::{FaultKind, FaultReport, Freeze, Kill, SwitchoverReport, TruthRow};
 
 use super::PROCESSES;
 use super::nominal::{self, Pose};
@@ -18,17 +18,52 @@ use super::nominal::{self, Pose};
 #[error("{0}")]
 pub struct ScheduleError(String);
 
-/// Parses `NAME@TIME` (`plant@8`, `position@2.5`).
+/// What a kill or a freeze may name: a process (`attitude-b` is the hot standby of the
+/// attitude loop, `[redundancy]`), or the replica of a loop that its consumer uses as primary
+/// (or standby) when the fault is due (`attitude-primary` is `attitude` without a hot standby).
+pub const TARGETS: [&str; 9] = [
+    "plant",
+    "position",
+    "attitude",
+    "position-b",
+    "attitude-b",
+    "position-primary",
+    "attitude-primary",
+    "position-standby",
+    "attitude-standby",
+];
+
+/// The loop whose hot standby a target needs (`attitude-b`, `attitude-standby`), if any.
+pub fn needs_standby(target: &str) -> Option<&str> {
+    target
+        .strip_suffix("-b")
+        .or_else(|| target.strip_suffix("-standby"))
+}
+
+/// The process a target names now: the replica that is primary (`primaries`: the event codes
+/// of the position and the attitude loop's primaries) or standby for `<loop>-primary` and
+/// `<loop>-standby`, else the target itself.
+pub fn resolve(target: &str, primaries: [u32; 2]) -> &'static str {
+    let pick = |code: u32, a: &'static str, b: &'static str| {
+        if code == crate::events::source_of(b) { b } else { a }
+    };
+    match target {
+        "position-primary" => pick(primaries[0], "position", "position-b"),
+        "attitude-primary" => pick(primaries[1], "attitude", "attitude-b"),
+        "position-standby" => pick(primaries[0], "position-b", "position"),
+        "attitude-standby" => pick(primaries[1], "attitude-b", "attitude"),
+        t => TARGETS.into_iter().find(|n| *n == t).unwrap_or("plant"),
+    }
+}
+
+/// Parses `NAME@TIME` (`plant@8`, `position@2.5`, `attitude-primary@4`).
 pub fn parse_kill(text: &str) -> Result<Kill, ScheduleError> {
     let refuse = |rule: String| ScheduleError(format!("--kill {text}: {rule}"));
     let (name, at) = text
         .split_once('@')
         .ok_or_else(|| refuse("expected NAME@SECONDS, e.g. position@8".into()))?;
-    if !PROCESSES.contains(&name) {
-        return Err(refuse(format!(
-            "NAME must be one of {}",
-            PROCESSES.join(", ")
-        )));
+    if !TARGETS.contains(&name) {
+        return Err(refuse(format!("NAME must be one of {}", TARGETS.join(", "))));
     }
     let at_s: f64 = at
         .parse()
@@ -200,7 +235,7 @@ pub fn schedule(
 
 /// Which input, watched by which process, goes stale when `process` dies.
 fn watched_input(process: &str) -> &'static [u32] {
-    match process {
+    match uav_config::loop_of(process) {
         "position" => &[event::INPUT_SETPOINT],
         "attitude" => &[event::INPUT_ACTUATOR],
         _ => &[event::INPUT_IMU, event::INPUT_CAMERA],
@@ -208,10 +243,31 @@ fn watched_input(process: &str) -> &'static [u32] {
 }
 
 fn source_code(process: &str) -> u32 {
-    match process {
-        "plant" => event::SOURCE_PLANT,
-        "position" => event::SOURCE_POSITION,
-        _ => event::SOURCE_ATTITUDE,
+    crate::events::source_of(process)
+}
+
+/// Each fault of a hot-standby loop's replica gets the first switch-over away from it declared
+/// after it, before the next fault (`switchovers` sorted by time, on the faults' clock; the
+/// first answer of the other replica may have been used just before the kill, when the host
+/// stalled the killed one first).
+pub fn attach_switchovers(faults: &mut [FaultReport], switchovers: &[SwitchoverReport]) {
+    let next: Vec<f64> = faults
+        .iter()
+        .skip(1)
+        .map(|f| f.kill_at_s)
+        .chain([f64::INFINITY])
+        .collect();
+    for (f, until_s) in faults.iter_mut().zip(next) {
+        let of_loop = uav_config::loop_of(&f.process);
+        if let Some(s) = switchovers.iter().find(|s| {
+            s.loop_name == of_loop
+                && s.record.from == f.process
+                && s.declared_s >= f.kill_at_s
+                && s.declared_s < until_s
+        }) {
+            f.switchover_ms = Some(s.record.switchover_ms);
+            f.longest_gap_ms = Some(s.record.longest_gap_ms);
+        }
     }
 }
 
@@ -363,6 +419,9 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
         let cost = nominal::window_cost(window, window_dev, band_m);
         out.push(FaultReport {
             process,
+            // Filled from the consumers' records ([`attach_switchovers`]).
+            switchover_ms: None,
+            longest_gap_ms: None,
             kill_at_s: t_kill,
             external: k.external,
             kind: k.kind,

@@ -69,6 +69,22 @@ pub struct RunOptions {
 /// The three processes, in start order.
 pub const PROCESSES: [&str; 3] = ["position", "attitude", "plant"];
 
+/// The processes of a run of `config`, in start order: the three, and the hot standby of each
+/// loop that has one (`[redundancy]`) after its primary.
+pub fn processes(config: &Config) -> Vec<&'static str> {
+    let r = &config.redundancy;
+    let mut names = vec!["position"];
+    if r.hot_standby("position") {
+        names.push("position-b");
+    }
+    names.push("attitude");
+    if r.hot_standby("attitude") {
+        names.push("attitude-b");
+    }
+    names.push("plant");
+    names
+}
+
 /// One process of the stack across its restarts.
 struct Proc {
     name: &'static str,
@@ -160,11 +176,7 @@ impl Proc {
 
 impl Proc {
     fn source(&self) -> u32 {
-        match self.name {
-            "plant" => event::SOURCE_PLANT,
-            "position" => event::SOURCE_POSITION,
-            _ => event::SOURCE_ATTITUDE,
-        }
+        events::source_of(self.name)
     }
 }
 
@@ -303,7 +315,7 @@ impl Launch<'_> {
         } else {
             "realtime"
         };
-        let mut cmd = Command::new(binary(name)?);
+        let mut cmd = Command::new(binary(uav_config::loop_of(name))?);
         cmd.arg("--config")
             .arg(self.dir.join("config.toml"))
             .args(["--run-id", self.run_id, "--mode", mode])
@@ -317,6 +329,9 @@ impl Launch<'_> {
             .stderr(log);
         if name == "plant" {
             cmd.args(["--duration", &self.duration_s.to_string()]);
+        }
+        if uav_config::replica_of(name) > 0 {
+            cmd.args(["--replica", "1"]);
         }
         cmd.spawn()
             .map_err(io_context(format!("cannot start uav-{name}")))
@@ -418,6 +433,17 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
             "--kill, --freeze and --chaos need --mode realtime (lockstep is the deterministic mode: it does not restart processes)".into(),
         ));
     }
+    let targets = opts.kills.iter().map(|k| ("--kill", &k.process));
+    let frozen = opts.freezes.iter().map(|f| ("--freeze", &f.process));
+    for (flag, target) in targets.chain(frozen) {
+        if let Some(name) = faults::needs_standby(target)
+            && !config.redundancy.hot_standby(name)
+        {
+            return Err(CommandError::Failed(format!(
+                "{flag} {target}: the {name} loop has no hot standby (redundancy.{name} = \"single\")"
+            )));
+        }
+    }
     let run_id = opts.run_id.clone().unwrap_or_else(new_run_id);
     // Held until the run's files are gone: no cleaner touches a live run.
     let claim = claim_run_id(&run_id)?;
@@ -464,29 +490,35 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
 struct Keeper {
     ipc: Ipc,
     events: Events,
-    position_store: Option<StateStore<PositionSaved>>,
+    /// The position loop's saved states: its own, and its hot standby's (`[redundancy]`).
+    position_stores: Vec<(&'static str, StateStore<PositionSaved>)>,
     plant_store: Option<StateStore<PlantSaved>>,
     /// The live values each controller applied (`uav-stack param`), for its successor.
     param_stores: Vec<(&'static str, StateStore<ParamsSaved>)>,
 }
 
 impl Keeper {
-    fn new(run_id: &str, realtime: bool) -> Result<Keeper, CommandError> {
+    fn new(run_id: &str, realtime: bool, config: &Config) -> Result<Keeper, CommandError> {
         let err = |e: ipc::IpcError| CommandError::Failed(format!("supervisor: {e}"));
         let ipc = Ipc::new(run_id, "supervisor").map_err(err)?;
         let events = Events::new(&ipc, event::SOURCE_SUPERVISOR).map_err(err)?;
         let mut k = Keeper {
             ipc,
             events,
-            position_store: None,
+            position_stores: Vec::new(),
             plant_store: None,
             param_stores: Vec::new(),
         };
         if realtime {
-            k.position_store = Some(
-                StateStore::open_or_create(&k.ipc, position::STATE_STORE, PositionSaved::default())
-                    .map_err(err)?,
-            );
+            for replica in 0..config.redundancy.replicas("position") as u64 {
+                let name: &'static str = if replica == 0 { "position" } else { "position-b" };
+                let store = position::state_store(replica);
+                k.position_stores.push((
+                    name,
+                    StateStore::open_or_create(&k.ipc, store, PositionSaved::default())
+                        .map_err(err)?,
+                ));
+            }
             k.plant_store = Some(
                 StateStore::open_or_create(&k.ipc, plant::STATE_STORE, PlantSaved::default())
                     .map_err(err)?,
@@ -509,15 +541,15 @@ impl Keeper {
     /// entry, so without this every death would use one up.
     fn refresh_store(&mut self, name: &str) -> Result<(), ipc::IpcError> {
         match name {
-            "position" => {
-                if let Some(old) = self.position_store.take() {
+            "position" | "position-b" => {
+                if let Some(i) = self.position_stores.iter().position(|(n, _)| *n == name) {
+                    let (owner, old) = self.position_stores.swap_remove(i);
                     let v = old.read();
                     drop(old);
-                    self.position_store = Some(StateStore::open_or_create(
-                        &self.ipc,
-                        position::STATE_STORE,
-                        v,
-                    )?);
+                    let replica = uav_config::replica_of(owner);
+                    let store =
+                        StateStore::open_or_create(&self.ipc, position::state_store(replica), v)?;
+                    self.position_stores.push((owner, store));
                 }
             }
             "plant" => {
@@ -534,6 +566,7 @@ impl Keeper {
             _ => {}
         }
         if let Some(i) = self.param_stores.iter().position(|(o, _)| *o == name) {
+            // (A hot standby applies no live change: only its primary refreshes the store.)
             let (owner, old) = self.param_stores.swap_remove(i);
             let v = old.read();
             drop(old);
@@ -723,7 +756,7 @@ fn fly(
             },
         },
     )?;
-    let mut keeper = Keeper::new(run_id, realtime)?;
+    let mut keeper = Keeper::new(run_id, realtime, config)?;
     let launch = Launch {
         dir,
         run_id,
@@ -732,7 +765,7 @@ fn fly(
         duration_s: opts.duration_s,
     };
     let mut procs = Vec::new();
-    for name in PROCESSES {
+    for name in processes(config) {
         // Created here, owner-only, before the process that beats it exists.
         let heartbeat = match Heartbeat::open_or_create(run_id, name) {
             Ok(h) => h,
@@ -1105,11 +1138,20 @@ fn watch(
             )));
         }
         let t_s = (now_ns() as f64 - launch.t0_ns as f64) * 1e-9;
+        let due = |at_s: f64| at_s <= t_s;
+        let primaries = if kills.front().is_some_and(|k| due(k.at_s))
+            || freezes.front().is_some_and(|f| due(f.at_s))
+        {
+            recorder.stats().primaries
+        } else {
+            [event::SOURCE_POSITION, event::SOURCE_ATTITUDE]
+        };
         while kills.front().is_some_and(|k| k.at_s <= t_s) {
             let k = kills.pop_front().expect("a due kill");
+            let name = faults::resolve(&k.process, primaries);
             if let Some(p) = procs
                 .iter_mut()
-                .find(|p| p.name == k.process && p.exited.is_none())
+                .find(|p| p.name == name && p.exited.is_none())
             {
                 signal(p, libc::SIGKILL);
                 keeper.emit(event::KILL_SENT, p.source(), f64::from(p.child.id()));
@@ -1117,9 +1159,10 @@ fn watch(
         }
         while freezes.front().is_some_and(|f| f.at_s <= t_s) {
             let f = freezes.pop_front().expect("a due freeze");
+            let name = faults::resolve(&f.process, primaries);
             if let Some(p) = procs
                 .iter_mut()
-                .find(|p| p.name == f.process && p.exited.is_none())
+                .find(|p| p.name == name && p.exited.is_none())
             {
                 signal(p, libc::SIGSTOP);
                 keeper.emit(event::FREEZE_SENT, p.source(), f.duration_s * 1e3);
@@ -1301,6 +1344,7 @@ mod tests {
             thrust_min_n: 0.0,
             thrust_max_n: 0.0,
             events,
+            primaries: [event::SOURCE_POSITION, event::SOURCE_ATTITUDE],
         }
     }
 

@@ -5,7 +5,7 @@ use std::path::Path;
 use uav_config::{Config, Trigger};
 use uav_report::instances::merge_process;
 use uav_report::run_files::{
-    self, InstanceSummary, LoopReport, ProcessSummary, Releases, RunMode, Summary, SummaryConfig,
+    self, InstanceSummary, LoopReport, ProcessSummary, RedundancySummary, SwitchoverReport, Releases, RunMode, Summary, SummaryConfig,
 };
 
 use super::{Proc, RunOptions, faults};
@@ -20,7 +20,7 @@ fn grid_origin_ns(config: &Config, opts: &RunOptions, name: &str, t0_ns: u64) ->
     if opts.mode != crate::loops::process::Mode::Realtime {
         return None;
     }
-    let (trigger, phase_us) = match name {
+    let (trigger, phase_us) = match uav_config::loop_of(name) {
         "plant" => (Trigger::Timer, 0),
         "position" => (config.position.trigger, config.position.phase_us),
         _ => (config.attitude.trigger, config.attitude.phase_us),
@@ -95,6 +95,8 @@ fn process_summary(
                     (false, Some(exit), Some(until)) => Some(since_t0_s(exit, until) * 1e3),
                     _ => None,
                 },
+                cpu_s: s.map(|s| s.cpu_s),
+                arbitration: s.and_then(|s| s.arbitration.clone()),
             }
         })
         .collect();
@@ -111,8 +113,43 @@ fn process_summary(
         rejected: stats.rejected,
         restarts: u64::from(p.instance),
         rt: stats.rt,
+        cpu_s: instances.iter().filter_map(|i| i.cpu_s).sum(),
         instances,
     })
+}
+
+/// The `redundancy` block of a run with a hot-standby loop: every consumer instance's
+/// switch-overs (sorted by time), its comparisons, every process's CPU time.
+fn redundancy(config: &Config, processes: &[ProcessSummary], t0_ns: u64) -> Option<RedundancySummary> {
+    let r = &config.redundancy;
+    if !(r.hot_standby("position") || r.hot_standby("attitude")) {
+        return None;
+    }
+    let kind = |name| if r.hot_standby(name) { "hot-standby" } else { "single" };
+    let mut out = RedundancySummary {
+        position: kind("position").into(),
+        attitude: kind("attitude").into(),
+        ..RedundancySummary::default()
+    };
+    for p in processes {
+        out.cpu_s.insert(p.name.clone(), p.cpu_s);
+        for i in &p.instances {
+            let Some(a) = &i.arbitration else { continue };
+            out.compared += a.compared;
+            out.disagreements += a.disagreements;
+            let loop_name = if a.input == "actuator" { "attitude" } else { "position" };
+            out.switchovers.extend(a.switchovers.iter().map(|s| SwitchoverReport {
+                loop_name: loop_name.into(),
+                consumer: p.name.clone(),
+                consumer_instance: i.instance,
+                at_s: since_t0_s(s.first_new_ns, t0_ns),
+                declared_s: since_t0_s(s.declared_ns, t0_ns),
+                record: s.clone(),
+            }));
+        }
+    }
+    out.switchovers.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    Some(out)
 }
 
 /// `summary.json` without what the report adds after it (`diverged`, `crashed`, `latency`,
@@ -149,6 +186,11 @@ pub(super) fn summary(
         }
         processes.push(entry);
     }
+    let redundancy = redundancy(config, &processes, t0_ns);
+    let mut faults = analysis.faults.clone();
+    if let Some(r) = &redundancy {
+        faults::attach_switchovers(&mut faults, &r.switchovers);
+    }
     Ok(Summary {
         run_id: run_id.to_string(),
         mode: match opts.mode {
@@ -168,7 +210,8 @@ pub(super) fn summary(
         realtime_refused,
         kills: opts.kills.clone(),
         freezes: opts.freezes.clone(),
-        faults: analysis.faults.clone(),
+        faults,
+        redundancy,
         baseline_deviation_m: analysis.baseline_deviation_m,
         failsafe_stages: crate::events::failsafe_stages(&rec.events, &config.rates()),
         recorder: rec.counts.clone(),
@@ -311,6 +354,9 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
             s.faults.len() - MAX_FAULT_LINES
         ));
     }
+    if let Some(r) = &s.redundancy {
+        out.push_str(&redundancy_line(r));
+    }
     for p in &s.processes {
         // pid and cycles unpadded: the line as it has always been printed (the widths this
         // format once had were never applied to the JSON values it printed).
@@ -346,7 +392,7 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
         out.push_str(
             "  latency (us)            wake-up p50 / p99 / p99.9    response p99.9    misses\n",
         );
-        for name in ["plant", "position", "attitude"] {
+        for name in ["plant", "position", "position-b", "attitude", "attitude-b"] {
             let Some(m) = s.latency.0.get(name) else {
                 continue;
             };
@@ -403,7 +449,33 @@ fn fault_line(f: &run_files::FaultReport) -> String {
         ms(f.exit_seen_ms),
         ms(f.restart_ms),
         ms(f.back_ms),
-        if f.failsafe { ", failsafe held" } else { "" },
+        match f.switchover_ms {
+            Some(sw) => format!(
+                ", switched to the standby in {sw:.2} ms (longest command gap {:.2} ms)",
+                f.longest_gap_ms.unwrap_or(f64::NAN)
+            ),
+            None if f.failsafe => ", failsafe held".into(),
+            None => String::new(),
+        },
+    )
+}
+
+/// The hot-standby line: switch-overs, agreement, each replica's CPU time.
+fn redundancy_line(r: &RedundancySummary) -> String {
+    let cpu: Vec<String> = r
+        .cpu_s
+        .iter()
+        .map(|(p, s)| format!("{p} {:.2} s", s))
+        .collect();
+    format!(
+        "  hot standby (position {}, attitude {}): {} switch-over(s); {} of {} second answers \
+         differed from the first; CPU {}\n",
+        r.position,
+        r.attitude,
+        r.switchovers.len(),
+        r.disagreements,
+        r.compared,
+        cpu.join(", ")
     )
 }
 
