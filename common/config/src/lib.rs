@@ -978,7 +978,14 @@ impl Config {
         }
         positive("attitude.descent_speed_m_s", a.descent_speed_m_s)?;
         let t = &self.testing;
-        let loops = ["", "plant", "position", "attitude", "position-b", "attitude-b"];
+        let loops = [
+            "",
+            "plant",
+            "position",
+            "attitude",
+            "position-b",
+            "attitude-b",
+        ];
         if !loops.contains(&t.overrun_loop.as_str()) {
             return Err(ConfigError::new(
                 "testing.overrun_loop",
@@ -988,17 +995,24 @@ impl Config {
             ));
         }
         let r = &self.redundancy;
-        for (key, name) in [("testing.overrun_loop", &t.overrun_loop), ("testing.disagree_replica", &t.disagree_replica)] {
+        for (key, name) in [
+            ("testing.overrun_loop", &t.overrun_loop),
+            ("testing.disagree_replica", &t.disagree_replica),
+        ] {
             if name.ends_with("-b") && !r.hot_standby(name) {
                 return Err(ConfigError::new(
                     key,
                     format!("{name:?}"),
-                    format!("names a hot standby: needs redundancy.{} = \"hot-standby\"", loop_of(name)),
+                    format!(
+                        "names a hot standby: needs redundancy.{} = \"hot-standby\"",
+                        loop_of(name)
+                    ),
                 ));
             }
         }
         if !t.disagree_replica.is_empty() {
-            if !["position", "attitude", "position-b", "attitude-b"].contains(&t.disagree_replica.as_str())
+            if !["position", "attitude", "position-b", "attitude-b"]
+                .contains(&t.disagree_replica.as_str())
                 || !r.hot_standby(&t.disagree_replica)
             {
                 return Err(ConfigError::new(

@@ -239,9 +239,7 @@ impl<M: Replicated> Arbiter<M> {
             return (None, None);
         };
         let (tick, instance) = (m.header().tick, m.header().instance);
-        let gap_ns = self
-            .used
-            .map_or(0, |(_, at)| now_ns.saturating_sub(at));
+        let gap_ns = self.used.map_or(0, |(_, at)| now_ns.saturating_sub(at));
         self.used = Some((m, now_ns));
         self.record.used += 1;
         self.record.count_source(m.replica(), instance, tick);
@@ -262,10 +260,10 @@ impl<M: Replicated> Arbiter<M> {
             return (Some(m), None);
         }
         self.run_first = None;
-        let (last_old_tick, last_old_ns, from_instance) = self.last_primary.map_or(
-            (0, first_ns, 0),
-            |(p, at)| (p.header().tick, at, p.header().instance),
-        );
+        let (last_old_tick, last_old_ns, from_instance) =
+            self.last_primary.map_or((0, first_ns, 0), |(p, at)| {
+                (p.header().tick, at, p.header().instance)
+            });
         let s = Switchover {
             from_replica: self.record.primary,
             from_instance,
@@ -369,7 +367,12 @@ mod tests {
         }
         let s = switched.expect("a switch-over");
         assert_eq!(
-            (s.from_replica, s.to_replica, s.last_old_tick, s.first_new_tick),
+            (
+                s.from_replica,
+                s.to_replica,
+                s.last_old_tick,
+                s.first_new_tick
+            ),
             (0, 1, 12, 16)
         );
         assert_eq!(s.switchover_ns, 10_000 - 3_000);
@@ -380,7 +383,10 @@ mod tests {
         let used = poll(&mut a, &[cmd(0, 1, 28, 1.0), cmd(1, 0, 28, 1.0)], 13_000).unwrap();
         assert_eq!(used.replica, 1);
         let sources = a.record().sources();
-        let dead = sources.iter().find(|s| (s.replica, s.instance) == (0, 0)).unwrap();
+        let dead = sources
+            .iter()
+            .find(|s| (s.replica, s.instance) == (0, 0))
+            .unwrap();
         assert_eq!((dead.used, dead.last_tick), (3, 12));
         let b = sources.iter().find(|s| s.replica == 1).unwrap();
         assert_eq!((b.used, b.first_tick, b.last_tick), (4, 16, 28));

@@ -21,16 +21,16 @@ use uav_runtime::periodic::Periodic;
 
 use crate::error::CommandError;
 use crate::events::Events;
+use crate::loops::arbiter::Arbiter;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
+use crate::loops::freshness::Arbitrated;
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::live_params::LiveParams;
-use crate::loops::arbiter::Arbiter;
-use crate::loops::freshness::Arbitrated;
 use crate::loops::lockstep_wait::{Handoff, Wait, wait_for, wait_for_each};
-use crate::loops::timing_files::Arbitrated as ArbitrationFigures;
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, start};
 use crate::loops::setpoint_guard::{DescentLaw, SetpointGuard};
+use crate::loops::timing_files::Arbitrated as ArbitrationFigures;
 use crate::loops::timing_files::Rejected;
 use crate::loops::validate::{self, Limits, Rules};
 
@@ -57,7 +57,8 @@ fn publish(
     motors_off: bool,
     out: &mut Publisher<ActuatorTopic>,
 ) -> Result<uav_msgs::Header, IpcError> {
-    let (from, setpoint_replica) = behind.map_or((uav_msgs::Header::default(), 0), |(h, r)| (*h, r));
+    let (from, setpoint_replica) =
+        behind.map_or((uav_msgs::Header::default(), 0), |(h, r)| (*h, r));
     let mut torque = if motors_off {
         Vector3::zeros()
     } else {
@@ -254,9 +255,16 @@ impl Process for AttitudeLoop {
                         ls.wait_setpoint,
                     )?;
                     answers.and_then(|a| {
-                        let disagreement = a.iter().flatten().fold(None, |d, sp| arbiter.see(*sp).or(d));
+                        let disagreement = a
+                            .iter()
+                            .flatten()
+                            .fold(None, |d, sp| arbiter.see(*sp).or(d));
                         let (used, switchover) = arbiter.commit(now_ns());
-                        let polled = Arbitrated { rejected: 0, switchover, disagreement };
+                        let polled = Arbitrated {
+                            rejected: 0,
+                            switchover,
+                            disagreement,
+                        };
                         io.report_arbitration(&polled, POSITION_SOURCES, tick);
                         used
                     })

@@ -178,8 +178,12 @@ impl Io<'_> {
         let source = |replica: u64| sources[(replica as usize).min(1)];
         if let Some(s) = polled.switchover {
             let ms = crate::loops::process::ns_to_ms(s.switchover_ns);
-            self.events
-                .emit(event::SWITCHOVER, source(s.to_replica), ms, s.first_new_tick);
+            self.events.emit(
+                event::SWITCHOVER,
+                source(s.to_replica),
+                ms,
+                s.first_new_tick,
+            );
         }
         if let Some(d) = polled.disagreement {
             self.events.emit(

@@ -78,10 +78,9 @@ impl Handoff {
                 HandoffKind::Poll => config.lockstep.poll_us * 1000,
                 HandoffKind::Block => 0,
             },
-            cores: config
-                .realtime
-                .pin_cores
-                .then_some(["plant", "position", "attitude", "position-b", "attitude-b"].map(|n| c.of(n))),
+            cores: config.realtime.pin_cores.then_some(
+                ["plant", "position", "attitude", "position-b", "attitude-b"].map(|n| c.of(n)),
+            ),
             me: index(me),
             standby: ["position", "attitude"].map(|n| config.redundancy.hot_standby(n)),
         }

@@ -46,13 +46,13 @@ use crate::loops::actuator_hold::{
     ATTITUDE_NAMES, ATTITUDE_SOURCES, ActuatorIn, CommandHold, Loss,
 };
 use crate::loops::arbiter::Arbiter;
-use crate::loops::freshness::Arbitrated;
-use crate::loops::timing_files::Arbitrated as ArbitrationFigures;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
+use crate::loops::freshness::Arbitrated;
 use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::{Handoff, Reconnect, Wait, wait_for, wait_for_each};
 use crate::loops::messages;
 use crate::loops::process::{Mode, ProcessArgs, ms_to_ns, ns_to_ms, start};
+use crate::loops::timing_files::Arbitrated as ArbitrationFigures;
 use crate::loops::timing_files::Rejected;
 use crate::loops::validate::{self, Limits, Rules};
 

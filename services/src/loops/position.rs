@@ -55,8 +55,6 @@ struct Replica {
     peer: StateStore<PositionSaved>,
     /// Integrating every camera sample as the peer does; until then nothing is published.
     in_step: bool,
-    /// The `[testing]` nudge of the virtual state `q`, from the camera tick given on (once).
-    nudge_from_tick: Option<u64>,
 }
 /// The controller, what it last consumed, and where it saves its state.
 struct PositionLoop {
@@ -80,6 +78,8 @@ struct PositionLoop {
     wait: Wait,
     /// Which replica this is (0 without a hot standby).
     replica_number: u64,
+    /// The `[testing]` nudge of the virtual state `q`, from the camera tick given on (once).
+    nudge_from_tick: Option<u64>,
     /// Real time with a hot standby: every camera sample integrated once, in step with the peer.
     replica: Option<Replica>,
 }
@@ -134,6 +134,7 @@ impl PositionLoop {
         {
             ctl.set_gains(self.config.position_gains());
         }
+        self.nudge(cam.header.tick);
         let pos = Vector3::from(cam.pos_m);
         let law = OnCameraSamples {
             rates: self.rates,
@@ -183,7 +184,8 @@ impl PositionLoop {
         let tick = self.last_tick.unwrap_or(0);
         let r = self.replica.as_mut().expect("a replica");
         let subject = (event::INPUT_CAMERA, tick);
-        let (fresh, dropped) = io.poll_each(&mut self.camera, validate::camera, subject, &mut r.held)?;
+        let (fresh, dropped) =
+            io.poll_each(&mut self.camera, validate::camera, subject, &mut r.held)?;
         if dropped > 0 {
             r.in_step = false;
         }
@@ -198,7 +200,6 @@ impl PositionLoop {
             let (t, last) = (cam.header.tick, self.last_tick);
             if t.is_multiple_of(self.div) && last.is_none_or(|l| t > l) {
                 io.released_by(cam.header.publish_ns);
-                self.nudge(t);
                 self.compute(io, cam)?;
             }
         }
@@ -267,11 +268,10 @@ impl PositionLoop {
 
     /// The `[testing]` nudge: once, at the first sample of tick `>= disagree_at_s`.
     fn nudge(&mut self, tick: u64) {
-        let Some(r) = &mut self.replica else { return };
-        if r.nudge_from_tick.is_some_and(|t| tick >= t)
+        if self.nudge_from_tick.is_some_and(|t| tick >= t)
             && let Some(ctl) = &mut self.controller
         {
-            r.nudge_from_tick = None;
+            self.nudge_from_tick = None;
             let mut v = *ctl.state();
             v.q_m.x += 1e-9;
             let (g, veh) = (self.config.position_gains(), self.config.vehicle());
@@ -368,16 +368,15 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
     } else {
         Wakeup::Notify
     };
-    let open_store =
-        |replica| StateStore::open_or_create(&s.ipc, state_store(replica), PositionSaved::default());
+    let open_store = |replica| {
+        StateStore::open_or_create(&s.ipc, state_store(replica), PositionSaved::default())
+    };
     let store = realtime.then(|| open_store(s.replica)).transpose()?;
     let replica = if realtime && cfg.redundancy.hot_standby("position") {
         Some(Replica {
             held: std::collections::VecDeque::with_capacity(HELD_SAMPLES),
             peer: open_store(1 - s.replica)?,
             in_step: false,
-            nudge_from_tick: (cfg.testing.disagree_replica == s.name)
-                .then(|| (cfg.testing.disagree_at_s * f64::from(rates.physics_hz)).round() as u64),
         })
     } else {
         None
@@ -404,6 +403,8 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         // the attitude loop's commands too.
         wait: Wait::needing(&Handoff::of(&cfg, s.name), &["plant", "attitude"]),
         replica_number: s.replica,
+        nudge_from_tick: (cfg.testing.disagree_replica == s.name)
+            .then(|| (cfg.testing.disagree_at_s * f64::from(rates.physics_hz)).round() as u64),
         replica,
     };
     if position.replica.is_none() {

@@ -22,7 +22,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime};
 
 use uav_report::latency::{IntervalLogFile, metric_stem, write_report_files};
-use uav_report::run_files::{AnswerSource, Arbitration, CycleCounts, ProcessStats, SwitchoverRecord};
+use uav_report::run_files::{
+    AnswerSource, Arbitration, CycleCounts, ProcessStats, SwitchoverRecord,
+};
 use uav_runtime::clock::now_ns;
 use uav_runtime::latency::{Interval, LoopTimer};
 use uav_runtime::live_stats::{self, Figures, InputAge};

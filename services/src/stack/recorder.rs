@@ -458,8 +458,12 @@ fn record(
                 flight_over |= ends_the_flight(m);
                 if m.kind == event::SWITCHOVER {
                     match m.subject {
-                        event::SOURCE_POSITION | event::SOURCE_POSITION_B => s.primaries[0] = m.subject,
-                        event::SOURCE_ATTITUDE | event::SOURCE_ATTITUDE_B => s.primaries[1] = m.subject,
+                        event::SOURCE_POSITION | event::SOURCE_POSITION_B => {
+                            s.primaries[0] = m.subject
+                        }
+                        event::SOURCE_ATTITUDE | event::SOURCE_ATTITUDE_B => {
+                            s.primaries[1] = m.subject
+                        }
                         _ => {}
                     }
                 }

@@ -44,14 +44,21 @@ pub fn needs_standby(target: &str) -> Option<&str> {
 /// of the position and the attitude loop's primaries) or standby for `<loop>-primary` and
 /// `<loop>-standby`, else the target itself.
 pub fn resolve(target: &str, primaries: [u32; 2]) -> &'static str {
-    let pick = |code: u32, a: &'static str, b: &'static str| {
-        if code == crate::events::source_of(b) { b } else { a }
+    // (primary, standby) of a loop whose replicas are `a` and `b`, by its primary's code.
+    let roles = |code: u32, a: &'static str, b: &'static str| {
+        if code == crate::events::source_of(b) {
+            (b, a)
+        } else {
+            (a, b)
+        }
     };
+    let position = roles(primaries[0], "position", "position-b");
+    let attitude = roles(primaries[1], "attitude", "attitude-b");
     match target {
-        "position-primary" => pick(primaries[0], "position", "position-b"),
-        "attitude-primary" => pick(primaries[1], "attitude", "attitude-b"),
-        "position-standby" => pick(primaries[0], "position-b", "position"),
-        "attitude-standby" => pick(primaries[1], "attitude-b", "attitude"),
+        "position-primary" => position.0,
+        "attitude-primary" => attitude.0,
+        "position-standby" => position.1,
+        "attitude-standby" => attitude.1,
         t => TARGETS.into_iter().find(|n| *n == t).unwrap_or("plant"),
     }
 }
@@ -63,7 +70,10 @@ pub fn parse_kill(text: &str) -> Result<Kill, ScheduleError> {
         .split_once('@')
         .ok_or_else(|| refuse("expected NAME@SECONDS, e.g. position@8".into()))?;
     if !TARGETS.contains(&name) {
-        return Err(refuse(format!("NAME must be one of {}", TARGETS.join(", "))));
+        return Err(refuse(format!(
+            "NAME must be one of {}",
+            TARGETS.join(", ")
+        )));
     }
     let at_s: f64 = at
         .parse()
@@ -459,6 +469,33 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_primary_or_standby_target_is_the_replica_in_that_role_when_the_kill_is_due() {
+        let start = [event::SOURCE_POSITION, event::SOURCE_ATTITUDE];
+        let swapped = [event::SOURCE_POSITION_B, event::SOURCE_ATTITUDE_B];
+        let resolved = |p| {
+            [
+                "position-primary",
+                "position-standby",
+                "attitude-primary",
+                "attitude-standby",
+            ]
+            .map(|t| resolve(t, p))
+        };
+        assert_eq!(
+            resolved(start),
+            ["position", "position-b", "attitude", "attitude-b"]
+        );
+        assert_eq!(
+            resolved(swapped),
+            ["position-b", "position", "attitude-b", "attitude"]
+        );
+        assert_eq!(resolve("attitude-b", start), "attitude-b");
+        assert_eq!(needs_standby("attitude-standby"), Some("attitude"));
+        assert_eq!(needs_standby("position-b"), Some("position"));
+        assert_eq!(needs_standby("attitude-primary"), None);
+    }
 
     #[test]
     fn kill_arguments_parse_and_bad_ones_say_why() {

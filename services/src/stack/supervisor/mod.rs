@@ -511,7 +511,11 @@ impl Keeper {
         };
         if realtime {
             for replica in 0..config.redundancy.replicas("position") as u64 {
-                let name: &'static str = if replica == 0 { "position" } else { "position-b" };
+                let name: &'static str = if replica == 0 {
+                    "position"
+                } else {
+                    "position-b"
+                };
                 let store = position::state_store(replica);
                 k.position_stores.push((
                     name,

@@ -5,7 +5,8 @@ use std::path::Path;
 use uav_config::{Config, Trigger};
 use uav_report::instances::merge_process;
 use uav_report::run_files::{
-    self, InstanceSummary, LoopReport, ProcessSummary, RedundancySummary, SwitchoverReport, Releases, RunMode, Summary, SummaryConfig,
+    self, InstanceSummary, LoopReport, ProcessSummary, RedundancySummary, Releases, RunMode,
+    Summary, SummaryConfig, SwitchoverReport,
 };
 
 use super::{Proc, RunOptions, faults};
@@ -120,12 +121,22 @@ fn process_summary(
 
 /// The `redundancy` block of a run with a hot-standby loop: every consumer instance's
 /// switch-overs (sorted by time), its comparisons, every process's CPU time.
-fn redundancy(config: &Config, processes: &[ProcessSummary], t0_ns: u64) -> Option<RedundancySummary> {
+fn redundancy(
+    config: &Config,
+    processes: &[ProcessSummary],
+    t0_ns: u64,
+) -> Option<RedundancySummary> {
     let r = &config.redundancy;
     if !(r.hot_standby("position") || r.hot_standby("attitude")) {
         return None;
     }
-    let kind = |name| if r.hot_standby(name) { "hot-standby" } else { "single" };
+    let kind = |name| {
+        if r.hot_standby(name) {
+            "hot-standby"
+        } else {
+            "single"
+        }
+    };
     let mut out = RedundancySummary {
         position: kind("position").into(),
         attitude: kind("attitude").into(),
@@ -137,15 +148,20 @@ fn redundancy(config: &Config, processes: &[ProcessSummary], t0_ns: u64) -> Opti
             let Some(a) = &i.arbitration else { continue };
             out.compared += a.compared;
             out.disagreements += a.disagreements;
-            let loop_name = if a.input == "actuator" { "attitude" } else { "position" };
-            out.switchovers.extend(a.switchovers.iter().map(|s| SwitchoverReport {
-                loop_name: loop_name.into(),
-                consumer: p.name.clone(),
-                consumer_instance: i.instance,
-                at_s: since_t0_s(s.first_new_ns, t0_ns),
-                declared_s: since_t0_s(s.declared_ns, t0_ns),
-                record: s.clone(),
-            }));
+            let loop_name = if a.input == "actuator" {
+                "attitude"
+            } else {
+                "position"
+            };
+            out.switchovers
+                .extend(a.switchovers.iter().map(|s| SwitchoverReport {
+                    loop_name: loop_name.into(),
+                    consumer: p.name.clone(),
+                    consumer_instance: i.instance,
+                    at_s: since_t0_s(s.first_new_ns, t0_ns),
+                    declared_s: since_t0_s(s.declared_ns, t0_ns),
+                    record: s.clone(),
+                }));
         }
     }
     out.switchovers.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
@@ -502,6 +518,7 @@ mod tests {
             kills: Vec::new(),
             freezes: Vec::new(),
             faults,
+            redundancy: None,
             recorder: Default::default(),
             config: SummaryConfig {
                 eps: 0.1,
@@ -521,6 +538,8 @@ mod tests {
     fn fault(process: &str, at_s: f64, dev_m: f64, rejoin_s: Option<f64>) -> FaultReport {
         FaultReport {
             process: process.into(),
+            switchover_ms: None,
+            longest_gap_ms: None,
             kill_at_s: at_s,
             external: false,
             kind: run_files::FaultKind::Signal,
