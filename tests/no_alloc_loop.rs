@@ -23,6 +23,7 @@ use uav_runtime::clock::now_ns;
 use uav_runtime::ipc::{Ipc, Wakeup};
 use uav_runtime::latency::LoopTimer;
 use uav_services::events::Events;
+use uav_services::loops::arbiter::Arbiter;
 use uav_services::loops::freshness::{Freshness, Input};
 use uav_services::loops::live_params::LiveParams;
 use uav_services::loops::timing_files::TimingFiles;
@@ -42,7 +43,10 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
     let producer = Ipc::new(&run_id, "producer").unwrap();
     let consumer = Ipc::new(&run_id, "attitude").unwrap();
     let mut imu_pub = producer.publisher::<ImuTopic>(Wakeup::Notify).unwrap();
+    // The position loop with its hot standby (`[redundancy]`): the consumer arbitrates.
     let mut sp_pub = producer.publisher::<SetpointTopic>(Wakeup::Silent).unwrap();
+    let mut sp_standby = producer.publisher::<SetpointTopic>(Wakeup::Silent).unwrap();
+    let mut arbiter = Arbiter::<AttitudeSetpoint>::new(20_000_000);
     let mut act_sub = producer.subscriber::<ActuatorTopic>().unwrap();
     // The age checks run as in uav-attitude, but with 10 s timeouts instead of
     // 5 ms and 60 ms: the test is about allocation, and a host that preempts
@@ -87,21 +91,25 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
             .unwrap();
         sends.set(sends.get() + 1);
         if k.is_multiple_of(20) {
-            sp_pub
-                .send(AttitudeSetpoint {
+            for (replica, p) in [&mut sp_pub, &mut sp_standby].into_iter().enumerate() {
+                p.send(AttitudeSetpoint {
                     header: h,
                     rd: IDENTITY,
                     thrust_n: 9.81,
+                    replica: replica as u64,
                     ..AttitudeSetpoint::default()
                 })
                 .unwrap();
-            sends.set(sends.get() + 1);
+                sends.set(sends.get() + 1);
+            }
         }
         // The consumer's cycle, as in uav-attitude.
         params.serve().unwrap();
         timer.on_release(now, now_ns(), 0);
         imu.poll(validate::imu).unwrap();
-        setpoint.poll(|sp| validate::setpoint(sp, &limits)).unwrap();
+        setpoint
+            .poll_arbitrated(|sp| validate::setpoint(sp, &limits), &mut arbiter, now_ns())
+            .unwrap();
         let t = now_ns();
         let (Freshness::Fresh(m), _) = imu.check(t) else {
             panic!("imu not fresh")
@@ -129,6 +137,8 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
                 setpoint_failsafe: 0,
                 setpoint_seq: sp.header.seq,
                 setpoint_instance: sp.header.instance,
+                setpoint_replica: sp.replica,
+                replica: 0,
             })
             .unwrap();
         sends.set(sends.get() + 1);
@@ -149,7 +159,8 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
                 Some(("imu", imu.rejected)),
                 Some(("setpoint", setpoint.rejected)),
             ];
-            (counts, rejected)
+            let arbitration = Some(("setpoint", ["position", "position-b"], *arbiter.record()));
+            (counts, rejected, arbitration)
         };
         files.maybe_hand_off(&mut timer, figures, clock0 + k * 1_000_000);
     };
@@ -174,7 +185,16 @@ fn an_attitude_cycle_allocates_nothing_but_iceoryx2s_one_block_per_send() {
         cycles: 5_200,
         ..CycleCounts::default()
     };
-    files.finish(&mut timer, counts, [None, None]).unwrap();
+    files
+        .finish(&mut timer, (counts, [None, None], None))
+        .unwrap();
+    // Every setpoint sample answered by both replicas: one used, the other compared.
+    let r = arbiter.record();
+    assert_eq!(
+        (r.used, r.compared, r.disagreements),
+        (260, 260, 0),
+        "{r:?}"
+    );
     let log = std::fs::read_to_string(dir.join("attitude.attitude.execution.hlog")).unwrap();
     let intervals = uav_report::latency::intervals_of(&log).unwrap();
     // Five hand-offs were due and one more at the end. The first two always happen (two empty

@@ -14,6 +14,12 @@ use uav_report::run_files::{Arbitration, EventRow, FaultReport, SwitchoverReport
 const BOTH: &str = "[redundancy]\nattitude = \"hot-standby\"\nposition = \"hot-standby\"\n";
 const LIMIT: Duration = Duration::from_secs(120);
 
+/// The waypoint square in wind with both loops replicated: its first side is flown from 4.5 s
+/// to 9.5 s (a 2.5 s climb, a 2 s hold, 4 m at 1.5 m/s peak), so a kill at 7 s is mid-segment.
+fn square_hot_standby() -> String {
+    format!("{}\n{BOTH}", include_str!("../scenarios/square-wind.toml"))
+}
+
 fn fly(run: &Run, args: &[&str], config: &str) -> Summary {
     let cfg = run.config("hs.toml", config);
     let mut cmd = run.run_cmd(args);
@@ -187,14 +193,11 @@ fn assert_switched_away(s: &Summary, f: &FaultReport, consumers: &[&str]) -> Vec
 }
 
 #[test]
-fn killing_the_attitude_primary_switches_the_plant_to_the_standby_and_the_flight_goes_on() {
+fn killing_the_attitude_primary_mid_segment_switches_the_plant_to_the_standby() {
     let _lock = realtime_lock();
     let run = Run::new("hska");
-    let s = fly(
-        &run,
-        &["--duration", "5", "--kill", "attitude-primary@2.5"],
-        BOTH,
-    );
+    let args = ["--duration", "8.5", "--kill", "attitude-primary@7"];
+    let s = fly(&run, &args, &square_hot_standby());
     let f = the_fault(&s);
     assert!(f.process.starts_with("attitude"), "{f:?}");
     assert_switched_away(&s, f, &["plant"]);
@@ -210,14 +213,11 @@ fn killing_the_attitude_primary_switches_the_plant_to_the_standby_and_the_flight
 }
 
 #[test]
-fn killing_the_position_primary_switches_both_attitude_replicas_and_the_restarted_one_joins() {
+fn killing_the_position_primary_mid_segment_switches_both_attitude_replicas_and_it_rejoins() {
     let _lock = realtime_lock();
     let run = Run::new("hskp");
-    let s = fly(
-        &run,
-        &["--duration", "5", "--kill", "position-primary@2.5"],
-        BOTH,
-    );
+    let args = ["--duration", "8.5", "--kill", "position-primary@7"];
+    let s = fly(&run, &args, &square_hot_standby());
     let f = the_fault(&s);
     assert!(f.process.starts_with("position"), "{f:?}");
     assert_switched_away(&s, f, &["attitude", "attitude-b"]);

@@ -73,8 +73,9 @@ enum Command {
         /// the duration.
         #[arg(long, value_name = "S")]
         timeout: Option<f64>,
-        /// SIGKILL process NAME (plant, position, attitude) TIME seconds after
-        /// the start (TIME >= 0; real time only); repeatable.
+        /// SIGKILL process NAME (plant, position, attitude; with a hot standby also
+        /// position-b, attitude-b, and <loop>-primary, <loop>-standby: the replica in that role
+        /// then) TIME seconds after the start (TIME >= 0; real time only); repeatable.
         #[arg(long, value_name = "NAME@TIME")]
         kill: Vec<String>,
         /// SIGSTOP process NAME TIME seconds after the start, SIGCONT it DURATION
