@@ -323,3 +323,55 @@ fn a_hot_standby_the_config_does_not_have_is_refused_with_the_rule() {
         "{err}"
     );
 }
+
+#[test]
+fn a_live_change_of_a_replicated_loop_applies_at_the_same_sample_in_both_replicas() {
+    // Lockstep, so that the replicas keep in step whatever the host does: the primary's
+    // change is written for both with a tick 0.1 s ahead, and each applies it there.
+    let run = Run::new("hsprm");
+    let cfg = run.config("hs.toml", BOTH);
+    let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "600", "--timeout", "60"]);
+    cmd.arg("--config").arg(&cfg);
+    let mut stack = spawn_quiet(&mut cmd);
+    wait_for_stack(&run.id);
+    for (key, value) in [("position.kx", "1.2"), ("attitude.l", "12")] {
+        let mut set = uav_stack();
+        set.args(["param", "set", key, value, "--run-id", &run.id]);
+        assert_success(&run_bounded(&mut set, LIMIT), "param set");
+    }
+    let applied = |ev: &[EventRow]| -> Vec<(String, String, u64)> {
+        ev.iter()
+            .filter(|e| e.kind == "param_set")
+            .map(|e| (e.source.clone(), e.subject.clone(), e.tick))
+            .collect()
+    };
+    let start = std::time::Instant::now();
+    let seen = loop {
+        let seen = applied(&EventRow::read_all(&run.out("events.csv")).unwrap_or_default());
+        if seen.len() >= 4 || start.elapsed() > Duration::from_secs(30) {
+            break seen;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(stack.id() as i32, libc::SIGTERM) };
+    let _ = stack.wait();
+    let tick_of = |source: &str, key: &str| {
+        seen.iter()
+            .find(|(s, k, _)| s == source && k == key)
+            .map(|(_, _, t)| *t)
+            .unwrap_or_else(|| panic!("no param_set of {key} from {source}: {seen:?}"))
+    };
+    for (key, a, b) in [
+        ("position.kx", "position", "position-b"),
+        ("attitude.l", "attitude", "attitude-b"),
+    ] {
+        assert_eq!(tick_of(a, key), tick_of(b, key), "{key}: {seen:?}");
+    }
+    let ev = EventRow::read_all(&run.out("events.csv")).unwrap();
+    let disagreed: Vec<&EventRow> = ev
+        .iter()
+        .filter(|e| e.kind == "replica_disagreed")
+        .collect();
+    assert!(disagreed.is_empty(), "{disagreed:?}");
+}

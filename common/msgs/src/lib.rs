@@ -586,6 +586,13 @@ pub struct ParamsSaved {
     /// Bit `i`: `values[i]` was set (the index of the key among the live keys).
     pub set_mask: u64,
     pub values: [f64; param::MAX_KEYS],
+    /// A hot-standby loop (`[redundancy]`): the change its primary accepted last, for both
+    /// replicas to apply at the first input sample of tick `>= pending_tick` (`pending_id`
+    /// counts the changes, from 1; bit `i` of `pending_mask`: `pending_values[i]` is in it).
+    pub pending_id: u64,
+    pub pending_tick: u64,
+    pub pending_mask: u64,
+    pub pending_values: [f64; param::MAX_KEYS],
 }
 
 /// Codes of [`ParamRequest`] and [`ParamReply`].

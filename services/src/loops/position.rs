@@ -134,6 +134,12 @@ impl PositionLoop {
         {
             ctl.set_gains(self.config.position_gains());
         }
+        if self.params.take_late()
+            && let Some(r) = &mut self.replica
+        {
+            // It computed past a change's tick without it: join the peer again.
+            r.in_step = false;
+        }
         self.nudge(cam.header.tick);
         let pos = Vector3::from(cam.pos_m);
         let law = OnCameraSamples {
@@ -201,6 +207,9 @@ impl PositionLoop {
             if t.is_multiple_of(self.div) && last.is_none_or(|l| t > l) {
                 io.released_by(cam.header.publish_ns);
                 self.compute(io, cam)?;
+                if !self.replica.as_ref().is_some_and(|r| r.in_step) {
+                    break; // out of step (a change applied late): join the peer first
+                }
             }
         }
         held.clear();

@@ -140,9 +140,18 @@ fn set(run_id: Option<&str>, force: bool, key: &str, value: &str) -> Result<Stri
         note = format!("warning: sent with --force: {why}\n");
     }
     let reply = stack.ask(k.owner, param::SET, key, v)?;
+    let from = if config.redundancy.hot_standby(k.owner) {
+        format!(
+            "both its replicas apply it from their input sample {} s after the last one it \
+             computed",
+            crate::loops::live_params::REPLICATED_MARGIN_S
+        )
+    } else {
+        "applies it from its next input sample".to_string()
+    };
     Ok(format!(
-        "{note}{key} = {} (was {was}): the {} loop applies it from its next input sample \
-         (a param_set event in events.csv says at which tick)\n",
+        "{note}{key} = {} (was {was}): the {} loop {from} (a param_set event in events.csv \
+         says at which tick)\n",
         reply.value, k.owner
     ))
 }
