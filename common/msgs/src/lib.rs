@@ -683,8 +683,8 @@ mod tests {
         assert_eq!(size_of::<Header>(), 40);
         assert_eq!(size_of::<Imu>(), 40 + 12 * 8);
         assert_eq!(size_of::<Camera>(), 40 + 3 * 8);
-        assert_eq!(size_of::<AttitudeSetpoint>(), 40 + 16 * 8);
-        assert_eq!(size_of::<Actuator>(), 40 + 9 * 8);
+        assert_eq!(size_of::<AttitudeSetpoint>(), 40 + 17 * 8);
+        assert_eq!(size_of::<Actuator>(), 40 + 11 * 8);
         assert_eq!(size_of::<Truth>(), 40 + 23 * 8);
         assert_eq!(size_of::<Event>(), 40 + 4 * 4 + 8);
         assert_eq!(align_of::<Truth>(), 8);
