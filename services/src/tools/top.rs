@@ -48,6 +48,28 @@ pub struct TopArgs {
 /// The processes of a stack, in the order of the rows.
 pub const PROCESSES: [&str; 3] = ["plant", "position", "attitude"];
 
+/// The rows of run `id`: the three processes, and the hot standbys its configuration has
+/// (`[redundancy]`; a run started by hand shows the three).
+fn processes_of(live: &[LiveRun], id: &str) -> Vec<&'static str> {
+    let config = live.iter().find_map(|r| match r {
+        LiveRun::Supervised(i) if i.run_id == id => {
+            uav_config::Config::load(Some(&i.config_path())).ok()
+        }
+        _ => None,
+    });
+    let Some(config) = config else {
+        return PROCESSES.to_vec();
+    };
+    let mut rows = vec!["plant"];
+    for name in ["position", "attitude"] {
+        rows.push(name);
+        if config.redundancy.hot_standby(name) {
+            rows.push(if name == "position" { "position-b" } else { "attitude-b" });
+        }
+    }
+    rows
+}
+
 /// How long the first view waits to see whether each heartbeat advances.
 const FIRST_LOOK: Duration = Duration::from_millis(200);
 /// Figures older than this many statistics intervals are marked old.
@@ -125,7 +147,7 @@ impl Pulses {
 /// The column titles, aligned with [`row`].
 pub fn header() -> String {
     format!(
-        "{:<9} {:>7}  {:<20} {:<15} {:<13} {:<38} {:<28} {:>8}  {}",
+        "{:<10} {:>7}  {:<20} {:<15} {:<13} {:<38} {:<28} {:>8}  {}",
         "process",
         "pid",
         "rate",
@@ -153,13 +175,13 @@ pub fn row(process: &str, seen: &Seen, pulse: Pulse, now: u64) -> String {
         Seen::Record(r) => r,
         Seen::NotStarted => {
             return format!(
-                "{process:<9} {:>7}  not started (no live figures yet); heartbeat {}",
+                "{process:<10} {:>7}  not started (no live figures yet); heartbeat {}",
                 "-",
                 pulse.word()
             );
         }
         Seen::Unreadable(why) => {
-            return format!("{process:<9} {:>7}  live figures unreadable: {why}", "-");
+            return format!("{process:<10} {:>7}  live figures unreadable: {why}", "-");
         }
     };
     let (id, f) = (&r.identity, &r.figures);
@@ -206,7 +228,7 @@ pub fn row(process: &str, seen: &Seen, pulse: Pulse, now: u64) -> String {
         FlightState::Crashed => failsafe += ", CRASHED",
     }
     let mut line = format!(
-        "{process:<9} {:>7}  {rate:<20} {wake:<15} {misses:<13} {ages:<38} {failsafe:<28} {:>8}  {}",
+        "{process:<10} {:>7}  {rate:<20} {wake:<15} {misses:<13} {ages:<38} {failsafe:<28} {:>8}  {}",
         id.pid,
         id.instance,
         pulse.word()
@@ -258,7 +280,7 @@ fn view(live: &[LiveRun], watched: &[String], pulses: &mut Pulses, interval_ms: 
             continue;
         }
         out += &format!("\nrun {id}\n{}\n", header());
-        for p in PROCESSES {
+        for p in processes_of(live, id) {
             let pulse = pulses.look(id, p);
             out += &row(p, &look(id, p), pulse, now);
             out += "\n";
@@ -315,7 +337,7 @@ pub fn run(args: &TopArgs) -> Result<String, CommandError> {
     let mut pulses = Pulses::default();
     // A first look at the heartbeats, so that the first view can say whether they advance.
     for id in &watched {
-        for p in PROCESSES {
+        for p in processes_of(&live, id) {
             pulses.look(id, p);
         }
     }
