@@ -216,22 +216,25 @@ fn last_line(stderr: &[u8]) -> String {
     line.strip_prefix("uav-stack: ").unwrap_or(line).to_string()
 }
 
-fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: u32) -> Run {
-    let seed = a.seed + index as u64;
-    let duration_s = a.run_duration_s(k);
-    let run_dir = dir.join(format!("run-{index:03}"));
-    let _ = std::fs::remove_dir_all(&run_dir);
-    let run_id = format!("ch{}-{index}", std::process::id() % 100_000);
-    eprintln!(
-        "run {index}: --chaos {k} --chaos-freezes {} --seed {seed} --duration {duration_s}",
-        a.freezes
-    );
+/// How one `uav-stack run` ended, and the summary it left.
+#[derive(Debug)]
+struct Flown {
+    /// Exit status 0: flew to the end.
+    completed: bool,
+    error: Option<String>,
+    /// The run's line if its flight diverged (exit status 3): a result, the summary is written.
+    diverged: Option<String>,
+    /// The run's line if its vehicle hit the ground (exit status 4): a result too.
+    crashed: Option<String>,
+    /// `None` when the run left no readable `summary.json` (`error` says why).
+    summary: Option<Summary>,
+    wall_s: f64,
+}
+
+/// Runs `cmd` (a `uav-stack run` writing `run_dir`, see [`sb::stack_run`]) to its end and reads
+/// how it ended: a failure is kept with its line, never dropped.
+fn fly(mut cmd: std::process::Command, run_dir: &Path) -> Flown {
     let started = Instant::now();
-    let mut cmd = sb::stack_run(stack, config, duration_s, &run_dir, &run_id);
-    cmd.args(["--chaos", &k.to_string(), "--seed", &seed.to_string()]);
-    if a.freezes > 0 {
-        cmd.args(["--chaos-freezes", &a.freezes.to_string()]);
-    }
     let out = cmd.stdout(Stdio::null()).stderr(Stdio::piped()).output();
     let wall_s = started.elapsed().as_secs_f64();
     let crashed = out
@@ -243,11 +246,47 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
     let diverged = end.diverged();
     let mut error = end.error().filter(|_| crashed.is_none());
     let completed = end == sb::RunEnd::Flew;
-    let summary = sb::read_summary(&run_dir)
+    let summary = sb::read_summary(run_dir)
         .map_err(|e| {
             error.get_or_insert(e.to_string());
         })
         .ok();
+    if let Some(e) = error.as_ref().or(diverged.as_ref()).or(crashed.as_ref()) {
+        eprintln!("  {e}");
+    }
+    Flown {
+        completed,
+        error,
+        diverged,
+        crashed,
+        summary,
+        wall_s,
+    }
+}
+
+fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: u32) -> Run {
+    let seed = a.seed + index as u64;
+    let duration_s = a.run_duration_s(k);
+    let run_dir = dir.join(format!("run-{index:03}"));
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let run_id = format!("ch{}-{index}", std::process::id() % 100_000);
+    eprintln!(
+        "run {index}: --chaos {k} --chaos-freezes {} --seed {seed} --duration {duration_s}",
+        a.freezes
+    );
+    let mut cmd = sb::stack_run(stack, config, duration_s, &run_dir, &run_id);
+    cmd.args(["--chaos", &k.to_string(), "--seed", &seed.to_string()]);
+    if a.freezes > 0 {
+        cmd.args(["--chaos-freezes", &a.freezes.to_string()]);
+    }
+    let Flown {
+        completed,
+        error,
+        diverged,
+        crashed,
+        summary,
+        wall_s,
+    } = fly(cmd, &run_dir);
     let flown_s = summary.as_ref().map(|s| s.duration_s);
     let faults: Vec<Fault> = summary
         .iter()
@@ -260,9 +299,6 @@ fn run_once(stack: &Path, a: &Args, dir: &Path, config: &Path, index: usize, k: 
                 .and_then(|d| finite(f.kill_sim_s / d)),
         })
         .collect();
-    if let Some(e) = error.as_ref().or(diverged.as_ref()).or(crashed.as_ref()) {
-        eprintln!("  {e}");
-    }
     eprintln!(
         "  {} faults measured ({} hangs), {} restarts, baseline deviation {} mm, {:.1} s wall",
         faults.len(),
