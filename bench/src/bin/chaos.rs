@@ -1399,7 +1399,10 @@ mod redundancy {
              sim`) over the kill's window (to the next kill or the end); the **baseline** is \
              the run's deviation before its first kill: what real-time timing alone costs. \
              Cells: median / p95 / max over the kills that have the value; hot / single: the \
-             ratio of the medians.\n\n",
+             ratio of the medians. `detect_ms` and `failsafe` are the supervisor's: the first \
+             stale report of the loop's output, and any failsafe, anywhere in the kill's window; \
+             with a hot standby the output goes stale only when both replicas are late, so these \
+             may be a later host stall rather than the kill.\n\n",
             plan.len(),
             a.per_run,
             a.gap_s,
