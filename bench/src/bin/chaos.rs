@@ -56,10 +56,10 @@ const FLIGHT_PARTS: usize = 5;
 /// Writes <out>/chaos/report.md and report.json; each run's directory stays under
 /// <out>/chaos/runs/.
 ///
-/// With --redundancy: the hot standby side by side with a single replica. Every seed flies
-/// --config (default: the waypoint square in wind, scenarios/square-wind.toml) twice, once with
-/// `[redundancy] attitude = position = "hot-standby"` and once with both "single", interleaved
-/// run by run, with the same kills: --kills N kills of each loop's primary
+/// With --redundancy: the hot standby side by side with a single replica. Each run of kills flies
+/// --config (default: the waypoint square in wind, scenarios/square-wind.toml) twice, first with
+/// `[redundancy] attitude = position = "single"`, then with both "hot-standby", with the same
+/// kills: --kills N kills of each loop's primary
 /// (`--kill attitude-primary@T`, `--kill position-primary@T`) per arm, drawn by the bench from
 /// --seed, at least --gap-s apart, --per-run to a run. Writes <out>/chaos-redundancy/report.md
 /// and report.json, runs under <out>/chaos-redundancy/runs/.
@@ -70,7 +70,8 @@ struct Args {
     /// each loop (attitude, position) in each arm [default: 100].
     #[arg(long, value_name = "N", value_parser = at_least_one::<u32>)]
     kills: Option<u32>,
-    /// Seed of the first run's kill schedule; run i uses seed S + i.
+    /// Seed of the first run's kill schedule; run i uses seed S + i. With --redundancy the
+    /// bench draws the whole schedule from S.
     #[arg(long, value_name = "S", default_value_t = 1)]
     seed: u64,
     /// SIGKILLs per run of `uav-stack run` (at least 1; with --redundancy, of both loops
@@ -1391,7 +1392,7 @@ mod redundancy {
              kill is due; without a hot standby the loop itself), {} runs per arm of {duration_s} \
              s each, at most {} kills per run at least {} s apart between {MARGIN_S} s after the \
              start and {MARGIN_S} s before the end, drawn from seed {} (the same kills in both \
-             arms). Each seed flew `{}` first with `[redundancy] attitude = position = \
+             arms). Each run of kills flew `{}` first with `[redundancy] attitude = position = \
              \"single\"`, then with both `\"hot-standby\"` (alternating run by run, so host noise \
              hits both alike), with `[supervisor] restart = true, max_restarts = \
              {MAX_RESTARTS}`{}. Total {total_s:.0} s.\n\n\
