@@ -202,7 +202,7 @@ pub struct RedundancySection {
     pub attitude: Redundancy,
     pub position: Redundancy,
     /// A consumer makes the other replica its primary once it has answered first every input
-    /// sample for this long (ms, at least two samples; the primary's answers late or missing).
+    /// sample for this long (ms, and at least three samples; the primary's answers late or missing).
     /// Until then the other's answers are used all the same, each one first: this only says
     /// which replica is preferred when both answers are there at once.
     pub switch_after_ms: f64,

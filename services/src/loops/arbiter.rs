@@ -3,8 +3,8 @@
 //! first answer that arrives, preferring its primary's when both are there at once. No answer
 //! is used twice, none to an older sample than the last one used, so a dead replica, or one
 //! that comes back from a stall with old answers, is simply never first. Once the other replica
-//! has answered first every sample for `switch_after` (and at least two samples), that one is
-//! the primary (a switch-over, recorded with its times); the replica that comes back is then
+//! has answered first every sample for `switch_after` (and at least [`SWITCH_MIN_SAMPLES`]
+//! samples), that one is the primary (a switch-over, recorded with its times); the replica that comes back is then
 //! the standby.
 //!
 //! Every answer that comes second is compared with the one used for the same sample: computed
@@ -21,6 +21,9 @@ use uav_msgs::Replicated;
 pub const MAX_SWITCHOVERS: usize = 32;
 /// Answer sources (replica, instance) a record keeps (more are counted).
 pub const MAX_SOURCES: usize = 24;
+/// Input samples in a row the other replica must answer first before it is made primary, at
+/// the least (a 50 Hz loop's two samples would span only 20 ms).
+pub const SWITCH_MIN_SAMPLES: u32 = 3;
 /// How long after a switch-over the longest gap between two answers used is still measured.
 pub const GAP_WINDOW_NS: u64 = 100_000_000;
 
@@ -256,7 +259,9 @@ impl<M: Replicated> Arbiter<M> {
         }
         self.run_gap_ns = self.run_gap_ns.max(gap_ns);
         let (first, first_ns) = self.run_first.expect("set above");
-        if self.in_a_row < 2 || now_ns.saturating_sub(first_ns) < self.switch_after_ns {
+        if self.in_a_row < SWITCH_MIN_SAMPLES
+            || now_ns.saturating_sub(first_ns) < self.switch_after_ns
+        {
             return (Some(m), None);
         }
         self.run_first = None;

@@ -54,9 +54,46 @@ pub struct RecorderStats {
     /// Every event, in arrival order (also in `events.csv`); filled by
     /// [`Recorder::finish`] only, so that the live copy stays small.
     pub events: Vec<Event>,
-    /// The primary of each hot-standby loop (position, attitude) by the last `switchover`
-    /// event seen: its event code (the loop itself until a switch-over).
+    /// The primary of each hot-standby loop (position, attitude) as the vehicle uses it: its
+    /// event code ([`Primaries::followed`]).
     pub primaries: [u32; 2],
+    /// Each consumer's primary by its last `switchover` event (reset to replica 0 when the
+    /// consumer restarts).
+    pub consumer_primaries: Primaries,
+}
+
+/// The primary of each consumer of a hot-standby loop, by event code: the plant's (of the
+/// attitude loop), then each attitude replica's (of the position loop).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Primaries {
+    pub plant: Option<u32>,
+    pub attitude: Option<u32>,
+    pub attitude_b: Option<u32>,
+}
+
+impl Primaries {
+    /// A `switchover` from `consumer` to `primary`, or a consumer that (re)started (`None`:
+    /// it prefers replica 0 again).
+    fn set(&mut self, consumer: u32, primary: Option<u32>) {
+        match consumer {
+            event::SOURCE_PLANT => self.plant = primary,
+            event::SOURCE_ATTITUDE => self.attitude = primary,
+            event::SOURCE_ATTITUDE_B => self.attitude_b = primary,
+            _ => {}
+        }
+    }
+
+    /// The replica the vehicle follows, of the position and of the attitude loop: the plant's
+    /// primary, and the primary of that attitude replica.
+    pub fn followed(&self) -> [u32; 2] {
+        let attitude = self.plant.unwrap_or(event::SOURCE_ATTITUDE);
+        let of_it = if attitude == event::SOURCE_ATTITUDE_B {
+            self.attitude_b
+        } else {
+            self.attitude
+        };
+        [of_it.unwrap_or(event::SOURCE_POSITION), attitude]
+    }
 }
 
 /// Why the recorder could not start or lost its files.
@@ -456,17 +493,13 @@ fn record(
                 all_events.push(*m);
                 batch.events.push(*m);
                 flight_over |= ends_the_flight(m);
-                if m.kind == event::SWITCHOVER {
-                    match m.subject {
-                        event::SOURCE_POSITION | event::SOURCE_POSITION_B => {
-                            s.primaries[0] = m.subject
-                        }
-                        event::SOURCE_ATTITUDE | event::SOURCE_ATTITUDE_B => {
-                            s.primaries[1] = m.subject
-                        }
-                        _ => {}
-                    }
+                match m.kind {
+                    event::SWITCHOVER => s.consumer_primaries.set(m.source, Some(m.subject)),
+                    // A restarted consumer prefers replica 0 again.
+                    event::RESTARTED => s.consumer_primaries.set(m.subject, None),
+                    _ => {}
                 }
+                s.primaries = s.consumer_primaries.followed();
             },
         )?;
         s.counts.events_lost += d.lost;
@@ -559,6 +592,20 @@ pub fn position_error_m(t: &Truth, scenario: &Scenario) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_replica_followed_is_the_plants_primary_and_that_attitude_replicas_primary() {
+        let mut p = Primaries::default();
+        assert_eq!(p.followed(), [event::SOURCE_POSITION, event::SOURCE_ATTITUDE]);
+        // attitude-b switched to position-b; the plant still follows attitude.
+        p.set(event::SOURCE_ATTITUDE_B, Some(event::SOURCE_POSITION_B));
+        assert_eq!(p.followed(), [event::SOURCE_POSITION, event::SOURCE_ATTITUDE]);
+        p.set(event::SOURCE_PLANT, Some(event::SOURCE_ATTITUDE_B));
+        assert_eq!(p.followed(), [event::SOURCE_POSITION_B, event::SOURCE_ATTITUDE_B]);
+        // attitude-b restarted: it prefers position again.
+        p.set(event::SOURCE_ATTITUDE_B, None);
+        assert_eq!(p.followed(), [event::SOURCE_POSITION, event::SOURCE_ATTITUDE_B]);
+    }
     use crate::stack::mcap_log;
     use std::collections::BTreeMap;
     use uav_msgs::{AttitudeSetpoint, Camera, Header, Imu, event};

@@ -64,7 +64,11 @@ fn processes_of(live: &[LiveRun], id: &str) -> Vec<&'static str> {
     for name in ["position", "attitude"] {
         rows.push(name);
         if config.redundancy.hot_standby(name) {
-            rows.push(if name == "position" { "position-b" } else { "attitude-b" });
+            rows.push(if name == "position" {
+                "position-b"
+            } else {
+                "attitude-b"
+            });
         }
     }
     rows

@@ -1349,6 +1349,7 @@ mod tests {
             thrust_max_n: 0.0,
             events,
             primaries: [event::SOURCE_POSITION, event::SOURCE_ATTITUDE],
+            consumer_primaries: Default::default(),
         }
     }
 
