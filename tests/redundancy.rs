@@ -258,11 +258,14 @@ fn killing_a_standby_switches_nothing_and_killing_both_replicas_falls_back_to_th
     let f = the_fault(&s);
     assert!(f.process.starts_with("attitude"), "{f:?}");
     assert_eq!(f.switchover_ms, None, "no consumer used the standby: {f:?}");
+    // No consumer switched away from the killed instance (its first, instance 0): it was not
+    // the one used. (Its successor may take turns as primary later, when the host stalls the
+    // other.)
     let r = s.redundancy.as_ref().unwrap();
     assert!(
-        !r.switchovers
-            .iter()
-            .any(|w| w.record.from == f.process && w.declared_s >= f.kill_at_s),
+        !r.switchovers.iter().any(|w| w.record.from == f.process
+            && w.record.from_instance == 0
+            && w.declared_s >= f.kill_at_s),
         "{r:?}"
     );
     // Both attitude replicas at once: the plant's actuator failsafe, then both restart.

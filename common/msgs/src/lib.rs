@@ -382,7 +382,7 @@ pub trait Replicated: Message {
     fn replica(&self) -> u64;
     /// Whether `self` and `other`, two answers to the same input sample, were computed from the
     /// same inputs (then they must be equal to the last bit): an attitude command from the same
-    /// setpoint; a setpoint always.
+    /// position-loop setpoint; a setpoint always.
     fn same_inputs(&self, other: &Self) -> bool;
     /// Whether the computed values (not the bookkeeping: sequence, times, replica) are equal
     /// to the last bit.
@@ -412,10 +412,14 @@ impl Replicated for Actuator {
     fn replica(&self) -> u64 {
         self.replica
     }
+    /// The same IMU sample and the same position-loop setpoint; a command from the attitude
+    /// loop's failsafe setpoint is computed from that replica's own failsafe state (when it
+    /// entered the level hold, the yaw it holds), not from an input they share.
     fn same_inputs(&self, o: &Self) -> bool {
         self.header.tick == o.header.tick
             && self.setpoint_tick == o.setpoint_tick
-            && self.setpoint_failsafe == o.setpoint_failsafe
+            && self.setpoint_failsafe == 0
+            && o.setpoint_failsafe == 0
     }
     fn same_values(&self, o: &Self) -> bool {
         self.thrust_n.to_bits() == o.thrust_n.to_bits() && bits(&self.torque_nm, &o.torque_nm)

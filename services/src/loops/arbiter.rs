@@ -419,5 +419,15 @@ mod tests {
         let r = a.record();
         assert_eq!((r.compared, r.disagreements, reports), (1001, 1001, 2));
         assert_eq!(r.first_disagreement_tick, Some(8));
+        // Two failsafe commands: each replica's own failsafe state, not a shared input.
+        let failsafe = |replica, torque| Actuator {
+            setpoint_failsafe: 1,
+            setpoint_tick: 0,
+            ..cmd(replica, 0, 9000, torque)
+        };
+        a.see(failsafe(0, 1.0));
+        a.see(failsafe(1, 2.0));
+        a.commit(3000);
+        assert_eq!(a.record().compared, 1001);
     }
 }

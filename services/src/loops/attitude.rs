@@ -23,7 +23,6 @@ use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::arbiter::Arbiter;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
-use crate::loops::freshness::Arbitrated;
 use crate::loops::freshness::{Freshness, Input};
 use crate::loops::live_params::LiveParams;
 use crate::loops::lockstep_wait::{Handoff, Wait, wait_for, wait_for_each};
@@ -254,20 +253,7 @@ impl Process for AttitudeLoop {
                         &[&self.out],
                         ls.wait_setpoint,
                     )?;
-                    answers.and_then(|a| {
-                        let disagreement = a
-                            .iter()
-                            .flatten()
-                            .fold(None, |d, sp| arbiter.see(*sp).or(d));
-                        let (used, switchover) = arbiter.commit(now_ns());
-                        let polled = Arbitrated {
-                            rejected: 0,
-                            switchover,
-                            disagreement,
-                        };
-                        io.report_arbitration(&polled, POSITION_SOURCES, tick);
-                        used
-                    })
+                    answers.and_then(|a| io.arbitrate(arbiter, a, (POSITION_SOURCES, tick)))
                 }
             };
             match answer {

@@ -171,10 +171,34 @@ impl Io<'_> {
         Ok(fresh)
     }
 
+    /// Lockstep: the answers of both replicas to one sample (waited for with
+    /// [`crate::loops::lockstep_wait::wait_for_each`]): `arbiter` takes the primary's and
+    /// compares the other's, reported as [`Io::poll_arbitrated`] reports. Returns the answer
+    /// used.
+    pub fn arbitrate<M: Replicated>(
+        &mut self,
+        arbiter: &mut Arbiter<M>,
+        answers: [Option<M>; 2],
+        (sources, tick): ([u32; 2], u64),
+    ) -> Option<M> {
+        let disagreement = answers
+            .iter()
+            .flatten()
+            .fold(None, |d, m| arbiter.see(*m).or(d));
+        let (used, switchover) = arbiter.commit(now_ns());
+        let polled = Arbitrated {
+            rejected: 0,
+            switchover,
+            disagreement,
+        };
+        self.report_arbitration(&polled, sources, tick);
+        used
+    }
+
     /// The events of one arbitration: a switch-over (subject the new primary, value its time
     /// in ms) and a disagreement (subject the replica whose answer came second, value the
     /// input's tick).
-    pub fn report_arbitration(&mut self, polled: &Arbitrated, sources: [u32; 2], tick: u64) {
+    fn report_arbitration(&mut self, polled: &Arbitrated, sources: [u32; 2], tick: u64) {
         let source = |replica: u64| sources[(replica as usize).min(1)];
         if let Some(s) = polled.switchover {
             let ms = crate::loops::process::ns_to_ms(s.switchover_ns);

@@ -47,7 +47,6 @@ use crate::loops::actuator_hold::{
 };
 use crate::loops::arbiter::Arbiter;
 use crate::loops::driver::{Driver, Io, Process, Schedule};
-use crate::loops::freshness::Arbitrated;
 use crate::loops::freshness::Input;
 use crate::loops::lockstep_wait::{Handoff, Reconnect, Wait, wait_for, wait_for_each};
 use crate::loops::messages;
@@ -301,20 +300,7 @@ impl Process for PlantLoop {
                     &publishers,
                     how,
                 )?
-                .and_then(|answers| {
-                    let disagreement = answers
-                        .iter()
-                        .flatten()
-                        .fold(None, |d, a| arbiter.see(*a).or(d));
-                    let (used, switchover) = arbiter.commit(now_ns());
-                    let polled = Arbitrated {
-                        rejected: 0,
-                        switchover,
-                        disagreement,
-                    };
-                    io.report_arbitration(&polled, ATTITUDE_SOURCES, tick);
-                    used
-                }),
+                .and_then(|a| io.arbitrate(arbiter, a, (ATTITUDE_SOURCES, tick))),
             };
             match answer {
                 Some(a) => self.cmd = messages::command(&a),

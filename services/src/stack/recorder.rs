@@ -596,15 +596,27 @@ mod tests {
     #[test]
     fn the_replica_followed_is_the_plants_primary_and_that_attitude_replicas_primary() {
         let mut p = Primaries::default();
-        assert_eq!(p.followed(), [event::SOURCE_POSITION, event::SOURCE_ATTITUDE]);
+        assert_eq!(
+            p.followed(),
+            [event::SOURCE_POSITION, event::SOURCE_ATTITUDE]
+        );
         // attitude-b switched to position-b; the plant still follows attitude.
         p.set(event::SOURCE_ATTITUDE_B, Some(event::SOURCE_POSITION_B));
-        assert_eq!(p.followed(), [event::SOURCE_POSITION, event::SOURCE_ATTITUDE]);
+        assert_eq!(
+            p.followed(),
+            [event::SOURCE_POSITION, event::SOURCE_ATTITUDE]
+        );
         p.set(event::SOURCE_PLANT, Some(event::SOURCE_ATTITUDE_B));
-        assert_eq!(p.followed(), [event::SOURCE_POSITION_B, event::SOURCE_ATTITUDE_B]);
+        assert_eq!(
+            p.followed(),
+            [event::SOURCE_POSITION_B, event::SOURCE_ATTITUDE_B]
+        );
         // attitude-b restarted: it prefers position again.
         p.set(event::SOURCE_ATTITUDE_B, None);
-        assert_eq!(p.followed(), [event::SOURCE_POSITION, event::SOURCE_ATTITUDE_B]);
+        assert_eq!(
+            p.followed(),
+            [event::SOURCE_POSITION, event::SOURCE_ATTITUDE_B]
+        );
     }
     use crate::stack::mcap_log;
     use std::collections::BTreeMap;
