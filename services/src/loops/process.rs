@@ -129,6 +129,12 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     // lockstep is not on the clock, so its polling loops stay at the normal scheduler (a
     // process whose every wait blocks keeps its priority).
     let polls = args.mode == Mode::Lockstep && Handoff::of(&config, name).polls();
+    // With a hot standby five processes hand off to each other on two cores without a pause:
+    // at SCHED_FIFO, even blocking, the chain keeps the recorder off both cores (it lost 3.6 %
+    // of the commands of a 20 s lockstep run so). Lockstep is not on the clock.
+    let r = &config.redundancy;
+    let replicated =
+        args.mode == Mode::Lockstep && (r.hot_standby("position") || r.hot_standby("attitude"));
     // Locking memory keeps page faults out of a loop's deadlines; lockstep has none, and
     // locking every shared-memory segment it maps (each populated at once) costs its start
     // and its exit.
@@ -136,7 +142,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
     let request = RtRequest {
         core: rt.pin_cores.then(|| config.cores.of(name)),
         mlockall: lock,
-        fifo_priority: fifo.filter(|_| !polls),
+        fifo_priority: fifo.filter(|_| !polls && !replicated),
         timer_slack_ns: (rt.timer_slack_ns > 0).then_some(rt.timer_slack_ns),
     };
     let mut rt_lines: Vec<String> = apply_and_log(&request)
@@ -154,6 +160,14 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
             "rt: SCHED_FIFO {p} not asked for: this process polls in lockstep ([lockstep] handoff \
              = \"poll\") and runs at the normal scheduler (a polling loop at SCHED_FIFO starves \
              the normal processes of its core)"
+        );
+        eprintln!("{line}");
+        rt_lines.push(format!("{name}: {line}"));
+    } else if let (Some(p), true) = (fifo, replicated) {
+        let line = format!(
+            "rt: SCHED_FIFO {p} not asked for: a lockstep stack with a hot standby runs at the \
+             normal scheduler (five processes handing off on two cores at SCHED_FIFO starve \
+             the recorder)"
         );
         eprintln!("{line}");
         rt_lines.push(format!("{name}: {line}"));
