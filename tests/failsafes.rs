@@ -142,11 +142,9 @@ fn a_dead_position_loop_costs_a_level_hold_a_descent_and_the_motors_off_on_the_g
         ],
         "{s:?}"
     );
-    assert_eq!(s.failsafe_stages[1].tick, descent.tick);
-    assert_eq!(
-        s.failsafe_stages[1].t_s,
-        descent.tick as f64 * tick_s(&config)
-    );
+    // (The stages since the kill: a host stall before it may have staged a failsafe too.)
+    assert_eq!(since_kill[1].tick, descent.tick);
+    assert_eq!(since_kill[1].t_s, descent.tick as f64 * tick_s(&config));
 
     // On the ground with the motors off to the end: thrust 0, at the ground's height.
     let truth = run_files::read_truth(&run.out("truth.csv")).unwrap();

@@ -50,7 +50,11 @@ pub fn python(test: &str) -> Option<PathBuf> {
 
 /// What `mcap_read.py` found in `file`, read `mode` (`indexed` or `stream`).
 pub fn read_mcap(python: &Path, file: &Path, mode: &str) -> Value {
-    let script = scratch("mcap", "mcap_read.py");
+    // A file of its own per call: tests run side by side, and a script rewritten while
+    // another Python reads it runs as an empty file (exit 0, no output).
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let script = scratch("mcap", &format!("mcap_read-{}-{n}.py", std::process::id()));
     std::fs::write(&script, READER).unwrap();
     let out = Command::new(python)
         .arg(&script)
@@ -58,6 +62,7 @@ pub fn read_mcap(python: &Path, file: &Path, mode: &str) -> Value {
         .arg(mode)
         .output()
         .unwrap();
+    let _ = std::fs::remove_file(&script);
     assert!(
         out.status.success(),
         "mcap_read.py {} {mode}: {}",

@@ -1684,14 +1684,11 @@ mod tests {
         let a = Args::try_parse_from(["chaos", "--redundancy"]).unwrap();
         assert!(a.redundancy && a.check().is_ok());
         assert_eq!((a.kills(), a.per_run, a.gap_s), (100, 20, 1.5));
+        // The path in the checkout; the scenario compiled in, since CI's unprivileged pass runs
+        // this test where the checkout cannot be read.
         let path = redundancy::config_path(&a);
-        assert!(
-            path.ends_with("scenarios/square-wind.toml") && path.is_file(),
-            "{path:?}"
-        );
-        let mut with_path = a.clone();
-        with_path.config = Some(path);
-        let c = soak_config(&with_path).unwrap();
+        assert!(path.ends_with("scenarios/square-wind.toml"), "{path:?}");
+        let c = Config::from_toml(include_str!("../../../scenarios/square-wind.toml")).unwrap();
         // the square's last hold ends at 32.5 s: + 2 s without kills, rounded up
         assert_eq!(redundancy::duration_s(&a, &c), 35.0);
         let short = Args::try_parse_from(["chaos", "--redundancy", "--per-run", "4"]).unwrap();
