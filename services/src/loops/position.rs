@@ -112,6 +112,12 @@ impl PositionLoop {
             );
             return None;
         }
+        self.take_over(&saved);
+        Some(age_ms)
+    }
+
+    /// Flies on from the virtual states `saved` (its own, or a peer replica's), at its tick.
+    fn take_over(&mut self, saved: &PositionSaved) {
         let v = VirtualState {
             q_m: Vector3::from(saved.q_m),
             w_m: Vector3::from(saved.w_m),
@@ -120,7 +126,6 @@ impl PositionLoop {
         let (g, veh) = (self.config.position_gains(), self.config.vehicle());
         self.controller = Some(PositionController::resume(g, veh, v));
         self.last_tick = Some(saved.tick);
-        Some(age_ms)
     }
 
     /// The law on camera sample `cam`, published: `dt` from the sample ticks (0 for the
@@ -247,14 +252,7 @@ impl PositionLoop {
             if missed(peer.tick) {
                 return Ok(false); // the peer has not integrated up to what this one holds
             }
-            let v = VirtualState {
-                q_m: Vector3::from(peer.q_m),
-                w_m: Vector3::from(peer.w_m),
-                held_pos_m: Vector3::from(peer.held_pos_m),
-            };
-            let (g, veh) = (self.config.position_gains(), self.config.vehicle());
-            self.controller = Some(PositionController::resume(g, veh, v));
-            self.last_tick = Some(peer.tick);
+            self.take_over(&peer);
             let source = self.source();
             io.events
                 .emit(event::REPLICA_JOINED, source, peer.tick as f64, peer.tick);
@@ -289,11 +287,7 @@ impl PositionLoop {
     }
 
     fn source(&self) -> u32 {
-        if self.replica_number == 0 {
-            event::SOURCE_POSITION
-        } else {
-            event::SOURCE_POSITION_B
-        }
+        [event::SOURCE_POSITION, event::SOURCE_POSITION_B][self.replica_number as usize]
     }
 }
 
