@@ -1024,6 +1024,10 @@ mod redundancy {
             self.flown.summary.as_ref()?.baseline_deviation_m
         }
 
+        fn baseline_tilt_deg(&self) -> Option<f64> {
+            self.flown.summary.as_ref()?.baseline_tilt_deviation_deg
+        }
+
         fn result(&self) -> String {
             let f = &self.flown;
             match (&f.error, &f.diverged, &f.crashed) {
@@ -1090,12 +1094,13 @@ mod redundancy {
             flown,
         };
         eprintln!(
-            "  {} of {} kills measured, {} other faults, {} spontaneous switch-overs, baseline {} mm, {:.1} s wall",
+            "  {} of {} kills measured, {} other faults, {} spontaneous switch-overs, baseline {} mm / {}°, {:.1} s wall",
             run.kills.iter().filter(|(_, f)| f.is_some()).count(),
             run.kills.len(),
             run.other_faults.len(),
             run.spontaneous.len(),
             num(run.baseline_m().map(|m| m * 1e3), 2),
+            num(run.baseline_tilt_deg(), 3),
             run.flown.wall_s
         );
         run
@@ -1110,6 +1115,26 @@ mod redundancy {
         }
     }
 
+    /// The goal with the tilt measured like the position: over the run's own tilt baseline
+    /// (what the host's timing alone tilts the vehicle before the first kill). On a host whose
+    /// stalls alone tilt it by more than 0.1°, this is the part of the goal a kill decides.
+    pub(super) fn meets_goal_over_baselines(
+        f: &FaultReport,
+        baseline_m: Option<f64>,
+        baseline_tilt_deg: Option<f64>,
+    ) -> bool {
+        match (f.max_tilt_deviation_deg, baseline_tilt_deg) {
+            (Some(t), Some(bt)) => {
+                let shifted = FaultReport {
+                    max_tilt_deviation_deg: Some(t - bt),
+                    ..f.clone()
+                };
+                meets_goal(&shifted, baseline_m)
+            }
+            _ => false,
+        }
+    }
+
     /// What the kills of one loop cost in one arm.
     #[derive(Debug, Default)]
     struct Tally {
@@ -1120,18 +1145,21 @@ mod redundancy {
         deviation_mm: Vec<f64>,
         excess_mm: Vec<f64>,
         tilt_deg: Vec<f64>,
+        tilt_excess_deg: Vec<f64>,
         at_kill_mm: Vec<f64>,
         detect_ms: Vec<f64>,
         switchover_ms: Vec<f64>,
         gap_ms: Vec<f64>,
         failsafe: usize,
         goal: usize,
+        goal_over_baselines: usize,
     }
 
     fn tally(runs: &[ArmRun], arm: Arm, loop_name: &str) -> Tally {
         let mut t = Tally::default();
         for r in runs.iter().filter(|r| r.arm == arm) {
             let baseline_m = r.baseline_m();
+            let baseline_tilt_deg = r.baseline_tilt_deg();
             for (_, f) in r.kills.iter().filter(|(k, _)| k.loop_name == loop_name) {
                 t.scheduled += 1;
                 let Some(f) = f else { continue };
@@ -1142,12 +1170,22 @@ mod redundancy {
                 t.excess_mm
                     .extend(mm(f.max_deviation_m.zip(baseline_m).map(|(d, b)| d - b)));
                 t.tilt_deg.extend(f.max_tilt_deviation_deg);
+                t.tilt_excess_deg.extend(
+                    f.max_tilt_deviation_deg
+                        .zip(baseline_tilt_deg)
+                        .map(|(d, b)| d - b),
+                );
                 t.at_kill_mm.extend(mm(f.deviation_at_kill_m));
                 t.detect_ms.extend(f.detect_ms);
                 t.switchover_ms.extend(f.switchover_ms);
                 t.gap_ms.extend(f.longest_gap_ms);
                 t.failsafe += usize::from(f.failsafe);
                 t.goal += usize::from(meets_goal(f, baseline_m));
+                t.goal_over_baselines += usize::from(meets_goal_over_baselines(
+                    f,
+                    baseline_m,
+                    baseline_tilt_deg,
+                ));
             }
         }
         t
@@ -1189,7 +1227,7 @@ mod redundancy {
         Option<fn(&Tally) -> Option<f64>>,
     );
 
-    const ROWS: [Row; 13] = [
+    const ROWS: [Row; 15] = [
         ("kills scheduled", |t| t.scheduled.to_string(), None),
         (
             "measured (a fault report)",
@@ -1217,6 +1255,11 @@ mod redundancy {
             Some(|t| sb::median(&t.tilt_deg)),
         ),
         (
+            "`max_tilt_deviation_deg` − run's `baseline_tilt_deviation_deg`",
+            |t| spread_cell(&t.tilt_excess_deg, 3),
+            Some(|t| sb::median(&t.tilt_excess_deg).filter(|m| *m > 0.0)),
+        ),
+        (
             "`deviation_at_kill_m` (mm)",
             |t| spread_cell(&t.at_kill_mm, 2),
             None,
@@ -1237,6 +1280,11 @@ mod redundancy {
         (
             "**goal**: ≤ baseline + 1 mm and tilt deviation < 0.1°",
             |t| share(t.goal, t.scheduled),
+            None,
+        ),
+        (
+            "goal over both baselines: ≤ baseline + 1 mm and ≤ tilt baseline + 0.1°",
+            |t| share(t.goal_over_baselines, t.scheduled),
             None,
         ),
     ];
@@ -1268,11 +1316,13 @@ mod redundancy {
             "max_deviation_mm": spread_json(&t.deviation_mm),
             "excess_over_baseline_mm": spread_json(&t.excess_mm),
             "max_tilt_deviation_deg": spread_json(&t.tilt_deg),
+            "tilt_excess_over_baseline_deg": spread_json(&t.tilt_excess_deg),
             "deviation_at_kill_mm": spread_json(&t.at_kill_mm),
             "detect_ms": spread_json(&t.detect_ms),
             "switchover_ms": spread_json(&t.switchover_ms),
             "longest_gap_ms": spread_json(&t.gap_ms),
             "switched": t.switchover_ms.len(), "failsafe": t.failsafe, "goal_met": t.goal,
+            "goal_over_baselines_met": t.goal_over_baselines,
         })
     }
 
@@ -1432,7 +1482,7 @@ mod redundancy {
         ));
 
         md.push_str("## Runs\n\n| | single | hot standby |\n|---|---:|---:|\n");
-        let run_rows: [(&str, &dyn Fn(Arm) -> String); 9] = [
+        let run_rows: [(&str, &dyn Fn(Arm) -> String); 10] = [
             ("runs", &|arm| of_arm(arm).count().to_string()),
             ("flew (exit status 0)", &|arm| {
                 count(arm, &|r| r.flown.completed).to_string()
@@ -1453,6 +1503,10 @@ mod redundancy {
                     .map(|m| m * 1e3)
                     .collect();
                 spread_cell(&v, 2)
+            }),
+            ("baseline tilt deviation (°)", &|arm| {
+                let v: Vec<f64> = of_arm(arm).filter_map(|r| r.baseline_tilt_deg()).collect();
+                spread_cell(&v, 3)
             }),
             ("faults no kill explains", &|arm| {
                 of_arm(arm)
@@ -1531,11 +1585,11 @@ mod redundancy {
 
         md.push_str(
             "## Every run\n\n| run | arm | kills | measured | restarts | baseline mm | \
-             spontaneous | result | wall s |\n|---:|---|---:|---:|---:|---:|---:|---|---:|\n",
+             baseline ° | spontaneous | result | wall s |\n|---:|---|---:|---:|---:|---:|---:|---:|---|---:|\n",
         );
         for r in &runs {
             md.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
                 r.index,
                 r.arm.label(),
                 r.kills.len(),
@@ -1545,6 +1599,7 @@ mod redundancy {
                     .as_ref()
                     .map_or("n/a".into(), |s| s.restarts.to_string()),
                 num(r.baseline_m().map(|m| m * 1e3), 2),
+                num(r.baseline_tilt_deg(), 3),
                 r.spontaneous.len(),
                 r.result(),
                 r.flown.wall_s
@@ -1590,12 +1645,16 @@ mod redundancy {
                     "wall_s": r.flown.wall_s,
                     "restarts": s.map(|s| s.restarts),
                     "baseline_deviation_m": r.baseline_m(),
+                    "baseline_tilt_deviation_deg": r.baseline_tilt_deg(),
                     "cpu_s": s.map(|s| s.processes.iter().map(|p| (p.name.clone(), json!(p.cpu_s))).collect::<serde_json::Map<_, _>>()),
                     "tree_cpu_s": r.tree_cpu_s,
                     "redundancy": s.and_then(|s| s.redundancy.as_ref()),
                     "kills": r.kills.iter().map(|(k, f)| json!({
                         "loop": k.loop_name, "at_s": k.at_s, "fault": f,
                         "goal_met": f.as_ref().map(|f| meets_goal(f, r.baseline_m())),
+                        "goal_over_baselines_met": f.as_ref().map(|f| {
+                            meets_goal_over_baselines(f, r.baseline_m(), r.baseline_tilt_deg())
+                        }),
                     })).collect::<Vec<_>>(),
                     "other_faults": r.other_faults,
                     "spontaneous_switchovers": r.spontaneous,
@@ -1829,6 +1888,18 @@ mod tests {
             ..f.clone()
         };
         assert!(!redundancy::meets_goal(&tilted, Some(0.01)));
+        // Over the tilt baseline: 0.1 deg over a 0.02 deg baseline is 0.08 deg of the kill's.
+        assert!(redundancy::meets_goal_over_baselines(
+            &tilted,
+            Some(0.01),
+            Some(0.02)
+        ));
+        assert!(!redundancy::meets_goal_over_baselines(
+            &tilted,
+            Some(0.01),
+            Some(0.0)
+        ));
+        assert!(!redundancy::meets_goal_over_baselines(&tilted, Some(0.01), None));
         let unmeasured = FaultReport {
             max_deviation_m: None,
             ..f

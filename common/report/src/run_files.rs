@@ -177,6 +177,10 @@ pub struct Summary {
     /// 0 in lockstep. `null` if no row could be compared.
     #[serde(deserialize_with = "opt_f64")]
     pub baseline_deviation_m: Option<f64>,
+    /// The largest tilt deviation (angle between the thrust axes `R e3` of the flight and its
+    /// nominal) over the same rows: what timing alone costs in attitude. `null` as above.
+    #[serde(default, deserialize_with = "opt_f64")]
+    pub baseline_tilt_deviation_deg: Option<f64>,
     /// Every process's latency figures, see [`LatencyBlock`].
     pub latency: LatencyBlock,
     /// The plots' file names, in the run directory.

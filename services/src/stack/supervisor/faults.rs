@@ -288,6 +288,8 @@ pub struct Analysis {
     /// The largest deviation from the nominal before the first kill (the whole flight without
     /// one); `None` if no row could be compared.
     pub baseline_deviation_m: Option<f64>,
+    /// The largest tilt deviation over the same rows: what timing alone costs in attitude.
+    pub baseline_tilt_deviation_deg: Option<f64>,
 }
 
 /// Where a fault starts, and what kind it is.
@@ -379,10 +381,12 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
     let dev = nominal::deviations(&run, nominal);
     let starts: Vec<usize> = kills.iter().map(|k| row_at_kill(truth, k.at_ns)).collect();
     let last_row = truth.len().saturating_sub(1);
-    let baseline_deviation_m = match starts.first() {
-        None => nominal::max_deviation_m(&dev),
-        Some(&first) => nominal::max_deviation_m(&dev[..dev.len().min(first + 1)]),
+    let before_first_kill = match starts.first() {
+        None => &dev[..],
+        Some(&first) => &dev[..dev.len().min(first + 1)],
     };
+    let baseline_deviation_m = nominal::max_deviation_m(before_first_kill);
+    let baseline_tilt_deviation_deg = nominal::max_tilt_deviation_deg(before_first_kill);
     let band_m = nominal::rejoin_band_m(baseline_deviation_m);
     let mut out = Vec::new();
     let t_ns = |ns: u64| (ns as f64 - t0_ns as f64) * 1e-9;
@@ -463,6 +467,7 @@ pub fn analyse(events: &[Event], truth: &[TruthRow], nominal: &[Pose], t0_ns: u6
     Analysis {
         faults: out,
         baseline_deviation_m,
+        baseline_tilt_deviation_deg,
     }
 }
 

@@ -136,6 +136,11 @@ pub fn max_deviation_m(dev: &[Option<Deviation>]) -> Option<f64> {
     dev.iter().flatten().map(|d| d.pos_m).reduce(f64::max)
 }
 
+/// The largest tilt deviation among `dev` (the rows that have one); `None` if none has.
+pub fn max_tilt_deviation_deg(dev: &[Option<Deviation>]) -> Option<f64> {
+    dev.iter().flatten().map(|d| d.tilt_deg).reduce(f64::max)
+}
+
 /// The band a fault's flight must be back in to have rejoined the nominal:
 /// `max(REJOIN_BAND_MIN_M, REJOIN_BAND_BASELINES x baseline)`.
 pub fn rejoin_band_m(baseline_m: Option<f64>) -> f64 {

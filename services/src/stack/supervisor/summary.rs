@@ -229,6 +229,7 @@ pub(super) fn summary(
         faults,
         redundancy,
         baseline_deviation_m: analysis.baseline_deviation_m,
+        baseline_tilt_deviation_deg: analysis.baseline_tilt_deviation_deg,
         failsafe_stages: crate::events::failsafe_stages(&rec.events, &config.rates()),
         recorder: rec.counts.clone(),
         config: SummaryConfig {
@@ -528,6 +529,7 @@ mod tests {
             diverged: None,
             crashed: None,
             baseline_deviation_m,
+            baseline_tilt_deviation_deg: None,
             failsafe_stages: Vec::new(),
             latency: Default::default(),
             plots: Vec::new(),
