@@ -235,6 +235,14 @@ pub mod event {
     /// A (re)started position replica copied the live replica's virtual states and is in step
     /// with it from the next camera sample: the value is the tick of the state copied.
     pub const REPLICA_JOINED: u32 = 27;
+    /// The zenoh link of a run (`uav-link`, source [`SOURCE_LINK`]) received nothing from the
+    /// far side for its timeout: the value is the time since the last sample or notification
+    /// that crossed (ms). The consumers' input ages find the same silence ([`INPUT_STALE`]);
+    /// this says the link is where it came from.
+    pub const LINK_DOWN: u32 = 28;
+    /// The link receives from the far side again after a [`LINK_DOWN`]: the value is how long
+    /// nothing crossed (ms).
+    pub const LINK_UP: u32 = 29;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -243,6 +251,8 @@ pub mod event {
     /// The hot standbys of the two loops (`[redundancy]`).
     pub const SOURCE_POSITION_B: u32 = 4;
     pub const SOURCE_ATTITUDE_B: u32 = 5;
+    /// The run's zenoh link to another domain or host (`uav-link`).
+    pub const SOURCE_LINK: u32 = 6;
 
     pub const INPUT_IMU: u32 = 11;
     pub const INPUT_CAMERA: u32 = 12;
@@ -298,6 +308,8 @@ pub mod event {
             SWITCHOVER => "switchover",
             REPLICA_DISAGREED => "replica_disagreed",
             REPLICA_JOINED => "replica_joined",
+            LINK_DOWN => "link_down",
+            LINK_UP => "link_up",
             _ => "unknown",
         }
     }
@@ -311,6 +323,7 @@ pub mod event {
             SOURCE_ATTITUDE => "attitude",
             SOURCE_POSITION_B => "position-b",
             SOURCE_ATTITUDE_B => "attitude-b",
+            SOURCE_LINK => "link",
             INPUT_IMU => "imu",
             INPUT_CAMERA => "camera",
             INPUT_SETPOINT => "setpoint",

@@ -18,6 +18,12 @@ use uav_services::stack::supervisor::RunOptions;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// The iceoryx2 domain to work in (1 to 8 of [A-Za-z0-9_-]; default: $UAV_RT_DOMAIN, else
+    /// the default one): stacks in two domains never meet through shared memory, even with one
+    /// run id (the two halves of a stack bridged by `uav-stack link`). It shortens the longest
+    /// run id by about its length (with `--domain`, give `--run-id` too: the same on both halves).
+    #[arg(long, value_name = "NAME", global = true)]
+    domain: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -94,6 +100,36 @@ enum Command {
         /// Seed of the --chaos schedule (the same seed gives the same kills).
         #[arg(long, value_name = "S", default_value_t = 1)]
         seed: u64,
+        /// Start, watch and restart only these processes: `plant`, `controllers` (every
+        /// process but the plant) or a list such as `position,attitude`; the others run in
+        /// another domain or on another host, bridged by `uav-stack link` (give both halves
+        /// the same --run-id).
+        #[arg(long, value_name = "WHICH")]
+        only: Option<String>,
+        /// Bridge the run to zenoh while it lives (`uav-stack link` as a child of the
+        /// supervisor): listen on ENDPOINT, e.g. tcp/192.168.1.10:7447; repeatable.
+        #[arg(long, value_name = "ENDPOINT")]
+        link_listen: Vec<String>,
+        /// Like --link-listen, but connect to the other half's ENDPOINT.
+        #[arg(long, value_name = "ENDPOINT")]
+        link_connect: Vec<String>,
+    },
+    /// Bridge one run's topics between this domain and zenoh, both ways (iceoryx2's link
+    /// tunnel over zenoh; scouting off: only the endpoints given are used), until the run
+    /// ends or SIGTERM.
+    Link {
+        /// The run to bridge (the same id on both halves).
+        #[arg(long, value_name = "ID")]
+        run_id: String,
+        /// Listen on ENDPOINT (zenoh locator, e.g. tcp/192.168.1.10:7447); repeatable.
+        #[arg(long, value_name = "ENDPOINT")]
+        listen: Vec<String>,
+        /// Connect to ENDPOINT (the other half's --listen); repeatable.
+        #[arg(long, value_name = "ENDPOINT")]
+        connect: Vec<String>,
+        /// Write the link's counters (per topic and direction) as JSON to this file at exit.
+        #[arg(long, value_name = "F.json")]
+        stats: Option<PathBuf>,
     },
     /// The live parameters of a running stack: list, get, set (the gains and eps).
     Param(uav_services::tools::param::ParamArgs),
@@ -127,6 +163,10 @@ enum Command {
 }
 
 fn run(cli: Cli) -> Result<String, CommandError> {
+    if cli.domain.is_some() {
+        uav_runtime::run_root::set_domain(cli.domain.as_deref())
+            .map_err(|e| CommandError::Failed(format!("--domain: {e}")))?;
+    }
     match cli.command {
         Command::Analyze { config, json } => {
             let config = Config::load(config.as_deref())?;
@@ -158,6 +198,9 @@ fn run(cli: Cli) -> Result<String, CommandError> {
             chaos,
             chaos_freezes,
             seed,
+            only,
+            link_listen,
+            link_connect,
         } => {
             let faults = uav_services::stack::supervisor::faults::schedule(
                 &kill,
@@ -177,8 +220,23 @@ fn run(cli: Cli) -> Result<String, CommandError> {
                 timeout_s: timeout,
                 kills: faults.kills,
                 freezes: faults.freezes,
+                only,
+                link: uav_services::stack::link::Endpoints {
+                    listen: link_listen,
+                    connect: link_connect,
+                },
             })
         }
+        Command::Link {
+            run_id,
+            listen,
+            connect,
+            stats,
+        } => uav_services::stack::link::exec(
+            &run_id,
+            &uav_services::stack::link::Endpoints { listen, connect },
+            stats.as_deref(),
+        ),
         Command::Param(args) => uav_services::tools::param::run(&args),
         Command::Replay { run_dir, json } => uav_services::tools::replay::run(&run_dir, json),
         Command::Clean { run_id } => uav_services::stack::supervisor::clean(run_id.as_deref()),

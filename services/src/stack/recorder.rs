@@ -60,6 +60,9 @@ pub struct RecorderStats {
     /// Each consumer's primary by its last `switchover` event (reset to replica 0 when the
     /// consumer restarts).
     pub consumer_primaries: Primaries,
+    /// The plant's end of the flight as its event says it (`flight_ended`, `diverged`,
+    /// `crashed`), once seen: how a supervisor without a local plant (`--only`) learns it.
+    pub flight_end: Option<u32>,
 }
 
 /// The primary of each consumer of a hot-standby loop, by event code: the plant's (of the
@@ -492,7 +495,10 @@ fn record(
             |m: &Event| {
                 all_events.push(*m);
                 batch.events.push(*m);
-                flight_over |= ends_the_flight(m);
+                if ends_the_flight(m) {
+                    flight_over = true;
+                    s.flight_end.get_or_insert(m.kind);
+                }
                 match m.kind {
                     event::SWITCHOVER => s.consumer_primaries.set(m.source, Some(m.subject)),
                     // A restarted consumer prefers replica 0 again.

@@ -64,6 +64,42 @@ pub struct RunOptions {
     /// SIGSTOPs to send, each with its SIGCONT, sorted by time (from `--freeze` and
     /// `--chaos-freezes`).
     pub freezes: Vec<faults::Freeze>,
+    /// `--only`: the processes this supervisor starts (`None`: all of them); the others run
+    /// elsewhere (another domain or host, bridged by `uav-stack link`).
+    pub only: Option<String>,
+    /// `--link-listen`, `--link-connect`: the zenoh link the supervisor runs beside the
+    /// processes (none if both are empty).
+    pub link: crate::stack::link::Endpoints,
+}
+
+/// The processes `--only SPEC` starts, in start order: `plant`, `controllers` (every process
+/// but the plant, hot standbys included) or a comma-separated list of names from
+/// [`processes`]; an unknown or repeated name, or an empty list, is refused with the rule.
+pub fn only_processes(spec: &str, config: &Config) -> Result<Vec<&'static str>, String> {
+    let all = processes(config);
+    let wanted: Vec<&str> = match spec {
+        "controllers" => all.iter().copied().filter(|n| *n != "plant").collect(),
+        _ => spec.split(',').map(str::trim).collect(),
+    };
+    let rule = || {
+        format!(
+            "--only {spec}: give `plant`, `controllers` or a comma-separated list of processes \
+             of this configuration ({})",
+            all.join(", ")
+        )
+    };
+    if wanted.iter().any(|w| w.is_empty()) {
+        return Err(rule());
+    }
+    for (i, w) in wanted.iter().enumerate() {
+        if !all.contains(w) {
+            return Err(format!("{}: `{w}` is not one of them", rule()));
+        }
+        if wanted[..i].contains(w) {
+            return Err(format!("{}: `{w}` is given twice", rule()));
+        }
+    }
+    Ok(all.into_iter().filter(|n| wanted.contains(n)).collect())
 }
 
 /// The three processes, in start order.
@@ -185,7 +221,7 @@ impl Proc {
 pub const BIN_DIR_ENV: &str = "UAV_RT_BIN_DIR";
 
 /// Where the process binaries are: next to this one, or in `$UAV_RT_BIN_DIR`.
-fn binary(name: &str) -> Result<PathBuf, CommandError> {
+pub(crate) fn binary(name: &str) -> Result<PathBuf, CommandError> {
     let file = format!("uav-{name}");
     let path = match std::env::var_os(BIN_DIR_ENV) {
         Some(dir) => PathBuf::from(dir).join(file),
@@ -327,6 +363,11 @@ impl Launch<'_> {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(log);
+        // The supervisor's domain, whether it came from --domain or from the environment.
+        match run_root::domain() {
+            Some(d) => cmd.env(run_root::DOMAIN_ENV, d),
+            None => cmd.env_remove(run_root::DOMAIN_ENV),
+        };
         if name == "plant" {
             cmd.args(["--duration", &self.duration_s.to_string()]);
         }
@@ -433,14 +474,35 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
             "--kill, --freeze and --chaos need --mode realtime (lockstep is the deterministic mode: it does not restart processes)".into(),
         ));
     }
-    let targets = opts.kills.iter().map(|k| ("--kill", &k.process));
-    let frozen = opts.freezes.iter().map(|f| ("--freeze", &f.process));
-    for (flag, target) in targets.chain(frozen) {
+    for (flag, target) in targets_of(opts) {
         if let Some(name) = faults::needs_standby(target)
             && !config.redundancy.hot_standby(name)
         {
             return Err(CommandError::Failed(format!(
                 "{flag} {target}: the {name} loop has no hot standby (redundancy.{name} = \"single\")"
+            )));
+        }
+    }
+    let local = local_processes(opts, &config)?;
+    for (flag, target) in targets_of(opts) {
+        // A role (`<loop>-primary`, `-standby`) may fall on either replica.
+        let role_of = target
+            .strip_suffix("-primary")
+            .or_else(|| target.strip_suffix("-standby"));
+        let names: Vec<&str> = match role_of {
+            Some(l) => processes(&config)
+                .into_iter()
+                .filter(|n| uav_config::loop_of(n) == l)
+                .collect(),
+            None => vec![faults::resolve(
+                target,
+                [event::SOURCE_POSITION, event::SOURCE_ATTITUDE],
+            )],
+        };
+        if names.iter().any(|n| !local.contains(n)) {
+            return Err(CommandError::Failed(format!(
+                "{flag} {target}: not started by this supervisor (--only {})",
+                opts.only.as_deref().unwrap_or_default()
             )));
         }
     }
@@ -467,7 +529,12 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
     .publish(&claim)?;
     install_stop_handler();
 
+    // The link first: its mirrors of the other half's topics take a moment to appear.
+    let link = crate::stack::link::LinkChild::start(&run_id, &opts.link, &dir)?;
     let mut result = fly(&config, opts, &run_id, &dir);
+    if let Some(link) = link {
+        link.stop();
+    }
     // Whatever happened, leave nothing of the run behind.
     let _ = ipc::cleanup_dead_nodes(&run_id);
     ipc::teardown(&run_id);
@@ -482,6 +549,21 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
         }
     }
     result
+}
+
+/// Every `--kill` and `--freeze` target, with its flag.
+fn targets_of(opts: &RunOptions) -> impl Iterator<Item = (&'static str, &String)> {
+    let targets = opts.kills.iter().map(|k| ("--kill", &k.process));
+    let frozen = opts.freezes.iter().map(|f| ("--freeze", &f.process));
+    targets.chain(frozen)
+}
+
+/// The processes this supervisor starts (`--only`, else all of them).
+fn local_processes(opts: &RunOptions, config: &Config) -> Result<Vec<&'static str>, CommandError> {
+    match &opts.only {
+        None => Ok(processes(config)),
+        Some(spec) => only_processes(spec, config).map_err(CommandError::Failed),
+    }
 }
 
 /// The supervisor's own iceoryx2 node: its event publisher, and the two
@@ -769,7 +851,7 @@ fn fly(
         duration_s: opts.duration_s,
     };
     let mut procs = Vec::new();
-    for name in processes(config) {
+    for name in local_processes(opts, config)? {
         // Created here, owner-only, before the process that beats it exists.
         let heartbeat = match Heartbeat::open_or_create(run_id, name) {
             Ok(h) => h,
@@ -1256,6 +1338,14 @@ fn watch(
                 }
             }
         }
+        // Without a local plant (`--only`), its end comes over the link as its event.
+        if ended.is_none() && !procs.iter().any(|p| p.name == "plant") {
+            ended = recorder.stats().flight_end.map(|kind| match kind {
+                event::DIVERGED => Ending::Diverged,
+                event::CRASHED => Ending::Crashed,
+                _ => Ending::Flew,
+            });
+        }
         // A divergence or crash is the flight's end even if another process failed meanwhile.
         if let Some(e @ (Ending::Diverged | Ending::Crashed)) = ended {
             break Ok(e);
@@ -1350,6 +1440,41 @@ mod tests {
             events,
             primaries: [event::SOURCE_POSITION, event::SOURCE_ATTITUDE],
             consumer_primaries: Default::default(),
+            flight_end: None,
+        }
+    }
+
+    #[test]
+    fn only_names_the_processes_of_one_half_and_refuses_what_is_not_one() {
+        let single = Config::default();
+        assert_eq!(only_processes("plant", &single).unwrap(), ["plant"]);
+        assert_eq!(
+            only_processes("controllers", &single).unwrap(),
+            ["position", "attitude"]
+        );
+        // In start order, whatever order they are given in.
+        assert_eq!(
+            only_processes("attitude,position", &single).unwrap(),
+            ["position", "attitude"]
+        );
+        let mut hot = Config::default();
+        hot.redundancy.attitude = uav_config::Redundancy::HotStandby;
+        assert_eq!(
+            only_processes("controllers", &hot).unwrap(),
+            ["position", "attitude", "attitude-b"]
+        );
+        for (bad, why) in [
+            ("attitude-b", "`attitude-b` is not one of them"),
+            ("position,position", "`position` is given twice"),
+            (
+                "position,",
+                "give `plant`, `controllers` or a comma-separated list",
+            ),
+            ("", "give `plant`, `controllers` or a comma-separated list"),
+        ] {
+            let e = only_processes(bad, &single).unwrap_err();
+            assert!(e.contains(why), "{bad}: {e}");
+            assert!(e.contains("position, attitude, plant"), "{e}");
         }
     }
 
