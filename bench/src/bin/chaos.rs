@@ -1181,11 +1181,8 @@ mod redundancy {
                 t.gap_ms.extend(f.longest_gap_ms);
                 t.failsafe += usize::from(f.failsafe);
                 t.goal += usize::from(meets_goal(f, baseline_m));
-                t.goal_over_baselines += usize::from(meets_goal_over_baselines(
-                    f,
-                    baseline_m,
-                    baseline_tilt_deg,
-                ));
+                t.goal_over_baselines +=
+                    usize::from(meets_goal_over_baselines(f, baseline_m, baseline_tilt_deg));
             }
         }
         t
@@ -1899,7 +1896,11 @@ mod tests {
             Some(0.01),
             Some(0.0)
         ));
-        assert!(!redundancy::meets_goal_over_baselines(&tilted, Some(0.01), None));
+        assert!(!redundancy::meets_goal_over_baselines(
+            &tilted,
+            Some(0.01),
+            None
+        ));
         let unmeasured = FaultReport {
             max_deviation_m: None,
             ..f
