@@ -20,14 +20,85 @@
 //! * **Liveness**: a run is alive while its lock `<base>/<id>.lock` is held — exclusively by the
 //!   supervisor for its whole life (from claiming the id, before any process starts), shared by
 //!   each process started by hand. [`clean_dead_runs`] cleans only runs whose lock it can take.
+//! * **Domains** keep stacks of one user apart even when they share a run id (the two halves of
+//!   a stack bridged by `uav-stack link`, on one machine): domain `<d>` (1 to
+//!   [`MAX_DOMAIN_LEN`] of `[A-Za-z0-9_-]`, from [`set_domain`] or `$UAV_RT_DOMAIN`, which the
+//!   supervisor hands to every process it starts) has the base `<base>/@<d>` (`@` cannot occur
+//!   in a run id, so no run's root is a domain's base) and the prefix `uav@<d>.<uid>.<run>.`
+//!   (never a prefix of the default domain's `uav.<uid>.`, nor of another domain's). Both count
+//!   against the socket-path budget: the run-id limit shrinks by twice the domain's length.
 
 use std::fs::{self, File};
 use std::io;
 use std::os::fd::AsRawFd;
 use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use crate::ipc::IpcError;
+
+/// The environment variable that names the domain of a process (see the module doc).
+pub const DOMAIN_ENV: &str = "UAV_RT_DOMAIN";
+/// Longest domain name.
+pub const MAX_DOMAIN_LEN: usize = 8;
+
+/// The domain this process uses: set once by [`set_domain`], else read from [`DOMAIN_ENV`] at
+/// first use. `Err` holds a domain name that breaks the rule (reported by [`ensure_base`]).
+static DOMAIN: OnceLock<Result<Option<String>, String>> = OnceLock::new();
+
+fn check_domain(d: &str) -> Result<(), String> {
+    let ok = !d.is_empty()
+        && d.len() <= MAX_DOMAIN_LEN
+        && d.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "invalid domain `{d}`: use 1 to {MAX_DOMAIN_LEN} characters of A-Z, a-z, 0-9, `-`, `_`"
+        ))
+    }
+}
+
+/// Selects this process's domain (`None`: the default one), before anything of a run is
+/// opened; a process can be in one domain only, so a second call with another domain fails, as
+/// does a name that breaks the rule (the error says it).
+pub fn set_domain(domain: Option<&str>) -> Result<(), IpcError> {
+    if let Some(d) = domain {
+        check_domain(d).map_err(IpcError::Root)?;
+    }
+    let wanted = domain.map(str::to_string);
+    let set = DOMAIN.get_or_init(|| Ok(wanted.clone()));
+    if set.as_ref().ok() == Some(&wanted) {
+        Ok(())
+    } else {
+        Err(IpcError::Root(format!(
+            "this process already uses domain {:?}, cannot switch to {wanted:?}",
+            set.as_ref().ok().cloned().flatten()
+        )))
+    }
+}
+
+/// This process's domain (`None`: the default one); a name in [`DOMAIN_ENV`] that breaks the
+/// rule counts as none here, and [`ensure_base`] refuses it.
+pub fn domain() -> Option<&'static str> {
+    domain_setting().as_ref().ok().and_then(|d| d.as_deref())
+}
+
+fn domain_setting() -> &'static Result<Option<String>, String> {
+    DOMAIN.get_or_init(|| match std::env::var(DOMAIN_ENV) {
+        Ok(d) if d.is_empty() => Ok(None),
+        Ok(d) => check_domain(&d).map(|()| Some(d)).map_err(|e| format!("${DOMAIN_ENV}: {e}")),
+        Err(_) => Ok(None),
+    })
+}
+
+/// The start of every shared memory name of the domain: `uav` or `uav@<domain>`.
+fn prefix_head() -> String {
+    match domain() {
+        None => "uav".into(),
+        Some(d) => format!("uav@{d}"),
+    }
+}
 
 /// Directory of shared memory objects.
 pub(crate) const SHM_DIR: &str = "/dev/shm";
@@ -45,26 +116,37 @@ pub fn uid() -> u32 {
 }
 
 /// Longest run id whose sockets under `base` fit `sun_path`:
-/// `base/ id /uav. uid . id . <39 digits>.event`.
-fn run_id_limit(base: &Path, uid: u32) -> usize {
+/// `base/ id /<head>. uid . id . <39 digits>.event`.
+fn run_id_limit(base: &Path, head: &str, uid: u32) -> usize {
     let fixed = base.as_os_str().len()
         + uid.to_string().len()
         + "/".len() * 2
-        + "uav...".len()
+        + head.len()
+        + "...".len()
         + PORT_ID_DIGITS
         + ".event".len();
     SUN_PATH_MAX.saturating_sub(fixed) / 2
 }
 
-/// The calling user's iceoryx2 base directory (not checked; see [`ensure_base`]).
+/// The calling user's iceoryx2 base directory in this process's domain (not checked; see
+/// [`ensure_base`]).
 pub fn base_dir() -> PathBuf {
+    let user = user_base_dir();
+    match domain() {
+        None => user,
+        Some(d) => user.join(format!("@{d}")),
+    }
+}
+
+/// The calling user's base directory of the default domain.
+fn user_base_dir() -> PathBuf {
     let uid = uid();
     if let Some(xdg) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from)
         && xdg.is_absolute()
         && fs::metadata(&xdg).is_ok_and(|m| m.is_dir() && m.uid() == uid)
     {
         let base = xdg.join("uav-iox2");
-        if run_id_limit(&base, uid) >= MIN_RUN_ID_LEN {
+        if run_id_limit(&base, "uav", uid) >= MIN_RUN_ID_LEN {
             return base;
         }
     }
@@ -88,13 +170,25 @@ fn is_tmpfs(dir: &Path) -> bool {
 
 /// Longest run id on this machine for this user (see the module doc).
 pub fn max_run_id_len() -> usize {
-    run_id_limit(&base_dir(), uid())
+    run_id_limit(&base_dir(), &prefix_head(), uid())
 }
 
 /// Checks that the base is a directory of the user's, creating it `0700` if it does not exist
 /// (and closing it to `0700` if the user made it wider). Returns it.
 pub fn ensure_base() -> Result<PathBuf, IpcError> {
-    let base = base_dir();
+    if let Err(e) = domain_setting() {
+        return Err(IpcError::Root(e.clone()));
+    }
+    let user = ensure_dir(user_base_dir())?;
+    match domain() {
+        None => Ok(user),
+        Some(_) => ensure_dir(base_dir()),
+    }
+}
+
+/// Checks that `base` is a directory of the user's, creating it `0700` if it does not exist
+/// (and closing it to `0700` if the user made it wider).
+fn ensure_dir(base: PathBuf) -> Result<PathBuf, IpcError> {
     let uid = uid();
     match fs::DirBuilder::new().mode(0o700).create(&base) {
         Ok(()) => {}
@@ -160,9 +254,10 @@ pub fn validate_run_id(run_id: &str) -> Result<(), IpcError> {
     }
 }
 
-/// The prefix of every iceoryx2 file of the run: `uav.<uid>.<run>.`.
+/// The prefix of every iceoryx2 file of the run: `uav.<uid>.<run>.` (`uav@<domain>.…` in a
+/// domain).
 pub fn run_prefix(run_id: &str) -> String {
-    format!("uav.{}.{run_id}.", uid())
+    format!("{}.{}.{run_id}.", prefix_head(), uid())
 }
 
 /// The iceoryx2 root directory of the run: `<base>/<run>/`.
@@ -259,7 +354,7 @@ pub fn runs_of_user() -> Vec<String> {
             ids.insert(name.strip_suffix(".lock").unwrap_or(&name).to_string());
         }
     }
-    let ours = format!("uav.{}.", uid());
+    let ours = format!("{}.{}.", prefix_head(), uid());
     if let Ok(dir) = fs::read_dir(SHM_DIR) {
         for e in dir.flatten() {
             let name = e.file_name().to_string_lossy().to_string();
@@ -483,7 +578,7 @@ mod tests {
     #[test]
     fn the_run_id_limit_keeps_every_socket_path_inside_sun_path() {
         let base = Path::new("/tmp/uav-iox2-1000");
-        let n = run_id_limit(base, 1000);
+        let n = run_id_limit(base, "uav", 1000);
         let id = "x".repeat(n);
         let socket = format!(
             "{}/{id}/uav.1000.{id}.{}.event",
@@ -502,9 +597,36 @@ mod tests {
         assert!(max_run_id_len() >= MIN_RUN_ID_LEN);
         // The tmpfs base is no longer than the /tmp one: the same run ids fit.
         assert!(
-            run_id_limit(&PathBuf::from(format!("{SHM_DIR}/uav-1000")), 1000) >= n,
+            run_id_limit(&PathBuf::from(format!("{SHM_DIR}/uav-1000")), "uav", 1000) >= n,
             "a run id that fits under /tmp fits under /dev/shm"
         );
+    }
+
+    #[test]
+    fn a_domain_costs_twice_its_length_of_the_run_id_budget() {
+        let d = "ctrl-a";
+        let base = PathBuf::from(format!("/tmp/uav-iox2-1000/@{d}"));
+        let head = format!("uav@{d}");
+        let n = run_id_limit(&base, &head, 1000);
+        let socket = |id: &str| {
+            format!(
+                "{}/{id}/{head}.1000.{id}.{}.event",
+                base.display(),
+                "9".repeat(PORT_ID_DIGITS)
+            )
+        };
+        assert!(socket(&"x".repeat(n)).len() <= SUN_PATH_MAX);
+        assert!(socket(&"x".repeat(n + 1)).len() > SUN_PATH_MAX - 1);
+        let plain = run_id_limit(Path::new("/tmp/uav-iox2-1000"), "uav", 1000);
+        // `/@<d>` in the base and `@<d>` in the prefix: 2 x len + 3 bytes, over the id's two
+        // occurrences.
+        assert!((plain - d.len() - 2..=plain - d.len() - 1).contains(&n), "{n} {plain}");
+        assert!(check_domain(d).is_ok());
+        for bad in ["", "a.b", "a/b", "x@y", &"d".repeat(MAX_DOMAIN_LEN + 1)] {
+            let e = check_domain(bad).unwrap_err();
+            assert!(e.contains("invalid domain"), "{e}");
+        }
+        assert!(check_domain(&"d".repeat(MAX_DOMAIN_LEN)).is_ok());
     }
 
     #[test]
