@@ -1,0 +1,247 @@
+//! A link's life: wait for the run to be live, bridge until it ends or a signal, count.
+//!
+//! The loop is iceoryx2-link's reactive one: it sleeps on the link's wake-up listener, which
+//! the zenoh carrier signals for every frame that arrives and every change of the other side's
+//! offers, and propagates on every wake-up. Two things wake nothing, so the sleep is bounded:
+//!
+//! * a sample published in this domain (the wake-up is the carrier's; iceoryx2-link has no
+//!   hook for local publishers), so the wait is at most [`OUTBOUND_POLL`]: that is the added
+//!   latency of the outbound direction, half of it on average;
+//! * a service created or removed in this domain: [`Link::discover`] lists every local service
+//!   (about 2 ms), so it runs every [`DISCOVER_PERIOD`], with the run's liveness check, the
+//!   zenoh peer count and (every [`PATTERN_SCAN_PERIOD`]) the scan for services the link cannot
+//!   carry at all (request-response, blackboards), which never reach the allow-list's filter.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::time::{Duration, Instant};
+
+use iceoryx2::config::Config;
+use iceoryx2::node::NodeBuilder;
+use iceoryx2::prelude::{CallbackProgression, NodeName, SignalHandlingMode, ipc};
+use iceoryx2::service::Service as _;
+use iceoryx2::service::messaging_pattern::MessagingPattern;
+use iceoryx2::service::service_hash::ServiceHash;
+use iceoryx2::service::service_name::ServiceName;
+use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Pattern;
+use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
+use iceoryx2_link::{DiscoveryError, Link};
+use iceoryx2_link_tunnel::Tunnel;
+use uav_runtime::shutdown::stop_requested;
+use zenoh::Wait;
+
+use crate::LinkError;
+use crate::allow::{self, TOPICS};
+use crate::mirror::mirror_config;
+use crate::monitor::{self, EVENT, PUBLISH_SUBSCRIBE};
+use crate::settings::Settings;
+use crate::stats::{Refused, Stats};
+use crate::zenoh_config::zenoh_config;
+
+/// Longest sleep between two propagations: what a sample published in this domain may wait.
+pub const OUTBOUND_POLL: Duration = Duration::from_millis(1);
+/// Between two discoveries (local and remote services), liveness checks and peer counts.
+pub const DISCOVER_PERIOD: Duration = Duration::from_millis(100);
+/// Between two scans for services of patterns the link does not carry.
+pub const PATTERN_SCAN_PERIOD: Duration = Duration::from_secs(1);
+/// Shortest time between two summary lines on stderr (printed only when something changed).
+pub const SUMMARY_PERIOD: Duration = Duration::from_secs(5);
+/// Between two looks for the run while waiting for it to become live.
+const LIVE_POLL: Duration = Duration::from_millis(50);
+/// The link's node in the run.
+pub const NODE_NAME: &str = "uav-link";
+
+/// Why a link stopped bridging (both are a clean exit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// The run is no longer live (its supervisor let go of the run's lock).
+    RunEnded,
+    /// SIGTERM or SIGINT.
+    Signal,
+}
+
+impl Ending {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Ending::RunEnded => "run ended",
+            Ending::Signal => "signal",
+        }
+    }
+}
+
+/// Whether the run is live in this process's domain: someone holds its lock.
+pub fn is_live(run_id: &str) -> bool {
+    uav_runtime::run_root::live_runs()
+        .iter()
+        .any(|(id, _)| id == run_id)
+}
+
+/// Waits for the run to become live; `Ok(false)` if a signal came first.
+fn wait_until_live(s: &Settings) -> Result<bool, LinkError> {
+    let start = Instant::now();
+    loop {
+        if stop_requested() {
+            return Ok(false);
+        }
+        if is_live(&s.run_id) {
+            return Ok(true);
+        }
+        if start.elapsed() >= s.wait {
+            return Err(LinkError::NotLive {
+                run_id: s.run_id.clone(),
+                domain: s.domain_label(),
+                wait_s: s.wait.as_secs_f64(),
+            });
+        }
+        std::thread::sleep(LIVE_POLL);
+    }
+}
+
+/// The hash of each bridge of the allow-list, `[topic][pattern]`, to ask [`Link::bridges`].
+fn bridge_hashes() -> [[ServiceHash; 2]; TOPICS.len()] {
+    type Hasher = <ipc::Service as iceoryx2::service::Service>::ServiceNameHasher;
+    core::array::from_fn(|t| {
+        let name = ServiceName::new(TOPICS[t].0).expect("a topic name is a service name");
+        let mut h = [ServiceHash::new::<Hasher>(&name, MessagingPattern::PublishSubscribe); 2];
+        h[EVENT] = ServiceHash::new::<Hasher>(&name, MessagingPattern::Event);
+        h
+    })
+}
+
+/// Notes every service of the run whose pattern the link cannot carry.
+fn scan_uncarried(cfg: &Config, refused: &RefCell<Refused>) {
+    let _ = ipc::Service::list(cfg, |d| {
+        let why = match d.static_details.messaging_pattern() {
+            Pattern::RequestResponse(_) => {
+                Some("request-response: the link carries publish-subscribe and event services only")
+            }
+            Pattern::Blackboard(_) => {
+                Some("blackboard: the link carries publish-subscribe and event services only")
+            }
+            _ => None,
+        };
+        if let Some(why) = why {
+            refused
+                .borrow_mut()
+                .note(d.static_details.name().as_str(), why);
+        }
+        CallbackProgression::Continue
+    });
+}
+
+/// Bridges the run of `s` until it ends or a signal comes; counts into `stats` and `refused`.
+pub fn run(
+    s: &Settings,
+    stats: &mut Stats,
+    refused: &Rc<RefCell<Refused>>,
+) -> Result<Ending, LinkError> {
+    if !wait_until_live(s)? {
+        return Ok(Ending::Signal);
+    }
+    let cfg = uav_runtime::ipc::iox_config(&s.run_id).map_err(LinkError::RunId)?;
+    monitor::enable();
+    let iox = |what: &str, e: &dyn core::fmt::Debug| LinkError::Iceoryx(format!("{what}: {e:?}"));
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(NODE_NAME).map_err(|e| iox("the node name", &e))?)
+        .config(&cfg)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| iox("cannot create the link's node", &e))?;
+    // uav-runtime closes the run's files to their owner whenever it creates a node
+    // (`run_root::restrict_to_owner`, not public): if the link's node came first, the run's
+    // management segment is world-writable until one of ours does, so make one.
+    drop(uav_runtime::ipc::Ipc::new(&s.run_id, "uav-link-setup"));
+
+    let zcfg = zenoh_config(&s.run_id, &s.listen, &s.connect)?;
+    let session = zenoh::open(zcfg)
+        .wait()
+        .map_err(|e| LinkError::ZenohSession(e.to_string()))?;
+    let carrier = ZenohCarrier::open(session.clone())
+        .map_err(|e| iox("cannot create the zenoh carrier", &e))?;
+    let filter = {
+        let refused = refused.clone();
+        move |name: &ServiceName| {
+            let admitted = allow::is_allowed(name.as_str());
+            if !admitted {
+                refused
+                    .borrow_mut()
+                    .note(name.as_str(), "not in the allow-list");
+            }
+            admitted
+        }
+    };
+    let mut link = Link::new(node, Tunnel::new(carrier, &mirror_config(&cfg)))
+        .with_filter(filter)
+        .with_monitoring();
+    let listener = link
+        .listener()
+        .map_err(|e| iox("cannot create the link's wake-up listener", &e))?;
+
+    let hashes = bridge_hashes();
+    let mut next_discover = Instant::now();
+    let mut next_scan = Instant::now();
+    let mut next_summary = Instant::now() + SUMMARY_PERIOD;
+    let mut last_summary = String::new();
+    let mut failing: Option<DiscoveryError> = None;
+    let ending = loop {
+        if stop_requested() {
+            break Ending::Signal;
+        }
+        let now = Instant::now();
+        if now >= next_discover {
+            next_discover = now + DISCOVER_PERIOD;
+            if !is_live(&s.run_id) {
+                break Ending::RunEnded;
+            }
+            stats.discover_cycles += 1;
+            match link.discover() {
+                Ok(()) => failing = None,
+                Err(e) => {
+                    stats.discover_errors += 1;
+                    if failing != Some(e) {
+                        eprintln!("uav-link: discovery failed ({e}), retried every cycle");
+                        failing = Some(e);
+                    }
+                }
+            }
+            for (t, h) in hashes.iter().enumerate() {
+                for p in [PUBLISH_SUBSCRIBE, EVENT] {
+                    stats.bridged[t][p] |= link.bridges().contains(&h[p]);
+                }
+            }
+            let peers = session.info().peers_zid().wait().count();
+            if stats.set_peers(peers) {
+                eprintln!("uav-link: {peers} zenoh peer(s) connected");
+            }
+            if now >= next_scan {
+                next_scan = now + PATTERN_SCAN_PERIOD;
+                scan_uncarried(&cfg, refused);
+            }
+            if now >= next_summary {
+                next_summary = now + SUMMARY_PERIOD;
+                let line = stats.summary_line(&refused.borrow());
+                let body = line.split_once(" s, ").map_or("", |(_, b)| b).to_string();
+                if body != last_summary {
+                    eprintln!("{line}");
+                    last_summary = body;
+                }
+            }
+        }
+        stats.propagate_cycles += 1;
+        // A failing bridge is reported once by iceoryx2-link itself (error level).
+        if link.propagate().is_err() {
+            stats.propagate_errors += 1;
+        }
+        let wait = OUTBOUND_POLL.min(next_discover.saturating_duration_since(Instant::now()));
+        if listener.timed_wait(|_| {}, wait).is_err() {
+            // interrupted by a signal (checked above), or a broken listener: do not spin
+            std::thread::sleep(OUTBOUND_POLL);
+        }
+    };
+    // What the last cycle moved, then the ports, the node and the session go.
+    let _ = link.propagate();
+    drop(listener);
+    drop(link);
+    let _ = session.close().wait();
+    Ok(ending)
+}
