@@ -2,23 +2,38 @@
 //!
 //! The loop is iceoryx2-link's reactive one: it sleeps on the link's wake-up listener, which
 //! the zenoh carrier signals for every frame that arrives and every change of the other side's
-//! offers, and propagates on every wake-up. Two things wake nothing, so the sleep is bounded:
+//! offers, and propagates on every wake-up. It sleeps in `ppoll` on the listener's descriptor
+//! ([`wait_for_wake`]), not in the listener's `timed_wait`. Two things wake nothing, so the
+//! sleep is bounded:
 //!
 //! * a sample published in this domain (the wake-up is the carrier's; iceoryx2-link has no
-//!   hook for local publishers), so the wait is at most [`OUTBOUND_POLL`]: that is the added
-//!   latency of the outbound direction, half of it on average;
+//!   hook for local publishers, and our real-time publishers do not notify), so while any
+//!   bridge is open the wait is at most [`OUTBOUND_POLL`]: that is the added latency of the
+//!   outbound direction, half of it on average (a 1 ms poll measured 1.2-1.4 ms one-way median
+//!   for imu at 1 kHz, 250 us measured 0.5 ms, for about 5 % of a core more per link);
 //! * a service created or removed in this domain: [`Link::discover`] lists every local service
-//!   (about 2 ms), so it runs every [`DISCOVER_PERIOD`], with the run's liveness check, the
-//!   zenoh peer count and (every [`PATTERN_SCAN_PERIOD`]) the scan for services the link cannot
-//!   carry at all (request-response, blackboards), which never reach the allow-list's filter.
+//!   (up to about 2 ms), so it runs every [`DISCOVER_PERIOD`], with the zenoh peer count and
+//!   (every [`PATTERN_SCAN_PERIOD`]) the scan for services the link cannot carry at all
+//!   (request-response, blackboards), which never reach the allow-list's filter.
+//!
+//! The run's liveness is watched by a thread of its own ([`LivenessWatch`]): it reads
+//! `/proc/locks`, and the kernel freezes every lock list of the machine for that reader
+//! (`percpu_down_write` on its lock semaphore, an RCU grace period): the first read after a
+//! pause blocks for one to several jiffies (4-16 ms here at `HZ=250`). On the bridging thread
+//! that stalled every sample in flight, ten times a second.
 
 use std::cell::RefCell;
 use std::rc::Rc;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeBuilder;
-use iceoryx2::prelude::{CallbackProgression, NodeName, SignalHandlingMode, ipc};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::{
+    CallbackProgression, FileDescriptorBased, NodeName, SignalHandlingMode, ipc,
+};
 use iceoryx2::service::Service as _;
 use iceoryx2::service::messaging_pattern::MessagingPattern;
 use iceoryx2::service::service_hash::ServiceHash;
@@ -38,16 +53,18 @@ use crate::settings::Settings;
 use crate::stats::{Refused, Stats};
 use crate::zenoh_config::zenoh_config;
 
-/// Longest sleep between two propagations: what a sample published in this domain may wait.
-pub const OUTBOUND_POLL: Duration = Duration::from_millis(1);
+/// Longest sleep between two propagations while a bridge is open: what a sample published in
+/// this domain may wait (with no bridge open, the sleep lasts until the next discovery).
+pub const OUTBOUND_POLL: Duration = Duration::from_micros(250);
 /// Between two discoveries (local and remote services), liveness checks and peer counts.
 pub const DISCOVER_PERIOD: Duration = Duration::from_millis(100);
 /// Between two scans for services of patterns the link does not carry.
 pub const PATTERN_SCAN_PERIOD: Duration = Duration::from_secs(1);
 /// Shortest time between two summary lines on stderr (printed only when something changed).
 pub const SUMMARY_PERIOD: Duration = Duration::from_secs(5);
-/// Between two looks for the run while waiting for it to become live.
-const LIVE_POLL: Duration = Duration::from_millis(50);
+/// Between two looks for the run, waiting for it to become live and then while bridging (the
+/// link exits within this and one read of `/proc/locks` after the run ends).
+pub const LIVENESS_PERIOD: Duration = Duration::from_millis(200);
 /// The link's node in the run.
 pub const NODE_NAME: &str = "uav-link";
 
@@ -93,7 +110,55 @@ fn wait_until_live(s: &Settings) -> Result<bool, LinkError> {
                 wait_s: s.wait.as_secs_f64(),
             });
         }
-        std::thread::sleep(LIVE_POLL);
+        std::thread::sleep(LIVENESS_PERIOD);
+    }
+}
+
+/// A thread that looks whether the run is still live every [`LIVENESS_PERIOD`], off the
+/// bridging thread (see the module doc), and raises a flag once it is not.
+struct LivenessWatch {
+    ended: Arc<AtomicBool>,
+    quit: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl LivenessWatch {
+    fn start(run_id: &str) -> LivenessWatch {
+        let ended = Arc::new(AtomicBool::new(false));
+        let quit = Arc::new(AtomicBool::new(false));
+        let (e, q, id) = (ended.clone(), quit.clone(), run_id.to_string());
+        let thread = std::thread::Builder::new()
+            .name("liveness".into())
+            .spawn(move || {
+                while !q.load(Ordering::Relaxed) {
+                    if !is_live(&id) {
+                        e.store(true, Ordering::Relaxed);
+                        return;
+                    }
+                    std::thread::sleep(LIVENESS_PERIOD);
+                }
+            })
+            .ok();
+        LivenessWatch {
+            ended,
+            quit,
+            thread,
+        }
+    }
+
+    /// Whether the run has ended (a watch that could not start says so at once: the link then
+    /// stops rather than outlive its run).
+    fn run_ended(&self) -> bool {
+        self.thread.is_none() || self.ended.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for LivenessWatch {
+    fn drop(&mut self) {
+        self.quit.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
@@ -106,6 +171,34 @@ fn bridge_hashes() -> [[ServiceHash; 2]; TOPICS.len()] {
         h[EVENT] = ServiceHash::new::<Hasher>(&name, MessagingPattern::Event);
         h
     })
+}
+
+/// Sleeps until `listener` is signalled or `timeout` has passed, then takes its notifications.
+///
+/// Not [`Listener::timed_wait`]: on a socket pair (the listener of the link's wake-up, a
+/// process-local service) it waits with `SO_RCVTIMEO`, which Linux counts in jiffies (a 1 ms
+/// timeout sleeps 4 ms at `HZ=250`) and reads as "forever" when zero. `ppoll` sleeps on a
+/// high-resolution timer.
+fn wait_for_wake<S: iceoryx2::service::Service>(listener: &Listener<S>, timeout: Duration)
+where
+    Listener<S>: FileDescriptorBased,
+{
+    // SAFETY: the descriptor is only polled here, while `listener` (its owner) lives.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    let ready = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+    if ready > 0 {
+        let _ = listener.try_wait(|_| {});
+    }
 }
 
 /// Notes every service of the run whose pattern the link cannot carry.
@@ -177,6 +270,7 @@ pub fn run(
         .listener()
         .map_err(|e| iox("cannot create the link's wake-up listener", &e))?;
 
+    let liveness = LivenessWatch::start(&s.run_id);
     let hashes = bridge_hashes();
     let mut next_discover = Instant::now();
     let mut next_scan = Instant::now();
@@ -187,12 +281,12 @@ pub fn run(
         if stop_requested() {
             break Ending::Signal;
         }
+        if liveness.run_ended() {
+            break Ending::RunEnded;
+        }
         let now = Instant::now();
         if now >= next_discover {
             next_discover = now + DISCOVER_PERIOD;
-            if !is_live(&s.run_id) {
-                break Ending::RunEnded;
-            }
             stats.discover_cycles += 1;
             match link.discover() {
                 Ok(()) => failing = None,
@@ -232,14 +326,17 @@ pub fn run(
         if link.propagate().is_err() {
             stats.propagate_errors += 1;
         }
-        let wait = OUTBOUND_POLL.min(next_discover.saturating_duration_since(Instant::now()));
-        if listener.timed_wait(|_| {}, wait).is_err() {
-            // interrupted by a signal (checked above), or a broken listener: do not spin
-            std::thread::sleep(OUTBOUND_POLL);
-        }
+        let poll = if link.bridges().empty() {
+            DISCOVER_PERIOD
+        } else {
+            OUTBOUND_POLL
+        };
+        let wait = poll.min(next_discover.saturating_duration_since(Instant::now()));
+        wait_for_wake(&listener, wait);
     };
     // What the last cycle moved, then the ports, the node and the session go.
     let _ = link.propagate();
+    drop(liveness);
     drop(listener);
     drop(link);
     let _ = session.close().wait();
