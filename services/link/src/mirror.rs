@@ -37,18 +37,25 @@ pub fn mirror_config(run: &Config) -> Config {
     ps.subscriber_max_buffer_size = ps
         .subscriber_max_buffer_size
         .max(most(|q| q.subscriber_max_buffer_size));
-    ps.subscriber_max_borrowed_samples = ps
-        .subscriber_max_borrowed_samples
-        .max(OUR_BORROWED_SAMPLES);
-    ps.max_publishers = ps.max_publishers.max(most(|q| q.max_publishers) + LINK_PORTS);
-    ps.max_subscribers = ps.max_subscribers.max(most(|q| q.max_subscribers) + LINK_PORTS);
+    ps.subscriber_max_borrowed_samples =
+        ps.subscriber_max_borrowed_samples.max(OUR_BORROWED_SAMPLES);
+    ps.max_publishers = ps
+        .max_publishers
+        .max(most(|q| q.max_publishers) + LINK_PORTS);
+    ps.max_subscribers = ps
+        .max_subscribers
+        .max(most(|q| q.max_subscribers) + LINK_PORTS);
     ps.max_nodes = ps.max_nodes.max(most(|q| q.max_nodes) + LINK_PORTS);
     ps.enable_safe_overflow = true;
     let ev = &mut cfg.defaults.event;
     // An event twin is sized after its topic: notifiers = publishers, listeners = subscribers
     // (`uav_runtime::ipc::open_event`).
-    ev.max_notifiers = ev.max_notifiers.max(most(|q| q.max_publishers) + LINK_PORTS);
-    ev.max_listeners = ev.max_listeners.max(most(|q| q.max_subscribers) + LINK_PORTS);
+    ev.max_notifiers = ev
+        .max_notifiers
+        .max(most(|q| q.max_publishers) + LINK_PORTS);
+    ev.max_listeners = ev
+        .max_listeners
+        .max(most(|q| q.max_subscribers) + LINK_PORTS);
     ev.max_nodes = ev.max_nodes.max(most(|q| q.max_nodes) + LINK_PORTS);
     cfg
 }
@@ -74,7 +81,10 @@ mod tests {
                 "{name}"
             );
             assert!(ps.max_publishers >= q.max_publishers + LINK_PORTS, "{name}");
-            assert!(ps.max_subscribers >= q.max_subscribers + LINK_PORTS, "{name}");
+            assert!(
+                ps.max_subscribers >= q.max_subscribers + LINK_PORTS,
+                "{name}"
+            );
             assert!(ps.max_nodes >= q.max_nodes + LINK_PORTS, "{name}");
             assert_eq!(ps.enable_safe_overflow, q.enable_safe_overflow, "{name}");
             assert!(ev.max_notifiers >= q.max_publishers + LINK_PORTS, "{name}");

@@ -7,8 +7,8 @@
 //! module iceoryx2's logger, before anything of iceoryx2 runs: it sums those reports into
 //! atomic counters per topic, pattern and direction (the text is formatted into a buffer on
 //! the stack: nothing is allocated per report), counts the zenoh carrier's dropped arrivals
-//! (its queue of 64 frames per service was full), and prints every other message at or above
-//! `$IOX2_LOG_LEVEL` (default: warn) on stderr.
+//! (its queue of 64 frames per service was full), prints the opening and closing of every
+//! bridge, and every other message at or above `$IOX2_LOG_LEVEL` (default: warn), on stderr.
 
 use core::fmt::{self, Write};
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
@@ -103,6 +103,14 @@ impl Log for Monitor {
                 MOVED[topic][pattern][0].fetch_add(out, Ordering::Relaxed);
                 MOVED[topic][pattern][1].fetch_add(inb, Ordering::Relaxed);
             }
+            return;
+        }
+        // A bridge opened or closed (iceoryx2-link says so at trace level): rare, and what one
+        // wants to see first when samples go missing.
+        if level == LogLevel::Trace
+            && (from.ends_with("BridgeTable::reconcile") || from.ends_with("BridgeTable::retain"))
+        {
+            eprintln!("uav-link: {message}");
             return;
         }
         if level == LogLevel::Warn && from.ends_with("Inbox::push") {

@@ -70,10 +70,7 @@ impl Default for Stats {
     }
 }
 
-const PATTERNS: [(usize, &str); 2] = [
-    (PUBLISH_SUBSCRIBE, "publish-subscribe"),
-    (EVENT, "event"),
-];
+const PATTERNS: [(usize, &str); 2] = [(PUBLISH_SUBSCRIBE, "publish-subscribe"), (EVENT, "event")];
 
 impl Stats {
     /// Records the number of zenoh peers seen now; true if it changed.

@@ -73,7 +73,10 @@ pub fn zenoh_config(
         ("connect/timeout_ms", "-1".into()),
         ("connect/exit_on_failure", "false".into()),
         ("connect/retry", retry),
-        ("namespace", serde_json::Value::from(namespace(run_id)).to_string()),
+        (
+            "namespace",
+            serde_json::Value::from(namespace(run_id)).to_string(),
+        ),
         ("adminspace/enabled", "false".into()),
     ];
     let mut cfg = zenoh::Config::default();
@@ -103,9 +106,15 @@ mod tests {
         assert_eq!(get(&cfg, "mode"), "peer");
         assert_eq!(get(&cfg, "scouting/multicast/enabled"), false);
         assert_eq!(get(&cfg, "scouting/multicast/listen"), false);
-        assert_eq!(get(&cfg, "scouting/multicast/autoconnect"), serde_json::json!([]));
+        assert_eq!(
+            get(&cfg, "scouting/multicast/autoconnect"),
+            serde_json::json!([])
+        );
         assert_eq!(get(&cfg, "scouting/gossip/enabled"), false);
-        assert_eq!(get(&cfg, "scouting/gossip/autoconnect"), serde_json::json!([]));
+        assert_eq!(
+            get(&cfg, "scouting/gossip/autoconnect"),
+            serde_json::json!([])
+        );
         assert_eq!(
             get(&cfg, "listen/endpoints"),
             serde_json::json!(["tcp/127.0.0.1:7001"])
