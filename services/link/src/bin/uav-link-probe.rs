@@ -6,13 +6,16 @@
 //!   domain's link sees the run live, and holds it until stdin closes.
 //! * `publish --topic imu|actuator --count N --period-us P [--off-list]`: with `--off-list`,
 //!   first one sample on `probe_offlist` (a service outside the link's allow-list, which it
-//!   keeps open); then waits until the topic's service has a subscriber in this domain (the
-//!   link's, on its mirror: the open below comes after the mirror), opens it through
-//!   `uav_runtime::ipc::Ipc` with our QoS, publishes N samples whose every field is a function
-//!   of the sample's index, prints them as sent (`{"sent": [...]}`) and waits for stdin to close.
+//!   keeps open); then waits until the topic's service has a subscriber and its event twin a
+//!   listener in this domain (the link's, on its mirrors: the opens below come after the
+//!   mirrors), opens it through `uav_runtime::ipc::Ipc` with our QoS (notifying), prints
+//!   `{"ready": true}`, waits for a line on stdin, publishes N samples whose every field is a
+//!   function of the sample's index, prints them as sent (`{"sent": [...]}`) and waits for
+//!   stdin to close.
 //! * `subscribe --topic imu|actuator --count N --timeout-s S`: subscribes through `Ipc` (the
-//!   recorder's deep queue), prints `{"ready": true}`, then every sample it gets until N or the
-//!   timeout, each with the time it was read (`{"received": [...], "read_ns": [...]}`).
+//!   recorder's deep queue) and listens on the topic's event twin (so that both services exist
+//!   here first), prints `{"ready": true}`, then every sample it gets until N or the timeout,
+//!   each with the time it was read (`{"received": [...], "read_ns": [...]}`).
 //! * `open-all [--wait-for-mirrors-s S] [--subscribers-only]`: opens a publisher (notifying), a
 //!   subscriber and a listener of every topic through `Ipc` (first waiting, with the flag,
 //!   until every topic's two services exist in this domain: the mirrors), prints
@@ -21,15 +24,15 @@
 //! * `teardown`: takes the run's lock (refused while someone holds it) and removes the run.
 
 use std::any::Any;
-use std::io::Read;
+use std::io::{BufRead, Read};
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, ipc};
 use iceoryx2::service::Service as _;
-use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::messaging_pattern::MessagingPattern;
+use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::service_name::ServiceName;
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Pattern;
 use serde_json::{Value, json};
@@ -42,7 +45,10 @@ use uav_runtime::ipc::{Ipc, Wakeup, iox_config, leftovers, list_nodes, teardown}
 use uav_runtime::run_root::RunLock;
 
 #[derive(Parser)]
-#[command(name = "uav-link-probe", about = "Test fixture of uav-link's tests (see its doc comment).")]
+#[command(
+    name = "uav-link-probe",
+    about = "Test fixture of uav-link's tests (see its doc comment)."
+)]
 struct Cli {
     #[arg(long, value_name = "ID")]
     run_id: String,
@@ -234,7 +240,8 @@ impl Probe for ActuatorTopic {
     }
 }
 
-/// Waits until the publish-subscribe service `name` has a subscriber in this domain.
+/// Waits until the publish-subscribe service `name` has a subscriber in this domain, and its
+/// event twin a listener.
 fn wait_for_subscriber<M>(run_id: &str, name: &str, wait: Duration) -> Result<(), Failure>
 where
     M: core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static,
@@ -248,13 +255,23 @@ where
     let sname = ServiceName::new(name).map_err(|e| format!("{e:?}"))?;
     let start = Instant::now();
     loop {
-        if let Ok(f) = node.service_builder(&sname).publish_subscribe::<M>().open()
-            && f.dynamic_config().number_of_subscribers() >= 1
-        {
+        let subscribed = node
+            .service_builder(&sname)
+            .publish_subscribe::<M>()
+            .open()
+            .is_ok_and(|f| f.dynamic_config().number_of_subscribers() >= 1);
+        let listened = node
+            .service_builder(&sname)
+            .event()
+            .open()
+            .is_ok_and(|f| f.dynamic_config().number_of_listeners() >= 1);
+        if subscribed && listened {
             return Ok(());
         }
         if start.elapsed() > wait {
-            return Err(format!("`{name}` has no subscriber after {wait:?}"));
+            return Err(format!(
+                "`{name}` has no subscriber or listener after {wait:?}"
+            ));
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -281,6 +298,9 @@ fn publish<T: Probe>(
     let mut p = ipc
         .publisher::<T>(Wakeup::Notify)
         .map_err(|e| e.to_string())?;
+    say(json!({"ready": true}));
+    let mut go = String::new();
+    let _ = std::io::stdin().lock().read_line(&mut go);
     let mut sent = Vec::with_capacity(count as usize);
     let start = Instant::now();
     for k in 0..count {
@@ -302,6 +322,7 @@ fn publish<T: Probe>(
 fn subscribe<T: Probe>(run_id: &str, count: usize, timeout: Duration) -> Result<(), Failure> {
     let ipc = Ipc::new(run_id, "probe-sub").map_err(|e| e.to_string())?;
     let mut s = ipc.recorder::<T>().map_err(|e| e.to_string())?;
+    let _listener = ipc.listener::<T>().map_err(|e| e.to_string())?;
     say(json!({"ready": true}));
     let mut received = Vec::with_capacity(count);
     let mut read_ns = Vec::with_capacity(count);
