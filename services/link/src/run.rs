@@ -135,7 +135,8 @@ impl LivenessWatch {
                         e.store(true, Ordering::Relaxed);
                         return;
                     }
-                    std::thread::sleep(LIVENESS_PERIOD);
+                    // woken early by the drop of the watch
+                    std::thread::park_timeout(LIVENESS_PERIOD);
                 }
             })
             .ok();
@@ -157,6 +158,7 @@ impl Drop for LivenessWatch {
     fn drop(&mut self) {
         self.quit.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
+            t.thread().unpark();
             let _ = t.join();
         }
     }
