@@ -428,15 +428,19 @@ fn imu_crosses_from_a_to_b_and_actuator_from_b_to_a_in_order_with_every_field_in
     }
 }
 
+/// The services outside the allow-list a `publish --off-list` probe opens: publish-subscribe,
+/// request-response, blackboard.
+const OFF_LIST: [&str; 3] = ["probe_offlist", "param_probe", "state_probe"];
+
 #[test]
-fn a_service_outside_the_allow_list_never_reaches_the_other_domain() {
+fn services_outside_the_allow_list_never_reach_the_other_domain() {
     let _host = host_lock();
     let pair = Pair::start("o");
     let r = pair.run.clone();
     let sub_b = probe("b", &r, &["subscribe", "--topic", "imu", "--count", "20"]);
     assert_eq!(sub_b.json()["ready"], true);
-    // `probe_offlist` (a publish-subscribe service like ours, with one sample in it) exists in
-    // a before the imu samples start, and until the publisher is released
+    // the off-list services exist in a before the imu samples start, and until the publisher
+    // is released
     let mut pub_a = probe(
         "a",
         &r,
@@ -446,10 +450,9 @@ fn a_service_outside_the_allow_list_never_reaches_the_other_domain() {
     pub_a.tell("go");
     assert_eq!(seqs(&pub_a.json()["sent"]).len(), 20);
     assert_eq!(seqs(&sub_b.json()["received"]).len(), 20, "imu crossed");
-    wait_for_stderr(
-        &pair.link[0],
-        "refused service probe_offlist (not in the allow-list)",
-    );
+    for name in OFF_LIST {
+        wait_for_stderr(&pair.link[0], &format!("refused service {name} ("));
+    }
     let services = probe_once("b", &r, &["list"])["services"].clone();
     let names: Vec<&str> = services
         .as_array()
@@ -461,44 +464,52 @@ fn a_service_outside_the_allow_list_never_reaches_the_other_domain() {
         names.contains(&"imu"),
         "the allowed topic is in b: {services}"
     );
-    assert!(
-        !names.contains(&"probe_offlist"),
-        "the refused one is not: {services}"
-    );
+    for refused in OFF_LIST {
+        assert!(
+            !names.contains(&refused),
+            "{refused} is not in b: {services}"
+        );
+    }
     let in_a = probe_once("a", &r, &["list"])["services"].clone();
-    assert!(
-        in_a.as_array()
-            .unwrap()
-            .iter()
-            .any(|s| s["name"] == "probe_offlist"),
-        "it is in a: {in_a}"
-    );
+    for refused in OFF_LIST {
+        assert!(
+            in_a.as_array()
+                .unwrap()
+                .iter()
+                .any(|s| s["name"] == refused),
+            "{refused} is in a: {in_a}"
+        );
+    }
     pub_a.release();
     assert!(pub_a.exit().success());
     let [(a, a_err), (b, _)] = pair.end();
-    let refused: Vec<&Value> = a["refused"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|x| x["service"] == "probe_offlist")
-        .collect();
-    assert_eq!(refused.len(), 1, "{a}");
-    assert_eq!(refused[0]["why"], "not in the allow-list");
-    // said once, however many discoveries saw it
-    assert_eq!(
-        a_err.matches("refused service probe_offlist").count(),
-        1,
-        "{a_err}"
-    );
-    // b never heard of it
-    assert!(
-        b["refused"]
+    let why = [
+        "not in the allow-list",
+        "request-response: the link carries publish-subscribe and event services only",
+        "blackboard: the link carries publish-subscribe and event services only",
+    ];
+    for (name, why) in OFF_LIST.iter().zip(why) {
+        let refused: Vec<&Value> = a["refused"]
             .as_array()
             .unwrap()
             .iter()
-            .all(|x| x["service"] != "probe_offlist"),
-        "{b}"
-    );
+            .filter(|x| x["service"] == *name)
+            .collect();
+        assert_eq!(refused.len(), 1, "{name}: {a}");
+        assert_eq!(refused[0]["why"], why, "{name}");
+        // said once, however many discoveries saw it
+        let line = format!("refused service {name} (");
+        assert_eq!(a_err.matches(&line).count(), 1, "{name}: {a_err}");
+        // b never heard of it
+        assert!(
+            b["refused"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|x| x["service"] != *name),
+            "{name}: {b}"
+        );
+    }
     assert_eq!(bridge(&b, "imu", "publish-subscribe"), (true, 0, 20), "{b}");
 }
 

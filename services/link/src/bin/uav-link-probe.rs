@@ -5,8 +5,9 @@
 //! * `hold`: takes the run's lock as its supervisor would (`RunLock::exclusive`), so that the
 //!   domain's link sees the run live, and holds it until stdin closes.
 //! * `publish --topic imu|actuator --count N --period-us P [--off-list]`: with `--off-list`,
-//!   first one sample on `probe_offlist` (a service outside the link's allow-list, which it
-//!   keeps open); then waits until the topic's service has a subscriber and its event twin a
+//!   first services outside the link's allow-list, kept open: one sample on `probe_offlist`
+//!   (publish-subscribe, like ours), a request-response server `param_probe` (like our
+//!   parameter services) and a state store `state_probe` (a blackboard); then waits until the topic's service has a subscriber and its event twin a
 //!   listener in this domain (the link's, on its mirrors: the opens below come after the
 //!   mirrors), opens it through `uav_runtime::ipc::Ipc` with our QoS (notifying), prints
 //!   `{"ready": true}`, waits for a line on stdin, publishes N samples whose every field is a
@@ -290,7 +291,13 @@ fn publish<T: Probe>(
             .publisher::<OffListTopic>(Wakeup::Silent)
             .map_err(|e| e.to_string())?;
         p.send(ImuTopic::make(0)).map_err(|e| e.to_string())?;
-        Some(p)
+        let server = ipc
+            .server::<uav_msgs::ParamRequest, uav_msgs::ParamReply>("param_probe")
+            .map_err(|e| e.to_string())?;
+        let store = ipc
+            .state_store::<u64>("state_probe", 7)
+            .map_err(|e| e.to_string())?;
+        Some((p, server, store))
     } else {
         None
     };
