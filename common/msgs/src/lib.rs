@@ -476,13 +476,14 @@ pub const CONTROL_CONSUMER_BUFFER: usize = 128;
 /// that the flight log has every setpoint and actuator command. Four publishers so that two
 /// replicas of a hot-standby loop (`[redundancy]`) and a restarted one (or a test publisher)
 /// fit beside a not yet cleaned dead one; eight subscribers for the consumers, the recorder,
-/// tests and a restart.
+/// tests and a restart. One more publisher, subscriber and node each for the zenoh link of a
+/// bridged run (`uav-link`), so that a bridged hot-standby pair still fits.
 pub const CONTROL_QOS: Qos = Qos {
     history_size: 1,
     subscriber_max_buffer_size: CONTROL_RECORD_BUFFER,
     consumer_buffer_size: CONTROL_CONSUMER_BUFFER,
     enable_safe_overflow: true,
-    max_publishers: 4,
+    max_publishers: 5,
     max_subscribers: 8,
     max_nodes: 24,
 };
@@ -507,7 +508,8 @@ pub const LOG_QOS: Qos = Qos {
     subscriber_max_buffer_size: LOG_BUFFER,
     consumer_buffer_size: LOG_BUFFER,
     enable_safe_overflow: true,
-    max_publishers: 2,
+    // The plant, a restarted one beside its not yet cleaned predecessor, the link's mirror.
+    max_publishers: 3,
     max_subscribers: 4,
     max_nodes: 24,
 };

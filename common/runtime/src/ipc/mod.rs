@@ -126,6 +126,26 @@ pub fn iox_config(run_id: &str) -> Result<Config, IpcError> {
     Ok(cfg)
 }
 
+/// Topic `T`'s services held open by [`Ipc::hold`] (they live while this does).
+pub struct HeldTopic<T: Topic> {
+    _pubsub: PubSubFactory<ipc::Service, T::Msg, ()>,
+    _event: EventFactory<ipc::Service>,
+}
+
+impl<T: Topic> HeldTopic<T> {
+    /// How many publishers the topic has now (a bridge's mirror publisher counts).
+    pub fn publishers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory;
+        self._pubsub.dynamic_config().number_of_publishers()
+    }
+
+    /// How many subscribers the topic has now (a bridge's exporting subscriber counts).
+    pub fn subscribers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory;
+        self._pubsub.dynamic_config().number_of_subscribers()
+    }
+}
+
 /// Liveness of a node of the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeLiveness {
@@ -484,6 +504,16 @@ impl Ipc {
             seq: 0,
             instance: 0,
             _topic: PhantomData,
+        })
+    }
+
+    /// Topic `T`'s publish-subscribe and event services, opened (or created) with our QoS and
+    /// held open without a port: what a bridge (`uav-link`) holds so that the services exist,
+    /// with our QoS, before any process of its half publishes or subscribes.
+    pub fn hold<T: Topic>(&self) -> Result<HeldTopic<T>, IpcError> {
+        Ok(HeldTopic {
+            _pubsub: open_pubsub::<T::Msg>(&self.node, T::NAME, &T::QOS)?,
+            _event: open_event(&self.node, T::NAME, &T::QOS)?,
         })
     }
 

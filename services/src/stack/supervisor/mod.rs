@@ -551,6 +551,66 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
     result
 }
 
+/// How long a half of a bridged run waits for the other (`--only` with a link).
+const FAR_HALF_TIMEOUT: Duration = Duration::from_secs(60);
+/// Once the far half's commands have a mirror here, how long the plant waits more for the far
+/// link to mirror its outputs (which it cannot see from here).
+const FAR_MIRROR_SETTLE: Duration = Duration::from_millis(700);
+
+/// A plant whose commands come over the link starts only once the link bridges both ways:
+/// the commands' topic has a publisher here (the link's mirror of the far side's), its
+/// outputs' topics a subscriber (the link's, exporting them), and then [`FAR_MIRROR_SETTLE`]
+/// for the far link's mirrors of them, which cannot be seen from here. A sample published
+/// before the far side mirrors its topic is lost (history does not cross the link): in
+/// lockstep that would be the first IMU sample, and the stack would wait for ever. The
+/// controllers need no wait: they wait for their inputs anyway.
+fn wait_for_the_far_half(
+    config: &Config,
+    opts: &RunOptions,
+    run_id: &str,
+) -> Result<(), CommandError> {
+    let local = local_processes(opts, config)?;
+    if !local.contains(&"plant") || local.iter().any(|p| uav_config::loop_of(p) == "attitude") {
+        return Ok(());
+    }
+    let err = |e: ipc::IpcError| CommandError::Failed(format!("supervisor: {e}"));
+    let ipc = Ipc::new(run_id, "supervisor-far-half").map_err(err)?;
+    let actuator = ipc.hold::<uav_msgs::ActuatorTopic>().map_err(err)?;
+    // The plant's outputs exist here meanwhile, so that the far link mirrors them too.
+    let outputs = (
+        ipc.hold::<uav_msgs::ImuTopic>().map_err(err)?,
+        ipc.hold::<uav_msgs::CameraTopic>().map_err(err)?,
+    );
+    let until = Instant::now() + FAR_HALF_TIMEOUT;
+    // The link's exporting subscribers on our outputs come once it bridges them.
+    while actuator.publishers() == 0 || outputs.0.subscribers() == 0 || outputs.1.subscribers() == 0
+    {
+        if stop_requested() {
+            return Err(CommandError::Failed("stopped by a signal".into()));
+        }
+        if Instant::now() > until {
+            return Err(CommandError::Failed(format!(
+                "the far half's commands did not reach this domain over the link within {} s \
+                 (is `uav-stack run --only controllers` running with the same --run-id, and \
+                 does its link reach {}?)",
+                FAR_HALF_TIMEOUT.as_secs(),
+                opts.link
+                    .listen
+                    .iter()
+                    .chain(&opts.link.connect)
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // The far link opens its mirrors of our outputs in its next discovery rounds (every
+    // 100 ms, about 0.2 s per service): the plant's first samples would be lost before.
+    std::thread::sleep(FAR_MIRROR_SETTLE);
+    Ok(())
+}
+
 /// Every `--kill` and `--freeze` target, with its flag.
 fn targets_of(opts: &RunOptions) -> impl Iterator<Item = (&'static str, &String)> {
     let targets = opts.kills.iter().map(|k| ("--kill", &k.process));
@@ -821,6 +881,9 @@ fn fly(
         ..Phases::default()
     };
     let started = Instant::now();
+    if !opts.link.is_empty() {
+        wait_for_the_far_half(config, opts, run_id)?;
+    }
     let t0_ns = now_ns() + 300_000_000;
     let rules = if realtime {
         Rules::Realtime(Limits::for_vehicle(&config.vehicle()))

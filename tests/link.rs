@@ -1,0 +1,351 @@
+//! Two halves of one stack in two iceoryx2 domains on this machine, bridged by `uav-stack run
+//! --link-*` (iceoryx2's zenoh link tunnel) over 127.0.0.1 only: the plant in one domain, the
+//! controllers in the other, one run id. Nothing crosses but the link: the domains share no
+//! shared memory, so the flight flies only if the topics cross it.
+
+mod common;
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+
+const LIMIT: Duration = Duration::from_secs(240);
+
+/// A free TCP port on 127.0.0.1 (bound and released; the link binds it again at once).
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// One half: `uav-stack --domain DOMAIN run --only WHICH` of run `id` into `dir`.
+fn half(
+    domain: &str,
+    which: &str,
+    id: &str,
+    dir: &Path,
+    link: [&str; 2],
+    args: &[&str],
+) -> Command {
+    let mut c = uav_stack();
+    c.args([
+        "--domain", domain, "run", "--only", which, "--run-id", id, "--out",
+    ])
+    .arg(dir)
+    .args(link)
+    .args(args);
+    c
+}
+
+/// Waits for a child within `limit`, killing it past the bound.
+fn wait_bounded(mut child: Child, limit: Duration, what: &str) -> Output {
+    let start = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "{what} did not finish within {limit:?}\nstderr: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// What a run of domain `domain` left in /dev/shm and under its base.
+fn left_in_domain(domain: &str, id: &str) -> Vec<PathBuf> {
+    let uid = unsafe { libc::getuid() };
+    let prefix = format!("uav@{domain}.{uid}.{id}.");
+    let mut left: Vec<PathBuf> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect();
+    let out = uav_stack()
+        .args(["--domain", domain, "clean", "--run-id", id])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    left.extend(
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter(|l| l.contains("removed"))
+            .map(PathBuf::from),
+    );
+    left
+}
+
+/// Flies the two halves (the controllers started first: the plant's first samples then find
+/// them), returns both outputs: (plant, controllers).
+fn fly_bridged(run: &Run, args: &[&str]) -> (Output, Output) {
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let controllers = half(
+        "lc",
+        "controllers",
+        &run.id,
+        &run.path("controllers"),
+        ["--link-connect", &endpoint],
+        args,
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let plant = half(
+        "lp",
+        "plant",
+        &run.id,
+        &run.path("plant"),
+        ["--link-listen", &endpoint],
+        args,
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let plant = wait_bounded(plant, LIMIT, "the plant's half");
+    let controllers = wait_bounded(controllers, LIMIT, "the controllers' half");
+    (plant, controllers)
+}
+
+fn summary_of(dir: &Path) -> Summary {
+    run_files::read_summary(dir).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn lockstep_across_the_link_equals_sim_to_the_last_bit() {
+    let run = Run::new("lkls");
+    let (plant, controllers) = fly_bridged(&run, &["--mode", "lockstep", "--duration", "3"]);
+    assert_success(&plant, "the plant's half");
+    assert_success(&controllers, "the controllers' half");
+    let mut sim = uav_stack();
+    sim.args(["sim", "--duration", "3", "--out"])
+        .arg(run.path("sim.csv"));
+    assert_success(&run_bounded(&mut sim, LIMIT), "sim");
+    let sim = Csv::read(&run.path("sim.csv"));
+    let truth = Csv::read(&run.path("plant").join("truth.csv"));
+    assert_same_shared_columns(&truth, &sim, "bridged lockstep truth.csv vs sim");
+    // Each half ran only its own processes.
+    let names = |s: &Summary| {
+        s.processes
+            .iter()
+            .map(|p| p.name.clone())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(names(&summary_of(&run.path("plant"))), ["plant"]);
+    assert_eq!(
+        names(&summary_of(&run.path("controllers"))),
+        ["position", "attitude"]
+    );
+    for d in ["lp", "lc"] {
+        assert_eq!(
+            left_in_domain(d, &run.id),
+            Vec::<PathBuf>::new(),
+            "domain {d}"
+        );
+    }
+}
+
+#[test]
+fn a_realtime_flight_across_the_link_converges() {
+    let _rt = realtime_lock();
+    let run = Run::new("lkrt");
+    let (plant, controllers) = fly_bridged(&run, &["--duration", "10"]);
+    assert_success(&plant, "the plant's half");
+    assert_success(&controllers, "the controllers' half");
+    let s = summary_of(&run.path("plant"));
+    assert!(s.verdict.converged, "{:?}", s.verdict);
+    // The controllers' half saw the flight too: the plant's truth crossed the link.
+    let c = summary_of(&run.path("controllers"));
+    assert!(c.recorder.truth_rows > 0, "{:?}", c.recorder);
+    assert!(s.recorder.actuator_rows > 0, "{:?}", s.recorder);
+    for d in ["lp", "lc"] {
+        assert_eq!(
+            left_in_domain(d, &run.id),
+            Vec::<PathBuf>::new(),
+            "domain {d}"
+        );
+    }
+}
+
+/// Two network namespaces of this test joined by a veth pair whose addresses exist only inside
+/// them; removed on drop (also when the test fails).
+struct Namespaces {
+    names: [String; 2],
+    /// The veth end in the first namespace (the plant's side).
+    veth: String,
+    /// The plant side's address.
+    addr: String,
+}
+
+fn ip(args: &[&str]) {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .expect("ip (iproute2)");
+    assert!(
+        out.status.success(),
+        "ip {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+impl Namespaces {
+    fn new() -> Namespaces {
+        let tag = std::process::id() % 100_000;
+        let names = [format!("uavp{tag}"), format!("uavc{tag}")];
+        let (va, vb) = (format!("uvp{tag}"), format!("uvc{tag}"));
+        // A /30 of 10.231.0.0/16 from the pid: two tests of two users do not collide.
+        let net = format!("10.231.{}.{}", (tag / 64) % 256, (tag % 64) * 4);
+        let base: Vec<u32> = net.split('.').map(|p| p.parse().unwrap()).collect();
+        let addr = |k: u32| format!("{}.{}.{}.{}", base[0], base[1], base[2], base[3] + k);
+        let ns = Namespaces {
+            names: names.clone(),
+            veth: va.clone(),
+            addr: addr(1),
+        };
+        for n in &names {
+            ip(&["netns", "add", n]);
+            ip(&["-n", n, "link", "set", "lo", "up"]);
+        }
+        ip(&["link", "add", &va, "type", "veth", "peer", "name", &vb]);
+        ip(&["link", "set", &va, "netns", &names[0]]);
+        ip(&["link", "set", &vb, "netns", &names[1]]);
+        for (n, v, a) in [(&names[0], &va, addr(1)), (&names[1], &vb, addr(2))] {
+            ip(&["-n", n, "addr", "add", &format!("{a}/30"), "dev", v]);
+            ip(&["-n", n, "link", "set", v, "up"]);
+        }
+        ns
+    }
+
+    /// `cmd` run inside namespace `i`.
+    fn exec(&self, i: usize, cmd: &Command) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.names[i]])
+            .arg(cmd.get_program())
+            .args(cmd.get_args());
+        c
+    }
+}
+
+impl Drop for Namespaces {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes the veth pair with it.
+        for n in &self.names {
+            let _ = Command::new("ip").args(["netns", "delete", n]).status();
+        }
+    }
+}
+
+fn events_of(dir: &Path) -> Vec<run_files::EventRow> {
+    run_files::EventRow::read_all(&dir.join("events.csv")).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn a_cut_link_between_two_network_namespaces_is_a_fault_both_sides_survive_needs_root() {
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: network namespaces need root");
+        return;
+    }
+    let _rt = realtime_lock();
+    let run = Run::new("lkns");
+    let ns = Namespaces::new();
+    let endpoint = format!("tcp/{}:7447", ns.addr);
+    let (pdir, cdir) = (run.path("plant"), run.path("controllers"));
+    let args = ["--duration", "12"];
+    let mut controllers = ns.exec(
+        1,
+        &half(
+            "nc",
+            "controllers",
+            &run.id,
+            &cdir,
+            ["--link-connect", &endpoint],
+            &args,
+        ),
+    );
+    let controllers = controllers
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut plant = ns.exec(
+        0,
+        &half(
+            "np",
+            "plant",
+            &run.id,
+            &pdir,
+            ["--link-listen", &endpoint],
+            &args,
+        ),
+    );
+    let plant = plant
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Mid-flight (the plant's time origin is its start plus 0.3 s): the cable out for 500 ms.
+    std::thread::sleep(Duration::from_secs(6));
+    let cut_ns = uav_runtime::clock::now_ns();
+    ip(&["-n", &ns.names[0], "link", "set", &ns.veth, "down"]);
+    std::thread::sleep(Duration::from_millis(500));
+    ip(&["-n", &ns.names[0], "link", "set", &ns.veth, "up"]);
+    let plant = wait_bounded(plant, LIMIT, "the plant's half");
+    let controllers = wait_bounded(controllers, LIMIT, "the controllers' half");
+    assert_success(&plant, "the plant's half");
+    assert_success(&controllers, "the controllers' half");
+    // Both sides found their far inputs stale and acted, and both recovered with no restart.
+    let after = |dir: &Path| -> Vec<run_files::EventRow> {
+        events_of(dir)
+            .into_iter()
+            .filter(|e| e.wall_ns >= cut_ns)
+            .collect()
+    };
+    let (pe, ce) = (after(&pdir), after(&cdir));
+    let has = |ev: &[run_files::EventRow], source: &str, kind: &str| {
+        ev.iter().any(|e| e.source == source && e.kind == kind)
+    };
+    // The plant: its commands stale, its fallback; the controllers: their sensors stale, the
+    // setpoint failsafe; every input back afterwards.
+    assert!(has(&pe, "plant", "input_stale"), "{pe:?}");
+    assert!(has(&pe, "plant", "fallback_applied"), "{pe:?}");
+    assert!(has(&pe, "plant", "input_back"), "{pe:?}");
+    assert!(has(&ce, "attitude", "input_stale"), "{ce:?}");
+    assert!(has(&ce, "position", "input_stale"), "{ce:?}");
+    assert!(has(&ce, "attitude", "failsafe_entered"), "{ce:?}");
+    assert!(has(&ce, "attitude", "failsafe_left"), "{ce:?}");
+    assert!(has(&ce, "attitude", "input_back"), "{ce:?}");
+    let (ps, cs) = (summary_of(&pdir), summary_of(&cdir));
+    assert_eq!((ps.restarts, cs.restarts), (0, 0));
+    assert!(ps.verdict.converged, "{:?}", ps.verdict);
+    drop(ns);
+    let left = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    let left = String::from_utf8_lossy(&left.stdout);
+    assert!(
+        !left.contains(&format!("uavp{}", std::process::id() % 100_000)),
+        "{left}"
+    );
+    for d in ["np", "nc"] {
+        assert_eq!(
+            left_in_domain(d, &run.id),
+            Vec::<PathBuf>::new(),
+            "domain {d}"
+        );
+    }
+}
