@@ -7,8 +7,8 @@ mod common;
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
 
 use common::*;
 
@@ -42,25 +42,6 @@ fn half(
     c
 }
 
-/// Waits for a child within `limit`, killing it past the bound.
-fn wait_bounded(mut child: Child, limit: Duration, what: &str) -> Output {
-    let start = Instant::now();
-    loop {
-        if child.try_wait().unwrap().is_some() {
-            return child.wait_with_output().unwrap();
-        }
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            let out = child.wait_with_output().unwrap();
-            panic!(
-                "{what} did not finish within {limit:?}\nstderr: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// What a run of domain `domain` left in /dev/shm and under its base.
 fn left_in_domain(domain: &str, id: &str) -> Vec<PathBuf> {
     let uid = unsafe { libc::getuid() };
@@ -92,20 +73,30 @@ fn left_in_domain(domain: &str, id: &str) -> Vec<PathBuf> {
 /// Flies the two halves (the controllers started first: the plant's first samples then find
 /// them), returns both outputs: (plant, controllers).
 fn fly_bridged(run: &Run, args: &[&str]) -> (Output, Output) {
+    fly_bridged_skewed(run, args, 0)
+}
+
+/// As [`fly_bridged`], the controllers' half on a clock `skew_ns` ahead of the plant's, as on
+/// another host (`uav_runtime::clock`'s test switch, inherited by its processes and its link).
+fn fly_bridged_skewed(run: &Run, args: &[&str], skew_ns: i64) -> (Output, Output) {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let controllers = half(
+    let mut controllers = half(
         "lc",
         "controllers",
         &run.id,
         &run.path("controllers"),
         ["--link-connect", &endpoint],
         args,
-    )
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .unwrap();
+    );
+    if skew_ns != 0 {
+        controllers.env(uav_runtime::clock::SKEW_ENV, skew_ns.to_string());
+    }
+    let controllers = controllers
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     let plant = half(
         "lp",
         "plant",
@@ -159,6 +150,43 @@ fn lockstep_across_the_link_equals_sim_to_the_last_bit() {
             "domain {d}"
         );
     }
+}
+
+/// The clock exchange of a link, from its `link.json`: (offset, error bound, replies).
+fn clock_of(dir: &Path) -> (i64, i64, u64) {
+    let text = std::fs::read_to_string(dir.join("link.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let c = &v["clock"];
+    let n = |k: &str| c[k].as_i64().unwrap_or_else(|| panic!("clock.{k} in {c}"));
+    (n("offset_ns"), n("error_ns"), n("replies") as u64)
+}
+
+#[test]
+fn each_link_finds_the_other_hosts_clock_within_its_error_bound() {
+    // 30 s ahead: far from anything a round trip here could hide.
+    const SKEW_NS: i64 = 30_000_000_000;
+    let run = Run::new("lkck");
+    let (plant, controllers) =
+        fly_bridged_skewed(&run, &["--mode", "lockstep", "--duration", "2"], SKEW_NS);
+    assert_success(&plant, "the plant's half");
+    assert_success(&controllers, "the controllers' half");
+    // Far clock minus ours: the controllers' clock is the plant side's far one.
+    for (side, far_minus_ours) in [("plant", SKEW_NS), ("controllers", -SKEW_NS)] {
+        let (offset, error, replies) = clock_of(&run.path(side));
+        assert!(replies > 0, "{side}: no reply");
+        assert!(
+            (offset - far_minus_ours).abs() <= error,
+            "{side}: estimate {offset} ns +- {error} ns, the truth {far_minus_ours} ns"
+        );
+    }
+    // The clock does not enter lockstep: the flight is still sim's, bit for bit.
+    let mut sim = uav_stack();
+    sim.args(["sim", "--duration", "2", "--out"])
+        .arg(run.path("sim.csv"));
+    assert_success(&run_bounded(&mut sim, LIMIT), "sim");
+    let sim = Csv::read(&run.path("sim.csv"));
+    let truth = Csv::read(&run.path("plant").join("truth.csv"));
+    assert_same_shared_columns(&truth, &sim, "skewed bridged lockstep truth.csv vs sim");
 }
 
 #[test]
@@ -331,6 +359,11 @@ fn a_cut_link_between_two_network_namespaces_is_a_fault_both_sides_survive_needs
     assert!(has(&ce, "attitude", "failsafe_entered"), "{ce:?}");
     assert!(has(&ce, "attitude", "failsafe_left"), "{ce:?}");
     assert!(has(&ce, "attitude", "input_back"), "{ce:?}");
+    // And each link said where the silence came from, and when it ended.
+    for ev in [&pe, &ce] {
+        assert!(has(ev, "link", "link_down"), "{ev:?}");
+        assert!(has(ev, "link", "link_up"), "{ev:?}");
+    }
     let (ps, cs) = (summary_of(&pdir), summary_of(&cdir));
     assert_eq!((ps.restarts, cs.restarts), (0, 0));
     assert!(ps.verdict.converged, "{:?}", ps.verdict);
@@ -348,4 +381,96 @@ fn a_cut_link_between_two_network_namespaces_is_a_fault_both_sides_survive_needs
             "domain {d}"
         );
     }
+}
+
+/// Waits (at most a minute) until `ready` holds; false if it never did.
+fn wait_until(mut ready: impl FnMut() -> bool) -> bool {
+    let until = std::time::Instant::now() + Duration::from_secs(60);
+    while std::time::Instant::now() < until {
+        if ready() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+#[test]
+fn a_far_half_killed_whole_is_a_link_fault_the_near_half_reports_and_survives() {
+    let _rt = realtime_lock();
+    let run = Run::new("lkkl");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (pdir, cdir) = (run.path("plant"), run.path("controllers"));
+    let args = ["--duration", "60"];
+    let controllers = half(
+        "kc",
+        "controllers",
+        &run.id,
+        &cdir,
+        ["--link-connect", &endpoint],
+        &args,
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let mut plant = half(
+        "kp",
+        "plant",
+        &run.id,
+        &pdir,
+        ["--link-listen", &endpoint],
+        &args,
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    // Flying: the plant half's truth log grows.
+    let truth = pdir.join("truth.csv");
+    let flying = wait_until(|| std::fs::metadata(&truth).is_ok_and(|m| m.len() > 100_000));
+    // The other host goes away whole: its supervisor SIGKILLed, its plant and link with it.
+    plant.kill().unwrap();
+    let _ = plant.wait();
+    let link_log = cdir.join("link.log");
+    let said =
+        wait_until(|| std::fs::read_to_string(&link_log).is_ok_and(|l| l.contains("link down")));
+    unsafe { libc::kill(controllers.id() as libc::pid_t, libc::SIGTERM) };
+    let controllers = wait_bounded(controllers, LIMIT, "the controllers' half");
+    assert!(flying, "the flight never started");
+    assert!(
+        said,
+        "{}",
+        std::fs::read_to_string(&link_log).unwrap_or_default()
+    );
+    // Stopped by the signal, its run directory written: the link's word in its events, the
+    // loops' own detection beside it (the attitude loop runs on the IMU: with the plant gone
+    // it has nothing to command, and its setpoint failsafe acts when an IMU sample comes again,
+    // as after the cut of the network test).
+    let ce = events_of(&cdir);
+    let has = |source: &str, kind: &str| ce.iter().any(|e| e.source == source && e.kind == kind);
+    assert!(has("link", "link_down"), "{ce:?}");
+    assert!(has("attitude", "input_stale"), "{ce:?}");
+    assert!(has("position", "input_stale"), "{ce:?}");
+    // Said once the flight was on, not during the start (when a link creating the far side's
+    // mirrors is busy for a few hundred ms).
+    let first_down = ce.iter().position(|e| e.kind == "link_down").unwrap();
+    let first_flown = ce.iter().position(|e| e.tick > 0).unwrap();
+    assert!(first_down > first_flown, "{ce:?}");
+    // The silence it reports is at least its timeout (100 ms).
+    let down = ce.iter().find(|e| e.kind == "link_down").unwrap();
+    assert!(down.value >= 100.0, "{down:?}");
+    // What the killed half left, its own `clean` removes; the near half left nothing.
+    let mut clean = uav_stack();
+    clean.args(["--domain", "kp", "clean"]);
+    assert_success(&run_bounded(&mut clean, LIMIT), "clean of the killed half");
+    for d in ["kp", "kc"] {
+        assert_eq!(
+            left_in_domain(d, &run.id),
+            Vec::<PathBuf>::new(),
+            "domain {d}"
+        );
+    }
+    drop(controllers);
 }

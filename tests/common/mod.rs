@@ -153,11 +153,17 @@ impl Drop for Run {
 
 /// Runs a command to completion within `limit`, killing it past the bound.
 pub fn run_bounded(cmd: &mut Command, limit: Duration) -> Output {
-    let mut child = cmd
+    let child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn");
+    wait_bounded(child, limit, &format!("{cmd:?}"))
+}
+
+/// Waits for a child (its output piped) within `limit`, killing it past the bound; `what`
+/// names it in the failure.
+pub fn wait_bounded(mut child: std::process::Child, limit: Duration, what: &str) -> Output {
     let start = Instant::now();
     loop {
         if child.try_wait().unwrap().is_some() {
@@ -167,7 +173,7 @@ pub fn run_bounded(cmd: &mut Command, limit: Duration) -> Output {
             let _ = child.kill();
             let out = child.wait_with_output().unwrap();
             panic!(
-                "{cmd:?} did not finish within {limit:?}\nstdout: {}\nstderr: {}",
+                "{what} did not finish within {limit:?}\nstdout: {}\nstderr: {}",
                 String::from_utf8_lossy(&out.stdout),
                 String::from_utf8_lossy(&out.stderr)
             );

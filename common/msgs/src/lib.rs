@@ -387,7 +387,53 @@ pub struct PlantSaved {
     pub on_ground: u64,
 }
 
-impl_message!(Imu, Camera, AttitudeSetpoint, Actuator, Truth, Event);
+/// One message of the clock exchange between the two links of a bridged run (topic
+/// [`ClockProbeTopic`], carried by the link): a request stamps `t1_ns` when sent; the far link
+/// answers it with `to` set to the requester, `t1_ns` echoed, `t2_ns` the request's arrival
+/// and `t3_ns` the reply's departure, both on its own clock (NTP's four timestamps, the fourth
+/// being the reply's arrival back home).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::ClockProbe")]
+pub struct ClockProbe {
+    pub header: Header,
+    /// The sending link (a random id, never 0).
+    pub from: u64,
+    /// 0 for a request; for a reply, the link that asked.
+    pub to: u64,
+    pub t1_ns: u64,
+    pub t2_ns: u64,
+    pub t3_ns: u64,
+}
+
+/// The far side's clock as this domain's link estimates it over the link (topic
+/// [`ClockOffsetTopic`], which stays in its domain): far `CLOCK_MONOTONIC` minus ours, from
+/// the exchange of [`ClockProbe`]s with the shortest round trip of the last few seconds. The
+/// estimate is off by at most `error_ns` (half that round trip) as long as neither clock
+/// drifts from the other by more meanwhile.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uav_rt::ClockOffset")]
+pub struct ClockOffset {
+    /// `sample_ns`: when the exchange it comes from ended (our clock).
+    pub header: Header,
+    pub offset_ns: i64,
+    pub error_ns: u64,
+    pub round_trip_ns: u64,
+    /// Replies the estimate has seen so far.
+    pub replies: u64,
+}
+
+impl_message!(
+    Imu,
+    Camera,
+    AttitudeSetpoint,
+    Actuator,
+    Truth,
+    Event,
+    ClockProbe,
+    ClockOffset
+);
 
 /// An output computed by a replicated loop (`[redundancy]`): which replica sent it, and whether
 /// two answers to the same input sample agree to the last bit.
@@ -517,15 +563,31 @@ pub const LOG_QOS: Qos = Qos {
 /// The event stream: deep for the recorder, room for every process, the
 /// supervisor and restarted processes beside not yet cleaned dead ones. Subscribers: the
 /// recorder, one per controller (each learns the end of the flight from it, the attitude loop
-/// also the plant's touchdown, [`event::LANDED`]) and a restarted one beside a dead one, and
-/// tests.
+/// also the plant's touchdown, [`event::LANDED`]) and a restarted one beside a dead one, the
+/// zenoh link of a bridged run (`uav-link`: the end of the flight, after which the far side's
+/// silence is no link fault) and tests.
 pub const EVENT_QOS: Qos = Qos {
     history_size: 0,
     subscriber_max_buffer_size: 1024,
     consumer_buffer_size: 1024,
     enable_safe_overflow: true,
     max_publishers: 12,
-    max_subscribers: 8,
+    max_subscribers: 9,
+    max_nodes: 24,
+};
+
+/// The clock exchange and its estimate: a few messages a second, read whole by one link or by
+/// each process that maps the far side's stamps to its own clock (the loops, their replicas
+/// and restarts, the supervisor, tests: no more than the events have, so that the link's
+/// mirrors are no larger for it). History 1: a late reader of the estimate has the last one at
+/// once.
+pub const CLOCK_QOS: Qos = Qos {
+    history_size: 1,
+    subscriber_max_buffer_size: 64,
+    consumer_buffer_size: 64,
+    enable_safe_overflow: true,
+    max_publishers: 4,
+    max_subscribers: 9,
     max_nodes: 24,
 };
 
@@ -677,6 +739,14 @@ topic!(
     /// Every process and the supervisor to the recorder.
     EventTopic, Event, "events", EVENT_QOS
 );
+topic!(
+    /// Between the two links of a bridged run, both ways: the clock exchange.
+    ClockProbeTopic, ClockProbe, "clock", CLOCK_QOS
+);
+topic!(
+    /// The local link to this domain's processes: the far side's clock offset.
+    ClockOffsetTopic, ClockOffset, "clock_offset", CLOCK_QOS
+);
 
 #[cfg(test)]
 mod tests {
@@ -694,6 +764,8 @@ mod tests {
         assert_eq!(type_name::<AttitudeSetpoint>(), "uav_rt::AttitudeSetpoint");
         assert_eq!(type_name::<Actuator>(), "uav_rt::Actuator");
         assert_eq!(type_name::<Truth>(), "uav_rt::Truth");
+        assert_eq!(type_name::<ClockProbe>(), "uav_rt::ClockProbe");
+        assert_eq!(type_name::<ClockOffset>(), "uav_rt::ClockOffset");
     }
 
     #[test]

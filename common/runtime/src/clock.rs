@@ -1,10 +1,41 @@
 //! `CLOCK_MONOTONIC` time in nanoseconds and absolute-time sleeping.
 //!
 //! All uav-rt timestamps (message headers, release times, histograms) are on this clock, which
-//! is shared by every process on the machine.
+//! is shared by every process on the machine, and only by them: another host's differs (a
+//! bridged run estimates the difference over its link, `uav-link`'s `clock`).
+//!
+//! A test switch gives a process another host's clock: `UAV_RT_TEST_CLOCK_SKEW_NS` (an
+//! integer, negative too) shifts every time it reads ([`now_ns`]) and sleeps towards
+//! ([`sleep_until_ns`]); its children inherit it. The tests of a bridged run on one machine set
+//! it on one half, which cannot otherwise catch a stamp compared across clocks.
 
-/// Nanoseconds on `CLOCK_MONOTONIC`.
+use std::sync::OnceLock;
+
+/// The test switch that shifts this process's clock (see the module doc).
+pub const SKEW_ENV: &str = "UAV_RT_TEST_CLOCK_SKEW_NS";
+
+/// The shift of [`SKEW_ENV`], read once (0 when unset).
+///
+/// # Panics
+/// If it is set to anything but an integer: a test that means to shift the clock must not
+/// fly on an unshifted one.
+pub fn skew_ns() -> i64 {
+    static SKEW: OnceLock<i64> = OnceLock::new();
+    *SKEW.get_or_init(|| match std::env::var(SKEW_ENV) {
+        Err(_) => 0,
+        Ok(v) => v
+            .trim()
+            .parse()
+            .unwrap_or_else(|_| panic!("{SKEW_ENV}=`{v}`: not an integer number of nanoseconds")),
+    })
+}
+
+/// Nanoseconds on `CLOCK_MONOTONIC` (shifted by [`skew_ns`]).
 pub fn now_ns() -> u64 {
+    raw_now_ns().wrapping_add_signed(skew_ns())
+}
+
+fn raw_now_ns() -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
@@ -24,6 +55,8 @@ pub fn now_ns() -> u64 {
 pub fn sleep_until_ns(t_ns: u64, spin_ns: u64) {
     let wake = t_ns.saturating_sub(spin_ns);
     if wake > now_ns() {
+        // The kernel sleeps on the unshifted clock.
+        let wake = wake.wrapping_add_signed(skew_ns().wrapping_neg());
         let ts = libc::timespec {
             tv_sec: (wake / 1_000_000_000) as libc::time_t,
             tv_nsec: (wake % 1_000_000_000) as libc::c_long,

@@ -13,11 +13,14 @@
 //! ```
 
 pub mod allow;
+pub mod clock;
 pub mod error;
 pub mod mirror;
 pub mod monitor;
 pub mod run;
+pub mod run_events;
 pub mod settings;
+pub mod silence;
 pub mod stats;
 pub mod zenoh_config;
 

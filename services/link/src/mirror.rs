@@ -96,7 +96,7 @@ mod tests {
         assert_eq!(ps.subscriber_max_buffer_size, uav_msgs::LOG_BUFFER);
         assert_eq!(ps.publisher_history_size, 1);
         assert_eq!(ps.max_publishers, uav_msgs::EVENT_QOS.max_publishers + 1);
-        assert_eq!(ps.max_subscribers, 9);
+        assert_eq!(ps.max_subscribers, 10);
         assert_eq!(ps.max_nodes, 25);
     }
 

@@ -16,6 +16,8 @@ use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use iceoryx2::prelude::LogLevel;
 use iceoryx2_log::Log;
 
+use uav_msgs::Topic;
+
 use crate::allow::{TOPICS, topic_index};
 
 /// Index of a publish-subscribe bridge in [`moved`].
@@ -54,6 +56,35 @@ pub fn moved(topic: usize, pattern: usize) -> Moved {
         inbound: c[1].load(Ordering::Relaxed),
     }
 }
+
+/// Samples and notifications moved into this domain, over every bridge, since the start.
+pub fn inbound_total() -> u64 {
+    MOVED
+        .iter()
+        .flatten()
+        .map(|c| c[1].load(Ordering::Relaxed))
+        .sum()
+}
+
+/// Samples moved into this domain on the flight's own topics (the sensors, the setpoint, the
+/// commands, the truth): nonzero once the far side flies.
+pub fn flight_inbound() -> u64 {
+    MOVED
+        .iter()
+        .zip(TOPICS)
+        .filter(|(_, (name, _))| FLIGHT_TOPICS.contains(name))
+        .map(|(c, _)| c[PUBLISH_SUBSCRIBE][1].load(Ordering::Relaxed))
+        .sum()
+}
+
+/// The topics of [`flight_inbound`].
+const FLIGHT_TOPICS: [&str; 5] = [
+    uav_msgs::ImuTopic::NAME,
+    uav_msgs::CameraTopic::NAME,
+    uav_msgs::SetpointTopic::NAME,
+    uav_msgs::ActuatorTopic::NAME,
+    uav_msgs::TruthTopic::NAME,
+];
 
 /// Frames the zenoh carrier dropped (its queue was full): lost samples or notifications.
 pub fn inbox_drops() -> u64 {

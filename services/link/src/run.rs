@@ -42,14 +42,18 @@ use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Pat
 use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
 use iceoryx2_link::{DiscoveryError, Link};
 use iceoryx2_link_tunnel::Tunnel;
+use uav_runtime::clock::now_ns;
 use uav_runtime::shutdown::stop_requested;
 use zenoh::Wait;
 
 use crate::LinkError;
 use crate::allow::{self, TOPICS};
+use crate::clock::Exchange;
 use crate::mirror::mirror_config;
 use crate::monitor::{self, EVENT, PUBLISH_SUBSCRIBE};
+use crate::run_events::RunEvents;
 use crate::settings::Settings;
+use crate::silence::Silence;
 use crate::stats::{Refused, Stats};
 use crate::zenoh_config::zenoh_config;
 
@@ -67,6 +71,8 @@ pub const SUMMARY_PERIOD: Duration = Duration::from_secs(5);
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(200);
 /// The link's node in the run.
 pub const NODE_NAME: &str = "uav-link";
+/// The node of the link's own ports: its events and its clock exchange.
+pub const PORTS_NODE_NAME: &str = "uav-link-ports";
 
 /// Why a link stopped bridging (both are a clean exit).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -244,8 +250,14 @@ pub fn run(
         .map_err(|e| iox("cannot create the link's node", &e))?;
     // uav-runtime closes the run's files to their owner whenever it creates a node
     // (`run_root::restrict_to_owner`, not public): if the link's node came first, the run's
-    // management segment is world-writable until one of ours does, so make one.
-    drop(uav_runtime::ipc::Ipc::new(&s.run_id, "uav-link-setup"));
+    // management segment is world-writable until one of ours does: the node of the link's own
+    // ports (its events, its clock exchange) is one.
+    let ports = uav_runtime::ipc::Ipc::new(&s.run_id, PORTS_NODE_NAME)
+        .map_err(|e| LinkError::Iceoryx(format!("the link's ports: {e}")))?;
+    let mut run_events = RunEvents::open(&ports)?;
+    let mut clock = Exchange::open(&ports)
+        .map_err(|e| LinkError::Iceoryx(format!("the clock exchange: {e}")))?;
+    let mut silence = Silence::new(s.down_after);
 
     let zcfg = zenoh_config(&s.run_id, &s.listen, &s.connect)?;
     let session = zenoh::open(zcfg)
@@ -257,7 +269,7 @@ pub fn run(
         let refused = refused.clone();
         move |name: &ServiceName| {
             let admitted = allow::is_allowed(name.as_str());
-            if !admitted {
+            if !admitted && !allow::LOCAL_ONLY.contains(&name.as_str()) {
                 refused
                     .borrow_mut()
                     .note(name.as_str(), "not in the allow-list");
@@ -328,6 +340,29 @@ pub fn run(
         if link.propagate().is_err() {
             stats.propagate_errors += 1;
         }
+        if let Some(m) = clock.step(now_ns)
+            && clock.stats.replies == 1
+        {
+            eprintln!(
+                "uav-link: the far clock is {:+.3} ms from ours (+-{:.3} ms)",
+                m.offset_ns as f64 * 1e-6,
+                m.error_ns() as f64 * 1e-6
+            );
+        }
+        if run_events.flight_is_over() {
+            silence.disarm();
+        }
+        // Watched once the far side flies: before, a link busy creating the far side's mirrors
+        // (about 165 ms each) is silent for a few hundred ms without any fault.
+        let watched = monitor::flight_inbound() > 0;
+        if let Some(change) = watched
+            .then(|| silence.observe(monitor::inbound_total(), now_ns()))
+            .flatten()
+        {
+            stats.far_side(change);
+            eprintln!("uav-link: {}", change.describe());
+            run_events.say(change);
+        }
         let poll = if link.bridges().empty() {
             DISCOVER_PERIOD
         } else {
@@ -338,7 +373,12 @@ pub fn run(
     };
     // What the last cycle moved, then the ports, the node and the session go.
     let _ = link.propagate();
+    stats.events_failed = run_events.failed;
+    stats.clock = clock.stats;
     drop(liveness);
+    drop(run_events);
+    drop(clock);
+    drop(ports);
     drop(listener);
     drop(link);
     let _ = session.close().wait();

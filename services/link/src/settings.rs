@@ -38,6 +38,21 @@ pub struct Args {
     /// Seconds to wait for the run to become live before giving up (status 1).
     #[arg(long, value_name = "S", default_value_t = 30.0, value_parser = non_negative_seconds)]
     pub wait_s: f64,
+    /// Milliseconds without anything from the far side after which the link says
+    /// `link_down` in the run's events (and `link_up` once it hears it again).
+    #[arg(long, value_name = "MS", default_value_t = crate::silence::DEFAULT_TIMEOUT.as_millis() as f64, value_parser = positive_ms)]
+    pub down_after_ms: f64,
+}
+
+fn positive_ms(text: &str) -> Result<f64, String> {
+    let ms: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if ms.is_finite() && ms > 0.0 && ms <= 3_600_000.0 {
+        Ok(ms)
+    } else {
+        Err(format!(
+            "`{text}` is not a number of milliseconds in (0, 3600000]"
+        ))
+    }
 }
 
 fn non_negative_seconds(text: &str) -> Result<f64, String> {
@@ -59,6 +74,8 @@ pub struct Settings {
     pub connect: Vec<EndPoint>,
     pub stats: Option<PathBuf>,
     pub wait: Duration,
+    /// Silence of the far side that is a `link_down`.
+    pub down_after: Duration,
 }
 
 impl Settings {
@@ -83,6 +100,7 @@ impl Settings {
             connect,
             stats: args.stats,
             wait: Duration::from_secs_f64(args.wait_s),
+            down_after: Duration::from_secs_f64(args.down_after_ms * 1e-3),
         })
     }
 

@@ -8,7 +8,9 @@ use std::time::Instant;
 use serde_json::{Value, json};
 
 use crate::allow::TOPICS;
+use crate::clock::ClockStats;
 use crate::monitor::{self, EVENT, PUBLISH_SUBSCRIBE};
+use crate::silence::Change;
 
 /// The services the link refused, each named once on stderr when first refused.
 #[derive(Debug, Default)]
@@ -52,6 +54,13 @@ pub struct Stats {
     pub discover_errors: u64,
     pub propagate_cycles: u64,
     pub propagate_errors: u64,
+    /// `link_down`s said, and the longest silence of the far side that ended (ms).
+    pub far_side_downs: u64,
+    pub longest_silence_ms: f64,
+    /// Events the link could not publish.
+    pub events_failed: u64,
+    /// The clock exchange ([`crate::clock`]).
+    pub clock: ClockStats,
 }
 
 impl Default for Stats {
@@ -66,6 +75,10 @@ impl Default for Stats {
             discover_errors: 0,
             propagate_cycles: 0,
             propagate_errors: 0,
+            far_side_downs: 0,
+            longest_silence_ms: 0.0,
+            events_failed: 0,
+            clock: ClockStats::default(),
         }
     }
 }
@@ -83,6 +96,16 @@ impl Stats {
         let changed = now != self.peers;
         self.peers = now;
         changed
+    }
+
+    /// Counts a change of the far side's state ([`Silence`](crate::silence::Silence)).
+    pub fn far_side(&mut self, change: Change) {
+        match change {
+            Change::Down { .. } => self.far_side_downs += 1,
+            Change::Up { silent_ms } => {
+                self.longest_silence_ms = self.longest_silence_ms.max(silent_ms)
+            }
+        }
     }
 
     /// Every bridge of the allow-list, with what it moved each way.
@@ -120,6 +143,20 @@ impl Stats {
                 "peers_connected": self.peers_up,
                 "peers_lost": self.peers_down,
                 "dropped_arrivals": monitor::inbox_drops(),
+            },
+            "far_side": {
+                "link_downs": self.far_side_downs,
+                "longest_silence_ms": self.longest_silence_ms,
+                "events_failed": self.events_failed,
+            },
+            "clock": {
+                "offset_ns": self.clock.estimate.map(|m| m.offset_ns),
+                "error_ns": self.clock.estimate.map(|m| m.error_ns()),
+                "round_trip_ns": self.clock.estimate.map(|m| m.round_trip_ns),
+                "requests": self.clock.requests,
+                "answered": self.clock.answered,
+                "replies": self.clock.replies,
+                "send_failures": self.clock.send_failures,
             },
             "cycles": {
                 "discover": self.discover_cycles,

@@ -621,7 +621,12 @@ fn every_topic_opens_with_our_qos_on_its_mirror_and_beside_the_links_ports() {
     let [(a, _), (b, _)] = pair.end();
     for s in [&a, &b] {
         for b in s["bridges"].as_array().unwrap() {
-            assert_eq!(b["bridged"], true, "every topic was bridged: {b} in {s}");
+            // The links' clock exchange is publish-subscribe only: nobody waits on it.
+            let expected = !(b["service"] == "clock" && b["pattern"] == "event");
+            assert_eq!(
+                b["bridged"], expected,
+                "every topic was bridged: {b} in {s}"
+            );
         }
     }
 }
