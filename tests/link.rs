@@ -190,6 +190,40 @@ fn each_link_finds_the_other_hosts_clock_within_its_error_bound() {
 }
 
 #[test]
+fn a_realtime_flight_across_two_clocks_takes_its_ages_on_the_plants_clock() {
+    let _rt = realtime_lock();
+    // The controllers' host 30 s ahead: read as ours, every sensor sample would be 30 s old
+    // (stale: the attitude loop would publish nothing and the plant fall back to hover).
+    const SKEW_NS: i64 = 30_000_000_000;
+    let run = Run::new("lkrs");
+    let (plant, controllers) = fly_bridged_skewed(&run, &["--duration", "10"], SKEW_NS);
+    assert_success(&plant, "the plant's half");
+    assert_success(&controllers, "the controllers' half");
+    let s = summary_of(&run.path("plant"));
+    assert!(s.verdict.converged, "{:?}", s.verdict);
+    let c = summary_of(&run.path("controllers"));
+    // Each age on the clock of its sample: a fraction of the skew, not the skew (accounting,
+    // not a latency: the bound is the skew itself, a thousand times any delay here).
+    let tenth_of_the_skew = (SKEW_NS / 10) as u64;
+    for (summary, process, metric) in [
+        (&c, "attitude", "input_age_imu"),
+        (&c, "position", "input_age_camera"),
+        (&s, "plant", "input_age_actuator"),
+        (&s, "plant", "end_to_end_imu"),
+    ] {
+        let m = summary
+            .latency
+            .metric(process, metric)
+            .unwrap_or_else(|| panic!("{process}.{metric} in {:?}", summary.latency));
+        assert!(m.p.n > 0, "{process}.{metric}: {m:?}");
+        assert!(m.p.max_ns < tenth_of_the_skew, "{process}.{metric}: {m:?}");
+    }
+    // The commands flowed: the plant never fell back for want of them all the flight long.
+    let pe = events_of(&run.path("plant"));
+    assert!(!pe.iter().any(|e| e.kind == "actuators_cut"), "{pe:?}");
+}
+
+#[test]
 fn a_realtime_flight_across_the_link_converges() {
     let _rt = realtime_lock();
     let run = Run::new("lkrt");

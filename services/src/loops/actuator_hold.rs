@@ -138,13 +138,16 @@ impl ActuatorIn {
         if let Freshness::Fresh(a) = fresh
             && a.header.publish_ns != self.last_cmd_ns
         {
-            // A new command applied: how old its samples are now.
+            // A new command applied: how old its samples are now (its publish time on the
+            // attitude loop's clock, its sample times on the plant's).
             self.last_cmd_ns = a.header.publish_ns;
+            let published = io.clock.publish_to_local("attitude", a.header.publish_ns);
+            let sample_now = io.clock.sample_now(now);
             let timer = io.timer();
-            timer.record_input_age(0, now.saturating_sub(a.header.publish_ns));
-            timer.record(0, now.saturating_sub(a.header.sample_ns));
+            timer.record_input_age(0, now.saturating_sub(published));
+            timer.record(0, sample_now.saturating_sub(a.header.sample_ns));
             if a.setpoint_sample_ns > 0 {
-                timer.record(1, now.saturating_sub(a.setpoint_sample_ns));
+                timer.record(1, sample_now.saturating_sub(a.setpoint_sample_ns));
             }
         }
         let events = &mut io.events;

@@ -385,6 +385,6 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         &inputs,
         &[],
         args.out.clone(),
-    )
+    )?
     .run(&mut attitude)
 }

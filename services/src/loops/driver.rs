@@ -37,6 +37,7 @@ use uav_runtime::shutdown::stop_requested;
 use crate::error::CommandError;
 use crate::events::Events;
 use crate::loops::arbiter::Arbiter;
+use crate::loops::far_clock::FarClock;
 use crate::loops::freshness::{Arbitrated, Freshness, Input};
 use crate::loops::process::{Mode, Overrun, ProcessStats, Started, WAIT_SLICE};
 use crate::loops::timing_files::{Arbitrated as ArbitrationFigures, Rejected, TimingFiles};
@@ -113,6 +114,9 @@ pub struct Io<'a> {
     overrun: &'a mut Overrun,
     /// The timer's release of this cycle (real time with a timer trigger).
     pub release: Option<Release>,
+    /// The far side's stamps on our clock: every input's age is taken on the clock of its
+    /// sample times, the plant's host's.
+    pub clock: &'a FarClock,
 }
 
 impl Io<'_> {
@@ -128,7 +132,7 @@ impl Io<'_> {
     ) -> Result<Freshness<T::Msg>, IpcError> {
         let rejected = input.poll(valid)?;
         self.events.rejected(rejected, subject, tick);
-        let (fresh, change) = input.check(now_ns());
+        let (fresh, change) = input.check(self.clock.sample_now(now_ns()));
         self.events.transition(change, subject, tick);
         Ok(fresh)
     }
@@ -144,7 +148,7 @@ impl Io<'_> {
     ) -> Result<(Freshness<T::Msg>, u64), IpcError> {
         let (rejected, dropped) = input.poll_each(valid, into)?;
         self.events.rejected(rejected, subject, tick);
-        let (fresh, change) = input.check(now_ns());
+        let (fresh, change) = input.check(self.clock.sample_now(now_ns()));
         self.events.transition(change, subject, tick);
         Ok((fresh, dropped))
     }
@@ -166,7 +170,7 @@ impl Io<'_> {
         let polled = input.poll_arbitrated(valid, arbiter, now)?;
         self.events.rejected(polled.rejected, subject, tick);
         self.report_arbitration(&polled, sources, tick);
-        let (fresh, change) = input.check(now);
+        let (fresh, change) = input.check(self.clock.sample_now(now));
         self.events.transition(change, subject, tick);
         Ok(fresh)
     }
@@ -219,11 +223,12 @@ impl Io<'_> {
         }
     }
 
-    /// A cycle released by a sample published at `publish_ns` (an event trigger or lockstep):
-    /// its release, for the timing.
+    /// A cycle released by a sample the plant published at `publish_ns` (an event trigger or
+    /// lockstep; the plant's own release is its `now`): its release, for the timing.
     pub fn released_by(&mut self, publish_ns: u64) {
         if self.release.is_none() {
-            self.timer.on_release(publish_ns, now_ns(), 0);
+            let release_ns = self.clock.sample_to_local(publish_ns);
+            self.timer.on_release(release_ns, now_ns(), 0);
         }
     }
 
@@ -248,9 +253,10 @@ impl Io<'_> {
         } else {
             ages
         };
+        let published_ns = self.clock.sample_now(sent.publish_ns);
         for &(input, sample_ns) in ages {
             self.timer
-                .record_input_age(input, sent.publish_ns.saturating_sub(sample_ns));
+                .record_input_age(input, published_ns.saturating_sub(sample_ns));
         }
         self.stats.counts.published += 1;
     }
@@ -281,6 +287,8 @@ pub struct Driver {
     pub out: Option<PathBuf>,
     /// How often they are brought up to date (`[realtime] stats_interval_ms`).
     pub stats_interval_ns: u64,
+    /// The far side's stamps on our clock (a run split across a link).
+    pub clock: FarClock,
 }
 
 impl Driver {
@@ -295,9 +303,9 @@ impl Driver {
         inputs: &[&str],
         extras: &[&str],
         out: Option<PathBuf>,
-    ) -> Driver {
+    ) -> Result<Driver, IpcError> {
         let deadline = Some(s.config.deadline_ns(s.name));
-        Driver {
+        Ok(Driver {
             schedule,
             timer: LoopTimer::new(s.name, period_ns, deadline, inputs, extras),
             stats: ProcessStats::new(s),
@@ -306,7 +314,8 @@ impl Driver {
             rate_hz: s.config.rate_hz(s.name),
             out,
             stats_interval_ns: s.config.realtime.stats_interval_ms * 1_000_000,
-        }
+            clock: FarClock::open(&s.ipc, &s.far)?,
+        })
     }
 
     /// Runs `process` until a stop is requested or it ends, its statistics and latency files
@@ -378,12 +387,14 @@ impl Driver {
                 };
                 f.maybe_hand_off(&mut self.timer, figures, now_ns());
             }
+            self.clock.refresh();
             let mut io = Io {
                 events: &mut self.events,
                 timer: &mut self.timer,
                 stats: &mut self.stats,
                 overrun: &mut self.overrun,
                 release: None,
+                clock: &self.clock,
             };
             match &mut self.schedule {
                 Schedule::Lockstep => {
@@ -556,6 +567,7 @@ mod tests {
             rate_hz: 1000,
             out: Some(out.to_path_buf()),
             stats_interval_ns: 1_000_000_000,
+            clock: FarClock::local(),
         }
     }
 

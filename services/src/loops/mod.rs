@@ -10,6 +10,7 @@ pub mod actuator_hold;
 pub mod arbiter;
 pub mod attitude;
 pub mod driver;
+pub mod far_clock;
 pub mod freshness;
 pub mod live_params;
 pub mod lockstep_wait;

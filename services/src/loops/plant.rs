@@ -460,6 +460,6 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         &["actuator"],
         &extras,
         args.out.clone(),
-    )
+    )?
     .run(&mut plant)
 }

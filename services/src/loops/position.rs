@@ -427,6 +427,6 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         &["camera"],
         &[],
         args.out.clone(),
-    )
+    )?
     .run(&mut position)
 }

@@ -68,6 +68,23 @@ pub struct ProcessArgs {
     /// every output it sends.
     #[arg(long, value_name = "R", default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=1))]
     pub replica: u64,
+    /// The processes of this stack that run on the other side of a link (`uav-stack run
+    /// --only` passes the rest): their stamps are on another host's clock, mapped to ours with
+    /// the link's estimate (comma-separated: plant, position, attitude, position-b, attitude-b).
+    #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = far_process)]
+    pub far: Vec<String>,
+}
+
+fn far_process(text: &str) -> Result<String, String> {
+    const NAMES: [&str; 5] = ["plant", "position", "attitude", "position-b", "attitude-b"];
+    if NAMES.contains(&text) {
+        Ok(text.to_string())
+    } else {
+        Err(format!(
+            "`{text}` is not a process of the stack ({})",
+            NAMES.join(", ")
+        ))
+    }
 }
 
 /// A started process: its configuration, node and real-time outcome lines.
@@ -84,6 +101,8 @@ pub struct Started {
     /// Started by hand: a shared hold on the run id, so that no cleaner removes the run while
     /// this process lives (a supervisor's run is held by the supervisor).
     pub run_lock: Option<RunLock>,
+    /// The processes on the far side of a link (`--far`).
+    pub far: Vec<String>,
 }
 
 /// The process name of replica `replica` of loop `name` (`attitude`, `attitude-b`).
@@ -188,6 +207,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         instance: args.instance,
         replica: args.replica,
         run_lock,
+        far: args.far.clone(),
     })
 }
 

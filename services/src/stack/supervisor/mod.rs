@@ -327,6 +327,8 @@ struct Launch<'a> {
     mode: Mode,
     t0_ns: u64,
     duration_s: f64,
+    /// The processes on the far side of the link (`--only`), comma-separated.
+    far: String,
 }
 
 impl Launch<'_> {
@@ -373,6 +375,9 @@ impl Launch<'_> {
         }
         if uav_config::replica_of(name) > 0 {
             cmd.args(["--replica", "1"]);
+        }
+        if !self.far.is_empty() {
+            cmd.args(["--far", &self.far]);
         }
         cmd.spawn()
             .map_err(io_context(format!("cannot start uav-{name}")))
@@ -594,13 +599,7 @@ fn wait_for_the_far_half(
                  (is `uav-stack run --only controllers` running with the same --run-id, and \
                  does its link reach {}?)",
                 FAR_HALF_TIMEOUT.as_secs(),
-                opts.link
-                    .listen
-                    .iter()
-                    .chain(&opts.link.connect)
-                    .cloned()
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                link_endpoints(opts)
             )));
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -609,6 +608,59 @@ fn wait_for_the_far_half(
     // 100 ms, about 0.2 s per service): the plant's first samples would be lost before.
     std::thread::sleep(FAR_MIRROR_SETTLE);
     Ok(())
+}
+
+/// The link's first estimate of the far host's clock ([`uav_msgs::ClockOffsetTopic`]): the
+/// processes of this half compare the far side's stamps with their own clock through it, so
+/// they start only once it exists. Said on stderr with its error bound.
+fn wait_for_the_far_clock(opts: &RunOptions, run_id: &str) -> Result<(), CommandError> {
+    let err = |e: ipc::IpcError| CommandError::Failed(format!("supervisor: {e}"));
+    let ipc = Ipc::new(run_id, "supervisor-far-clock").map_err(err)?;
+    let mut estimates = ipc
+        .subscriber::<uav_msgs::ClockOffsetTopic>()
+        .map_err(err)?;
+    let until = Instant::now() + FAR_HALF_TIMEOUT;
+    loop {
+        if let Some(e) = estimates.next().map_err(err)? {
+            eprintln!(
+                "supervisor: the far host's clock is {:+.3} ms from ours (within {:.3} ms),                  estimated by the link",
+                e.offset_ns as f64 * 1e-6,
+                e.error_ns as f64 * 1e-6
+            );
+            return Ok(());
+        }
+        if stop_requested() {
+            return Err(CommandError::Failed("stopped by a signal".into()));
+        }
+        if Instant::now() > until {
+            return Err(CommandError::Failed(format!(
+                "the link estimated no clock of the far half within {} s (is the other half                  running with the same --run-id, and does its link reach {}?)",
+                FAR_HALF_TIMEOUT.as_secs(),
+                link_endpoints(opts)
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// The endpoints of this half's link, for a message.
+fn link_endpoints(opts: &RunOptions) -> String {
+    opts.link
+        .listen
+        .iter()
+        .chain(&opts.link.connect)
+        .cloned()
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The processes of the stack that run on the far side (`--only`: all but this half's).
+fn far_processes(opts: &RunOptions, config: &Config) -> Result<Vec<&'static str>, CommandError> {
+    let local = local_processes(opts, config)?;
+    Ok(processes(config)
+        .into_iter()
+        .filter(|p| !local.contains(p))
+        .collect())
 }
 
 /// Every `--kill` and `--freeze` target, with its flag.
@@ -881,8 +933,12 @@ fn fly(
         ..Phases::default()
     };
     let started = Instant::now();
+    let far = far_processes(opts, config)?;
     if !opts.link.is_empty() {
         wait_for_the_far_half(config, opts, run_id)?;
+        if !far.is_empty() {
+            wait_for_the_far_clock(opts, run_id)?;
+        }
     }
     let t0_ns = now_ns() + 300_000_000;
     let rules = if realtime {
@@ -912,6 +968,7 @@ fn fly(
         mode: opts.mode,
         t0_ns,
         duration_s: opts.duration_s,
+        far: far.join(","),
     };
     let mut procs = Vec::new();
     for name in local_processes(opts, config)? {
