@@ -120,6 +120,9 @@ fn summary_of(dir: &Path) -> Summary {
 
 #[test]
 fn lockstep_across_the_link_equals_sim_to_the_last_bit() {
+    // One bridged run at a time: the start of a bridged run waits a fixed time for the far
+    // mirrors (the supervisor's `FAR_MIRROR_SETTLE`), which a loaded host can outlast.
+    let _rt = realtime_lock();
     let run = Run::new("lkls");
     let (plant, controllers) = fly_bridged(&run, &["--mode", "lockstep", "--duration", "3"]);
     assert_success(&plant, "the plant's half");
@@ -165,6 +168,7 @@ fn clock_of(dir: &Path) -> (i64, i64, u64) {
 fn each_link_finds_the_other_hosts_clock_within_its_error_bound() {
     // 30 s ahead: far from anything a round trip here could hide.
     const SKEW_NS: i64 = 30_000_000_000;
+    let _rt = realtime_lock();
     let run = Run::new("lkck");
     let (plant, controllers) =
         fly_bridged_skewed(&run, &["--mode", "lockstep", "--duration", "2"], SKEW_NS);
@@ -196,7 +200,9 @@ fn a_realtime_flight_across_two_clocks_takes_its_ages_on_the_plants_clock() {
     // (stale: the attitude loop would publish nothing and the plant fall back to hover).
     const SKEW_NS: i64 = 30_000_000_000;
     let run = Run::new("lkrs");
+    let start_ns = uav_runtime::clock::now_ns();
     let (plant, controllers) = fly_bridged_skewed(&run, &["--duration", "10"], SKEW_NS);
+    let end_ns = uav_runtime::clock::now_ns();
     assert_success(&plant, "the plant's half");
     assert_success(&controllers, "the controllers' half");
     let s = summary_of(&run.path("plant"));
@@ -217,6 +223,20 @@ fn a_realtime_flight_across_two_clocks_takes_its_ages_on_the_plants_clock() {
             .unwrap_or_else(|| panic!("{process}.{metric} in {:?}", summary.latency));
         assert!(m.p.n > 0, "{process}.{metric}: {m:?}");
         assert!(m.p.max_ns < tenth_of_the_skew, "{process}.{metric}: {m:?}");
+    }
+    // Each half's events.csv on its own clock, the far half's events (they cross the link)
+    // mapped to it: every event within the test's run on that clock.
+    for (side, skew, far) in [("plant", 0, "attitude"), ("controllers", SKEW_NS, "plant")] {
+        let events = events_of(&run.path(side));
+        assert!(events.iter().any(|e| e.source == far), "{side}: {events:?}");
+        let (from, to) = (start_ns as i64 + skew, end_ns as i64 + skew);
+        for e in &events {
+            let at = e.wall_ns as i64;
+            assert!(
+                from <= at && at <= to,
+                "{side}: {e:?} not in [{from}, {to}]"
+            );
+        }
     }
     // The commands flowed: the plant never fell back for want of them all the flight long.
     let pe = events_of(&run.path("plant"));
@@ -390,8 +410,16 @@ fn a_cut_link_between_two_network_namespaces_is_a_fault_both_sides_survive_needs
     assert!(has(&pe, "plant", "input_back"), "{pe:?}");
     assert!(has(&ce, "attitude", "input_stale"), "{ce:?}");
     assert!(has(&ce, "position", "input_stale"), "{ce:?}");
-    assert!(has(&ce, "attitude", "failsafe_entered"), "{ce:?}");
-    assert!(has(&ce, "attitude", "failsafe_left"), "{ce:?}");
+    let setpoint_stale = ce
+        .iter()
+        .any(|e| e.source == "attitude" && e.kind == "input_stale" && e.subject == "setpoint");
+    assert!(setpoint_stale, "{ce:?}");
+    // The attitude loop's setpoint failsafe acts on an IMU sample with a stale setpoint: after
+    // the cut, whether the IMU or the setpoint comes back first is the network's order (both
+    // were seen here); if it entered, it left.
+    if has(&ce, "attitude", "failsafe_entered") {
+        assert!(has(&ce, "attitude", "failsafe_left"), "{ce:?}");
+    }
     assert!(has(&ce, "attitude", "input_back"), "{ce:?}");
     // And each link said where the silence came from, and when it ended.
     for ev in [&pe, &ce] {
@@ -492,9 +520,9 @@ fn a_far_half_killed_whole_is_a_link_fault_the_near_half_reports_and_survives() 
     let first_down = ce.iter().position(|e| e.kind == "link_down").unwrap();
     let first_flown = ce.iter().position(|e| e.tick > 0).unwrap();
     assert!(first_down > first_flown, "{ce:?}");
-    // The silence it reports is at least its timeout (100 ms).
+    // The silence it reports is at least its timeout (250 ms).
     let down = ce.iter().find(|e| e.kind == "link_down").unwrap();
-    assert!(down.value >= 100.0, "{down:?}");
+    assert!(down.value >= 250.0, "{down:?}");
     // What the killed half left, its own `clean` removes; the near half left nothing.
     let mut clean = uav_stack();
     clean.args(["--domain", "kp", "clean"]);

@@ -11,9 +11,12 @@ use std::time::Duration;
 
 /// Silence after which the link reports the far side gone. The far side of a flying run
 /// sends at least the IMU (1 kHz) or the actuator commands (1 kHz); the consumers' own input
-/// timeouts (5-60 ms) see the same silence first and act on it: this says where it came from,
-/// and is long enough that a host's preemption of the link (5-20 ms here) is not a link fault.
-pub const DEFAULT_TIMEOUT: Duration = Duration::from_millis(100);
+/// timeouts (5-60 ms) see the same silence first and act on it: this says where it came from.
+/// It is long enough that neither a host's preemption of a link (5-20 ms here) nor a far link
+/// busy creating its mirrors of services new to it (about 165 ms each, its loop stalled
+/// meanwhile: 100 ms reported a `link_down` at the start of some flights here, when the
+/// controllers' services appear) is a link fault.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_millis(250);
 
 /// A change of the link's state.
 #[derive(Debug, Clone, Copy, PartialEq)]

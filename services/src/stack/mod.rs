@@ -5,6 +5,7 @@
 //! the flight, [`lockstep_writer`]) and its loss accounting ([`sequence_gaps`]); what a live
 //! run says about itself ([`run_info`]); its zenoh link to another domain or host ([`link`]).
 
+pub mod crossed_events;
 pub mod csv_files;
 pub mod flight_log;
 pub mod float_text;

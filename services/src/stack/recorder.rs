@@ -35,6 +35,7 @@ use uav_report::run_files::RecorderCounts;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
 use crate::loops::validate::Rules;
+use crate::stack::crossed_events::CrossedEvents;
 use crate::stack::csv_files::{CsvFiles, RowFormat};
 use crate::stack::held_samples::{Batch, HeldSamples};
 use crate::stack::lockstep_writer::{SpillThread, write_held};
@@ -151,6 +152,15 @@ impl<T: Topic> Source<T> {
         valid: impl Fn(&T::Msg) -> bool,
         mut keep: impl FnMut(&T::Msg),
     ) -> Result<Drained, RecorderError> {
+        self.drain_from(valid, |m, _| keep(m))
+    }
+
+    /// [`Source::drain`] handing `keep` the publisher of each sample too.
+    fn drain_from(
+        &mut self,
+        valid: impl Fn(&T::Msg) -> bool,
+        mut keep: impl FnMut(&T::Msg, u128),
+    ) -> Result<Drained, RecorderError> {
         let mut d = Drained::default();
         while let Some((m, publisher)) = self.sub.next_with_origin()? {
             let h = m.header();
@@ -164,7 +174,7 @@ impl<T: Topic> Source<T> {
                 d.malformed += 1;
                 continue;
             }
-            keep(&m);
+            keep(&m, publisher);
             d.kept += 1;
         }
         Ok(d)
@@ -179,6 +189,9 @@ pub struct RecorderOptions {
     /// Hold the samples in memory, up to this many bytes, and write the files after the flight
     /// (lockstep: `[recorder] lockstep_buffer_mb`); 0 writes each drain at once (real time).
     pub hold_bytes: u64,
+    /// The run's other half is across a link: the events that crossed it are mapped to our
+    /// clock ([`CrossedEvents`]).
+    pub linked: bool,
 }
 
 /// Where a drain's samples go.
@@ -433,10 +446,15 @@ fn record(
         let events = Source::<EventTopic>::open(&ipc)?;
         let imu = Source::<ImuTopic>::open(&ipc)?;
         let camera = Source::<CameraTopic>::open(&ipc)?;
+        let crossed = match options.linked {
+            true => Some(CrossedEvents::open(&ipc, run_id)?),
+            false => None,
+        };
         let sink = Sink::open(dir, (run_id, rates, t0_ns), options)?;
+        let events = (events, crossed);
         Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events, (imu, camera), sink))
     })();
-    let (_ipc, mut truth, mut setpoint, mut actuator, mut events, (mut imu, mut camera), sink) =
+    let (_ipc, mut truth, mut setpoint, mut actuator, events, (mut imu, mut camera), sink) =
         match opened {
             Ok(t) => {
                 let _ = ready.send(Ok(()));
@@ -447,6 +465,7 @@ fn record(
                 return Err(e);
             }
         };
+    let (mut events, mut crossed) = events;
     let format = RowFormat { rates, eps, t0_ns };
     let mut sink = Some(sink);
     let mut line = String::with_capacity(1024);
@@ -490,9 +509,13 @@ fn record(
         s.counts.actuator_rows += d.kept;
         s.counts.actuator_malformed += d.malformed;
         // Every process start and the supervisor publish events, each its own stream.
-        let d = events.drain(
+        let d = events.drain_from(
             |_| true,
-            |m: &Event| {
+            |m: &Event, publisher| {
+                let m = &match &mut crossed {
+                    Some(c) => c.on_our_clock(*m, publisher),
+                    None => *m,
+                };
                 all_events.push(*m);
                 batch.events.push(*m);
                 if ends_the_flight(m) {
@@ -751,6 +774,7 @@ mod tests {
         let options = RecorderOptions {
             mcap: true,
             hold_bytes,
+            linked: false,
         };
         let mut sink = Sink::open(&dir, ("trec", rates(), format.t0_ns), options).unwrap();
         let (mut line, mut reached) = (String::new(), false);

@@ -144,6 +144,33 @@ impl<T: Topic> HeldTopic<T> {
         use iceoryx2::service::port_factory::PortFactory;
         self._pubsub.dynamic_config().number_of_subscribers()
     }
+
+    /// The topic's publishers now, each with the name of its node (run `run_id`'s live nodes
+    /// whose details are readable; a publisher on any other is left out): the ids as
+    /// [`Subscriber::next_with_origin`] gives them. For the recorder, which samples crossed a
+    /// link (`uav-link`'s mirror publishers are on its node).
+    pub fn publisher_nodes(&self, run_id: &str) -> Result<Vec<(u128, String)>, IpcError> {
+        use iceoryx2::service::port_factory::PortFactory;
+        let cfg = iox_config(run_id)?;
+        let mut nodes = Vec::new();
+        Node::<ipc::Service>::list(&cfg, |state| {
+            if let NodeState::Alive(v) = &state
+                && let Some(d) = v.details().as_ref()
+            {
+                nodes.push((*v.id(), d.name().as_str().to_string()));
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| IpcError::Nodes(format!("{e:?}")))?;
+        let mut ids = Vec::new();
+        self._pubsub.dynamic_config().list_publishers(|p| {
+            if let Some((_, name)) = nodes.iter().find(|(id, _)| *id == p.node_id) {
+                ids.push((p.publisher_id.value(), name.clone()));
+            }
+            CallbackProgression::Continue
+        });
+        Ok(ids)
+    }
 }
 
 /// Liveness of a node of the run.

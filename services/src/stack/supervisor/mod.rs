@@ -559,7 +559,8 @@ pub fn run(opts: &RunOptions) -> Result<String, CommandError> {
 /// How long a half of a bridged run waits for the other (`--only` with a link).
 const FAR_HALF_TIMEOUT: Duration = Duration::from_secs(60);
 /// Once the far half's commands have a mirror here, how long the plant waits more for the far
-/// link to mirror its outputs (which it cannot see from here).
+/// link to mirror its outputs (which it cannot see from here): a guess, not a handshake (the
+/// far link opens a mirror in its next discovery round, every 100 ms, in about 165 ms).
 const FAR_MIRROR_SETTLE: Duration = Duration::from_millis(700);
 
 /// A plant whose commands come over the link starts only once the link bridges both ways:
@@ -569,14 +570,19 @@ const FAR_MIRROR_SETTLE: Duration = Duration::from_millis(700);
 /// before the far side mirrors its topic is lost (history does not cross the link): in
 /// lockstep that would be the first IMU sample, and the stack would wait for ever. The
 /// controllers need no wait: they wait for their inputs anyway.
+///
+/// Returns the services it held, to be held until the flight is over: let go before the
+/// plant opened its own ports, they left the domain for a moment, both links closed and
+/// reopened their bridges, and the first IMU sample was lost in the gap (lockstep then waited
+/// for ever, in about one bridged start in three here).
 fn wait_for_the_far_half(
     config: &Config,
     opts: &RunOptions,
     run_id: &str,
-) -> Result<(), CommandError> {
+) -> Result<Option<FarHalfHold>, CommandError> {
     let local = local_processes(opts, config)?;
     if !local.contains(&"plant") || local.iter().any(|p| uav_config::loop_of(p) == "attitude") {
-        return Ok(());
+        return Ok(None);
     }
     let err = |e: ipc::IpcError| CommandError::Failed(format!("supervisor: {e}"));
     let ipc = Ipc::new(run_id, "supervisor-far-half").map_err(err)?;
@@ -607,7 +613,20 @@ fn wait_for_the_far_half(
     // The far link opens its mirrors of our outputs in its next discovery rounds (every
     // 100 ms, about 0.2 s per service): the plant's first samples would be lost before.
     std::thread::sleep(FAR_MIRROR_SETTLE);
-    Ok(())
+    Ok(Some(FarHalfHold {
+        _topics: (actuator, outputs.0, outputs.1),
+        _ipc: ipc,
+    }))
+}
+
+/// The services the plant's half holds open for its flight (see [`wait_for_the_far_half`]).
+struct FarHalfHold {
+    _topics: (
+        ipc::HeldTopic<uav_msgs::ActuatorTopic>,
+        ipc::HeldTopic<uav_msgs::ImuTopic>,
+        ipc::HeldTopic<uav_msgs::CameraTopic>,
+    ),
+    _ipc: Ipc,
 }
 
 /// The link's first estimate of the far host's clock ([`uav_msgs::ClockOffsetTopic`]): the
@@ -934,8 +953,10 @@ fn fly(
     };
     let started = Instant::now();
     let far = far_processes(opts, config)?;
+    // Held until the flight is over.
+    let mut _far_half = None;
     if !opts.link.is_empty() {
-        wait_for_the_far_half(config, opts, run_id)?;
+        _far_half = wait_for_the_far_half(config, opts, run_id)?;
         if !far.is_empty() {
             wait_for_the_far_clock(opts, run_id)?;
         }
@@ -959,6 +980,7 @@ fn fly(
             } else {
                 config.recorder.lockstep_buffer_bytes()
             },
+            linked: !far.is_empty(),
         },
     )?;
     let mut keeper = Keeper::new(run_id, realtime, config)?;
