@@ -238,6 +238,21 @@ fn a_realtime_flight_across_two_clocks_takes_its_ages_on_the_plants_clock() {
             );
         }
     }
+    // One time origin: the plant's end of the flight is at the same `t` in both halves'
+    // events.csv (within the clock estimate's error, ms at most here: each half counting from
+    // its own origin put them 1-2 s apart).
+    let ended_at = |side: &str| {
+        events_of(&run.path(side))
+            .into_iter()
+            .find(|e| e.kind == "flight_ended")
+            .unwrap_or_else(|| panic!("{side}: no flight_ended"))
+            .t_s
+    };
+    let (tp, tc) = (ended_at("plant"), ended_at("controllers"));
+    assert!(
+        (tp - tc).abs() < 0.05,
+        "flight_ended at t = {tp} s (plant), {tc} s (controllers)"
+    );
     // The commands flowed: the plant never fell back for want of them all the flight long.
     let pe = events_of(&run.path("plant"));
     assert!(!pe.iter().any(|e| e.kind == "actuators_cut"), "{pe:?}");

@@ -243,6 +243,11 @@ pub mod event {
     /// The link receives from the far side again after a [`LINK_DOWN`]: the value is how long
     /// nothing crossed (ms).
     pub const LINK_UP: u32 = 29;
+    /// The time origin (physics tick 0) of a bridged run, from the supervisor of the half
+    /// without the plant, a few times a second until it comes: the value is how long after the
+    /// event's own stamp it is (ms). The plant's half takes it, through the link's clock
+    /// estimate, as its own, so that both halves count from one instant.
+    pub const TIME_ORIGIN: u32 = 30;
 
     pub const SOURCE_SUPERVISOR: u32 = 0;
     pub const SOURCE_PLANT: u32 = 1;
@@ -310,6 +315,7 @@ pub mod event {
             REPLICA_JOINED => "replica_joined",
             LINK_DOWN => "link_down",
             LINK_UP => "link_up",
+            TIME_ORIGIN => "time_origin",
             _ => "unknown",
         }
     }

@@ -2,17 +2,21 @@
 //!
 //! An event is stamped on its publisher's host's clock (`header.sample_ns`), and the events of
 //! a bridged run cross the link both ways: the far half's processes, supervisor and link say
-//! theirs here too. Which samples crossed is exact: they come from the link's mirror
-//! publishers, on its node (`uav-link`); the recorder maps their time with the link's estimate
-//! of the far clock ([`uav_msgs::ClockOffsetTopic`]), so that `events.csv` is on one clock,
-//! ours, whatever the host of the event. A run on one host has no link: nothing is mapped.
+//! theirs here too. A process's event crossed if the process is on the far side (`--only`
+//! says which); the supervisors' and the links' are told apart by their publisher: an event
+//! that crossed comes from one of the link's mirror publishers, on its node (`uav-link`),
+//! whose nodes are looked up whenever the topic's publishers change (a bridge reopened at the
+//! end of a flight may be gone by the time its last sample is read: a process's event is then
+//! still placed by its source). The recorder maps their time with the link's estimate of the
+//! far clock ([`uav_msgs::ClockOffsetTopic`]), so that `events.csv` is on one clock, ours,
+//! whatever the host of the event. A run on one host has no link: nothing is mapped.
 //!
 //! (The other logs keep their stamps as sent: a sample's `sample_ns` and `publish_ns` columns
 //! are on the clocks of the hosts that stamped them.)
 
 use std::collections::HashMap;
 
-use uav_msgs::{ClockOffsetTopic, Event, EventTopic};
+use uav_msgs::{ClockOffsetTopic, Event, EventTopic, event};
 use uav_runtime::ipc::{HeldTopic, Ipc, IpcError, Subscriber};
 
 /// The node of the link's bridges (`uav_link::run::NODE_NAME`; uav-link is the one package
@@ -30,12 +34,14 @@ pub struct CrossedEvents {
     /// before its first sample is read) and when an unknown one sends.
     crossed: HashMap<u128, bool>,
     publishers: usize,
+    /// Bit `s`: event source `s` is a process on the far side.
+    far_sources: u32,
     /// Events mapped.
     pub mapped: u64,
 }
 
 impl CrossedEvents {
-    pub fn open(ipc: &Ipc, run_id: &str) -> Result<CrossedEvents, IpcError> {
+    pub fn open(ipc: &Ipc, run_id: &str, far_sources: u32) -> Result<CrossedEvents, IpcError> {
         Ok(CrossedEvents {
             run_id: run_id.to_string(),
             topic: ipc.hold::<EventTopic>()?,
@@ -43,6 +49,7 @@ impl CrossedEvents {
             offset_ns: 0,
             crossed: HashMap::new(),
             publishers: 0,
+            far_sources,
             mapped: 0,
         })
     }
@@ -52,17 +59,32 @@ impl CrossedEvents {
         while let Ok(Some(e)) = self.estimates.next() {
             self.offset_ns = e.offset_ns;
         }
-        let now = self.topic.publishers();
-        if now != self.publishers || !self.crossed.contains_key(&publisher) {
-            self.look_up();
-            self.publishers = now;
-        }
-        // A publisher gone before it was ever looked up is taken as ours.
-        if self.crossed.get(&publisher) == Some(&true) {
+        let by_source = match m.source {
+            event::SOURCE_SUPERVISOR | event::SOURCE_LINK => None,
+            s => Some(s < 32 && self.far_sources & (1 << s) != 0),
+        };
+        let crossed = by_source.unwrap_or_else(|| {
+            if !self.crossed.contains_key(&publisher) {
+                self.look_up();
+            }
+            // A publisher gone before it was ever looked up is taken as ours.
+            self.crossed.get(&publisher) == Some(&true)
+        });
+        if crossed {
             m.header.sample_ns = m.header.sample_ns.wrapping_add_signed(-self.offset_ns);
             self.mapped += 1;
         }
         m
+    }
+
+    /// Looks up the publishers' nodes if their number changed since the last look (call it
+    /// before every drain: a bridge's publisher is then known from its start).
+    pub fn watch_publishers(&mut self) {
+        let now = self.topic.publishers();
+        if now != self.publishers {
+            self.look_up();
+            self.publishers = now;
+        }
     }
 
     /// Learns the node of every publisher of the topic now (a failed look-up is tried again at

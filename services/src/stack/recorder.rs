@@ -189,9 +189,10 @@ pub struct RecorderOptions {
     /// Hold the samples in memory, up to this many bytes, and write the files after the flight
     /// (lockstep: `[recorder] lockstep_buffer_mb`); 0 writes each drain at once (real time).
     pub hold_bytes: u64,
-    /// The run's other half is across a link: the events that crossed it are mapped to our
-    /// clock ([`CrossedEvents`]).
-    pub linked: bool,
+    /// The run's other half is across a link: bit `s` set for each event source `s` (a
+    /// process, [`crate::events::source_of`]) on the far side; the events that crossed are
+    /// mapped to our clock ([`CrossedEvents`]). 0: one host.
+    pub far_sources: u32,
 }
 
 /// Where a drain's samples go.
@@ -446,9 +447,9 @@ fn record(
         let events = Source::<EventTopic>::open(&ipc)?;
         let imu = Source::<ImuTopic>::open(&ipc)?;
         let camera = Source::<CameraTopic>::open(&ipc)?;
-        let crossed = match options.linked {
-            true => Some(CrossedEvents::open(&ipc, run_id)?),
-            false => None,
+        let crossed = match options.far_sources {
+            0 => None,
+            far => Some(CrossedEvents::open(&ipc, run_id, far)?),
         };
         let sink = Sink::open(dir, (run_id, rates, t0_ns), options)?;
         let events = (events, crossed);
@@ -509,6 +510,9 @@ fn record(
         s.counts.actuator_rows += d.kept;
         s.counts.actuator_malformed += d.malformed;
         // Every process start and the supervisor publish events, each its own stream.
+        if let Some(c) = &mut crossed {
+            c.watch_publishers();
+        }
         let d = events.drain_from(
             |_| true,
             |m: &Event, publisher| {
@@ -774,7 +778,7 @@ mod tests {
         let options = RecorderOptions {
             mcap: true,
             hold_bytes,
-            linked: false,
+            far_sources: 0,
         };
         let mut sink = Sink::open(&dir, ("trec", rates(), format.t0_ns), options).unwrap();
         let (mut line, mut reached) = (String::new(), false);

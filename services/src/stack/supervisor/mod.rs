@@ -329,6 +329,8 @@ struct Launch<'a> {
     duration_s: f64,
     /// The processes on the far side of the link (`--only`), comma-separated.
     far: String,
+    /// Say the time origin to the far half until it comes ([`event::TIME_ORIGIN`]).
+    announce_origin: bool,
 }
 
 impl Launch<'_> {
@@ -662,6 +664,83 @@ fn wait_for_the_far_clock(opts: &RunOptions, run_id: &str) -> Result<(), Command
     }
 }
 
+/// How far ahead the half without the plant sets a bridged run's time origin: the plant's half
+/// starts its plant after its handshake (the far mirrors, then 0.7 s), about 1-1.5 s after
+/// the controllers start here; from the origin on, a timer-released controller runs.
+const LINKED_ORIGIN_LEAD_NS: u64 = 3_000_000_000;
+/// How long the plant's half waits for the far half's time origin before taking its own.
+const FAR_ORIGIN_WAIT: Duration = Duration::from_secs(5);
+/// Between two announcements of the time origin to the far half.
+const ORIGIN_ANNOUNCE_PERIOD: Duration = Duration::from_millis(200);
+
+/// The plant's half of a bridged run: the time origin the far half announces
+/// ([`event::TIME_ORIGIN`], its time on the far clock mapped with the link's estimate). If it
+/// is too close (under 0.3 s from now) or past, the first instant after it by a whole number of
+/// the stack's common period (every loop's release falls on the same phase of it) that is
+/// not. `None` (said on stderr) if none came within [`FAR_ORIGIN_WAIT`]: each half then counts
+/// from its own.
+fn the_far_time_origin(config: &Config, run_id: &str) -> Result<Option<u64>, CommandError> {
+    let err = |e: ipc::IpcError| CommandError::Failed(format!("supervisor: {e}"));
+    let ipc = Ipc::new(run_id, "supervisor-far-origin").map_err(err)?;
+    let mut events = ipc.subscriber::<uav_msgs::EventTopic>().map_err(err)?;
+    let mut estimates = ipc
+        .subscriber::<uav_msgs::ClockOffsetTopic>()
+        .map_err(err)?;
+    let mut offset_ns = 0i64;
+    let until = Instant::now() + FAR_ORIGIN_WAIT;
+    while Instant::now() < until {
+        while let Some(e) = estimates.next().map_err(err)? {
+            offset_ns = e.offset_ns;
+        }
+        while let Some(e) = events.next().map_err(err)? {
+            if e.kind != event::TIME_ORIGIN || !e.value.is_finite() || e.value < 0.0 {
+                continue;
+            }
+            let far_ns = e.header.sample_ns + (e.value * 1e6).round() as u64;
+            let origin = far_ns.wrapping_add_signed(-offset_ns);
+            let period = common_period_ns(&config.rates());
+            let earliest = now_ns() + 300_000_000;
+            let late = earliest.saturating_sub(origin).div_ceil(period);
+            let t0 = origin + late * period;
+            eprintln!(
+                "supervisor: the time origin is the far half's{}",
+                if late == 0 {
+                    String::new()
+                } else {
+                    format!(" plus {late} x {} ms (it had passed)", period as f64 * 1e-6)
+                }
+            );
+            return Ok(Some(t0));
+        }
+        if stop_requested() {
+            return Err(CommandError::Failed("stopped by a signal".into()));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    eprintln!(
+        "supervisor: warning: the far half said no time origin within {} s: this half counts \
+         from its own",
+        FAR_ORIGIN_WAIT.as_secs()
+    );
+    Ok(None)
+}
+
+/// The shortest time after which every loop's release grid repeats: the least common multiple
+/// of the periods of the sensors and both loops, counted in physics steps (every rate divides
+/// the physics rate: a rule of the config), times the physics period (ns).
+fn common_period_ns(r: &uav_math::sim::Rates) -> u64 {
+    fn gcd(a: u64, b: u64) -> u64 {
+        if b == 0 { a } else { gcd(b, a % b) }
+    }
+    let physics = u64::from(r.physics_hz.max(1));
+    let steps = [r.imu_hz, r.camera_hz, r.position_hz, r.attitude_hz]
+        .iter()
+        .filter(|hz| **hz > 0)
+        .map(|hz| physics / u64::from(*hz))
+        .fold(1, |l, p| l / gcd(l, p.max(1)) * p.max(1));
+    steps * 1_000_000_000 / physics
+}
+
 /// The endpoints of this half's link, for a message.
 fn link_endpoints(opts: &RunOptions) -> String {
     opts.link
@@ -955,13 +1034,20 @@ fn fly(
     let far = far_processes(opts, config)?;
     // Held until the flight is over.
     let mut _far_half = None;
-    if !opts.link.is_empty() {
+    let mut t0_ns = now_ns() + 300_000_000;
+    // A bridged run counts from one instant: the controllers' half sets it, ahead of its
+    // start by enough for the plant's half to learn it; the plant's half takes it.
+    let mut announce_origin = false;
+    if !opts.link.is_empty() && !far.is_empty() {
         _far_half = wait_for_the_far_half(config, opts, run_id)?;
-        if !far.is_empty() {
-            wait_for_the_far_clock(opts, run_id)?;
+        wait_for_the_far_clock(opts, run_id)?;
+        if far.contains(&"plant") {
+            t0_ns = now_ns() + LINKED_ORIGIN_LEAD_NS;
+            announce_origin = true;
+        } else {
+            t0_ns = the_far_time_origin(config, run_id)?.unwrap_or(t0_ns);
         }
     }
-    let t0_ns = now_ns() + 300_000_000;
     let rules = if realtime {
         Rules::Realtime(Limits::for_vehicle(&config.vehicle()))
     } else {
@@ -980,7 +1066,9 @@ fn fly(
             } else {
                 config.recorder.lockstep_buffer_bytes()
             },
-            linked: !far.is_empty(),
+            far_sources: far
+                .iter()
+                .fold(0, |bits, p| bits | 1 << crate::events::source_of(p)),
         },
     )?;
     let mut keeper = Keeper::new(run_id, realtime, config)?;
@@ -991,6 +1079,7 @@ fn fly(
         t0_ns,
         duration_s: opts.duration_s,
         far: far.join(","),
+        announce_origin,
     };
     let mut procs = Vec::new();
     for name in local_processes(opts, config)? {
@@ -1354,8 +1443,20 @@ fn watch(
         |name: &str| Duration::from_secs_f64(config.supervisor.hang_timeout_ms(name) * 1e-3);
     let (mut prev, mut prev_at) = (recorder.stats(), Instant::now());
     let mut restarts = 0;
+    let mut announced: Option<Instant> = None;
     let outcome = loop {
         std::thread::sleep(Duration::from_millis(5));
+        if launch.announce_origin
+            && announced.is_none_or(|at| at.elapsed() >= ORIGIN_ANNOUNCE_PERIOD)
+            && let Some(ahead) = launch.t0_ns.checked_sub(now_ns())
+        {
+            keeper.emit(
+                event::TIME_ORIGIN,
+                event::SOURCE_SUPERVISOR,
+                ahead as f64 * 1e-6,
+            );
+            announced = Some(Instant::now());
+        }
         if stop_requested() {
             break Err(CommandError::Failed("stopped by a signal".into()));
         }
@@ -1549,6 +1650,25 @@ mod tests {
     use std::os::unix::process::ExitStatusExt;
 
     use super::*;
+
+    #[test]
+    fn the_common_period_is_the_least_common_multiple_of_every_loops() {
+        let r = |physics_hz, imu_hz, camera_hz, position_hz, attitude_hz| uav_math::sim::Rates {
+            physics_hz,
+            imu_hz,
+            camera_hz,
+            position_hz,
+            attitude_hz,
+            ..Config::default().rates()
+        };
+        // the defaults: 4 kHz, 1 kHz, 50 Hz: the position loop's 20 ms
+        assert_eq!(common_period_ns(&Config::default().rates()), 20_000_000);
+        // 25 ms and 2 ms: 50 ms
+        assert_eq!(common_period_ns(&r(4000, 1000, 40, 40, 500)), 50_000_000);
+        // 30 Hz and 20 Hz of 600 Hz physics: 20 and 30 steps, lcm 60 steps = 100 ms (not the
+        // lcm of 33 333 333 ns and 50 000 000 ns)
+        assert_eq!(common_period_ns(&r(600, 600, 30, 20, 600)), 100_000_000);
+    }
 
     fn exited(code: i32) -> ExitStatus {
         ExitStatus::from_raw(code << 8)
