@@ -1079,20 +1079,37 @@ impl Csv {
     }
 }
 
-/// One row of a [`Csv`], its cells read by column name.
+/// One row of a CSV, its cells read by column name.
 pub struct CsvRow<'a> {
-    csv: &'a Csv,
+    path: &'a Path,
+    columns: &'a [String],
+    cells: &'a [&'a str],
+    /// The row's index among the data rows (an error names it from 1).
     index: usize,
+    /// Where the next column lookup starts: a reader asks for the columns in the same order on
+    /// every row, mostly the file's, so a lookup is mostly one comparison.
+    next_column: std::cell::Cell<usize>,
 }
 
 impl CsvRow<'_> {
+    /// The index of column `name`, searched from just after the last one found.
+    fn col(&self, name: &str) -> Result<usize, RunFileError> {
+        let n = self.columns.len();
+        let start = self.next_column.get();
+        (0..n)
+            .map(|k| (start + k) % n)
+            .find(|&i| self.columns[i] == name)
+            .inspect(|&i| self.next_column.set(i + 1))
+            .ok_or_else(|| file_error(self.path, format!("no column `{name}`")))
+    }
+
     /// Cell `name` parsed; an error names the file, the row and the column.
     pub fn get<T: std::str::FromStr>(&self, name: &str) -> Result<T, RunFileError> {
-        let i = self.csv.col(name)?;
-        let cell = self.csv.rows[self.index].get(i).map_or("", String::as_str);
+        let i = self.col(name)?;
+        let cell = self.cells.get(i).copied().unwrap_or("");
         cell.parse().map_err(|_| {
             file_error(
-                &self.csv.path,
+                self.path,
                 format!(
                     "row {}, column `{name}`: cannot read `{cell}`",
                     self.index + 1
@@ -1117,9 +1134,84 @@ impl Csv {
         &self,
         read: impl Fn(&CsvRow) -> Result<T, RunFileError>,
     ) -> Result<Vec<T>, RunFileError> {
-        (0..self.rows.len())
-            .map(|index| read(&CsvRow { csv: self, index }))
+        let mut cells: Vec<&str> = Vec::with_capacity(self.columns.len());
+        let next_column = std::cell::Cell::new(0);
+        self.rows
+            .iter()
+            .enumerate()
+            .map(|(index, row)| {
+                cells.clear();
+                cells.extend(row.iter().map(String::as_str));
+                let row = CsvRow {
+                    path: &self.path,
+                    columns: &self.columns,
+                    cells: &cells,
+                    index,
+                    next_column: next_column.clone(),
+                };
+                let r = read(&row);
+                next_column.set(row.next_column.get());
+                r
+            })
             .collect()
+    }
+
+    /// Every row of the CSV file at `path` read as `T`, as [`Csv::read`] then [`Csv::typed`]
+    /// give them (the same rows, the same first error), without a `String` per cell, and on
+    /// the machine's cores: for the run files a report reads whole (`truth.csv` holds 27
+    /// numbers per row at 200 Hz).
+    pub fn read_typed<T: Send>(
+        path: &Path,
+        read: impl Fn(&CsvRow) -> Result<T, RunFileError> + Sync,
+    ) -> Result<Vec<T>, RunFileError> {
+        let text = std::fs::read_to_string(path).map_err(|e| file_error(path, e))?;
+        let mut lines = text.lines();
+        let columns: Vec<String> = lines
+            .next()
+            .ok_or_else(|| file_error(path, "empty, no header"))?
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
+        // A few large parts, each read on its own; the parts' rows are joined in order.
+        const PART_ROWS: usize = 1024;
+        let parts: Vec<(usize, &[&str])> = rows
+            .chunks(PART_ROWS)
+            .enumerate()
+            .map(|(k, part)| (k * PART_ROWS, part))
+            .collect();
+        let read_part = |&(first, part): &(usize, &[&str])| -> Result<Vec<T>, RunFileError> {
+            let mut cells: Vec<&str> = Vec::with_capacity(columns.len());
+            let next_column = std::cell::Cell::new(0);
+            part.iter()
+                .enumerate()
+                .map(|(k, line)| {
+                    cells.clear();
+                    cells.extend(line.split(','));
+                    let row = CsvRow {
+                        path,
+                        columns: &columns,
+                        cells: &cells,
+                        index: first + k,
+                        next_column: next_column.clone(),
+                    };
+                    let r = read(&row);
+                    next_column.set(row.next_column.get());
+                    r
+                })
+                .collect()
+        };
+        let threads = uav_runtime::parallel::cores().min(parts.len());
+        let read = if threads > 1 {
+            uav_runtime::parallel::map(&parts, threads, read_part)
+        } else {
+            parts.iter().map(read_part).collect()
+        };
+        let mut out = Vec::with_capacity(rows.len());
+        for part in read {
+            out.extend(part?);
+        }
+        Ok(out)
     }
 }
 
@@ -1228,7 +1320,7 @@ const RD_COLUMNS: [&str; 9] = [
 impl TruthRow {
     /// Every row of a `truth.csv` (a cut last line is an error: see [`read_truth`]).
     pub fn read_all(path: &Path) -> Result<Vec<TruthRow>, RunFileError> {
-        Csv::read(path)?.typed(|r| {
+        Csv::read_typed(path, |r| {
             Ok(TruthRow {
                 t_s: r.get("t")?,
                 pos_m: r.f64s(["x", "y", "z"])?,
@@ -1514,5 +1606,46 @@ mod tests {
         assert_eq!(t[1].t_s, 1e-3);
         assert_eq!(t[1].pos_m, [1.0, 2.0, 3.0]);
         assert_eq!(t[1].thrust_n, 5.0);
+    }
+
+    /// `read_typed` reads a file in parts on the cores: the rows and the first error are
+    /// those of `read` then `typed`, whatever the part a row falls in.
+    #[test]
+    fn a_csv_read_in_parts_gives_the_rows_and_the_error_of_one_read() {
+        let p = tmp("parts.csv");
+        let row = |k: usize| format!("{k},{}e-1,{}", k * 3, k % 7);
+        let mut text = "n,x,m\n".to_string();
+        for k in 0..2500 {
+            text.push_str(&row(k));
+            text.push('\n');
+            if k % 500 == 0 {
+                text.push('\n');
+            }
+        }
+        std::fs::write(&p, &text).unwrap();
+        // Columns asked out of the file's order: a lookup that starts at the last one found
+        // still finds each.
+        let read = |r: &CsvRow| Ok((r.get::<f64>("x")?, r.get::<u64>("n")?, r.get::<u64>("m")?));
+        let whole = Csv::read(&p).unwrap().typed(read).unwrap();
+        assert_eq!(whole.len(), 2500);
+        assert_eq!(Csv::read_typed(&p, read).unwrap(), whole);
+        assert_eq!(whole[2499], (2499.0 * 3.0 / 10.0, 2499, 2499 % 7));
+        // A bad cell in the third part and one in the second: the second part's is the error.
+        std::fs::write(
+            &p,
+            text.replace("\n2100,", "\n2100x,")
+                .replace("\n1500,", "\n15o0,"),
+        )
+        .unwrap();
+        let one = Csv::read(&p).unwrap().typed(read).unwrap_err().to_string();
+        assert!(
+            one.contains("row 1501, column `n`: cannot read `15o0`"),
+            "{one}"
+        );
+        assert_eq!(Csv::read_typed(&p, read).unwrap_err().to_string(), one);
+        let e = Csv::read_typed(&p, |r| r.get::<f64>("q"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.ends_with("parts.csv: no column `q`"), "{e}");
     }
 }
