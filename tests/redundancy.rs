@@ -20,6 +20,19 @@ fn square_hot_standby() -> String {
     format!("{}\n{BOTH}", include_str!("../scenarios/square-wind.toml"))
 }
 
+/// The killed primary restarted 200 ms after its exit (20 ms by default): the standby is then
+/// the only one answering for long enough to be switched to on a loaded host too. With the
+/// default, a standby that missed every other release under load (as `uav-ci` in CI, at the
+/// normal scheduler) had answered 2 camera samples first, not the 3 a switch needs, when the
+/// restarted primary joined and was preferred again: no switch at all, which is the vehicle
+/// never feeling the kill, not the switch these tests are about.
+fn square_hot_standby_primary_back_later() -> String {
+    format!(
+        "{}[supervisor]\nrestart_backoff_ms = 200\n",
+        square_hot_standby()
+    )
+}
+
 fn fly(run: &Run, args: &[&str], config: &str) -> Summary {
     let cfg = run.config("hs.toml", config);
     let mut cmd = run.run_cmd(args);
@@ -204,7 +217,7 @@ fn killing_the_attitude_primary_mid_segment_switches_the_plant_to_the_standby() 
     let _lock = realtime_lock();
     let run = Run::new("hska");
     let args = ["--duration", "8.5", "--kill", "attitude-primary@7"];
-    let s = fly(&run, &args, &square_hot_standby());
+    let s = fly(&run, &args, &square_hot_standby_primary_back_later());
     let f = the_fault(&s);
     assert!(f.process.starts_with("attitude"), "{f:?}");
     assert_switched_away(&s, f, &["plant"]);
@@ -224,7 +237,7 @@ fn killing_the_position_primary_mid_segment_switches_both_attitude_replicas_and_
     let _lock = realtime_lock();
     let run = Run::new("hskp");
     let args = ["--duration", "8.5", "--kill", "position-primary@7"];
-    let s = fly(&run, &args, &square_hot_standby());
+    let s = fly(&run, &args, &square_hot_standby_primary_back_later());
     let f = the_fault(&s);
     assert!(f.process.starts_with("position"), "{f:?}");
     assert_switched_away(&s, f, &["attitude", "attitude-b"]);
