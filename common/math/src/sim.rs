@@ -48,6 +48,26 @@ impl Rates {
         u64::from(self.physics_hz / hz)
     }
 
+    /// Physics ticks after which every sensor's, loop's and log row's release grid repeats:
+    /// the least common multiple of their periods in ticks (every rate divides the physics
+    /// rate: a rule of the config).
+    pub fn common_period_ticks(&self) -> u64 {
+        fn gcd(a: u64, b: u64) -> u64 {
+            if b == 0 { a } else { gcd(b, a % b) }
+        }
+        [
+            self.imu_hz,
+            self.camera_hz,
+            self.log_hz,
+            self.attitude_hz,
+            self.position_hz,
+        ]
+        .into_iter()
+        .filter(|&hz| hz > 0)
+        .map(|hz| self.divisor(hz).max(1))
+        .fold(1, |l, p| l / gcd(l, p) * p)
+    }
+
     /// Time of physics tick `k`, computed the same way everywhere.
     pub fn tick_time_s(&self, k: u64) -> f64 {
         k as f64 / f64::from(self.physics_hz)

@@ -22,7 +22,6 @@ pub struct FarClock {
     estimates: Option<Subscriber<ClockOffsetTopic>>,
     /// Far clock minus ours (ns): the latest estimate, 0 before the first.
     offset_ns: i64,
-    estimated: bool,
     /// Loops (`plant`, `position`, `attitude`) on the far side.
     far: [bool; 3],
 }
@@ -35,7 +34,6 @@ impl FarClock {
         FarClock {
             estimates: None,
             offset_ns: 0,
-            estimated: false,
             far: [false; 3],
         }
     }
@@ -61,14 +59,8 @@ impl FarClock {
         if let Some(sub) = &mut self.estimates {
             while let Ok(Some(e)) = sub.next() {
                 self.offset_ns = e.offset_ns;
-                self.estimated = true;
             }
         }
-    }
-
-    /// Far clock minus ours, and whether the link has estimated it yet.
-    pub fn offset_ns(&self) -> (i64, bool) {
-        (self.offset_ns, self.estimated)
     }
 
     fn is_far(&self, process: &str) -> bool {
@@ -118,7 +110,6 @@ mod tests {
             c.far[LOOPS.iter().position(|x| *x == l).unwrap()] = true;
         }
         c.offset_ns = offset_ns;
-        c.estimated = true;
         c
     }
 

@@ -323,13 +323,6 @@ impl Process for PlantLoop {
     }
 }
 
-fn lcm(a: u64, b: u64) -> u64 {
-    fn gcd(a: u64, b: u64) -> u64 {
-        if b == 0 { a } else { gcd(b, a % b) }
-    }
-    a / gcd(a, b) * b
-}
-
 pub fn run(args: &ProcessArgs) -> Result<(), CommandError> {
     set_up_and_run(args).map_err(|e| e.in_process("plant"))
 }
@@ -385,7 +378,8 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         // The saved world is the flight: a corrupted one cannot be flown on, nor replaced by
         // the initial state (that would teleport the vehicle).
         return Err(CommandError::Failed(format!(
-            "the saved state in `{STATE_STORE}` is not a valid state (non-finite, not a rotation              or outside the sane envelope): cannot resume at tick {}",
+            "the saved state in `{STATE_STORE}` is not a valid state (non-finite, not a rotation \
+             or outside the sane envelope): cannot resume at tick {}",
             p.tick
         )));
     }
@@ -396,15 +390,7 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         messages::restored,
     );
     let div = |hz| rates.divisor(hz);
-    let align = [
-        rates.imu_hz,
-        rates.camera_hz,
-        rates.log_hz,
-        rates.attitude_hz,
-        rates.position_hz,
-    ]
-    .into_iter()
-    .fold(1, |l, hz| lcm(l, div(hz)));
+    let align = rates.common_period_ticks();
     let mut plant = PlantLoop {
         world,
         rates,

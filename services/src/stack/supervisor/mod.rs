@@ -644,7 +644,8 @@ fn wait_for_the_far_clock(opts: &RunOptions, run_id: &str) -> Result<(), Command
     loop {
         if let Some(e) = estimates.next().map_err(err)? {
             eprintln!(
-                "supervisor: the far host's clock is {:+.3} ms from ours (within {:.3} ms),                  estimated by the link",
+                "supervisor: the far host's clock is {:+.3} ms from ours (within {:.3} ms), \
+                 estimated by the link",
                 e.offset_ns as f64 * 1e-6,
                 e.error_ns as f64 * 1e-6
             );
@@ -655,7 +656,8 @@ fn wait_for_the_far_clock(opts: &RunOptions, run_id: &str) -> Result<(), Command
         }
         if Instant::now() > until {
             return Err(CommandError::Failed(format!(
-                "the link estimated no clock of the far half within {} s (is the other half                  running with the same --run-id, and does its link reach {}?)",
+                "the link estimated no clock of the far half within {} s (is the other half \
+                 running with the same --run-id, and does its link reach {}?)",
                 FAR_HALF_TIMEOUT.as_secs(),
                 link_endpoints(opts)
             )));
@@ -725,20 +727,10 @@ fn the_far_time_origin(config: &Config, run_id: &str) -> Result<Option<u64>, Com
     Ok(None)
 }
 
-/// The shortest time after which every loop's release grid repeats: the least common multiple
-/// of the periods of the sensors and both loops, counted in physics steps (every rate divides
-/// the physics rate: a rule of the config), times the physics period (ns).
+/// The shortest time after which every loop's release grid repeats (ns): the plant's
+/// [`uav_math::sim::Rates::common_period_ticks`], in time.
 fn common_period_ns(r: &uav_math::sim::Rates) -> u64 {
-    fn gcd(a: u64, b: u64) -> u64 {
-        if b == 0 { a } else { gcd(b, a % b) }
-    }
-    let physics = u64::from(r.physics_hz.max(1));
-    let steps = [r.imu_hz, r.camera_hz, r.position_hz, r.attitude_hz]
-        .iter()
-        .filter(|hz| **hz > 0)
-        .map(|hz| physics / u64::from(*hz))
-        .fold(1, |l, p| l / gcd(l, p.max(1)) * p.max(1));
-    steps * 1_000_000_000 / physics
+    r.common_period_ticks() * 1_000_000_000 / u64::from(r.physics_hz.max(1))
 }
 
 /// The endpoints of this half's link, for a message.
