@@ -239,8 +239,10 @@ fn a_realtime_flight_across_two_clocks_takes_its_ages_on_the_plants_clock() {
         }
     }
     // One time origin: the plant's end of the flight is at the same `t` in both halves'
-    // events.csv (within the clock estimate's error, ms at most here: each half counting from
-    // its own origin put them 1-2 s apart).
+    // events.csv, within the clock estimate's error, against 1-2 s apart when each half
+    // counted from its own origin. The bound is what tells one origin from two, not the
+    // estimate's precision (ms on a quiet host, but a first estimate under heavy load was
+    // 280 ms off: measured in the README, not asserted here).
     let ended_at = |side: &str| {
         events_of(&run.path(side))
             .into_iter()
@@ -250,7 +252,7 @@ fn a_realtime_flight_across_two_clocks_takes_its_ages_on_the_plants_clock() {
     };
     let (tp, tc) = (ended_at("plant"), ended_at("controllers"));
     assert!(
-        (tp - tc).abs() < 0.05,
+        (tp - tc).abs() < 0.5,
         "flight_ended at t = {tp} s (plant), {tc} s (controllers)"
     );
     // The commands flowed: the plant never fell back for want of them all the flight long.
