@@ -7,7 +7,7 @@
 //! that crossed comes from one of the link's mirror publishers, on its node (`uav-link`),
 //! whose nodes are looked up whenever the topic's publishers change (a bridge reopened at the
 //! end of a flight may be gone by the time its last sample is read: a process's event is then
-//! still placed by its source). The recorder maps their time with the link's estimate of the
+//! still placed by its source, and the far half's time origin by which half announces it). The recorder maps their time with the link's estimate of the
 //! far clock ([`uav_msgs::ClockOffsetTopic`]), so that `events.csv` is on one clock, ours,
 //! whatever the host of the event. A run on one host has no link: nothing is mapped.
 //!
@@ -67,14 +67,25 @@ impl CrossedEvents {
             if !self.crossed.contains_key(&publisher) {
                 self.look_up();
             }
-            // A publisher gone before it was ever looked up is taken as ours.
-            self.crossed.get(&publisher) == Some(&true)
+            match self.crossed.get(&publisher) {
+                Some(&link) => link,
+                // A publisher gone before it was ever looked up: a sample from the history
+                // the recorder got when it subscribed, such as the time origin the far half
+                // announced before this half's start, through a bridge reopened since. The
+                // time origin is announced by the half without the plant only; anything else
+                // is taken as ours.
+                None => m.kind == event::TIME_ORIGIN && !self.plant_is_far(),
+            }
         });
         if crossed {
             m.header.sample_ns = m.header.sample_ns.wrapping_add_signed(-self.offset_ns);
             self.mapped += 1;
         }
         m
+    }
+
+    fn plant_is_far(&self) -> bool {
+        self.far_sources & (1 << event::SOURCE_PLANT) != 0
     }
 
     /// Looks up the publishers' nodes if their number changed since the last look (call it
