@@ -688,13 +688,17 @@ fn the_far_time_origin(config: &Config, run_id: &str) -> Result<Option<u64>, Com
     let mut estimates = ipc
         .subscriber::<uav_msgs::ClockOffsetTopic>()
         .map_err(err)?;
-    let mut offset_ns = 0i64;
+    let mut offset_ns = None;
     let until = Instant::now() + FAR_ORIGIN_WAIT;
     while Instant::now() < until {
         while let Some(e) = estimates.next().map_err(err)? {
-            offset_ns = e.offset_ns;
+            offset_ns = Some(e.offset_ns);
         }
-        while let Some(e) = events.next().map_err(err)? {
+        // An origin read before this subscriber has the estimate (the link has one: see
+        // `wait_for_the_far_clock`) would be taken on the far clock, a whole skew off.
+        while let Some(offset_ns) = offset_ns
+            && let Some(e) = events.next().map_err(err)?
+        {
             if e.kind != event::TIME_ORIGIN || !e.value.is_finite() || e.value < 0.0 {
                 continue;
             }
