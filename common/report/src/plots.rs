@@ -1028,16 +1028,25 @@ pub fn marks_plot(
     render_sized(path, MARKS_PLOT_SIZE, &chart)
 }
 
-/// Every plot of a run directory, as PNG and SVG: `latency.<metric>.png|svg` for each metric
-/// with one curve per process (read from the `.hlog` files listed in the `*.latency.json`
-/// reports; the response and wake-up lateness charts with each loop's deadline), and
-/// `flight.png|svg` of `flight` (the run's `truth.csv`, which the caller has read) with
-/// `marks`. Returns the files written.
+/// Every plot of a run directory, as PNG and SVG: [`latency_plots`] and, with `flight` (the
+/// run's `truth.csv`, which the caller has read), [`flight_plots`] with `marks`. Returns the
+/// files written.
 pub fn run_plots(
     dir: &Path,
     flight: Option<&Flight>,
     marks: &[FlightMark],
 ) -> io::Result<Vec<PathBuf>> {
+    let mut files = latency_plots(dir)?;
+    if let Some(flight) = flight {
+        files.extend(flight_plots(dir, flight, marks)?);
+    }
+    Ok(files)
+}
+
+/// `latency.<metric>.png|svg` of a run directory for each metric with one curve per process
+/// (read from the `.hlog` files listed in the `*.latency.json` reports; the response and
+/// wake-up lateness charts with each loop's deadline). Returns the files written.
+pub fn latency_plots(dir: &Path) -> io::Result<Vec<PathBuf>> {
     let rows = latency::read_run_histograms(dir)?;
     let label = |process: &str, loop_name: &str| {
         if process == loop_name {
@@ -1062,13 +1071,11 @@ pub fn run_plots(
             )
         })
         .collect();
-    // Every chart is drawn on its own, side by side on the machine's cores (a lockstep run
-    // waits for its plots).
     let words: Vec<(&str, (String, String))> = by_metric
         .keys()
         .map(|&metric| (metric, metric_words(metric)))
         .collect();
-    let mut charts: Vec<(PathBuf, Chart)> = Vec::new();
+    let mut charts: Vec<(PathBuf, PercentilePlot)> = Vec::new();
     for (metric, (title, y_desc)) in &words {
         let with_deadline = matches!(*metric, "response" | "wakeup_lateness");
         for ext in ["png", "svg"] {
@@ -1078,31 +1085,34 @@ pub fn run_plots(
                 curves: &by_metric[metric],
                 deadlines: if with_deadline { &deadlines } else { &[] },
             };
-            charts.push((
-                dir.join(format!("latency.{metric}.{ext}")),
-                Chart::Percentiles(plot),
-            ));
+            charts.push((dir.join(format!("latency.{metric}.{ext}")), plot));
         }
     }
-    if let Some(flight) = flight {
-        for ext in ["png", "svg"] {
-            let chart = Chart::Flight(FlightChart { flight, marks });
-            charts.push((dir.join(format!("flight.{ext}")), chart));
-        }
-    }
-    let drawn =
-        uav_runtime::parallel::map(&charts, uav_runtime::parallel::cores(), |(p, c)| match c {
-            Chart::Percentiles(plot) => plot.write(p),
-            Chart::Flight(chart) => render_to(p, chart),
-        });
-    drawn.into_iter().collect::<io::Result<Vec<()>>>()?;
-    Ok(charts.into_iter().map(|(p, _)| p).collect())
+    draw_side_by_side(charts, |p, plot| plot.write(p))
 }
 
-/// One chart of a run's plots.
-enum Chart<'a> {
-    Percentiles(PercentilePlot<'a>),
-    Flight(FlightChart<'a>),
+/// `flight.png|svg` of a run directory: `flight` (the run's `truth.csv`) with `marks`.
+/// Returns the files written.
+pub fn flight_plots(dir: &Path, flight: &Flight, marks: &[FlightMark]) -> io::Result<Vec<PathBuf>> {
+    let charts = ["png", "svg"]
+        .map(|ext| {
+            let chart = FlightChart { flight, marks };
+            (dir.join(format!("flight.{ext}")), chart)
+        })
+        .into();
+    draw_side_by_side(charts, render_to)
+}
+
+/// Draws every chart on its own, side by side on the machine's cores (a lockstep run waits
+/// for its plots); returns their files.
+fn draw_side_by_side<C: Sync>(
+    charts: Vec<(PathBuf, C)>,
+    draw: impl Fn(&Path, &C) -> io::Result<()> + Sync,
+) -> io::Result<Vec<PathBuf>> {
+    let drawn =
+        uav_runtime::parallel::map(&charts, uav_runtime::parallel::cores(), |(p, c)| draw(p, c));
+    drawn.into_iter().collect::<io::Result<Vec<()>>>()?;
+    Ok(charts.into_iter().map(|(p, _)| p).collect())
 }
 
 #[cfg(test)]

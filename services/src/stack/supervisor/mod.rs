@@ -1204,44 +1204,85 @@ fn write_report(
     phases: Phases,
 ) -> Result<Written, CommandError> {
     let started = Instant::now();
-    let truth = TruthRow::read_all(&dir.join("truth.csv"))
-        .map_err(|e| CommandError::Failed(e.to_string()))?;
-    // The nominal as far as the flight went, by tick (a plant resumed at its saved tick flies
-    // fewer simulated seconds than the wall clock saw).
-    let last_tick = truth.iter().map(|r| r.tick).max().unwrap_or(0);
-    let nominal = nominal.up_to(last_tick);
-    let analysis = faults::analyse(&recorded.events, &truth, nominal, t0_ns);
-    let deviation_csv = write_deviation(dir, &truth, nominal)?;
-    // The deviation chart is drawn beside the rest of the report.
     std::thread::scope(|s| {
-        let deviation_plots = s.spawn(|| deviation_plots(dir, &deviation_csv, &analysis.faults));
-        let mut written = write_summary(
-            (config, opts, run_id, dir),
-            (procs, recorded, flight, t0_ns),
-            ended,
-            preflight,
-            &analysis,
-            &truth,
-        )?;
-        let deviation_plots = deviation_plots
+        // The latency report and its charts need only the processes' histograms: drawn
+        // beside the read of the truth and the rest of the nominal flight.
+        let latency = s.spawn(|| latency_report((config, opts, dir), procs, t0_ns, preflight));
+        let truth = TruthRow::read_all(&dir.join("truth.csv"))
+            .map_err(|e| CommandError::Failed(e.to_string()))?;
+        // The nominal as far as the flight went, by tick (a plant resumed at its saved tick
+        // flies fewer simulated seconds than the wall clock saw).
+        let last_tick = truth.iter().map(|r| r.tick).max().unwrap_or(0);
+        let nominal = nominal.up_to(last_tick);
+        let analysis = faults::analyse(&recorded.events, &truth, nominal, t0_ns);
+        let deviation_csv = write_deviation(dir, &truth, nominal)?;
+        let latency = latency
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
-        written.plots.extend(deviation_plots);
-        written.summary.phases_s = Phases {
-            report: started.elapsed().as_secs_f64(),
-            ..phases
-        };
-        written.finish(config, preflight, dir)
+        // The deviation chart is drawn beside the rest of the report.
+        std::thread::scope(|s| {
+            let deviation_plots =
+                s.spawn(|| deviation_plots(dir, &deviation_csv, &analysis.faults));
+            let mut written = write_summary(
+                (config, opts, run_id, dir),
+                (recorded, flight, t0_ns),
+                ended,
+                latency,
+                &analysis,
+                &truth,
+            )?;
+            let deviation_plots = deviation_plots
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+            written.plots.extend(deviation_plots);
+            written.summary.phases_s = Phases {
+                report: started.elapsed().as_secs_f64(),
+                ..phases
+            };
+            written.finish(config, preflight, dir)
+        })
     })
 }
 
-/// The summary and the latency report and plots of [`write_report`], with the plots' names
-/// still to complete.
+/// What the processes' files give the report: their `summary.json` entries (their instances
+/// merged), every histogram merged into `latency.md` and the summary's block, the delays
+/// against the stability margins, and the latency charts.
+struct LatencyReport {
+    processes: Vec<run_files::ProcessSummary>,
+    block: run_files::LatencyBlock,
+    delay_margins: Vec<run_files::DelayMarginVerdict>,
+    plots: Vec<PathBuf>,
+}
+
+fn latency_report(
+    (config, opts, dir): (&Config, &RunOptions, &Path),
+    procs: &[Proc],
+    t0_ns: u64,
+    preflight: &crate::tools::certify::Preflight,
+) -> Result<LatencyReport, CommandError> {
+    let processes = summary::process_summaries(config, opts, dir, procs, t0_ns)?;
+    let block = uav_report::latency::merge_run(dir).map_err(io_context(format!(
+        "cannot merge the latency reports in {}",
+        dir.display()
+    )))?;
+    let delay_margins = verdict::delay_margins(dir, preflight);
+    let plots =
+        uav_report::plots::latency_plots(dir).map_err(io_context("cannot draw the plots"))?;
+    Ok(LatencyReport {
+        processes,
+        block,
+        delay_margins,
+        plots,
+    })
+}
+
+/// The summary, `latency.md` completed and the flight's plots of [`write_report`], with the
+/// plots' names still to complete.
 fn write_summary(
     (config, opts, run_id, dir): (&Config, &RunOptions, &str, &Path),
-    (procs, recorded, flight, t0_ns): (&[Proc], &RecorderStats, &Flight, u64),
+    (recorded, flight, t0_ns): (&RecorderStats, &Flight, u64),
     ended: Ended,
-    preflight: &crate::tools::certify::Preflight,
+    latency: LatencyReport,
     analysis: &faults::Analysis,
     truth: &[TruthRow],
 ) -> Result<Unfinished, CommandError> {
@@ -1249,8 +1290,7 @@ fn write_summary(
         config,
         opts,
         run_id,
-        dir,
-        procs,
+        latency.processes,
         recorded,
         flight.wall_s,
         flight.restarts,
@@ -1259,33 +1299,25 @@ fn write_summary(
     )?;
     summary.diverged = ended.diverged;
     summary.crashed = ended.crashed;
-    // Latency: every process's histograms merged into latency.md and the
-    // summary; then the plots.
-    let latency = uav_report::latency::merge_run(dir).map_err(io_context(format!(
-        "cannot merge the latency reports in {}",
-        dir.display()
-    )))?;
-    summary.latency = latency;
-    let delay_margins = verdict::delay_margins(dir, preflight);
+    summary.latency = latency.block;
     let md = dir.join("latency.md");
     let mut text = std::fs::read_to_string(&md).unwrap_or_default();
     text.push_str(&verdict::delay_margin_markdown(
-        &delay_margins,
+        &latency.delay_margins,
         config.attitude.eps,
     ));
     text.push_str(&summary::instances_markdown(&summary.processes));
     std::fs::write(&md, text).map_err(io_context(format!("cannot write {}", md.display())))?;
     let marks = flight_marks(&summary.faults, &summary.freezes, truth, t0_ns);
-    let plots = uav_report::plots::run_plots(
-        dir,
-        Some(&uav_report::plots::Flight::of_truth(truth)),
-        &marks,
-    )
-    .map_err(io_context("cannot draw the plots"))?;
+    let mut plots = latency.plots;
+    plots.extend(
+        uav_report::plots::flight_plots(dir, &uav_report::plots::Flight::of_truth(truth), &marks)
+            .map_err(io_context("cannot draw the plots"))?,
+    );
     Ok(Unfinished {
         summary,
         plots,
-        delay_margins,
+        delay_margins: latency.delay_margins,
     })
 }
 

@@ -168,15 +168,29 @@ fn redundancy(
     Some(out)
 }
 
-/// `summary.json` without what the report adds after it (`diverged`, `crashed`, `latency`,
-/// `plots`: empty here).
+/// Every process's instances merged into the run's files (see
+/// [`uav_report::instances::merge_process`]), and their `summary.json` entries.
+pub(super) fn process_summaries(
+    config: &Config,
+    opts: &RunOptions,
+    dir: &Path,
+    procs: &[Proc],
+    t0_ns: u64,
+) -> Result<Vec<ProcessSummary>, CommandError> {
+    procs
+        .iter()
+        .map(|p| process_summary(config, opts, dir, p, t0_ns))
+        .collect()
+}
+
+/// `summary.json` of `processes` (see [`process_summaries`]) without what the report adds
+/// after it (`diverged`, `crashed`, `latency`, `plots`: empty here).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn summary(
     config: &Config,
     opts: &RunOptions,
     run_id: &str,
-    dir: &Path,
-    procs: &[Proc],
+    processes: Vec<ProcessSummary>,
     rec: &RecorderStats,
     wall_s: f64,
     restarts: usize,
@@ -186,10 +200,8 @@ pub(super) fn summary(
     let last = rec
         .last_truth
         .ok_or_else(|| CommandError::Failed("the recorder received no truth sample".into()))?;
-    let mut processes = Vec::new();
     let mut realtime_refused: Vec<String> = Vec::new();
-    for p in procs {
-        let entry = process_summary(config, opts, dir, p, t0_ns)?;
+    for entry in &processes {
         for line in &entry.rt {
             // "<process>: rt: <step> refused (...)": each step once for the whole stack (the
             // first process's line; mlockall's figures differ a little between processes).
@@ -200,7 +212,6 @@ pub(super) fn summary(
                 realtime_refused.push(step.to_string());
             }
         }
-        processes.push(entry);
     }
     let redundancy = redundancy(config, &processes, t0_ns);
     let mut faults = analysis.faults.clone();
