@@ -45,12 +45,12 @@ use std::time::{Duration, Instant};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
-use serde::Serialize;
 use serde_json::{Value, json};
 use uav_math::sim::Rates;
 use uav_msgs::{Actuator, AttitudeSetpoint, Camera, Event, Header, Imu, Truth, event};
 
 use crate::stack::held_samples::{Batch, HeldSamples};
+use crate::stack::json_text::Object;
 
 /// A chunk is closed once it is this old (wall time), checked at every drain of the recorder
 /// (every 2 ms): well within 100 ms even when the recorder thread is preempted for tens of ms.
@@ -119,149 +119,34 @@ pub fn rotation_to_z_up(r: &[f64; 9]) -> [f64; 4] {
     [q.i, -q.j, -q.k, q.w]
 }
 
-/// The header fields every payload carries.
-#[derive(Serialize)]
-struct Head {
-    t_s: f64,
-    tick: u64,
-    seq: u64,
-    instance: u64,
-    sample_ns: u64,
-    publish_ns: u64,
+/// The header fields every payload carries, first in each message.
+fn head(o: &mut Object, h: &Header, rates: &Rates) {
+    o.f64("t_s", rates.tick_time_s(h.tick))
+        .u64("tick", h.tick)
+        .u64("seq", h.seq)
+        .u64("instance", h.instance)
+        .u64("sample_ns", h.sample_ns)
+        .u64("publish_ns", h.publish_ns);
 }
 
-fn head(h: &Header, rates: &Rates) -> Head {
-    Head {
-        t_s: rates.tick_time_s(h.tick),
-        tick: h.tick,
-        seq: h.seq,
-        instance: h.instance,
-        sample_ns: h.sample_ns,
-        publish_ns: h.publish_ns,
-    }
+/// `{sec, nsec}` of a `CLOCK_MONOTONIC` time (Foxglove's timestamp).
+fn put_time(o: &mut Object, key: &str, ns: u64) {
+    o.object(key, |t| {
+        t.u64("sec", ns / 1_000_000_000)
+            .u64("nsec", ns % 1_000_000_000);
+    });
 }
 
-#[derive(Serialize)]
-struct ImuMsg<'a> {
-    #[serde(flatten)]
-    head: Head,
-    r: &'a [f64; 9],
-    omega_rad_s: &'a [f64; 3],
+fn put_xyz(o: &mut Object, key: &str, [x, y, z]: [f64; 3]) {
+    o.object(key, |p| {
+        p.f64("x", x).f64("y", y).f64("z", z);
+    });
 }
 
-#[derive(Serialize)]
-struct CameraMsg<'a> {
-    #[serde(flatten)]
-    head: Head,
-    pos_m: &'a [f64; 3],
-}
-
-#[derive(Serialize)]
-struct SetpointMsg<'a> {
-    #[serde(flatten)]
-    head: Head,
-    rd: &'a [f64; 9],
-    thrust_n: f64,
-    q_m: &'a [f64; 3],
-    w_m: &'a [f64; 3],
-    /// Which replica of the position loop sent it (`[redundancy]`).
-    replica: u64,
-}
-
-#[derive(Serialize)]
-struct ActuatorMsg<'a> {
-    #[serde(flatten)]
-    head: Head,
-    thrust_n: f64,
-    torque_nm: &'a [f64; 3],
-    setpoint_tick: u64,
-    setpoint_sample_ns: u64,
-    setpoint_failsafe: bool,
-    /// Which setpoint sample it used (as `actuator.csv`'s `setpoint_seq`, `setpoint_instance`).
-    setpoint_seq: u64,
-    setpoint_instance: u64,
-    /// Which replicas sent the setpoint used and this command (`[redundancy]`).
-    setpoint_replica: u64,
-    replica: u64,
-}
-
-#[derive(Serialize)]
-struct TruthMsg<'a> {
-    #[serde(flatten)]
-    head: Head,
-    pos_m: &'a [f64; 3],
-    vel_m_s: &'a [f64; 3],
-    r: &'a [f64; 9],
-    omega_rad_s: &'a [f64; 3],
-    thrust_n: f64,
-    torque_nm: &'a [f64; 3],
-    tilt_deg: f64,
-}
-
-#[derive(Serialize)]
-struct EventMsg {
-    /// Seconds since the run's time origin (as `events.csv`'s `t`).
-    t_s: f64,
-    sample_ns: u64,
-    tick: u64,
-    source: &'static str,
-    kind: &'static str,
-    subject: &'static str,
-    value: f64,
-    /// The reporting process's start (`events.csv`'s `instance`).
-    instance: u64,
-}
-
-#[derive(Serialize)]
-struct Time {
-    sec: u64,
-    nsec: u64,
-}
-
-fn time(ns: u64) -> Time {
-    Time {
-        sec: ns / 1_000_000_000,
-        nsec: ns % 1_000_000_000,
-    }
-}
-
-#[derive(Serialize)]
-struct Xyz {
-    x: f64,
-    y: f64,
-    z: f64,
-}
-
-#[derive(Serialize)]
-struct Quat {
-    x: f64,
-    y: f64,
-    z: f64,
-    w: f64,
-}
-
-/// `foxglove.FrameTransform`.
-#[derive(Serialize)]
-struct FrameTransform {
-    timestamp: Time,
-    parent_frame_id: &'static str,
-    child_frame_id: &'static str,
-    translation: Xyz,
-    rotation: Quat,
-}
-
-#[derive(Serialize)]
-struct Pose {
-    position: Xyz,
-    orientation: Quat,
-}
-
-/// `foxglove.PoseInFrame`.
-#[derive(Serialize)]
-struct PoseInFrame {
-    timestamp: Time,
-    frame_id: &'static str,
-    pose: Pose,
+fn put_quat(o: &mut Object, key: &str, [x, y, z, w]: [f64; 4]) {
+    o.object(key, |q| {
+        q.f64("x", x).f64("y", y).f64("z", z).f64("w", w);
+    });
 }
 
 fn number() -> Value {
@@ -563,13 +448,16 @@ impl McapLog {
         })
     }
 
-    fn put(&mut self, ch: Ch, sample_ns: u64, publish_ns: u64, msg: &impl Serialize) {
+    /// Writes one message on `ch`, its JSON object written by `fill`.
+    fn put(&mut self, ch: Ch, sample_ns: u64, publish_ns: u64, fill: impl FnOnce(&mut Object)) {
         if self.failed.is_some() {
             return;
         }
         let i = ch as usize;
         self.buf.clear();
-        serde_json::to_writer(&mut self.buf, msg).expect("a message serialises");
+        let mut o = Object::new(&mut self.buf);
+        fill(&mut o);
+        o.end();
         let log_time = sample_ns.max(self.last_log_ns[i]);
         self.last_log_ns[i] = log_time;
         let header = MessageHeader {
@@ -585,105 +473,108 @@ impl McapLog {
     }
 
     pub fn imu(&mut self, m: &Imu) {
-        let msg = ImuMsg {
-            head: head(&m.header, &self.rates),
-            r: &m.r,
-            omega_rad_s: &m.omega_rad_s,
-        };
-        self.put(Ch::Imu, m.header.sample_ns, m.header.publish_ns, &msg);
+        let h = &m.header;
+        let rates = self.rates;
+        self.put(Ch::Imu, h.sample_ns, h.publish_ns, |o| {
+            head(o, h, &rates);
+            o.f64s("r", &m.r).f64s("omega_rad_s", &m.omega_rad_s);
+        });
     }
 
     pub fn camera(&mut self, m: &Camera) {
-        let msg = CameraMsg {
-            head: head(&m.header, &self.rates),
-            pos_m: &m.pos_m,
-        };
-        self.put(Ch::Camera, m.header.sample_ns, m.header.publish_ns, &msg);
+        let h = &m.header;
+        let rates = self.rates;
+        self.put(Ch::Camera, h.sample_ns, h.publish_ns, |o| {
+            head(o, h, &rates);
+            o.f64s("pos_m", &m.pos_m);
+        });
     }
 
     pub fn setpoint(&mut self, m: &AttitudeSetpoint) {
-        let msg = SetpointMsg {
-            head: head(&m.header, &self.rates),
-            rd: &m.rd,
-            thrust_n: m.thrust_n,
-            q_m: &m.q_m,
-            w_m: &m.w_m,
-            replica: m.replica,
-        };
-        self.put(Ch::Setpoint, m.header.sample_ns, m.header.publish_ns, &msg);
+        let h = &m.header;
+        let rates = self.rates;
+        self.put(Ch::Setpoint, h.sample_ns, h.publish_ns, |o| {
+            head(o, h, &rates);
+            o.f64s("rd", &m.rd)
+                .f64("thrust_n", m.thrust_n)
+                .f64s("q_m", &m.q_m)
+                .f64s("w_m", &m.w_m)
+                // Which replica of the position loop sent it (`[redundancy]`).
+                .u64("replica", m.replica);
+        });
     }
 
     pub fn actuator(&mut self, m: &Actuator) {
-        let msg = ActuatorMsg {
-            head: head(&m.header, &self.rates),
-            thrust_n: m.thrust_n,
-            torque_nm: &m.torque_nm,
-            setpoint_tick: m.setpoint_tick,
-            setpoint_sample_ns: m.setpoint_sample_ns,
-            setpoint_failsafe: m.setpoint_failsafe != 0,
-            setpoint_seq: m.setpoint_seq,
-            setpoint_instance: m.setpoint_instance,
-            setpoint_replica: m.setpoint_replica,
-            replica: m.replica,
-        };
-        self.put(Ch::Actuator, m.header.sample_ns, m.header.publish_ns, &msg);
+        let h = &m.header;
+        let rates = self.rates;
+        self.put(Ch::Actuator, h.sample_ns, h.publish_ns, |o| {
+            head(o, h, &rates);
+            o.f64("thrust_n", m.thrust_n)
+                .f64s("torque_nm", &m.torque_nm)
+                .u64("setpoint_tick", m.setpoint_tick)
+                .u64("setpoint_sample_ns", m.setpoint_sample_ns)
+                .bool("setpoint_failsafe", m.setpoint_failsafe != 0)
+                // Which setpoint sample it used (as `actuator.csv`'s `setpoint_seq`,
+                // `setpoint_instance`), and which replicas sent it and this command.
+                .u64("setpoint_seq", m.setpoint_seq)
+                .u64("setpoint_instance", m.setpoint_instance)
+                .u64("setpoint_replica", m.setpoint_replica)
+                .u64("replica", m.replica);
+        });
     }
 
-    /// A truth sample: on `/truth`, and the vehicle's pose on `/tf` and `/pose`.
+    /// A truth sample: on `/truth`, and the vehicle's pose on `/tf` (`foxglove.FrameTransform`)
+    /// and `/pose` (`foxglove.PoseInFrame`).
     pub fn truth(&mut self, m: &Truth) {
         let h = &m.header;
-        let msg = TruthMsg {
-            head: head(h, &self.rates),
-            pos_m: &m.pos_m,
-            vel_m_s: &m.vel_m_s,
-            r: &m.r,
-            omega_rad_s: &m.omega_rad_s,
-            thrust_n: m.thrust_n,
-            torque_nm: &m.torque_nm,
-            tilt_deg: uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(&m.r)),
-        };
-        self.put(Ch::Truth, h.sample_ns, h.publish_ns, &msg);
-        let [x, y, z] = position_to_z_up(m.pos_m);
-        let [qx, qy, qz, qw] = rotation_to_z_up(&m.r);
-        let tf = FrameTransform {
-            timestamp: time(h.sample_ns),
-            parent_frame_id: WORLD_FRAME,
-            child_frame_id: BODY_FRAME,
-            translation: Xyz { x, y, z },
-            rotation: Quat {
-                x: qx,
-                y: qy,
-                z: qz,
-                w: qw,
-            },
-        };
-        self.put(Ch::Tf, h.sample_ns, h.publish_ns, &tf);
-        let pose = PoseInFrame {
-            timestamp: time(h.sample_ns),
-            frame_id: WORLD_FRAME,
-            pose: Pose {
-                position: tf.translation,
-                orientation: tf.rotation,
-            },
-        };
-        self.put(Ch::Pose, h.sample_ns, h.publish_ns, &pose);
+        let rates = self.rates;
+        self.put(Ch::Truth, h.sample_ns, h.publish_ns, |o| {
+            head(o, h, &rates);
+            o.f64s("pos_m", &m.pos_m)
+                .f64s("vel_m_s", &m.vel_m_s)
+                .f64s("r", &m.r)
+                .f64s("omega_rad_s", &m.omega_rad_s)
+                .f64("thrust_n", m.thrust_n)
+                .f64s("torque_nm", &m.torque_nm)
+                .f64(
+                    "tilt_deg",
+                    uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(&m.r)),
+                );
+        });
+        let position = position_to_z_up(m.pos_m);
+        let orientation = rotation_to_z_up(&m.r);
+        self.put(Ch::Tf, h.sample_ns, h.publish_ns, |o| {
+            put_time(o, "timestamp", h.sample_ns);
+            o.str("parent_frame_id", WORLD_FRAME)
+                .str("child_frame_id", BODY_FRAME);
+            put_xyz(o, "translation", position);
+            put_quat(o, "rotation", orientation);
+        });
+        self.put(Ch::Pose, h.sample_ns, h.publish_ns, |o| {
+            put_time(o, "timestamp", h.sample_ns);
+            o.str("frame_id", WORLD_FRAME).object("pose", |p| {
+                put_xyz(p, "position", position);
+                put_quat(p, "orientation", orientation);
+            });
+        });
     }
 
     pub fn event(&mut self, m: &Event) {
         let h = &m.header;
-        let msg = EventMsg {
-            // A division, correctly rounded: 0.820602588 as events.csv writes it (`* 1e-9`
-            // gave 0.8206025880000001).
-            t_s: (i128::from(h.sample_ns) - i128::from(self.t0_ns)) as f64 / 1e9,
-            sample_ns: h.sample_ns,
-            tick: h.tick,
-            source: event::party(m.source),
-            kind: event::name(m.kind),
-            subject: event::party(m.subject),
-            value: m.value,
-            instance: h.instance,
-        };
-        self.put(Ch::Events, h.sample_ns, h.publish_ns, &msg);
+        // A division, correctly rounded: 0.820602588 as events.csv writes it (`* 1e-9` gave
+        // 0.8206025880000001). Seconds since the run's time origin (as `events.csv`'s `t`).
+        let t_s = (i128::from(h.sample_ns) - i128::from(self.t0_ns)) as f64 / 1e9;
+        self.put(Ch::Events, h.sample_ns, h.publish_ns, |o| {
+            o.f64("t_s", t_s)
+                .u64("sample_ns", h.sample_ns)
+                .u64("tick", h.tick)
+                .str("source", event::party(m.source))
+                .str("kind", event::name(m.kind))
+                .str("subject", event::party(m.subject))
+                .f64("value", m.value)
+                // The reporting process's start (`events.csv`'s `instance`).
+                .u64("instance", h.instance);
+        });
     }
 
     /// Closes the open chunk (and writes it to the file) if it is [`CHUNK_INTERVAL`] old;
@@ -910,6 +801,372 @@ impl McapThread {
 mod tests {
     use super::*;
     use nalgebra::Vector3;
+
+    /// The messages as they were written with serde before [`json_text`]: the reference the
+    /// log's JSON is held to, byte for byte.
+    mod serde_reference {
+        use super::*;
+
+        /// The header fields every payload carries.
+        #[derive(serde::Serialize)]
+        pub struct Head {
+            pub t_s: f64,
+            pub tick: u64,
+            pub seq: u64,
+            pub instance: u64,
+            pub sample_ns: u64,
+            pub publish_ns: u64,
+        }
+
+        pub fn head(h: &Header, rates: &Rates) -> Head {
+            Head {
+                t_s: rates.tick_time_s(h.tick),
+                tick: h.tick,
+                seq: h.seq,
+                instance: h.instance,
+                sample_ns: h.sample_ns,
+                publish_ns: h.publish_ns,
+            }
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct ImuMsg<'a> {
+            #[serde(flatten)]
+            pub head: Head,
+            pub r: &'a [f64; 9],
+            pub omega_rad_s: &'a [f64; 3],
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct CameraMsg<'a> {
+            #[serde(flatten)]
+            pub head: Head,
+            pub pos_m: &'a [f64; 3],
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct SetpointMsg<'a> {
+            #[serde(flatten)]
+            pub head: Head,
+            pub rd: &'a [f64; 9],
+            pub thrust_n: f64,
+            pub q_m: &'a [f64; 3],
+            pub w_m: &'a [f64; 3],
+            /// Which replica of the position loop sent it (`[redundancy]`).
+            pub replica: u64,
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct ActuatorMsg<'a> {
+            #[serde(flatten)]
+            pub head: Head,
+            pub thrust_n: f64,
+            pub torque_nm: &'a [f64; 3],
+            pub setpoint_tick: u64,
+            pub setpoint_sample_ns: u64,
+            pub setpoint_failsafe: bool,
+            /// Which setpoint sample it used (as `actuator.csv`'s `setpoint_seq`, `setpoint_instance`).
+            pub setpoint_seq: u64,
+            pub setpoint_instance: u64,
+            /// Which replicas sent the setpoint used and this command (`[redundancy]`).
+            pub setpoint_replica: u64,
+            pub replica: u64,
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct TruthMsg<'a> {
+            #[serde(flatten)]
+            pub head: Head,
+            pub pos_m: &'a [f64; 3],
+            pub vel_m_s: &'a [f64; 3],
+            pub r: &'a [f64; 9],
+            pub omega_rad_s: &'a [f64; 3],
+            pub thrust_n: f64,
+            pub torque_nm: &'a [f64; 3],
+            pub tilt_deg: f64,
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct EventMsg {
+            /// Seconds since the run's time origin (as `events.csv`'s `t`).
+            pub t_s: f64,
+            pub sample_ns: u64,
+            pub tick: u64,
+            pub source: &'static str,
+            pub kind: &'static str,
+            pub subject: &'static str,
+            pub value: f64,
+            /// The reporting process's start (`events.csv`'s `instance`).
+            pub instance: u64,
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct Time {
+            pub sec: u64,
+            pub nsec: u64,
+        }
+
+        pub fn time(ns: u64) -> Time {
+            Time {
+                sec: ns / 1_000_000_000,
+                nsec: ns % 1_000_000_000,
+            }
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct Xyz {
+            pub x: f64,
+            pub y: f64,
+            pub z: f64,
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct Quat {
+            pub x: f64,
+            pub y: f64,
+            pub z: f64,
+            pub w: f64,
+        }
+
+        /// `foxglove.FrameTransform`.
+        #[derive(serde::Serialize)]
+        pub struct FrameTransform {
+            pub timestamp: Time,
+            pub parent_frame_id: &'static str,
+            pub child_frame_id: &'static str,
+            pub translation: Xyz,
+            pub rotation: Quat,
+        }
+
+        #[derive(serde::Serialize)]
+        pub struct Pose {
+            pub position: Xyz,
+            pub orientation: Quat,
+        }
+
+        /// `foxglove.PoseInFrame`.
+        #[derive(serde::Serialize)]
+        pub struct PoseInFrame {
+            pub timestamp: Time,
+            pub frame_id: &'static str,
+            pub pose: Pose,
+        }
+    }
+
+    /// A deterministic spread of values: every sign and magnitude, non-finite ones too.
+    fn values(seed: &mut u64) -> impl FnMut() -> f64 + '_ {
+        move || {
+            *seed ^= *seed << 13;
+            *seed ^= *seed >> 7;
+            *seed ^= *seed << 17;
+            match *seed % 8 {
+                0 => f64::from_bits(*seed),
+                1 => [f64::NAN, f64::INFINITY, -0.0, 0.0, 1e300][(*seed >> 8) as usize % 5],
+                _ => (*seed >> 11) as f64 / (1u64 << 45) as f64 - 100.0,
+            }
+        }
+    }
+
+    #[test]
+    fn every_message_is_the_json_serde_wrote() {
+        use serde_reference as r;
+        let dir = std::env::temp_dir().join(format!("uav-mcap-json-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let rates = uav_config::Config::default().rates();
+        let t0_ns = 1_000_000_000;
+        let mut log = McapLog::create(&dir, "r1", rates, t0_ns).unwrap();
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = values(&mut seed);
+        let mut expected: BTreeMap<&str, Vec<Vec<u8>>> = BTreeMap::new();
+        let mut want = |topic, v: Vec<u8>| expected.entry(topic).or_default().push(v);
+        for i in 0..300u64 {
+            let header = Header {
+                seq: i,
+                publish_ns: t0_ns + 2_000 * i + 7,
+                sample_ns: t0_ns + 2_000 * i,
+                tick: 4 * i,
+                instance: i % 3,
+            };
+            let head = || r::head(&header, &rates);
+            let imu = Imu {
+                header,
+                r: std::array::from_fn(|_| next()),
+                omega_rad_s: std::array::from_fn(|_| next()),
+                ..Default::default()
+            };
+            log.imu(&imu);
+            want(
+                "/imu",
+                serde_json::to_vec(&r::ImuMsg {
+                    head: head(),
+                    r: &imu.r,
+                    omega_rad_s: &imu.omega_rad_s,
+                })
+                .unwrap(),
+            );
+            let camera = Camera {
+                header,
+                pos_m: std::array::from_fn(|_| next()),
+                ..Default::default()
+            };
+            log.camera(&camera);
+            want(
+                "/camera",
+                serde_json::to_vec(&r::CameraMsg {
+                    head: head(),
+                    pos_m: &camera.pos_m,
+                })
+                .unwrap(),
+            );
+            let sp = AttitudeSetpoint {
+                header,
+                rd: std::array::from_fn(|_| next()),
+                thrust_n: next(),
+                q_m: std::array::from_fn(|_| next()),
+                w_m: std::array::from_fn(|_| next()),
+                replica: i % 2,
+                ..Default::default()
+            };
+            log.setpoint(&sp);
+            want(
+                "/setpoint",
+                serde_json::to_vec(&r::SetpointMsg {
+                    head: head(),
+                    rd: &sp.rd,
+                    thrust_n: sp.thrust_n,
+                    q_m: &sp.q_m,
+                    w_m: &sp.w_m,
+                    replica: sp.replica,
+                })
+                .unwrap(),
+            );
+            let a = Actuator {
+                header,
+                thrust_n: next(),
+                torque_nm: std::array::from_fn(|_| next()),
+                setpoint_tick: 80 * i,
+                setpoint_sample_ns: t0_ns + i,
+                setpoint_failsafe: (i % 2) as _,
+                setpoint_seq: i / 2,
+                setpoint_instance: i % 5,
+                setpoint_replica: i % 2,
+                replica: (i + 1) % 2,
+                ..Default::default()
+            };
+            log.actuator(&a);
+            want(
+                "/actuator",
+                serde_json::to_vec(&r::ActuatorMsg {
+                    head: head(),
+                    thrust_n: a.thrust_n,
+                    torque_nm: &a.torque_nm,
+                    setpoint_tick: a.setpoint_tick,
+                    setpoint_sample_ns: a.setpoint_sample_ns,
+                    setpoint_failsafe: a.setpoint_failsafe != 0,
+                    setpoint_seq: a.setpoint_seq,
+                    setpoint_instance: a.setpoint_instance,
+                    setpoint_replica: a.setpoint_replica,
+                    replica: a.replica,
+                })
+                .unwrap(),
+            );
+            let t = Truth {
+                header,
+                pos_m: std::array::from_fn(|_| next()),
+                vel_m_s: std::array::from_fn(|_| next()),
+                r: std::array::from_fn(|_| next()),
+                omega_rad_s: std::array::from_fn(|_| next()),
+                thrust_n: next(),
+                torque_nm: std::array::from_fn(|_| next()),
+                ..Default::default()
+            };
+            log.truth(&t);
+            want(
+                "/truth",
+                serde_json::to_vec(&r::TruthMsg {
+                    head: head(),
+                    pos_m: &t.pos_m,
+                    vel_m_s: &t.vel_m_s,
+                    r: &t.r,
+                    omega_rad_s: &t.omega_rad_s,
+                    thrust_n: t.thrust_n,
+                    torque_nm: &t.torque_nm,
+                    tilt_deg: uav_math::so3::tilt_deg(&uav_math::so3::from_row_major(&t.r)),
+                })
+                .unwrap(),
+            );
+            let [x, y, z] = position_to_z_up(t.pos_m);
+            let [qx, qy, qz, qw] = rotation_to_z_up(&t.r);
+            let tf = r::FrameTransform {
+                timestamp: r::time(header.sample_ns),
+                parent_frame_id: WORLD_FRAME,
+                child_frame_id: BODY_FRAME,
+                translation: r::Xyz { x, y, z },
+                rotation: r::Quat {
+                    x: qx,
+                    y: qy,
+                    z: qz,
+                    w: qw,
+                },
+            };
+            want("/tf", serde_json::to_vec(&tf).unwrap());
+            let pose = r::PoseInFrame {
+                timestamp: r::time(header.sample_ns),
+                frame_id: WORLD_FRAME,
+                pose: r::Pose {
+                    position: tf.translation,
+                    orientation: tf.rotation,
+                },
+            };
+            want("/pose", serde_json::to_vec(&pose).unwrap());
+            let e = Event {
+                header,
+                kind: (i % 40) as u32,
+                source: (i % 9) as u32,
+                subject: (i % 41) as u32,
+                value: next(),
+                ..Default::default()
+            };
+            log.event(&e);
+            want(
+                "/events",
+                serde_json::to_vec(&r::EventMsg {
+                    t_s: (i128::from(header.sample_ns) - i128::from(t0_ns)) as f64 / 1e9,
+                    sample_ns: header.sample_ns,
+                    tick: header.tick,
+                    source: event::party(e.source),
+                    kind: event::name(e.kind),
+                    subject: event::party(e.subject),
+                    value: e.value,
+                    instance: header.instance,
+                })
+                .unwrap(),
+            );
+        }
+        log.finish().unwrap();
+        let bytes = std::fs::read(dir.join(FILE_NAME)).unwrap();
+        let mut written: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            written
+                .entry(m.channel.topic.clone())
+                .or_default()
+                .push(m.data.into_owned());
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(written.len(), CHANNELS.len());
+        for (topic, msgs) in &expected {
+            let ours = &written[*topic];
+            assert_eq!(ours.len(), msgs.len(), "{topic}");
+            for (o, e) in ours.iter().zip(msgs) {
+                assert_eq!(
+                    String::from_utf8_lossy(o),
+                    String::from_utf8_lossy(e),
+                    "{topic}"
+                );
+            }
+        }
+    }
 
     /// Our frame to Foxglove's: `M = diag(1, -1, -1)`.
     fn m() -> Matrix3<f64> {

@@ -10,6 +10,7 @@ pub mod csv_files;
 pub mod flight_log;
 pub mod float_text;
 pub mod held_samples;
+pub mod json_text;
 pub mod link;
 pub mod lockstep_writer;
 pub mod mcap_log;
