@@ -105,7 +105,10 @@ fn a_deadline_miss_budget_fails_the_flight_that_exceeds_it_after_writing_its_rep
         .iter()
         .find(|d| d.process == "attitude")
         .unwrap();
-    assert!(attitude.miss_percent >= 10.0, "{attitude:?}");
+    // Every 10th of the 1001 cycles (100 of them) overruns, whatever else misses; 10.0 % was
+    // asserted here once, which only a chance miss more made (100 of 1001 is 9.99 %).
+    assert!(attitude.misses >= 100, "{attitude:?}");
+    assert!(attitude.miss_percent > 1.0, "{attitude:?}");
 }
 
 #[test]

@@ -225,8 +225,7 @@ impl Process for AttitudeLoop {
             return Ok(false);
         };
         let tick = m.header.tick;
-        io.step_started();
-        io.released_by(m.header.publish_ns);
+        io.step_started(now_ns(), m.header.publish_ns);
         self.last_imu_tick = Some(tick);
         if tick.is_multiple_of(ls.position_div) && !ls.scenario.camera_dropped(tick) {
             // The setpoint computed from this tick's camera sample (by both replicas of a

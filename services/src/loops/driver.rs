@@ -232,9 +232,16 @@ impl Io<'_> {
         }
     }
 
-    /// Counts a lockstep step (real-time cycles are counted by the driver).
-    pub fn step_started(&mut self) {
-        self.stats.counts.cycle(now_ns());
+    /// Counts a lockstep step that started at `now_ns` (real-time cycles are counted by the
+    /// driver), released by a sample the plant published at `publish_ns` (the plant's own
+    /// step: its start), as [`Io::released_by`]. One clock read for both, the caller's: the
+    /// plant steps 4 000 times a simulated second.
+    pub fn step_started(&mut self, now_ns: u64, publish_ns: u64) {
+        self.stats.counts.cycle(now_ns);
+        if self.release.is_none() {
+            let release_ns = self.clock.sample_to_local(publish_ns);
+            self.timer.on_release(release_ns, now_ns, 0);
+        }
     }
 
     /// Busy-waits here when `[testing]` makes this loop overrun; call it just before sending.
@@ -529,8 +536,7 @@ mod tests {
             else {
                 return Ok(false);
             };
-            io.step_started();
-            io.released_by(m.header.publish_ns);
+            io.step_started(now_ns(), m.header.publish_ns);
             self.say(format!("got {}", m.header.tick));
             self.answer(io, &m, "law")?;
             self.cycles -= 1;

@@ -153,7 +153,14 @@ impl PlantLoop {
         }
         self.step_world(io)?;
         if let Some(st) = &mut self.store {
-            st.write(messages::saved(self.tick, &self.state, &self.cmd, now_ns()))?;
+            // Saved at the tick's release (its `sample_ns`, within a wake-up of now): the
+            // downtime a resumed plant reports is in ms.
+            st.write(messages::saved(
+                self.tick,
+                &self.state,
+                &self.cmd,
+                sample_ns,
+            ))?;
         }
         Ok(rows)
     }
@@ -263,8 +270,7 @@ impl Process for PlantLoop {
 
     fn step(&mut self, io: &mut Io) -> Result<bool, CommandError> {
         let now = now_ns();
-        io.step_started();
-        io.released_by(now);
+        io.step_started(now, now);
         self.within(io)?;
         let camera = self.sense(now)?;
         if self.tick.is_multiple_of(self.attitude_div) {

@@ -330,8 +330,7 @@ impl Process for PositionLoop {
         else {
             return Ok(false);
         };
-        io.step_started();
-        io.released_by(cam.header.publish_ns);
+        io.step_started(now_ns(), cam.header.publish_ns);
         self.compute(io, &cam)?;
         Ok(true)
     }

@@ -992,7 +992,6 @@ mod tests {
                 header,
                 r: std::array::from_fn(|_| next()),
                 omega_rad_s: std::array::from_fn(|_| next()),
-                ..Default::default()
             };
             log.imu(&imu);
             want(
@@ -1007,7 +1006,6 @@ mod tests {
             let camera = Camera {
                 header,
                 pos_m: std::array::from_fn(|_| next()),
-                ..Default::default()
             };
             log.camera(&camera);
             want(
@@ -1025,7 +1023,6 @@ mod tests {
                 q_m: std::array::from_fn(|_| next()),
                 w_m: std::array::from_fn(|_| next()),
                 replica: i % 2,
-                ..Default::default()
             };
             log.setpoint(&sp);
             want(
@@ -1051,7 +1048,6 @@ mod tests {
                 setpoint_instance: i % 5,
                 setpoint_replica: i % 2,
                 replica: (i + 1) % 2,
-                ..Default::default()
             };
             log.actuator(&a);
             want(
