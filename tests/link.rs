@@ -230,10 +230,10 @@ fn a_realtime_flight_across_two_clocks_takes_its_ages_on_the_plants_clock() {
         let events = events_of(&run.path(side));
         assert!(events.iter().any(|e| e.source == far), "{side}: {events:?}");
         let (from, to) = (start_ns as i64 + skew, end_ns as i64 + skew);
-        // Known defect, left open: the plant's half sometimes leaves the far half's
-        // `time_origin` announcements (sent before its flight) on the far clock; 3 of 8 runs
-        // here. Every other event is checked.
-        for e in events.iter().filter(|e| e.kind != "time_origin") {
+        // The far half's `time_origin` announcements too: sent before the flight, the
+        // plant's half reads them from the events' history at its recorder's start, before
+        // its subscriber has the link's estimate (they were left on the far clock, 3 of 8).
+        for e in &events {
             let at = e.wall_ns as i64;
             assert!(
                 from <= at && at <= to,
