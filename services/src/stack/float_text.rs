@@ -180,8 +180,13 @@ fn is_tie(a: f64, d: &Decimal) -> bool {
 }
 
 /// Appends `v` to `out` as `format!("{v}")` would.
-pub fn push_u64(out: &mut String, mut v: u64) {
+pub fn push_u64(out: &mut String, v: u64) {
     let mut buf = [0u8; 20];
+    out.push_str(std::str::from_utf8(u64_digits(v, &mut buf)).expect("ASCII digits"));
+}
+
+/// The decimal digits of `v` (as `format!("{v}")`), written at the end of `buf`.
+pub fn u64_digits(mut v: u64, buf: &mut [u8; 20]) -> &[u8] {
     let mut i = buf.len();
     loop {
         i -= 1;
@@ -191,7 +196,7 @@ pub fn push_u64(out: &mut String, mut v: u64) {
             break;
         }
     }
-    out.push_str(std::str::from_utf8(&buf[i..]).expect("ASCII digits"));
+    &buf[i..]
 }
 
 #[cfg(test)]

@@ -1,8 +1,11 @@
 //! A flight log message as JSON text, byte for byte what `serde_json::to_writer` writes for the
 //! same struct (compact, the fields in their order, a number as zmij's shortest digits, a
 //! non-finite one as `null`), without serde's per-field machinery: the MCAP log writes some
-//! 45 000 messages a 20 s flight, and serde's flattened header made its JSON most of the log's
-//! time. Keys and string values are the log's own constants and need no escaping.
+//! 54 000 messages a 20 s flight, and for the flattened header serde walked a map per message
+//! (the writer thread's CPU went from 51.5 to 47.2 ms). Keys and string values are the log's
+//! own constants and need no escaping.
+
+use crate::stack::float_text;
 
 /// One JSON object being written into `out`: `{` on [`Object::new`], `}` on [`Object::end`].
 pub struct Object<'a> {
@@ -98,18 +101,9 @@ fn push_f64(out: &mut Vec<u8>, v: f64) {
     }
 }
 
-fn push_u64(out: &mut Vec<u8>, mut v: u64) {
+fn push_u64(out: &mut Vec<u8>, v: u64) {
     let mut digits = [0u8; 20];
-    let mut i = digits.len();
-    loop {
-        i -= 1;
-        digits[i] = b'0' + (v % 10) as u8;
-        v /= 10;
-        if v == 0 {
-            break;
-        }
-    }
-    out.extend_from_slice(&digits[i..]);
+    out.extend_from_slice(float_text::u64_digits(v, &mut digits));
 }
 
 #[cfg(test)]
