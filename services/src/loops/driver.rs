@@ -226,9 +226,14 @@ impl Io<'_> {
     /// A cycle released by a sample the plant published at `publish_ns` (an event trigger or
     /// lockstep; the plant's own release is its `now`): its release, for the timing.
     pub fn released_by(&mut self, publish_ns: u64) {
+        self.released_at(publish_ns, now_ns());
+    }
+
+    /// [`Io::released_by`], the cycle started at `now_ns`.
+    fn released_at(&mut self, publish_ns: u64, now_ns: u64) {
         if self.release.is_none() {
             let release_ns = self.clock.sample_to_local(publish_ns);
-            self.timer.on_release(release_ns, now_ns(), 0);
+            self.timer.on_release(release_ns, now_ns, 0);
         }
     }
 
@@ -238,10 +243,7 @@ impl Io<'_> {
     /// plant steps 4 000 times a simulated second.
     pub fn step_started(&mut self, now_ns: u64, publish_ns: u64) {
         self.stats.counts.cycle(now_ns);
-        if self.release.is_none() {
-            let release_ns = self.clock.sample_to_local(publish_ns);
-            self.timer.on_release(release_ns, now_ns, 0);
-        }
+        self.released_at(publish_ns, now_ns);
     }
 
     /// Busy-waits here when `[testing]` makes this loop overrun; call it just before sending.

@@ -153,14 +153,7 @@ impl PlantLoop {
         }
         self.step_world(io)?;
         if let Some(st) = &mut self.store {
-            // Saved at the tick's release (its `sample_ns`, within a wake-up of now): the
-            // downtime a resumed plant reports is in ms.
-            st.write(messages::saved(
-                self.tick,
-                &self.state,
-                &self.cmd,
-                sample_ns,
-            ))?;
+            st.write(messages::saved(self.tick, &self.state, &self.cmd, now_ns()))?;
         }
         Ok(rows)
     }

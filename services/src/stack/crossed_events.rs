@@ -190,11 +190,14 @@ mod tests {
         let (m, publisher) = events.next_with_origin().unwrap().expect("the event");
         // The link's estimate comes 100 ms later: the far clock 30 s ahead of ours.
         let offset_ns = 30_000_000_000;
+        let (ready, port_open) = std::sync::mpsc::channel();
         let estimator = std::thread::spawn({
             let run = run.0.clone();
             move || {
                 let ipc = Ipc::new(&run, "uav-link-clock").unwrap();
                 let mut out = ipc.publisher::<ClockOffsetTopic>(Wakeup::Silent).unwrap();
+                // The 100 ms counted from here: the port's creation is not in the wait.
+                ready.send(()).unwrap();
                 std::thread::sleep(Duration::from_millis(100));
                 out.send(ClockOffset {
                     offset_ns,
@@ -205,6 +208,7 @@ mod tests {
                 std::thread::sleep(Duration::from_millis(800));
             }
         });
+        port_open.recv().unwrap();
         crossed.watch_publishers();
         let ours = crossed.on_our_clock(m, publisher);
         assert_eq!(ours.header.sample_ns, far_ns - offset_ns as u64);

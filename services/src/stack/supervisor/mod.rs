@@ -1220,27 +1220,25 @@ fn write_report(
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
         // The deviation chart is drawn beside the rest of the report.
-        std::thread::scope(|s| {
-            let deviation_plots =
-                s.spawn(|| deviation_plots(dir, &deviation_csv, &analysis.faults));
-            let mut written = write_summary(
-                (config, opts, run_id, dir),
-                (recorded, flight, t0_ns),
-                ended,
-                latency,
-                &analysis,
-                &truth,
-            )?;
-            let deviation_plots = deviation_plots
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
-            written.plots.extend(deviation_plots);
-            written.summary.phases_s = Phases {
-                report: started.elapsed().as_secs_f64(),
-                ..phases
-            };
-            written.finish(config, preflight, dir)
-        })
+        let kills = analysis.faults.clone();
+        let deviation_plots = s.spawn(move || deviation_plots(dir, &deviation_csv, &kills));
+        let mut written = write_summary(
+            (config, opts, run_id, dir),
+            (recorded, flight, t0_ns),
+            ended,
+            latency,
+            &analysis,
+            &truth,
+        )?;
+        let deviation_plots = deviation_plots
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+        written.plots.extend(deviation_plots);
+        written.summary.phases_s = Phases {
+            report: started.elapsed().as_secs_f64(),
+            ..phases
+        };
+        written.finish(config, preflight, dir)
     })
 }
 
