@@ -16,6 +16,7 @@ pub mod analysis;
 pub mod attitude;
 pub mod desired_attitude;
 pub mod desired_rate;
+pub mod eigen;
 pub mod envelope;
 pub mod ground;
 pub mod jitter;

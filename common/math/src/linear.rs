@@ -104,13 +104,12 @@ impl HoverModel {
     }
 }
 
-/// Largest real part of the eigenvalues of a square matrix.
+/// Largest real part of the eigenvalues of a square matrix; NaN if it has none
+/// ([`crate::eigen::eigenvalues`]: an entry not finite, or no convergence).
 pub fn spectral_abscissa(a: &DMatrix<f64>) -> f64 {
-    a.clone()
-        .complex_eigenvalues()
-        .iter()
-        .map(|z| z.re)
-        .fold(f64::NEG_INFINITY, f64::max)
+    crate::eigen::eigenvalues(a).map_or(f64::NAN, |zs| {
+        zs.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
+    })
 }
 
 /// Largest `eps` below which `stable(eps)` holds, searched from `eps_lo`

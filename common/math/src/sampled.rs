@@ -42,6 +42,7 @@ use std::collections::HashMap;
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::eigen;
 use crate::params::{AttitudeGains, PositionGains};
 
 /// Rates (Hz) and delays (s) of the sampled loop.
@@ -438,7 +439,9 @@ impl SampledModel {
         (ms, 1.0 / timing.hyperperiod_hz() as f64)
     }
 
-    /// Spectral radius of the monodromy (the largest over the channels).
+    /// Spectral radius of the monodromy (the largest over the channels): infinite if a
+    /// hyperperiod's product overflows, NaN if a channel's eigenvalues do not converge
+    /// ([`eigen::spectral_radius`]).
     pub fn spectral_radius(&self, eps: f64, timing: &Timing) -> f64 {
         self.radius_on(&self.stepper(timing), eps)
     }
@@ -446,17 +449,14 @@ impl SampledModel {
     fn radius_on(&self, st: &Stepper, eps: f64) -> f64 {
         self.monodromy_on(st, eps)
             .iter()
-            .flat_map(|m| {
-                deflated(m)
-                    .complex_eigenvalues()
-                    .iter()
-                    .map(|z| z.norm())
-                    .collect::<Vec<_>>()
+            .map(|m| eigen::spectral_radius(&deflated(m)))
+            .fold(0.0, |a: f64, b| {
+                if a.is_nan() || b.is_nan() {
+                    f64::NAN
+                } else {
+                    a.max(b)
+                }
             })
-            .fold(
-                0.0,
-                |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
-            )
     }
 
     /// The slowest growth rate `ln(rho) / H` (1/s): negative iff stable;
@@ -1035,16 +1035,14 @@ mod tests {
 
     fn dense_radius(ms: &[(f64, DMatrix<f64>)]) -> f64 {
         ms.iter()
-            .flat_map(|(_, m)| {
-                m.complex_eigenvalues()
-                    .iter()
-                    .map(|z| z.norm())
-                    .collect::<Vec<_>>()
+            .map(|(_, m)| eigen::spectral_radius(m))
+            .fold(0.0, |a: f64, b| {
+                if a.is_nan() || b.is_nan() {
+                    f64::NAN
+                } else {
+                    a.max(b)
+                }
             })
-            .fold(
-                0.0,
-                |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
-            )
     }
 
     fn model() -> SampledModel {

@@ -147,3 +147,29 @@ fn a_delay_inside_the_margin_is_stable_and_past_it_unstable() {
         assert!(!m.stable(0.1, &with(margin + 1e-5)), "{which:?}");
     }
 }
+
+/// A slow position loop makes a long hyperperiod (0.1 s at 10 Hz: 100 attitude steps), and at
+/// small `eps` the attitude loop is so unstable there that the product overflows: the radius
+/// is infinite and the point unstable, where the unbounded Schur iteration never returned
+/// (the preflight of every flight hung on it). The window is still found.
+#[test]
+fn an_overflowing_monodromy_is_unstable_and_the_window_search_ends() {
+    let (model, _) = case1();
+    let timing = Timing {
+        camera_hz: 50,
+        imu_hz: 1000,
+        position_hz: 10,
+        attitude_hz: 1000,
+        position_delay_s: 0.0005,
+        attitude_delay_s: 0.0004,
+    };
+    let (ms, _) = model.monodromy(1e-4, &timing);
+    assert!(ms.iter().flatten().any(|x| !x.is_finite()));
+    assert_eq!(model.spectral_radius(1e-4, &timing), f64::INFINITY);
+    assert!(!model.stable(1e-4, &timing));
+    let w = model
+        .window(&timing, &WindowSearch::default())
+        .expect("a stable window at 10 Hz");
+    assert!(w.lo > 1e-4 && w.lo < 0.1 && 0.1 < w.hi, "{w:?}");
+    assert!(model.stable(0.1, &timing));
+}
