@@ -139,6 +139,25 @@ fn lockstep_with_all_three_processes_on_one_core_equals_sim_to_the_last_bit() {
 }
 
 #[test]
+fn a_slow_position_loop_flies_lockstep_equal_to_sim_and_its_preflight_ends() {
+    // 10 Hz: the sampled model's hyperperiod is 0.1 s, long enough for the stability window's
+    // smallest eps to overflow its monodromy; the preflight hung there on every flight.
+    let run = Run::new("p10");
+    let cfg = run.config("slow.toml", "[position]\nrate_hz = 10\n");
+    lockstep_equals_sim(&run, Some(&cfg), "3");
+    let stability = &run.summary_json()["verdict"]["stability"];
+    assert_eq!(stability["inside_window"], true, "{stability}");
+    let (lo, hi) = (
+        stability["window_lo"].as_f64(),
+        stability["window_hi"].as_f64(),
+    );
+    assert!(
+        lo > Some(1e-4) && lo < Some(0.1) && hi > Some(0.1),
+        "{stability}"
+    );
+}
+
+#[test]
 fn lockstep_with_the_blocking_handoff_equals_sim_to_the_last_bit() {
     let run = Run::new("blk");
     let cfg = run.config("block.toml", "[lockstep]\nhandoff = \"block\"\n");
