@@ -189,15 +189,27 @@ fn positive_definite(m: &Matrix6<f64>) -> bool {
 }
 
 /// Largest eps for which `sigma` is positive definite (`sigma` is PD for
-/// small eps, and loses it once as eps grows).
+/// small eps, and loses it once as eps grows): 0 if it is PD at no eps the
+/// search reaches, infinite if at every one, NaN without a finite positive
+/// `guess`. (Unbounded, the search halved for ever at gains that make `sigma`
+/// never PD: `position.kv = 1e-300` hung `uav-stack analyze`.)
 fn sigma_boundary(a: f64, b: [f64; 5], att: &AttitudeGains, guess: f64) -> f64 {
+    if !(guess.is_finite() && guess > 0.0) {
+        return f64::NAN;
+    }
     let pd = |eps: f64| positive_definite(&sigma(a, b, att, eps));
     let (mut lo, mut hi) = (guess * 1e-3, guess * 2.0);
     while !pd(lo) {
         lo *= 0.5;
+        if lo < f64::MIN_POSITIVE {
+            return 0.0;
+        }
     }
     while pd(hi) {
         hi *= 2.0;
+        if !hi.is_finite() {
+            return f64::INFINITY;
+        }
     }
     for _ in 0..200 {
         let mid = 0.5 * (lo + hi);
@@ -313,5 +325,62 @@ impl Section6 {
             l_lower_bound: v0_bound / (4.0 - analysis.eta),
             linear_stability_boundary_eps: continuous_boundary_eps(&model),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gains() -> AttitudeGains {
+        AttitudeGains {
+            l: 10.0,
+            l1: 5.0,
+            l2: 10.0,
+            eps: 0.1,
+        }
+    }
+
+    #[test]
+    fn the_sigma_search_ends_where_sigma_is_never_positive_definite_or_the_guess_is_not_a_number() {
+        // Infinite coupling terms: sigma is PD at no eps; the search halved for ever.
+        let never = [f64::INFINITY; 5];
+        assert_eq!(sigma_boundary(1.0, never, &gains(), 1e-3), 0.0);
+        for guess in [f64::NAN, f64::INFINITY, 0.0, -1.0] {
+            assert!(sigma_boundary(1.0, [1.0; 5], &gains(), guess).is_nan());
+        }
+        // A finite search still finds its boundary: sigma PD below it, not above.
+        let b = [197.343, 257.343, 237.343, 10.6066, 7.0711];
+        let e = sigma_boundary(1.0, b, &gains(), 5e-4);
+        assert!(e > 0.0 && e.is_finite(), "{e}");
+        assert!(positive_definite(&sigma(1.0, b, &gains(), e * 0.999)));
+        assert!(!positive_definite(&sigma(1.0, b, &gains(), e * 1.001)));
+    }
+
+    #[test]
+    fn section_6_of_an_absurdly_small_kv_returns() {
+        // `uav-stack analyze` with `position.kv = 1e-300` hung in the sigma search.
+        let vehicle = Vehicle {
+            mass_kg: 1.0,
+            gravity_m_s2: 9.81,
+            inertia_kg_m2: nalgebra::Vector3::new(0.0082, 0.0082, 0.0148),
+        };
+        let position = PositionGains {
+            kx: 1.0,
+            kv: 1e-300,
+            k1: 1.0,
+            yaw_rad: 0.0,
+        };
+        let params = AnalysisParams {
+            eta: 0.5,
+            eps_g: 0.5,
+        };
+        if let Some(s) = Section6::compute(&vehicle, &position, &gains(), &params) {
+            let e = s.corrected.eps_star_numeric;
+            assert!(
+                !(e > 0.0 && e.is_finite()),
+                "no certificate at such a kv: {e}"
+            );
+        }
     }
 }
