@@ -341,11 +341,13 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         imu: Input::new(
             s.ipc.subscriber::<ImuTopic>()?,
             timeout(cfg.attitude.imu_timeout_ms),
-        ),
+        )
+        .expecting(&s.run_id, s.producer_nodes("plant")),
         setpoint: Input::new(
             s.ipc.subscriber::<SetpointTopic>()?,
             timeout(cfg.attitude.setpoint_timeout_ms),
-        ),
+        )
+        .expecting(&s.run_id, s.producer_nodes("position")),
         out: s
             .ipc
             .publisher::<ActuatorTopic>(wakeup)?

@@ -46,6 +46,33 @@ pub struct Input<T: Topic> {
     producer: Option<u128>,
     /// The same for each replica of a hot-standby producer ([`Input::take_answers`]).
     producers: [Option<u128>; 2],
+    /// Lockstep: which processes produce this input ([`Input::expecting`]).
+    producer_nodes: Option<ProducerNodes>,
+}
+
+/// The nodes that produce a lockstep input, to tell the producer's malformed answer to the
+/// first wait, before any answer has named the producer, from another publisher's.
+struct ProducerNodes {
+    run_id: String,
+    names: Vec<String>,
+    /// The publishers looked up so far, and whether each is on one of `names`.
+    known: Vec<(u128, bool)>,
+}
+
+impl ProducerNodes {
+    /// Whether publisher `from` of `sub` is on a producer's node (looked up once per
+    /// publisher; a publisher the look-up does not list is not one, and asked again next time).
+    fn produces<T: Topic>(&mut self, sub: &Subscriber<T>, from: u128) -> bool {
+        if let Some(&(_, yes)) = self.known.iter().find(|(id, _)| *id == from) {
+            return yes;
+        }
+        for (id, node) in sub.publisher_nodes(&self.run_id).unwrap_or_default() {
+            if !self.known.iter().any(|(k, _)| *k == id) {
+                self.known.push((id, self.names.contains(&node)));
+            }
+        }
+        self.known.iter().any(|&(id, yes)| id == from && yes)
+    }
 }
 
 impl<T: Topic> Input<T> {
@@ -58,7 +85,29 @@ impl<T: Topic> Input<T> {
             rejected: 0,
             producer: None,
             producers: [None; 2],
+            producer_nodes: None,
         }
+    }
+
+    /// Lockstep: this input is produced by the processes whose nodes are `names`, in run
+    /// `run_id` ([`Input::take_answer`]).
+    pub fn expecting(mut self, run_id: &str, names: Vec<String>) -> Self {
+        self.producer_nodes = Some(ProducerNodes {
+            run_id: run_id.to_string(),
+            names,
+            known: Vec::new(),
+        });
+        self
+    }
+
+    /// Of the wanted malformed samples `unknown` from publishers not yet known as the producer
+    /// (oldest first), the newest a producer's node sent, taken out of `unknown`.
+    fn producers_first(&mut self, unknown: &mut Vec<(T::Msg, u128)>) -> Option<(T::Msg, u128)> {
+        let nodes = self.producer_nodes.as_mut()?;
+        let i = (0..unknown.len())
+            .rev()
+            .find(|&i| nodes.produces(&self.sub, unknown[i].1))?;
+        Some(unknown.remove(i))
     }
 
     /// Takes every queued sample; keeps the newest one that `valid` accepts.
@@ -140,25 +189,35 @@ impl<T: Topic> Input<T> {
     /// sample of the tick waited for), if `valid` accepts it too; every other sample `valid`
     /// rejects is counted in [`Input::rejected`] and never taken. One exception keeps lockstep
     /// equal to `sim`, which applies whatever its laws compute: the wanted sample of the
-    /// publisher that answered the last wait (the producer of the exchange) is taken even if
-    /// malformed, as `sim` would apply it (the flight then leaves the envelope at the next
-    /// step). So a second publisher's malformed samples are rejected and counted, and the
-    /// wait goes on for the producer's sample of that tick: no deadlock. Not kept as the
-    /// input's latest ([`Input::set`] does that).
+    /// producer of the exchange is taken even if malformed, as `sim` would apply it (the
+    /// flight then leaves the envelope at the next step). The producer is the publisher that
+    /// answered the last wait; before the first answer, one on a producer's node
+    /// ([`Input::expecting`]; without it, a malformed first answer was rejected and the stack
+    /// waited for ever). So a second publisher's malformed samples are rejected and counted,
+    /// and the wait goes on for the producer's sample of that tick: no deadlock. Not kept as
+    /// the input's latest ([`Input::set`] does that).
     pub fn take_answer(
         &mut self,
         valid: impl Fn(&T::Msg) -> bool,
         wanted: impl Fn(&T::Msg) -> bool,
     ) -> Result<Option<T::Msg>, IpcError> {
         let (mut answer, mut rejected, producer) = (None, 0, self.producer);
+        // Before the first answer: malformed answers whose publisher is still to look up.
+        let mut unknown = Vec::new();
         self.sub.drain_each_with_origin(|m, from| {
             let ok = valid(&m);
             if wanted(&m) && (ok || producer == Some(from)) {
                 answer = Some((m, from));
+            } else if !ok && producer.is_none() && wanted(&m) {
+                unknown.push((m, from));
             } else if !ok {
                 rejected += 1;
             }
         })?;
+        if answer.is_none() && !unknown.is_empty() {
+            answer = self.producers_first(&mut unknown);
+        }
+        rejected += unknown.len() as u64;
         self.rejected += rejected;
         Ok(answer.map(|(m, from)| {
             self.producer = Some(from);
@@ -169,7 +228,7 @@ impl<T: Topic> Input<T> {
     /// Lockstep with a hot-standby producer: as [`Input::take_answer`], but every wanted
     /// sample goes to `into[its replica]`, so that the answers of both replicas to one tick
     /// are taken, whichever comes first (each replica's own malformed answer is taken as
-    /// `sim` would apply it).
+    /// `sim` would apply it, its first one if it comes from a producer's node).
     pub fn take_answers(
         &mut self,
         valid: impl Fn(&T::Msg) -> bool,
@@ -179,17 +238,39 @@ impl<T: Topic> Input<T> {
     where
         T::Msg: Replicated,
     {
+        let replica = |m: &T::Msg| (m.replica() as usize).min(1);
         let (mut rejected, producers) = (0, &mut self.producers);
+        // Before a replica's first answer: its malformed answers, publisher still to look up.
+        let mut unknown = Vec::new();
         self.sub.drain_each_with_origin(|m, from| {
             let ok = valid(&m);
-            let r = (m.replica() as usize).min(1);
+            let r = replica(&m);
             if wanted(&m) && (ok || producers[r] == Some(from)) {
                 into[r] = Some(m);
                 producers[r] = Some(from);
+            } else if !ok && producers[r].is_none() && wanted(&m) {
+                unknown.push((m, from));
             } else if !ok {
                 rejected += 1;
             }
         })?;
+        for (r, answer) in into.iter_mut().enumerate() {
+            let mut of_r = Vec::new();
+            unknown.retain(|&(m, from)| {
+                let mine = replica(&m) == r;
+                if mine {
+                    of_r.push((m, from));
+                }
+                !mine
+            });
+            if answer.is_none()
+                && let Some((m, from)) = self.producers_first(&mut of_r)
+            {
+                *answer = Some(m);
+                self.producers[r] = Some(from);
+            }
+            rejected += of_r.len() as u64;
+        }
         self.rejected += rejected;
         Ok(())
     }

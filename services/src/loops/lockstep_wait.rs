@@ -413,4 +413,40 @@ mod tests {
         assert_eq!(second.unwrap().map(|a| a.thrust_n), Some(f64::INFINITY));
         assert_eq!(input.rejected, 0);
     }
+
+    #[test]
+    fn a_malformed_first_answer_is_taken_from_the_producers_node_and_rejected_from_another() {
+        // Before any answer names the producer: the foreign publisher's malformed answer to
+        // tick 0 is rejected and the wait goes on; the producer's node's malformed answer is
+        // taken, as sim applies it (it was rejected too, and the stack waited for ever).
+        let run = Run::new("first");
+        let ipc = Ipc::new(&run.0, "plant").unwrap();
+        let mut input = Input::new(ipc.subscriber::<ActuatorTopic>().unwrap(), None)
+            .expecting(&run.0, vec!["attitude".into(), "attitude-b".into()]);
+        let listener = ipc.listener::<ActuatorTopic>().unwrap();
+        let valid = |a: &Actuator| Rules::Lockstep.actuator(a);
+        let id = run.0.clone();
+        let senders = std::thread::spawn(move || {
+            let attitude = Ipc::new(&id, "attitude").unwrap();
+            let foreign = Ipc::new(&id, "senders").unwrap();
+            let mut producer = attitude.publisher::<ActuatorTopic>(Wakeup::Notify).unwrap();
+            let mut other = foreign.publisher::<ActuatorTopic>(Wakeup::Notify).unwrap();
+            std::thread::sleep(Duration::from_millis(50));
+            other.send(command(0, f64::NAN)).unwrap();
+            std::thread::sleep(Duration::from_millis(100));
+            producer.send(command(0, f64::INFINITY)).unwrap();
+            std::thread::sleep(Duration::from_millis(100));
+        });
+        let first = wait_for(
+            &mut input,
+            &listener,
+            valid,
+            |a| a.header.tick == 0,
+            &[],
+            Wait::BLOCK,
+        );
+        senders.join().unwrap();
+        assert_eq!(first.unwrap().map(|a| a.thrust_n), Some(f64::INFINITY));
+        assert_eq!(input.rejected, 1);
+    }
 }

@@ -352,7 +352,8 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         input: Input::new(
             s.ipc.subscriber::<ActuatorTopic>()?,
             realtime.then_some(timeout_ns),
-        ),
+        )
+        .expecting(&s.run_id, s.producer_nodes("attitude")),
         arbiter: cfg
             .redundancy
             .hot_standby("attitude")

@@ -391,7 +391,8 @@ fn set_up_and_run(args: &ProcessArgs) -> Result<(), CommandError> {
         controller: None,
         last_tick: None,
         store,
-        camera: Input::new(s.ipc.subscriber::<CameraTopic>()?, timeout),
+        camera: Input::new(s.ipc.subscriber::<CameraTopic>()?, timeout)
+            .expecting(&s.run_id, s.producer_nodes("plant")),
         out: s
             .ipc
             .publisher::<SetpointTopic>(wakeup)?

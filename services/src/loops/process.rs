@@ -103,6 +103,22 @@ pub struct Started {
     pub run_lock: Option<RunLock>,
     /// The processes on the far side of a link (`--far`).
     pub far: Vec<String>,
+    pub run_id: String,
+}
+
+impl Started {
+    /// The nodes a lockstep input of this process comes from, for [`Input::expecting`]: loop
+    /// `producer` (`plant`, `position`, `attitude`) and its hot standby, or the link's node
+    /// where `producer` is on the far side.
+    ///
+    /// [`Input::expecting`]: crate::loops::freshness::Input::expecting
+    pub fn producer_nodes(&self, producer: &'static str) -> Vec<String> {
+        let mut names = vec![producer.to_string(), process_name(producer, 1).to_string()];
+        if self.far.iter().any(|f| f == producer) {
+            names.push(crate::stack::crossed_events::LINK_NODE.to_string());
+        }
+        names
+    }
 }
 
 /// The process name of replica `replica` of loop `name` (`attitude`, `attitude-b`).
@@ -208,6 +224,7 @@ pub fn start(name: &'static str, args: &ProcessArgs) -> Result<Started, CommandE
         replica: args.replica,
         run_lock,
         far: args.far.clone(),
+        run_id: args.run_id.clone(),
     })
 }
 

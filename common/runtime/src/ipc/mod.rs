@@ -150,6 +150,20 @@ impl<T: Topic> HeldTopic<T> {
     /// [`Subscriber::next_with_origin`] gives them. For the recorder, which samples crossed a
     /// link (`uav-link`'s mirror publishers are on its node).
     pub fn publisher_nodes(&self, run_id: &str) -> Result<Vec<(u128, String)>, IpcError> {
+        publisher_nodes_of(&self._pubsub, run_id)
+    }
+}
+
+/// The publishers of the topic of `factory` now, each with the name of its node (see
+/// [`HeldTopic::publisher_nodes`]).
+pub(super) fn publisher_nodes_of<M>(
+    factory: &PubSubFactory<ipc::Service, M, ()>,
+    run_id: &str,
+) -> Result<Vec<(u128, String)>, IpcError>
+where
+    M: fmt::Debug + Copy + ZeroCopySend + 'static,
+{
+    {
         use iceoryx2::service::port_factory::PortFactory;
         let cfg = iox_config(run_id)?;
         let mut nodes = Vec::new();
@@ -163,7 +177,7 @@ impl<T: Topic> HeldTopic<T> {
         })
         .map_err(|e| IpcError::Nodes(format!("{e:?}")))?;
         let mut ids = Vec::new();
-        self._pubsub.dynamic_config().list_publishers(|p| {
+        factory.dynamic_config().list_publishers(|p| {
             if let Some((_, name)) = nodes.iter().find(|(id, _)| *id == p.node_id) {
                 ids.push((p.publisher_id.value(), name.clone()));
             }
@@ -568,6 +582,7 @@ impl Ipc {
             })?;
         Ok(Subscriber {
             port,
+            factory,
             _topic: PhantomData,
         })
     }

@@ -11,6 +11,7 @@ use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use uav_msgs::{Header, Message, Topic};
 
 use super::IpcError;
@@ -90,6 +91,8 @@ impl<T: Topic> Publisher<T> {
 /// A typed subscriber; samples are copied out and released at once.
 pub struct Subscriber<T: Topic> {
     pub(super) port: IoxSubscriber<ipc::Service, T::Msg, ()>,
+    /// The topic's service, for [`Subscriber::publisher_nodes`].
+    pub(super) factory: PubSubFactory<ipc::Service, T::Msg, ()>,
     pub(super) _topic: PhantomData<T>,
 }
 
@@ -159,6 +162,13 @@ impl<T: Topic> Subscriber<T> {
             n += 1;
         }
         Ok(n)
+    }
+
+    /// The topic's publishers now, each with the name of its node (run `run_id`'s live
+    /// nodes), the ids as [`Subscriber::next_with_origin`] gives them: which process a sample
+    /// came from.
+    pub fn publisher_nodes(&self, run_id: &str) -> Result<Vec<(u128, String)>, IpcError> {
+        super::publisher_nodes_of(&self.factory, run_id)
     }
 
     /// Whether a sample is queued.
