@@ -281,6 +281,19 @@ mod tests {
         }
     }
 
+    /// The plant's wait for the command of `tick` (lockstep rules), its thrust.
+    fn thrust_of(
+        input: &mut Input<ActuatorTopic>,
+        listener: &Listener<ActuatorTopic>,
+        tick: u64,
+        how: Wait,
+    ) -> Option<f64> {
+        let valid = |a: &Actuator| Rules::Lockstep.actuator(a);
+        wait_for(input, listener, valid, |a| a.header.tick == tick, &[], how)
+            .unwrap()
+            .map(|a| a.thrust_n)
+    }
+
     #[test]
     fn a_foreign_malformed_sample_is_rejected_counted_and_the_wait_goes_on_for_the_producers() {
         foreign_malformed_samples_are_waited_through(Wait::BLOCK, "ls");
@@ -341,7 +354,6 @@ mod tests {
         let ipc = Ipc::new(&run.0, "plant").unwrap();
         let mut input = Input::new(ipc.subscriber::<ActuatorTopic>().unwrap(), None);
         let listener = ipc.listener::<ActuatorTopic>().unwrap();
-        let valid = |a: &Actuator| Rules::Lockstep.actuator(a);
         let id = run.0.clone();
         // The producer answers ticks 0 and 4, a second publisher sends malformed commands of
         // tick 4 (and one of tick 3) before the producer's answer to it.
@@ -359,26 +371,12 @@ mod tests {
             std::thread::sleep(Duration::from_millis(100));
             producer.send(command(4, 9.0)).unwrap();
         });
-        let first = wait_for(
-            &mut input,
-            &listener,
-            valid,
-            |a| a.header.tick == 0,
-            &[],
-            how,
-        );
-        assert_eq!(first.unwrap().map(|a| a.thrust_n), Some(9.81));
-        let second = wait_for(
-            &mut input,
-            &listener,
-            valid,
-            |a| a.header.tick == 4,
-            &[],
-            how,
-        );
+        let first = thrust_of(&mut input, &listener, 0, how);
+        assert_eq!(first, Some(9.81));
+        let second = thrust_of(&mut input, &listener, 4, how);
         senders.join().unwrap();
         // Not the first malformed sample of tick 4: the producer's, once it came.
-        assert_eq!(second.unwrap().map(|a| a.thrust_n), Some(9.0));
+        assert_eq!(second, Some(9.0));
         assert_eq!(input.rejected, 3);
     }
 
@@ -388,29 +386,14 @@ mod tests {
         let ipc = Ipc::new(&run.0, "plant").unwrap();
         let mut input = Input::new(ipc.subscriber::<ActuatorTopic>().unwrap(), None);
         let listener = ipc.listener::<ActuatorTopic>().unwrap();
-        let valid = |a: &Actuator| Rules::Lockstep.actuator(a);
         let mut producer = ipc.publisher::<ActuatorTopic>(Wakeup::Notify).unwrap();
         producer.send(command(0, 9.81)).unwrap();
-        let first = wait_for(
-            &mut input,
-            &listener,
-            valid,
-            |a| a.header.tick == 0,
-            &[],
-            Wait::BLOCK,
-        );
-        assert!(first.unwrap().is_some());
+        let first = thrust_of(&mut input, &listener, 0, Wait::BLOCK);
+        assert!(first.is_some());
         // The law overflowed: sim applies the infinite thrust, and so does lockstep.
         producer.send(command(4, f64::INFINITY)).unwrap();
-        let second = wait_for(
-            &mut input,
-            &listener,
-            valid,
-            |a| a.header.tick == 4,
-            &[],
-            Wait::BLOCK,
-        );
-        assert_eq!(second.unwrap().map(|a| a.thrust_n), Some(f64::INFINITY));
+        let second = thrust_of(&mut input, &listener, 4, Wait::BLOCK);
+        assert_eq!(second, Some(f64::INFINITY));
         assert_eq!(input.rejected, 0);
     }
 
@@ -424,7 +407,6 @@ mod tests {
         let mut input = Input::new(ipc.subscriber::<ActuatorTopic>().unwrap(), None)
             .expecting(&run.0, vec!["attitude".into(), "attitude-b".into()]);
         let listener = ipc.listener::<ActuatorTopic>().unwrap();
-        let valid = |a: &Actuator| Rules::Lockstep.actuator(a);
         let id = run.0.clone();
         let senders = std::thread::spawn(move || {
             let attitude = Ipc::new(&id, "attitude").unwrap();
@@ -437,16 +419,9 @@ mod tests {
             producer.send(command(0, f64::INFINITY)).unwrap();
             std::thread::sleep(Duration::from_millis(100));
         });
-        let first = wait_for(
-            &mut input,
-            &listener,
-            valid,
-            |a| a.header.tick == 0,
-            &[],
-            Wait::BLOCK,
-        );
+        let first = thrust_of(&mut input, &listener, 0, Wait::BLOCK);
         senders.join().unwrap();
-        assert_eq!(first.unwrap().map(|a| a.thrust_n), Some(f64::INFINITY));
+        assert_eq!(first, Some(f64::INFINITY));
         assert_eq!(input.rejected, 1);
     }
 }
