@@ -118,22 +118,34 @@ fn sim_of_a_diverging_flight_exits_3_naming_the_time_and_the_quantity_and_keeps_
     );
 }
 
-#[test]
-fn a_first_setpoint_that_is_not_a_number_diverges_at_t_0_in_lockstep_as_in_sim() {
-    // kv = 1e-300: the position law's first setpoint is NaN. Lockstep applies it as sim does;
-    // the attitude loop had rejected it (its producer not yet known) and the stack waited
-    // until the run's 40 s timeout, or the watchdog killed the position loop.
-    let run = Run::new("dvnan");
-    let cfg = run.config("kv.toml", "[position]\nkv = 1e-300\n");
+/// kv = 1e-300: the position law's first setpoint is NaN. Lockstep applies it as sim does;
+/// the attitude loop had rejected it (its producer not yet known) and the stack waited until
+/// the run's 40 s timeout, or the watchdog killed the position loop. `setpoints`: how many
+/// the position loop's replicas published, each the NaN.
+fn a_nan_first_setpoint_diverges_at_t_0(tag: &str, extra_toml: &str, setpoints: u64) {
+    let run = Run::new(tag);
+    let cfg = run.config("kv.toml", &format!("[position]\nkv = 1e-300\n{extra_toml}"));
     let expected = "uav-stack: diverged at t = 0.000 s: position NaN m: not finite";
     assert_eq!(diverged_line(&sim(&run, &cfg, "1"), "sim"), expected);
     let out = lockstep(&run, &cfg, "1");
     assert_eq!(diverged_line(&out, "lockstep"), expected);
-    // The one setpoint was the NaN: the recorder, which takes no answer, rejected it.
+    // The recorder, which takes no answer, rejected them.
     let recorder = &run.summary_json()["recorder"];
-    assert_eq!(recorder["setpoint_malformed"], 1, "{recorder}");
+    assert_eq!(recorder["setpoint_malformed"], setpoints, "{recorder}");
     assert_eq!(recorder["setpoint_rows"], 0, "{recorder}");
     run.assert_nothing_left();
+}
+
+#[test]
+fn a_first_setpoint_that_is_not_a_number_diverges_at_t_0_in_lockstep_as_in_sim() {
+    a_nan_first_setpoint_diverges_at_t_0("dvnan", "", 1);
+}
+
+#[test]
+fn with_hot_standbys_a_first_setpoint_that_is_not_a_number_diverges_at_t_0_too() {
+    // Each replica's first answer, from its own node (take_answers).
+    let standby = "[redundancy]\nposition = \"hot-standby\"\nattitude = \"hot-standby\"\n";
+    a_nan_first_setpoint_diverges_at_t_0("dvnhs", standby, 2);
 }
 
 #[test]
