@@ -48,6 +48,17 @@ pub fn spectral_radius(m: &DMatrix<f64>) -> f64 {
     }
 }
 
+/// The largest of spectral radii (0 of none), NaN if one is NaN (`f64::max` would drop it).
+pub fn largest(radii: impl IntoIterator<Item = f64>) -> f64 {
+    radii.into_iter().fold(0.0, |a: f64, b| {
+        if a.is_nan() || b.is_nan() {
+            f64::NAN
+        } else {
+            a.max(b)
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

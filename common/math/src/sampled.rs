@@ -447,16 +447,11 @@ impl SampledModel {
     }
 
     fn radius_on(&self, st: &Stepper, eps: f64) -> f64 {
-        self.monodromy_on(st, eps)
-            .iter()
-            .map(|m| eigen::spectral_radius(&deflated(m)))
-            .fold(0.0, |a: f64, b| {
-                if a.is_nan() || b.is_nan() {
-                    f64::NAN
-                } else {
-                    a.max(b)
-                }
-            })
+        eigen::largest(
+            self.monodromy_on(st, eps)
+                .iter()
+                .map(|m| eigen::spectral_radius(&deflated(m))),
+        )
     }
 
     /// The slowest growth rate `ln(rho) / H` (1/s): negative iff stable;
@@ -1034,15 +1029,7 @@ mod tests {
     }
 
     fn dense_radius(ms: &[(f64, DMatrix<f64>)]) -> f64 {
-        ms.iter()
-            .map(|(_, m)| eigen::spectral_radius(m))
-            .fold(0.0, |a: f64, b| {
-                if a.is_nan() || b.is_nan() {
-                    f64::NAN
-                } else {
-                    a.max(b)
-                }
-            })
+        eigen::largest(ms.iter().map(|(_, m)| eigen::spectral_radius(m)))
     }
 
     fn model() -> SampledModel {

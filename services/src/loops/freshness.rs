@@ -61,7 +61,8 @@ struct ProducerNodes {
 
 impl ProducerNodes {
     /// Whether publisher `from` of `sub` is on a producer's node (looked up once per
-    /// publisher; a publisher the look-up does not list is not one, and asked again next time).
+    /// publisher; one the look-up does not list is taken as not one, and looked up again for
+    /// its next sample).
     fn produces<T: Topic>(&mut self, sub: &Subscriber<T>, from: u128) -> bool {
         if let Some(&(_, yes)) = self.known.iter().find(|(id, _)| *id == from) {
             return yes;
@@ -101,12 +102,17 @@ impl<T: Topic> Input<T> {
     }
 
     /// Of the wanted malformed samples `unknown` from publishers not yet known as the producer
-    /// (oldest first), the newest a producer's node sent, taken out of `unknown`.
-    fn producers_first(&mut self, unknown: &mut Vec<(T::Msg, u128)>) -> Option<(T::Msg, u128)> {
+    /// (oldest first), the newest that `of` accepts and a producer's node sent, taken out of
+    /// `unknown`.
+    fn producers_first(
+        &mut self,
+        unknown: &mut Vec<(T::Msg, u128)>,
+        of: impl Fn(&T::Msg) -> bool,
+    ) -> Option<(T::Msg, u128)> {
         let nodes = self.producer_nodes.as_mut()?;
         let i = (0..unknown.len())
             .rev()
-            .find(|&i| nodes.produces(&self.sub, unknown[i].1))?;
+            .find(|&i| of(&unknown[i].0) && nodes.produces(&self.sub, unknown[i].1))?;
         Some(unknown.remove(i))
     }
 
@@ -215,7 +221,7 @@ impl<T: Topic> Input<T> {
             }
         })?;
         if answer.is_none() && !unknown.is_empty() {
-            answer = self.producers_first(&mut unknown);
+            answer = self.producers_first(&mut unknown, |_| true);
         }
         rejected += unknown.len() as u64;
         self.rejected += rejected;
@@ -255,22 +261,15 @@ impl<T: Topic> Input<T> {
             }
         })?;
         for (r, answer) in into.iter_mut().enumerate() {
-            let mut of_r = Vec::new();
-            unknown.retain(|&(m, from)| {
-                let mine = replica(&m) == r;
-                if mine {
-                    of_r.push((m, from));
-                }
-                !mine
-            });
             if answer.is_none()
-                && let Some((m, from)) = self.producers_first(&mut of_r)
+                && !unknown.is_empty()
+                && let Some((m, from)) = self.producers_first(&mut unknown, |m| replica(m) == r)
             {
                 *answer = Some(m);
                 self.producers[r] = Some(from);
             }
-            rejected += of_r.len() as u64;
         }
+        rejected += unknown.len() as u64;
         self.rejected += rejected;
         Ok(())
     }

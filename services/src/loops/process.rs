@@ -113,7 +113,11 @@ impl Started {
     ///
     /// [`Input::expecting`]: crate::loops::freshness::Input::expecting
     pub fn producer_nodes(&self, producer: &'static str) -> Vec<String> {
-        let mut names = vec![producer.to_string(), process_name(producer, 1).to_string()];
+        let mut names = vec![producer.to_string()];
+        let standby = process_name(producer, 1);
+        if standby != producer {
+            names.push(standby.to_string());
+        }
         if self.far.iter().any(|f| f == producer) {
             names.push(crate::stack::crossed_events::LINK_NODE.to_string());
         }

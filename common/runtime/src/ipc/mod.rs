@@ -163,28 +163,26 @@ pub(super) fn publisher_nodes_of<M>(
 where
     M: fmt::Debug + Copy + ZeroCopySend + 'static,
 {
-    {
-        use iceoryx2::service::port_factory::PortFactory;
-        let cfg = iox_config(run_id)?;
-        let mut nodes = Vec::new();
-        Node::<ipc::Service>::list(&cfg, |state| {
-            if let NodeState::Alive(v) = &state
-                && let Some(d) = v.details().as_ref()
-            {
-                nodes.push((*v.id(), d.name().as_str().to_string()));
-            }
-            CallbackProgression::Continue
-        })
-        .map_err(|e| IpcError::Nodes(format!("{e:?}")))?;
-        let mut ids = Vec::new();
-        factory.dynamic_config().list_publishers(|p| {
-            if let Some((_, name)) = nodes.iter().find(|(id, _)| *id == p.node_id) {
-                ids.push((p.publisher_id.value(), name.clone()));
-            }
-            CallbackProgression::Continue
-        });
-        Ok(ids)
-    }
+    use iceoryx2::service::port_factory::PortFactory;
+    let cfg = iox_config(run_id)?;
+    let mut nodes = Vec::new();
+    Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Alive(v) = &state
+            && let Some(d) = v.details().as_ref()
+        {
+            nodes.push((*v.id(), d.name().as_str().to_string()));
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Nodes(format!("{e:?}")))?;
+    let mut ids = Vec::new();
+    factory.dynamic_config().list_publishers(|p| {
+        if let Some((_, name)) = nodes.iter().find(|(id, _)| *id == p.node_id) {
+            ids.push((p.publisher_id.value(), name.clone()));
+        }
+        CallbackProgression::Continue
+    });
+    Ok(ids)
 }
 
 /// Liveness of a node of the run.
