@@ -138,7 +138,7 @@ fn a_nan_first_setpoint_diverges_at_t_0(tag: &str, extra_toml: &str, setpoints: 
 
 #[test]
 fn a_first_setpoint_that_is_not_a_number_diverges_at_t_0_in_lockstep_as_in_sim() {
-    a_nan_first_setpoint_diverges_at_t_0("dvnan", "", 1);
+    a_nan_first_setpoint_diverges_at_t_0("dvnan1", "", 1);
 }
 
 #[test]
