@@ -28,6 +28,7 @@
 //!   (never a prefix of the default domain's `uav.<uid>.`, nor of another domain's). Both count
 //!   against the socket-path budget: the run-id limit shrinks by twice the domain's length.
 
+use std::collections::HashSet;
 use std::fs::{self, File};
 use std::io;
 use std::os::fd::AsRawFd;
@@ -476,28 +477,57 @@ pub fn live_runs() -> Vec<(String, String)> {
     if !base_is_ours(&base) {
         return Vec::new();
     }
-    let held = held_flocks();
-    let mut out = Vec::new();
+    let mut locks = Vec::new();
     for id in runs_of_user() {
         let path = lock_path(&base, &id);
         let Ok(meta) = fs::metadata(&path) else {
             continue;
         };
         let dev = meta.dev();
-        let key = (libc::major(dev), libc::minor(dev), meta.ino());
-        if held.contains(&key) {
-            let text = fs::read_to_string(&path).unwrap_or_default();
-            out.push((id, text));
-        }
+        locks.push((id, path, (libc::major(dev), libc::minor(dev), meta.ino())));
     }
-    out
+    let held = held_flocks(|held| locks.iter().all(|(_, _, key)| held.contains(key)));
+    locks
+        .into_iter()
+        .filter(|(_, _, key)| held.contains(key))
+        .map(|(id, path, _)| (id, fs::read_to_string(&path).unwrap_or_default()))
+        .collect()
 }
 
-/// The files someone holds an flock on: (major, minor, inode) from `/proc/locks`, whose lines
-/// read `1: FLOCK  ADVISORY  WRITE 23509 fe:00:10011255 0 EOF` (waiters, `1: -> FLOCK ...`,
-/// hold nothing and are left out).
-fn held_flocks() -> std::collections::HashSet<(u32, u32, u64)> {
-    let text = fs::read_to_string("/proc/locks").unwrap_or_default();
+/// A lock's file: (major, minor, inode).
+type LockedFile = (u32, u32, u64);
+
+/// How many times [`held_flocks`] reads `/proc/locks` at most.
+const LOCK_TABLE_READS: usize = 4;
+
+/// The files someone holds an flock on, from `/proc/locks`. The kernel writes that file a page
+/// (about 80 locks) per read, each page from the table as it is then, so while other locks come
+/// and go a lock held throughout can fall between two pages and be missed (about one read in 300 did,
+/// with 50 locks taken and released beside 230 held). A run its supervisor still holds would
+/// then look ended. So until `enough` says every lock looked for is found, the table is read
+/// again, up to [`LOCK_TABLE_READS`] times or until two reads are the same text, and what any
+/// read saw held counts: a lock freed meanwhile is seen free by the next look.
+fn held_flocks(enough: impl Fn(&HashSet<LockedFile>) -> bool) -> HashSet<LockedFile> {
+    let mut text = fs::read_to_string("/proc/locks").unwrap_or_default();
+    let mut held = parse_flocks(&text);
+    for _ in 1..LOCK_TABLE_READS {
+        if enough(&held) {
+            break;
+        }
+        let again = fs::read_to_string("/proc/locks").unwrap_or_default();
+        held.extend(parse_flocks(&again));
+        if again == text {
+            break;
+        }
+        text = again;
+    }
+    held
+}
+
+/// The files of the held flocks of one read of `/proc/locks`, whose lines read
+/// `1: FLOCK  ADVISORY  WRITE 23509 fe:00:10011255 0 EOF` (waiters, `1: -> FLOCK ...`, hold
+/// nothing and are left out).
+fn parse_flocks(text: &str) -> HashSet<LockedFile> {
     text.lines()
         .filter(|l| !l.contains("->"))
         .filter(|l| l.split_whitespace().nth(1) == Some("FLOCK"))
@@ -714,5 +744,48 @@ mod tests {
         );
         drop(shared);
         let _ = fs::remove_file(lock_path(&base_dir(), &live));
+    }
+    #[test]
+    fn a_held_run_lock_is_never_missed_while_other_locks_come_and_go() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let live = format!("ch{}", std::process::id());
+        let hold = RunLock::exclusive(&live).unwrap();
+        let dir = std::env::temp_dir().join(format!("uav-lock-churn-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let lock = |name: String| {
+            let f = File::create(dir.join(name)).unwrap();
+            assert_eq!(unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) }, 0);
+            f
+        };
+        let stop = AtomicBool::new(false);
+        let mut misses = 0;
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                let files: Vec<File> = (0..50).map(|i| lock(format!("c{i}"))).collect();
+                while !stop.load(Ordering::Relaxed) {
+                    for f in &files {
+                        unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_UN) };
+                    }
+                    for f in &files {
+                        unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) };
+                    }
+                }
+            });
+            // Locks held throughout, one more every few looks: the run's lock moves across the
+            // table's page boundaries.
+            let mut held = Vec::new();
+            for i in 0..6_000 {
+                if i % 20 == 0 {
+                    held.push(lock(format!("h{i}")));
+                }
+                if !live_runs().iter().any(|(id, _)| *id == live) {
+                    misses += 1;
+                }
+            }
+            stop.store(true, Ordering::Relaxed);
+        });
+        drop(hold);
+        let _ = fs::remove_dir_all(&dir);
+        assert_eq!(misses, 0, "a held run looked ended {misses} times in 6000");
     }
 }
