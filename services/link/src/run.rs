@@ -67,7 +67,7 @@ pub const PATTERN_SCAN_PERIOD: Duration = Duration::from_secs(1);
 /// Shortest time between two summary lines on stderr (printed only when something changed).
 pub const SUMMARY_PERIOD: Duration = Duration::from_secs(5);
 /// Between two looks for the run, waiting for it to become live and then while bridging (the
-/// link exits within this and one read of `/proc/locks` after the run ends).
+/// link exits within this and up to four reads of `/proc/locks` after the run ends).
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(200);
 /// The link's node in the run.
 pub const NODE_NAME: &str = "uav-link";
