@@ -274,6 +274,40 @@ fn with_the_plot_font_missing_a_run_says_so_once_and_draws_its_pngs_in_the_bitma
 }
 
 #[test]
+fn with_report_plots_off_a_run_draws_no_chart_and_writes_the_rest_of_its_report() {
+    let run = Run::new("noplots");
+    let cfg = run.config("noplots.toml", "[report]\nplots = false\n");
+    let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "1", "--config"]);
+    cmd.arg(&cfg);
+    assert_success(&run_bounded(&mut cmd, Duration::from_secs(60)), "run");
+    let mut files: Vec<String> = std::fs::read_dir(run.path("out"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert!(
+        !files
+            .iter()
+            .any(|f| f.ends_with(".png") || f.ends_with(".svg")),
+        "{files:?}"
+    );
+    for kept in [
+        "summary.json",
+        "latency.md",
+        "deviation.csv",
+        "truth.csv",
+        "flight.mcap",
+    ] {
+        assert!(files.iter().any(|f| f == kept), "{kept}: {files:?}");
+    }
+    let s = run.summary();
+    assert!(s.plots.is_empty(), "{:?}", s.plots);
+    assert!(s.latency.0.contains_key("attitude"), "{:?}", s.latency);
+    assert!(s.recorder.truth_rows > 0 && s.final_position_error_m.is_finite());
+    run.assert_nothing_left();
+}
+
+#[test]
 fn summary_json_has_every_key_the_readme_documents() {
     let run = Run::new("keys");
     let mut cmd = run.run_cmd(&["--mode", "lockstep", "--duration", "1"]);

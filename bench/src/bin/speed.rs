@@ -1,7 +1,7 @@
 //! Faster than real time, side by side: the physics and laws alone (the floor), `uav-stack sim`
 //! without and with its CSV, and `uav-stack run --mode lockstep` with the blocking and the
-//! polling handoff, on two cores and on one, for the default configuration and a waypoint
-//! scenario.
+//! polling handoff, on two cores and on one, and with the polling handoff writing no MCAP log
+//! and no charts, for the default configuration and a waypoint scenario.
 //!
 //! ```text
 //! cargo build --release && cargo run --release -p uav-bench --bin speed -- [--reps 5]
@@ -26,14 +26,15 @@ use uav_report::run_files::Phases;
 /// Faster than real time, side by side: the floor (the world stepped and the laws called in
 /// this process, no logging: what `sim` costs at the least), `uav-stack sim` without and with
 /// `--out F.csv`, and `uav-stack run --mode lockstep` with `[lockstep] handoff = "block"` and
-/// `"poll"`, on the configured cores and with all three processes on core 0; each for the
-/// default configuration and for --scenario. Every command is timed whole, as a user waits for
-/// it (process start, the analysis, the CSV, the supervisor's recorder and report). The cases
-/// run interleaved, --reps times, and the report gives the median wall time of each, its
-/// multiple of real time, its cost per simulated second over the floor's, where each lockstep
-/// command's time went (its summary's `phases_s`), and the machine's load average and core
-/// count; with --baseline, another build's lockstep beside ours. Needs the stack's binaries
-/// next to this one (`cargo build --release` first).
+/// `"poll"`, on the configured cores and with all three processes on core 0, and the poll
+/// handoff without the MCAP log and the charts (`[recorder] mcap`, `[report] plots` off); each
+/// for the default configuration and for --scenario. Every command is timed whole, as a user
+/// waits for it (process start, the analysis, the CSV, the supervisor's recorder and report).
+/// The cases run interleaved, --reps times, and the report gives the median wall time of each,
+/// its multiple of real time, its cost per simulated second over the floor's, where each
+/// lockstep command's time went (its summary's `phases_s`), and the machine's load average and
+/// core count; with --baseline, another build's lockstep beside ours. Needs the stack's
+/// binaries next to this one (`cargo build --release` first).
 ///
 /// Writes <out>/speed/report.md and report.json; the runs' directories are removed.
 #[derive(Debug, Clone, Parser)]
@@ -108,11 +109,14 @@ enum Case {
     LockstepPoll,
     OneCoreBlock,
     OneCorePoll,
+    /// The poll handoff writing only what a program reads: `[recorder] mcap = false` and
+    /// `[report] plots = false`, as certify's lockstep points fly.
+    LockstepLean,
     /// `--baseline`'s lockstep (its defaults: the poll handoff where it has one).
     Baseline,
 }
 
-const CASES: [Case; 8] = [
+const CASES: [Case; 9] = [
     Case::Floor,
     Case::Sim,
     Case::SimCsv,
@@ -120,6 +124,7 @@ const CASES: [Case; 8] = [
     Case::LockstepPoll,
     Case::OneCoreBlock,
     Case::OneCorePoll,
+    Case::LockstepLean,
     Case::Baseline,
 ];
 
@@ -133,6 +138,7 @@ impl Case {
             Case::LockstepPoll => "lockstep, handoff poll",
             Case::OneCoreBlock => "lockstep on one core, block",
             Case::OneCorePoll => "lockstep on one core, poll",
+            Case::LockstepLean => "lockstep, poll, no MCAP log or charts",
             Case::Baseline => "--baseline's lockstep",
         }
     }
@@ -146,16 +152,19 @@ impl Case {
             Case::LockstepPoll => "lockstep_poll",
             Case::OneCoreBlock => "one_core_block",
             Case::OneCorePoll => "one_core_poll",
+            Case::LockstepLean => "lockstep_lean",
             Case::Baseline => "baseline_lockstep",
         }
     }
 
-    fn lockstep(self) -> Option<(Handoff, bool)> {
+    /// A lockstep case's handoff, whether it flies on one core, and whether it is lean.
+    fn lockstep(self) -> Option<(Handoff, bool, bool)> {
         match self {
-            Case::LockstepBlock => Some((Handoff::Block, false)),
-            Case::LockstepPoll => Some((Handoff::Poll, false)),
-            Case::OneCoreBlock => Some((Handoff::Block, true)),
-            Case::OneCorePoll => Some((Handoff::Poll, true)),
+            Case::LockstepBlock => Some((Handoff::Block, false, false)),
+            Case::LockstepPoll => Some((Handoff::Poll, false, false)),
+            Case::OneCoreBlock => Some((Handoff::Block, true, false)),
+            Case::OneCorePoll => Some((Handoff::Poll, true, false)),
+            Case::LockstepLean => Some((Handoff::Poll, false, true)),
             _ => None,
         }
     }
@@ -227,9 +236,13 @@ fn timed(cmd: &mut Command) -> Result<f64, String> {
 }
 
 /// The configuration of a lockstep case, written next to the runs.
-fn lockstep_config(base: &Config, handoff: Handoff, one_core: bool) -> Config {
+fn lockstep_config(base: &Config, (handoff, one_core, lean): (Handoff, bool, bool)) -> Config {
     let mut c = base.clone();
     c.lockstep.handoff = handoff;
+    if lean {
+        c.recorder.mcap = false;
+        c.report.plots = false;
+    }
     if one_core {
         c.cores.plant = 0;
         c.cores.position = 0;
@@ -301,9 +314,9 @@ fn run_case(
             wall.map(only_wall)
         }
         _ => {
-            let (handoff, one_core) = case.lockstep().expect("a lockstep case");
+            let lockstep = case.lockstep().expect("a lockstep case");
             let file = work.join(format!("{}-{}.toml", flown.name, case.key()));
-            let toml = lockstep_config(&flown.config, handoff, one_core).to_toml();
+            let toml = lockstep_config(&flown.config, lockstep).to_toml();
             std::fs::write(&file, toml).map_err(|e| e.to_string())?;
             let dir = work.join(format!("{}-{}-{rep}", flown.name, case.key()));
             lockstep_run(stack, a.lockstep_s, Some(&file), &dir)
@@ -575,9 +588,11 @@ fn report(
         let csv_cost = per_s(2).zip(floor_per_s).map(|(p, f)| p / f);
         let over_baseline = poll.zip(x(Case::Baseline)).map(|(p, b)| p / b);
         md.push_str(&format!(
-            "\nGoals: lockstep (poll) {}× real time (goal ≥ 100×), {} of `sim`'s speed (goal ≥ \
-             0.33), poll over block {}×; `sim --out` {}× the floor (goal ≤ 1.5).{}\n",
+            "\nGoals: lockstep (poll) {}× real time (goal ≥ 100×; {}× without the MCAP log and \
+             the charts), {} of `sim`'s speed (goal ≥ 0.33), poll over block {}×; `sim --out` {}× \
+             the floor (goal ≤ 1.5).{}\n",
             sb::num(poll, 0),
+            sb::num(x(Case::LockstepLean), 0),
             sb::num(of_sim, 2),
             sb::num(poll.zip(x(Case::LockstepBlock)).map(|(p, b)| p / b), 2),
             sb::num(csv_cost, 2),
@@ -622,16 +637,20 @@ mod tests {
     }
 
     #[test]
-    fn a_lockstep_case_sets_the_handoff_and_the_cores_only() {
+    fn a_lockstep_case_sets_the_handoff_the_cores_and_the_files_only() {
         let d = Config::default();
-        let c = lockstep_config(&d, Handoff::Block, true);
+        let c = lockstep_config(&d, (Handoff::Block, true, false));
         assert_eq!(c.lockstep.handoff, Handoff::Block);
         assert_eq!(
             (c.cores.plant, c.cores.position, c.cores.attitude),
             (0, 0, 0)
         );
         assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
-        let p = lockstep_config(&d, Handoff::Poll, false);
+        let p = lockstep_config(&d, (Handoff::Poll, false, false));
         assert_eq!(p, d);
+        let mut lean = lockstep_config(&d, Case::LockstepLean.lockstep().unwrap());
+        assert!(!lean.recorder.mcap && !lean.report.plots);
+        (lean.recorder.mcap, lean.report.plots) = (true, true);
+        assert_eq!(lean, d, "lean changes the files only");
     }
 }

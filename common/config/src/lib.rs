@@ -337,6 +337,23 @@ impl Default for RecorderSection {
     }
 }
 
+/// What the report after the flight draws into the run directory besides `summary.json`,
+/// `latency.md` and the CSVs it derives.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReportSection {
+    /// The charts (the latency histograms, the flight, the deviation from the nominal: PNG and
+    /// SVG); on by default. Off, a run that is read by a program (a sweep point, a certify
+    /// point) saves the third of its report's time that drawing takes.
+    pub plots: bool,
+}
+
+impl Default for ReportSection {
+    fn default() -> Self {
+        Self { plots: true }
+    }
+}
+
 /// What the end-of-run verdict judges a flight by (`summary.json` `verdict`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -459,6 +476,7 @@ pub struct Config {
     pub realtime: RealtimeSection,
     pub supervisor: SupervisorSection,
     pub recorder: RecorderSection,
+    pub report: ReportSection,
     pub verdict: VerdictSection,
     pub testing: TestingSection,
     pub redundancy: RedundancySection,
@@ -1326,6 +1344,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("recorder.mcpa"), "{e}");
+    }
+
+    #[test]
+    fn the_report_draws_its_charts_by_default_and_a_switch_that_is_not_a_boolean_is_refused() {
+        assert!(Config::default().report.plots);
+        let off = Config::from_toml("[report]\nplots = false\n").unwrap();
+        assert!(!off.report.plots);
+        assert_eq!(Config::from_toml(&off.to_toml()).unwrap(), off);
+        let e = Config::from_toml("[report]\nplots = \"no\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`report.plots`") && e.contains("must be a boolean"),
+            "{e}"
+        );
+        let e = Config::from_toml("[report]\nplot = false\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("report.plot"), "{e}");
     }
 
     #[test]

@@ -1188,7 +1188,8 @@ struct Written {
 
 /// The run's report after the flight: the nominal flight and the faults
 /// measured against it, `summary.json` (with `diverged` and `crashed`: null
-/// or where the flight ended, and the verdict), latency, plots; returns the terminal text.
+/// or where the flight ended, and the verdict), latency, plots (unless `[report] plots` is
+/// off); returns the terminal text.
 #[allow(clippy::too_many_arguments)]
 fn write_report(
     config: &Config,
@@ -1221,7 +1222,14 @@ fn write_report(
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
         // The deviation chart is drawn beside the rest of the report.
         let kills = analysis.faults.clone();
-        let deviation_plots = s.spawn(move || deviation_plots(dir, &deviation_csv, &kills));
+        let draw = config.report.plots;
+        let deviation_plots = s.spawn(move || {
+            if draw {
+                deviation_plots(dir, &deviation_csv, &kills)
+            } else {
+                Ok(Vec::new())
+            }
+        });
         let mut written = write_summary(
             (config, opts, run_id, dir),
             (recorded, flight, t0_ns),
@@ -1264,8 +1272,11 @@ fn latency_report(
         dir.display()
     )))?;
     let delay_margins = verdict::delay_margins(dir, preflight);
-    let plots =
-        uav_report::plots::latency_plots(dir).map_err(io_context("cannot draw the plots"))?;
+    let plots = if config.report.plots {
+        uav_report::plots::latency_plots(dir).map_err(io_context("cannot draw the plots"))?
+    } else {
+        Vec::new()
+    };
     Ok(LatencyReport {
         processes,
         block,
@@ -1308,10 +1319,16 @@ fn write_summary(
     std::fs::write(&md, text).map_err(io_context(format!("cannot write {}", md.display())))?;
     let marks = flight_marks(&summary.faults, &summary.freezes, truth, t0_ns);
     let mut plots = latency.plots;
-    plots.extend(
-        uav_report::plots::flight_plots(dir, &uav_report::plots::Flight::of_truth(truth), &marks)
+    if config.report.plots {
+        plots.extend(
+            uav_report::plots::flight_plots(
+                dir,
+                &uav_report::plots::Flight::of_truth(truth),
+                &marks,
+            )
             .map_err(io_context("cannot draw the plots"))?,
-    );
+        );
+    }
     Ok(Unfinished {
         summary,
         plots,

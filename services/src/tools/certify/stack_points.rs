@@ -51,16 +51,25 @@ enum Lockstep {
     Diverged(String),
 }
 
+/// The configuration a lockstep point flies: `config` at `eps`, writing only what the point
+/// reads (`summary.json` and `truth.csv`): no MCAP log and no charts, which would take about a
+/// fifth of each run's time and go unread.
+fn point_config(config: &Config, eps: f64) -> Config {
+    let mut c = config.clone();
+    c.attitude.eps = eps;
+    c.recorder.mcap = false;
+    c.report.plots = false;
+    c
+}
+
 /// Runs the real stack in lockstep for `duration_s` at `eps`.
 fn lockstep_run(config: &Config, eps: f64, duration_s: f64) -> Result<Lockstep, CommandError> {
     let me = std::env::current_exe().map_err(io_context("cannot locate uav-stack"))?;
     let dir = uav_runtime::scratch_path(&format!("certify-{}", (eps * 1e9) as u64));
     std::fs::create_dir_all(&dir)
         .map_err(io_context(format!("cannot create {}", dir.display())))?;
-    let mut c = config.clone();
-    c.attitude.eps = eps;
     let cfg = dir.join("config.toml");
-    std::fs::write(&cfg, c.to_toml())
+    std::fs::write(&cfg, point_config(config, eps).to_toml())
         .map_err(io_context(format!("cannot write {}", cfg.display())))?;
     let out_dir = dir.join("run");
     let out = Command::new(&me)
@@ -166,5 +175,18 @@ mod tests {
         let growing: Vec<(f64, f64)> = (0..100).map(|i| (i as f64 / 10.0, i as f64)).collect();
         assert!(!envelope_decays(&growing, 10.0));
         assert!(!envelope_decays(&[], 10.0));
+    }
+
+    #[test]
+    fn a_point_flies_the_configuration_at_its_eps_without_the_log_and_charts_it_never_reads() {
+        let config = Config::default();
+        let c = point_config(&config, 0.02);
+        assert_eq!(c.attitude.eps, 0.02);
+        assert!(!c.recorder.mcap && !c.report.plots);
+        let mut back = c.clone();
+        back.attitude.eps = config.attitude.eps;
+        back.recorder.mcap = config.recorder.mcap;
+        back.report.plots = config.report.plots;
+        assert_eq!(back, config, "nothing else changes");
     }
 }
