@@ -324,6 +324,14 @@ fn run_case(
     }
 }
 
+/// The cases' order in repetition `rep`: each repetition starts one case later, so that no case
+/// always runs in one place of the sequence (always after the same case, or always first): a
+/// fixed place would add a bias of its own to every side-by-side ratio.
+fn rotated(n: usize, rep: u32) -> impl Iterator<Item = usize> {
+    let first = rep as usize % n;
+    (0..n).map(move |i| (first + i) % n)
+}
+
 fn median(v: &[f64]) -> Option<f64> {
     sb::median(v)
 }
@@ -372,7 +380,8 @@ fn main() {
             sb::loadavg()
         );
         for (f, fl) in flown.iter().enumerate() {
-            for (c, case) in CASES.iter().enumerate() {
+            for c in rotated(CASES.len(), rep) {
+                let case = &CASES[c];
                 if *case == Case::Baseline && a.baseline.is_none() {
                     continue;
                 }
@@ -634,6 +643,15 @@ mod tests {
     #[test]
     fn the_command_line_is_well_formed() {
         Args::command().debug_assert();
+    }
+
+    #[test]
+    fn each_repetition_runs_every_case_once_starting_one_later() {
+        let orders: Vec<Vec<usize>> = (0..4).map(|r| rotated(3, r).collect()).collect();
+        assert_eq!(
+            orders,
+            [vec![0, 1, 2], vec![1, 2, 0], vec![2, 0, 1], vec![0, 1, 2]]
+        );
     }
 
     #[test]
