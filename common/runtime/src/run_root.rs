@@ -498,28 +498,29 @@ pub fn live_runs() -> Vec<(String, String)> {
 type LockedFile = (u32, u32, u64);
 
 /// How many times [`held_flocks`] reads `/proc/locks` at most.
-const LOCK_TABLE_READS: usize = 4;
+const LOCK_TABLE_READS: usize = 8;
 
 /// The files someone holds an flock on, from `/proc/locks`. The kernel writes that file a page
 /// (about 80 locks) per read, each page from the table as it is then, so while other locks come
-/// and go a lock held throughout can fall between two pages and be missed (about one read in 300 did,
-/// with 50 locks taken and released beside 230 held). A run its supervisor still holds would
-/// then look ended. So until `enough` says every lock looked for is found, the table is read
-/// again, up to [`LOCK_TABLE_READS`] times or until two reads are the same text, and what any
-/// read saw held counts: a lock freed meanwhile is seen free by the next look.
+/// and go a lock held throughout can fall between two pages and be missed (about one read in
+/// 300 did, with 50 locks taken and released beside 230 held). A run its supervisor still holds
+/// would then look ended. So until `enough` says every lock looked for is found, the table is
+/// read again, up to [`LOCK_TABLE_READS`] times, and what any read saw held counts: a lock
+/// freed meanwhile is seen free by the next look. Two reads of the same text do not end it
+/// early: with the locks beside it taken and freed at a steady pace, two reads in a row came
+/// out the same and both without the held lock (4 reads that stopped there missed it 1 or 2
+/// times in 6000 looks in 4 of 9 runs of this crate's tests; 8 reads without that stop, in none
+/// of 6). A miss is rare, not impossible: a caller that acts on a run's end looks again a while
+/// later, as uav-link's liveness watch does.
 fn held_flocks(enough: impl Fn(&HashSet<LockedFile>) -> bool) -> HashSet<LockedFile> {
-    let mut text = fs::read_to_string("/proc/locks").unwrap_or_default();
-    let mut held = parse_flocks(&text);
-    for _ in 1..LOCK_TABLE_READS {
+    let mut held = HashSet::new();
+    for _ in 0..LOCK_TABLE_READS {
+        held.extend(parse_flocks(
+            &fs::read_to_string("/proc/locks").unwrap_or_default(),
+        ));
         if enough(&held) {
             break;
         }
-        let again = fs::read_to_string("/proc/locks").unwrap_or_default();
-        held.extend(parse_flocks(&again));
-        if again == text {
-            break;
-        }
-        text = again;
     }
     held
 }

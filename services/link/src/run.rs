@@ -67,7 +67,7 @@ pub const PATTERN_SCAN_PERIOD: Duration = Duration::from_secs(1);
 /// Shortest time between two summary lines on stderr (printed only when something changed).
 pub const SUMMARY_PERIOD: Duration = Duration::from_secs(5);
 /// Between two looks for the run, waiting for it to become live and then while bridging (the
-/// link exits within this and up to four reads of `/proc/locks` after the run ends).
+/// link exits within two of these after the run ends, [`LOOKS_TO_END`]).
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(200);
 /// The link's node in the run.
 pub const NODE_NAME: &str = "uav-link";
@@ -120,8 +120,16 @@ fn wait_until_live(s: &Settings) -> Result<bool, LinkError> {
     }
 }
 
+/// How many looks in a row must find the run's lock free before the link takes the run as
+/// ended. One look reads `/proc/locks` a page at a time, up to 8 times, and a lock held
+/// throughout can still fall between pages in every one of its reads (rarely, while other
+/// locks are taken and freed: `uav_runtime::run_root::live_runs`): a second look, a period
+/// later, would have to miss it too.
+const LOOKS_TO_END: u32 = 2;
+
 /// A thread that looks whether the run is still live every [`LIVENESS_PERIOD`], off the
-/// bridging thread (see the module doc), and raises a flag once it is not.
+/// bridging thread (see the module doc), and raises a flag once [`LOOKS_TO_END`] looks in a
+/// row found it not.
 struct LivenessWatch {
     ended: Arc<AtomicBool>,
     quit: Arc<AtomicBool>,
@@ -136,8 +144,10 @@ impl LivenessWatch {
         let thread = std::thread::Builder::new()
             .name("liveness".into())
             .spawn(move || {
+                let mut missed = 0;
                 while !q.load(Ordering::Relaxed) {
-                    if !is_live(&id) {
+                    missed = if is_live(&id) { 0 } else { missed + 1 };
+                    if missed == LOOKS_TO_END {
                         e.store(true, Ordering::Relaxed);
                         return;
                     }
