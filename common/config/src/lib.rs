@@ -1352,17 +1352,14 @@ mod tests {
         let off = Config::from_toml("[report]\nplots = false\n").unwrap();
         assert!(!off.report.plots);
         assert_eq!(Config::from_toml(&off.to_toml()).unwrap(), off);
-        let e = Config::from_toml("[report]\nplots = \"no\"\n")
-            .unwrap_err()
-            .to_string();
+        let e = err("[report]\nplots = \"no\"\n");
+        assert_eq!(e.key, "report.plots");
+        assert!(e.to_string().contains("must be a boolean"), "{e}");
         assert!(
-            e.contains("`report.plots`") && e.contains("must be a boolean"),
-            "{e}"
+            err("[report]\nplot = false\n")
+                .to_string()
+                .contains("report.plot")
         );
-        let e = Config::from_toml("[report]\nplot = false\n")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("report.plot"), "{e}");
     }
 
     #[test]
