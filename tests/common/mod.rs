@@ -82,14 +82,16 @@ impl Run {
     /// Panics on a tag already taken in this test binary: two tests sharing
     /// a run id would race for one stack's lock and one output directory.
     pub fn new(tag: &str) -> Run {
-        static TAKEN: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
-        let mut taken = TAKEN.lock().unwrap_or_else(|e| e.into_inner());
+        static TAKEN: std::sync::Mutex<std::collections::BTreeSet<String>> =
+            std::sync::Mutex::new(std::collections::BTreeSet::new());
+        let fresh = TAKEN
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(tag.to_string());
         assert!(
-            !taken.iter().any(|t| t == tag),
+            fresh,
             "run tag {tag:?} is taken by another test of this binary"
         );
-        taken.push(tag.to_string());
-        drop(taken);
         let id = format!("t{}{}", std::process::id() % 100_000, tag);
         assert!(
             id.len() <= uav_runtime::ipc::max_run_id_len(),

@@ -157,17 +157,31 @@ impl Case {
         }
     }
 
-    /// A lockstep case's handoff, whether it flies on one core, and whether it is lean.
-    fn lockstep(self) -> Option<(Handoff, bool, bool)> {
-        match self {
-            Case::LockstepBlock => Some((Handoff::Block, false, false)),
-            Case::LockstepPoll => Some((Handoff::Poll, false, false)),
-            Case::OneCoreBlock => Some((Handoff::Block, true, false)),
-            Case::OneCorePoll => Some((Handoff::Poll, true, false)),
-            Case::LockstepLean => Some((Handoff::Poll, false, true)),
-            _ => None,
-        }
+    fn lockstep(self) -> Option<Lockstep> {
+        let (handoff, one_core, lean) = match self {
+            Case::LockstepBlock => (Handoff::Block, false, false),
+            Case::LockstepPoll => (Handoff::Poll, false, false),
+            Case::OneCoreBlock => (Handoff::Block, true, false),
+            Case::OneCorePoll => (Handoff::Poll, true, false),
+            Case::LockstepLean => (Handoff::Poll, false, true),
+            _ => return None,
+        };
+        Some(Lockstep {
+            handoff,
+            one_core,
+            lean,
+        })
     }
+}
+
+/// How a lockstep case differs from the configuration it flies.
+#[derive(Debug, Clone, Copy)]
+struct Lockstep {
+    handoff: Handoff,
+    /// All three processes on core 0.
+    one_core: bool,
+    /// No MCAP log and no charts (`[recorder] mcap`, `[report] plots` off).
+    lean: bool,
 }
 
 /// One configuration flown: its name, its file, and the derived lockstep files.
@@ -236,14 +250,14 @@ fn timed(cmd: &mut Command) -> Result<f64, String> {
 }
 
 /// The configuration of a lockstep case, written next to the runs.
-fn lockstep_config(base: &Config, (handoff, one_core, lean): (Handoff, bool, bool)) -> Config {
+fn lockstep_config(base: &Config, case: Lockstep) -> Config {
     let mut c = base.clone();
-    c.lockstep.handoff = handoff;
-    if lean {
+    c.lockstep.handoff = case.handoff;
+    if case.lean {
         c.recorder.mcap = false;
         c.report.plots = false;
     }
-    if one_core {
+    if case.one_core {
         c.cores.plant = 0;
         c.cores.position = 0;
         c.cores.attitude = 0;
@@ -657,14 +671,14 @@ mod tests {
     #[test]
     fn a_lockstep_case_sets_the_handoff_the_cores_and_the_files_only() {
         let d = Config::default();
-        let c = lockstep_config(&d, (Handoff::Block, true, false));
+        let c = lockstep_config(&d, Case::OneCoreBlock.lockstep().unwrap());
         assert_eq!(c.lockstep.handoff, Handoff::Block);
         assert_eq!(
             (c.cores.plant, c.cores.position, c.cores.attitude),
             (0, 0, 0)
         );
         assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
-        let p = lockstep_config(&d, (Handoff::Poll, false, false));
+        let p = lockstep_config(&d, Case::LockstepPoll.lockstep().unwrap());
         assert_eq!(p, d);
         let mut lean = lockstep_config(&d, Case::LockstepLean.lockstep().unwrap());
         assert!(!lean.recorder.mcap && !lean.report.plots);

@@ -344,7 +344,7 @@ impl Default for RecorderSection {
 pub struct ReportSection {
     /// The charts (the latency histograms, the flight, the deviation from the nominal: PNG and
     /// SVG); on by default. Off, a run that is read by a program (a sweep point, a certify
-    /// point) saves the third of its report's time that drawing takes.
+    /// point) saves the time drawing takes (`speed`'s lean case measures it).
     pub plots: bool,
 }
 

@@ -121,7 +121,7 @@ fn wait_until_live(s: &Settings) -> Result<bool, LinkError> {
 }
 
 /// How many looks in a row must find the run's lock free before the link takes the run as
-/// ended. One look reads `/proc/locks` a page at a time, up to 8 times, and a lock held
+/// ended. One look reads `/proc/locks` a page at a time, a few times over, and a lock held
 /// throughout can still fall between pages in every one of its reads (rarely, while other
 /// locks are taken and freed: `uav_runtime::run_root::live_runs`): a second look, a period
 /// later, would have to miss it too.

@@ -1222,14 +1222,10 @@ fn write_report(
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
         // The deviation chart is drawn beside the rest of the report.
         let kills = analysis.faults.clone();
-        let draw = config.report.plots;
-        let deviation_plots = s.spawn(move || {
-            if draw {
-                deviation_plots(dir, &deviation_csv, &kills)
-            } else {
-                Ok(Vec::new())
-            }
-        });
+        let deviation_plots = config
+            .report
+            .plots
+            .then(|| s.spawn(move || deviation_plots(dir, &deviation_csv, &kills)));
         let mut written = write_summary(
             (config, opts, run_id, dir),
             (recorded, flight, t0_ns),
@@ -1238,10 +1234,13 @@ fn write_report(
             &analysis,
             &truth,
         )?;
-        let deviation_plots = deviation_plots
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
-        written.plots.extend(deviation_plots);
+        if let Some(drawn) = deviation_plots {
+            written.plots.extend(
+                drawn
+                    .join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?,
+            );
+        }
         written.summary.phases_s = Phases {
             report: started.elapsed().as_secs_f64(),
             ..phases

@@ -52,8 +52,8 @@ enum Lockstep {
 }
 
 /// The configuration a lockstep point flies: `config` at `eps`, writing only what the point
-/// reads (`summary.json` and `truth.csv`): no MCAP log and no charts, which would take about a
-/// fifth of each run's time and go unread.
+/// reads (`summary.json` and `truth.csv`): no MCAP log and no charts, which would take time
+/// and go unread.
 fn point_config(config: &Config, eps: f64) -> Config {
     let mut c = config.clone();
     c.attitude.eps = eps;
