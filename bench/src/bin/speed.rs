@@ -109,8 +109,8 @@ enum Case {
     LockstepPoll,
     OneCoreBlock,
     OneCorePoll,
-    /// The poll handoff writing only what a program reads: `[recorder] mcap = false` and
-    /// `[report] plots = false`, as certify's lockstep points fly.
+    /// The poll handoff writing only what a program reads ([`Config::set_lean_output`]: no
+    /// MCAP log, no charts), as certify's lockstep points fly.
     LockstepLean,
     /// `--baseline`'s lockstep (its defaults: the poll handoff where it has one).
     Baseline,
@@ -254,8 +254,7 @@ fn lockstep_config(base: &Config, case: Lockstep) -> Config {
     let mut c = base.clone();
     c.lockstep.handoff = case.handoff;
     if case.lean {
-        c.recorder.mcap = false;
-        c.report.plots = false;
+        c.set_lean_output();
     }
     if case.one_core {
         c.cores.plant = 0;

@@ -1251,6 +1251,13 @@ impl Config {
         }
     }
 
+    /// Writes only what a program reads after the run (`summary.json` and the CSVs): no MCAP
+    /// log and no charts. certify's lockstep points fly so, and `speed`'s lean case measures it.
+    pub fn set_lean_output(&mut self) {
+        self.recorder.mcap = false;
+        self.report.plots = false;
+    }
+
     pub fn rates(&self) -> Rates {
         Rates {
             physics_hz: self.plant.physics_hz,

@@ -57,8 +57,7 @@ enum Lockstep {
 fn point_config(config: &Config, eps: f64) -> Config {
     let mut c = config.clone();
     c.attitude.eps = eps;
-    c.recorder.mcap = false;
-    c.report.plots = false;
+    c.set_lean_output();
     c
 }
 
