@@ -129,10 +129,20 @@ fn a_nan_first_setpoint_diverges_at_t_0(tag: &str, extra_toml: &str, setpoints: 
     assert_eq!(diverged_line(&sim(&run, &cfg, "1"), "sim"), expected);
     let out = lockstep(&run, &cfg, "1");
     assert_eq!(diverged_line(&out, "lockstep"), expected);
-    // The recorder, which takes no answer, rejected them.
+    assert!(
+        run.out("summary.json").exists(),
+        "no summary.json\nstdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        stderr(&out)
+    );
+    // The recorder, which takes no answer, rejected them; it has the one truth row and the
+    // plant's diverged event.
     let recorder = &run.summary_json()["recorder"];
     assert_eq!(recorder["setpoint_malformed"], setpoints, "{recorder}");
     assert_eq!(recorder["setpoint_rows"], 0, "{recorder}");
+    assert_eq!(recorder["truth_rows"], 1, "{recorder}");
+    let diverged = &run.summary_json()["diverged"];
+    assert_eq!(diverged["quantity"], "position", "{diverged}");
     run.assert_nothing_left();
 }
 
@@ -141,11 +151,24 @@ fn a_first_setpoint_that_is_not_a_number_diverges_at_t_0_in_lockstep_as_in_sim()
     a_nan_first_setpoint_diverges_at_t_0("dvnan1", "", 1);
 }
 
+/// Both loops with a hot standby: five processes.
+const STANDBY: &str = "[redundancy]\nposition = \"hot-standby\"\nattitude = \"hot-standby\"\n";
+
 #[test]
 fn with_hot_standbys_a_first_setpoint_that_is_not_a_number_diverges_at_t_0_too() {
     // Each replica's first answer, from its own node (take_answers).
-    let standby = "[redundancy]\nposition = \"hot-standby\"\nattitude = \"hot-standby\"\n";
-    a_nan_first_setpoint_diverges_at_t_0("dvnhs", standby, 2);
+    a_nan_first_setpoint_diverges_at_t_0("dvnhs", STANDBY, 2);
+}
+
+#[test]
+fn a_flight_over_between_two_drains_of_the_recorder_is_recorded_whole() {
+    // The whole flight, every process's life, fits in one 300 ms pause of the recorder: each
+    // process leaves only after a drain begun once its ports existed, so its samples are
+    // still there to take (a publisher gone before the recorder connected took them along:
+    // the truth row, and with it summary.json, was lost when a busy host kept the recorder
+    // off the cores).
+    let slow = format!("{STANDBY}[recorder]\ndrain_ms = 300\n");
+    a_nan_first_setpoint_diverges_at_t_0("dvslow", &slow, 2);
 }
 
 #[test]

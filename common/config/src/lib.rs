@@ -315,6 +315,10 @@ pub struct RecorderSection {
     /// processes that wait for each other; past the bound it writes what it holds and streams
     /// the rest. 0 streams from the start, as in real time.
     pub lockstep_buffer_mb: u64,
+    /// The pause between two drains of the recorder's queues (ms). Its queues hold 2 s of
+    /// every topic, so a drain at least every second loses nothing; a longer pause costs less
+    /// CPU and a live view (`uav-stack top`, the status line) that lags more.
+    pub drain_ms: u64,
 }
 
 /// The largest `lockstep_buffer_mb`: 1 TiB, far above any machine's memory, so that the bound
@@ -333,6 +337,7 @@ impl Default for RecorderSection {
         Self {
             mcap: true,
             lockstep_buffer_mb: 256,
+            drain_ms: 2,
         }
     }
 }
@@ -1128,6 +1133,14 @@ impl Config {
                 format!("must be at most {MAX_LOCKSTEP_BUFFER_MB} (MiB, 1 TiB); 0 streams"),
             ));
         }
+        let drain = self.recorder.drain_ms;
+        if !(1..=1000).contains(&drain) {
+            return Err(ConfigError::new(
+                "recorder.drain_ms",
+                drain,
+                "must be from 1 to 1000 (ms: the recorder's queues hold 2 s of every topic)",
+            ));
+        }
         let poll = self.lockstep.poll_us;
         if self.lockstep.handoff == Handoff::Poll && !(1..=1000).contains(&poll) {
             return Err(ConfigError::new(
@@ -1389,6 +1402,20 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("`recorder.lockstep_buffer_mb`"), "{e}");
+    }
+
+    #[test]
+    fn the_recorder_drains_every_2_ms_by_default_and_from_1_ms_to_1_s() {
+        assert_eq!(Config::default().recorder.drain_ms, 2);
+        for ms in [1, 1000] {
+            let toml = format!("[recorder]\ndrain_ms = {ms}\n");
+            assert_eq!(Config::from_toml(&toml).unwrap().recorder.drain_ms, ms);
+        }
+        for ms in [0, 1001] {
+            let e = err(&format!("[recorder]\ndrain_ms = {ms}\n"));
+            assert_eq!(e.key, "recorder.drain_ms", "{e}");
+            assert!(e.to_string().contains("from 1 to 1000"), "{e}");
+        }
     }
 
     #[test]

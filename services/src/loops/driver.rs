@@ -40,6 +40,7 @@ use crate::loops::arbiter::Arbiter;
 use crate::loops::far_clock::FarClock;
 use crate::loops::freshness::{Arbitrated, Freshness, Input};
 use crate::loops::process::{Mode, Overrun, ProcessStats, Started, WAIT_SLICE};
+use crate::loops::recorded::{LEAVE_WAIT, RecorderSeen};
 use crate::loops::timing_files::{Arbitrated as ArbitrationFigures, Rejected, TimingFiles};
 
 /// Wake-ups of an event-triggered loop (a topic's [`Listener`], or a fake in tests).
@@ -298,6 +299,8 @@ pub struct Driver {
     pub stats_interval_ns: u64,
     /// The far side's stamps on our clock (a run split across a link).
     pub clock: FarClock,
+    /// The recorder's beat once the process's ports were open: waited past before they go.
+    pub recorder: RecorderSeen,
 }
 
 impl Driver {
@@ -324,6 +327,8 @@ impl Driver {
             out,
             stats_interval_ns: s.config.realtime.stats_interval_ms * 1_000_000,
             clock: FarClock::open(&s.ipc, &s.far)?,
+            // Every port exists by now: the process's own and its events'.
+            recorder: RecorderSeen::now(&s.run_id),
         })
     }
 
@@ -347,6 +352,12 @@ impl Driver {
         };
         let ended = self.run_loop(process, files.as_mut());
         heartbeat::stopping();
+        if !self.recorder.wait(LEAVE_WAIT) {
+            eprintln!(
+                "{name}: the recorder began no drain in {} s since this process opened its                  ports: what it published may be missing from the flight log",
+                LEAVE_WAIT.as_secs_f64()
+            );
+        }
         self.stats.counts.events_failed = self.events.failed();
         let rejected = process.rejected();
         for (input, n) in rejected.iter().flatten() {
@@ -576,6 +587,8 @@ mod tests {
             out: Some(out.to_path_buf()),
             stats_interval_ns: 1_000_000_000,
             clock: FarClock::local(),
+            // A run without a recorder: nothing to wait for.
+            recorder: RecorderSeen::now("norecorder"),
         }
     }
 

@@ -32,8 +32,10 @@ use uav_msgs::{
     Topic, Truth, TruthTopic, event,
 };
 use uav_report::run_files::RecorderCounts;
+use uav_runtime::heartbeat::Heartbeat;
 use uav_runtime::ipc::{Ipc, IpcError, Subscriber};
 
+use crate::loops::recorded::RECORDER_HEARTBEAT;
 use crate::loops::validate::Rules;
 use crate::stack::crossed_events::CrossedEvents;
 use crate::stack::csv_files::{CsvFiles, RowFormat};
@@ -116,6 +118,8 @@ pub enum RecorderError {
     Thread(String),
     #[error("the recorder did not start within 10 s")]
     NotStarted,
+    #[error("recorder: {0}")]
+    Heartbeat(String),
     #[error("the recorder thread panicked")]
     Panicked,
     #[error("{0}")]
@@ -193,6 +197,8 @@ pub struct RecorderOptions {
     /// process, [`crate::events::source_of`]) on the far side; the events that crossed are
     /// mapped to our clock ([`CrossedEvents`]). 0: one host.
     pub far_sources: u32,
+    /// The pause between two drains (`[recorder] drain_ms`).
+    pub drain_every: Duration,
 }
 
 /// Where a drain's samples go.
@@ -453,19 +459,24 @@ fn record(
         };
         let sink = Sink::open(dir, (run_id, rates, t0_ns), options)?;
         let events = (events, crossed);
-        Ok::<_, RecorderError>((ipc, truth, setpoint, actuator, events, (imu, camera), sink))
+        // Beaten as each drain begins: a process leaves only after a drain begun once its
+        // ports existed (`loops::recorded`).
+        let beat = Heartbeat::open_or_create(run_id, RECORDER_HEARTBEAT)
+            .map_err(|e| RecorderError::Heartbeat(e.to_string()))?;
+        let sources = (truth, setpoint, actuator, events, (imu, camera));
+        Ok::<_, RecorderError>((ipc, beat, sources, sink))
     })();
-    let (_ipc, mut truth, mut setpoint, mut actuator, events, (mut imu, mut camera), sink) =
-        match opened {
-            Ok(t) => {
-                let _ = ready.send(Ok(()));
-                t
-            }
-            Err(e) => {
-                let _ = ready.send(Err(e.clone()));
-                return Err(e);
-            }
-        };
+    let (_ipc, beat, sources, sink) = match opened {
+        Ok(t) => {
+            let _ = ready.send(Ok(()));
+            t
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e.clone()));
+            return Err(e);
+        }
+    };
+    let (mut truth, mut setpoint, mut actuator, events, (mut imu, mut camera)) = sources;
     let (mut events, mut crossed) = events;
     let format = RowFormat { rates, eps, t0_ns };
     let mut sink = Some(sink);
@@ -480,6 +491,7 @@ fn record(
     loop {
         // Read the flag before draining, so the last drain follows the stop.
         let stopping = stop.load(Ordering::SeqCst);
+        beat.beat();
         // The truth has one producer, the plant, and no consumer to validate it.
         let d =
             truth.drain(
@@ -585,8 +597,8 @@ fn record(
             *stats.lock().expect("recorder stats") = s;
             return Ok(all_events);
         }
-        // Queues hold 2 s of every topic: a 2 ms drain period is ample.
-        std::thread::sleep(Duration::from_millis(2));
+        // Queues hold 2 s of every topic: a drain at least every second.
+        std::thread::sleep(options.drain_every);
     }
 }
 
@@ -779,6 +791,7 @@ mod tests {
             mcap: true,
             hold_bytes,
             far_sources: 0,
+            drain_every: Duration::from_millis(2),
         };
         let mut sink = Sink::open(&dir, ("trec", rates(), format.t0_ns), options).unwrap();
         let (mut line, mut reached) = (String::new(), false);

@@ -1065,6 +1065,7 @@ fn fly(
             far_sources: far
                 .iter()
                 .fold(0, |bits, p| bits | 1 << crate::events::source_of(p)),
+            drain_every: Duration::from_millis(config.recorder.drain_ms),
         },
     )?;
     let mut keeper = Keeper::new(run_id, realtime, config)?;
