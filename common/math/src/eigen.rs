@@ -30,19 +30,26 @@ pub fn eigenvalues(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, NoEigenvalues>
     if largest == 0.0 {
         return Ok(vec![Complex::new(0.0, 0.0); m.nrows()]);
     }
-    // 2^-e with `largest` in [2^(e-1), 2^e): entries at most 1 in magnitude.
-    let e = largest.log2().floor() as i32 + 1;
+    let e = scale_exponent(largest);
     let (down, up) = (2f64.powi(-e), 2f64.powi(e));
     let schur = Schur::try_new(m * down, f64::EPSILON, SWEEPS_PER_ROW * m.nrows().max(1))
         .ok_or(NoEigenvalues::NotConverged)?;
     Ok(schur.complex_eigenvalues().iter().map(|z| z * up).collect())
 }
 
+/// `e` with `largest` in [2^(e-1), 2^e), so that `m * 2^-e` has entries at most 1, but kept
+/// where both `2^e` and `2^-e` are finite: past 2^1023 (a product that nearly overflowed) or
+/// below 2^-1023 (a subnormal matrix) one of them is infinite and every eigenvalue came back
+/// NaN. At those ends the scaled entries are below 2, or below 1: still no overflow.
+fn scale_exponent(largest: f64) -> i32 {
+    (largest.log2().floor() as i32 + 1).clamp(f64::MIN_EXP - 1, f64::MAX_EXP - 1)
+}
+
 /// The spectral radius of square `m`: infinite if an entry is not finite (the product it came
 /// from overflowed: it grows without bound), NaN if the iteration did not converge.
 pub fn spectral_radius(m: &DMatrix<f64>) -> f64 {
     match eigenvalues(m) {
-        Ok(zs) => zs.iter().fold(0.0, |a: f64, z| a.max(z.norm())),
+        Ok(zs) => largest(zs.iter().map(|z| z.norm())),
         Err(NoEigenvalues::NotFinite) => f64::INFINITY,
         Err(NoEigenvalues::NotConverged) => f64::NAN,
     }
@@ -112,6 +119,19 @@ mod tests {
             assert!((spectral_radius(&m) - 2.0 * scale).abs() <= 1e-14 * scale);
         }
         assert_eq!(spectral_radius(&DMatrix::zeros(4, 4)), 0.0);
+    }
+
+    #[test]
+    fn the_eigenvalues_are_those_of_the_matrix_at_the_ends_of_the_range() {
+        // A largest entry past 2^1023 (2^1024 overflows) and subnormal ones (2^1060 does):
+        // with the power of two unbounded, every eigenvalue came back NaN and the radius 0.
+        let big = rotation_and(1.5e308, 0.3, 0.5e308);
+        assert!((spectral_radius(&big) - 1.5e308).abs() <= 1e-14 * 1.5e308);
+        let tiny = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![4e-320, 1e-321]));
+        let mut zs = eigenvalues(&tiny).unwrap();
+        zs.sort_by(|a, b| a.re.total_cmp(&b.re));
+        assert_eq!(zs, [Complex::new(1e-321, 0.0), Complex::new(4e-320, 0.0)]);
+        assert_eq!(spectral_radius(&tiny), 4e-320);
     }
 
     #[test]

@@ -1051,6 +1051,31 @@ mod tests {
     }
 
     #[test]
+    fn a_position_gain_that_nearly_overflows_the_monodromy_is_unstable() {
+        // kv = f64::MIN_POSITIVE: gains ~1e308, a lateral and vertical monodromy with entries
+        // past 2^1023. Their eigenvalues came back NaN, the radius 0, and the loop "stable"
+        // for every eps where the yaw channel is (eps > 2.3: a window [2.3, 100]).
+        let m = SampledModel {
+            position: PositionGains {
+                kv: f64::MIN_POSITIVE,
+                ..model().position
+            },
+            ..model()
+        };
+        let timing = Timing {
+            camera_hz: 50,
+            imu_hz: 1000,
+            position_hz: 50,
+            attitude_hz: 1000,
+            position_delay_s: 0.65e-3,
+            attitude_delay_s: 0.4e-3,
+        };
+        let r = m.spectral_radius(10.0, &timing);
+        assert!(r.is_nan() || r >= 1.0, "{r}");
+        assert_eq!(m.window(&timing, &WindowSearch::default()), None);
+    }
+
+    #[test]
     fn the_monodromy_is_the_dense_product_of_its_steps() {
         let m = model();
         let base = Timing {
