@@ -182,6 +182,20 @@ fn a_start_at_1e308_m_exits_3_at_t_0_in_sim_and_in_lockstep() {
     assert!(Csv::read(&run.path("sim.csv")).rows.is_empty());
     let out = lockstep(&run, &cfg, "20");
     assert_eq!(diverged_line(&out, "lockstep"), expected);
+    // No truth row was flown, and the run directory is still written as far as it goes:
+    // summary.json says where it diverged, with no final state.
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        report.contains("no truth row: the flight ended before its first"),
+        "{report}"
+    );
+    let s = run.summary_json();
+    assert_eq!(s["recorder"]["truth_rows"], 0, "{s}");
+    assert_eq!(s["duration_s"], 0.0, "{s}");
+    assert!(s["final_position_error_m"].is_null(), "{s}");
+    assert_eq!(s["diverged"]["quantity"], "position", "{s}");
+    assert_eq!(s["diverged"]["value"], 1e308, "{s}");
+    assert_eq!(s["verdict"]["converged"], false, "{s}");
     run.assert_nothing_left();
 }
 

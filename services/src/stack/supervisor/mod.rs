@@ -1305,7 +1305,7 @@ fn write_summary(
         flight.restarts,
         analysis,
         t0_ns,
-    )?;
+    );
     summary.diverged = ended.diverged;
     summary.crashed = ended.crashed;
     summary.latency = latency.block;

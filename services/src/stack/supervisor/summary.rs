@@ -196,10 +196,11 @@ pub(super) fn summary(
     restarts: usize,
     analysis: &faults::Analysis,
     t0_ns: u64,
-) -> Result<Summary, CommandError> {
-    let last = rec
-        .last_truth
-        .ok_or_else(|| CommandError::Failed("the recorder received no truth sample".into()))?;
+) -> Summary {
+    // A flight that ended before its first truth row (it diverged at tick 0) flew no time and
+    // has no final state: its error and tilt are null in the file.
+    let last = rec.last_truth;
+    let duration_s = last.map_or(0.0, |t| t.t_s);
     let mut realtime_refused: Vec<String> = Vec::new();
     for entry in &processes {
         for line in &entry.rt {
@@ -218,18 +219,22 @@ pub(super) fn summary(
     if let Some(r) = &redundancy {
         faults::attach_switchovers(&mut faults, &r.switchovers);
     }
-    Ok(Summary {
+    Summary {
         run_id: run_id.to_string(),
         mode: match opts.mode {
             Mode::Realtime => RunMode::Realtime,
             Mode::Lockstep => RunMode::Lockstep,
         },
-        duration_s: last.t_s,
+        duration_s,
         wall_s,
-        speed_x_real_time: last.t_s / wall_s,
+        speed_x_real_time: duration_s / wall_s,
         phases_s: uav_report::run_files::Phases::default(),
-        final_position_error_m: position_error_m(&last, &config.scenario()),
-        max_tilt_deg: rec.max_tilt_deg,
+        final_position_error_m: last.map_or(f64::NAN, |t| position_error_m(&t, &config.scenario())),
+        max_tilt_deg: if last.is_some() {
+            rec.max_tilt_deg
+        } else {
+            f64::NAN
+        },
         thrust_min_n: rec.thrust_min_n,
         thrust_max_n: rec.thrust_max_n,
         processes,
@@ -253,7 +258,7 @@ pub(super) fn summary(
         latency: Default::default(),
         plots: Vec::new(),
         verdict: Default::default(),
-    })
+    }
 }
 
 /// The `latency.md` section on instances: each process's starts, what each one's figures count
@@ -352,20 +357,19 @@ pub(super) fn summary_text(s: &Summary, dir: &Path) -> String {
         RunMode::Lockstep => "lockstep",
     };
     let mut out = format!(
-        "run {} ({}): {:.2} s simulated in {:.2} s wall ({:.2}x real time)\n\
-         \x20 final position error   {:.3e} m\n\
-         \x20 largest tilt           {:.3} deg\n\
-         \x20 thrust range           {:.4} .. {:.4} N\n",
-        s.run_id,
-        mode,
-        s.duration_s,
-        s.wall_s,
-        s.speed_x_real_time,
-        s.final_position_error_m,
-        s.max_tilt_deg,
-        s.thrust_min_n,
-        s.thrust_max_n,
+        "run {} ({}): {:.2} s simulated in {:.2} s wall ({:.2}x real time)\n",
+        s.run_id, mode, s.duration_s, s.wall_s, s.speed_x_real_time,
     );
+    if s.recorder.truth_rows == 0 {
+        out.push_str("  no truth row: the flight ended before its first\n");
+    } else {
+        out.push_str(&format!(
+            "  final position error   {:.3e} m\n\
+             \x20 largest tilt           {:.3} deg\n\
+             \x20 thrust range           {:.4} .. {:.4} N\n",
+            s.final_position_error_m, s.max_tilt_deg, s.thrust_min_n, s.thrust_max_n,
+        ));
+    }
     if let Some(d) = &s.diverged {
         out.push_str(&format!("  flight ended: {}\n", d.message));
     }

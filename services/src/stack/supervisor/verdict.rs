@@ -187,7 +187,11 @@ fn length(m: f64) -> String {
 /// flight that did not run on the clock, and are said to be).
 pub fn text(v: &Verdict, lockstep: bool) -> String {
     let mut out = String::from("verdict:\n");
-    let error = length(v.final_position_error_m);
+    // NaN: no truth row was flown (the flight diverged at its first tick).
+    let error = match v.final_position_error_m {
+        e if e.is_nan() => "none (no truth row)".to_string(),
+        e => length(e),
+    };
     let bound = length(v.converged_within_m);
     if v.converged {
         out.push_str(&format!(
