@@ -354,7 +354,8 @@ impl Driver {
         heartbeat::stopping();
         if !self.recorder.wait(LEAVE_WAIT) {
             eprintln!(
-                "{name}: the recorder began no drain in {} s since this process opened its                  ports: what it published may be missing from the flight log",
+                "{name}: the recorder began no drain in {} s since this process opened its \
+                 ports: what it published may be missing from the flight log",
                 LEAVE_WAIT.as_secs_f64()
             );
         }
