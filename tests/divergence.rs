@@ -137,11 +137,12 @@ fn a_nan_first_setpoint_diverges_at_t_0(tag: &str, extra_toml: &str, setpoints: 
     );
     // The recorder, which takes no answer, rejected them; it has the one truth row and the
     // plant's diverged event.
-    let recorder = &run.summary_json()["recorder"];
+    let summary = run.summary_json();
+    let recorder = &summary["recorder"];
     assert_eq!(recorder["setpoint_malformed"], setpoints, "{recorder}");
     assert_eq!(recorder["setpoint_rows"], 0, "{recorder}");
     assert_eq!(recorder["truth_rows"], 1, "{recorder}");
-    let diverged = &run.summary_json()["diverged"];
+    let diverged = &summary["diverged"];
     assert_eq!(diverged["quantity"], "position", "{diverged}");
     run.assert_nothing_left();
 }

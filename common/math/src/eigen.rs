@@ -37,10 +37,10 @@ pub fn eigenvalues(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, NoEigenvalues>
     Ok(schur.complex_eigenvalues().iter().map(|z| z * up).collect())
 }
 
-/// `e` with `largest` in [2^(e-1), 2^e), so that `m * 2^-e` has entries at most 1, but kept
-/// where both `2^e` and `2^-e` are finite: past 2^1023 (a product that nearly overflowed) or
-/// below 2^-1023 (a subnormal matrix) one of them is infinite and every eigenvalue came back
-/// NaN. At those ends the scaled entries are below 2, or below 1: still no overflow.
+/// `e` with `largest` in [2^(e-1), 2^e), so that `m * 2^-e` has entries at most 1, kept in
+/// [-1022, 1023] where `2^e` and `2^-e` are both finite: unbounded, a largest entry at 2^1023
+/// or past (a product that nearly overflowed) made `2^e` infinite, a subnormal one `2^-e`, and
+/// every eigenvalue came back NaN. At those ends the scaled entries stay below 2.
 fn scale_exponent(largest: f64) -> i32 {
     (largest.log2().floor() as i32 + 1).clamp(f64::MIN_EXP - 1, f64::MAX_EXP - 1)
 }

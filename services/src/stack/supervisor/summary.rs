@@ -230,11 +230,7 @@ pub(super) fn summary(
         speed_x_real_time: duration_s / wall_s,
         phases_s: uav_report::run_files::Phases::default(),
         final_position_error_m: last.map_or(f64::NAN, |t| position_error_m(&t, &config.scenario())),
-        max_tilt_deg: if last.is_some() {
-            rec.max_tilt_deg
-        } else {
-            f64::NAN
-        },
+        max_tilt_deg: last.map_or(f64::NAN, |_| rec.max_tilt_deg),
         thrust_min_n: rec.thrust_min_n,
         thrust_max_n: rec.thrust_max_n,
         processes,
